@@ -9,12 +9,14 @@ from .cloud import depth_to_points, radius_to_pixels
 from .frame import Frame, Intrinsics
 from .io import read_frame, write_frame, write_json, write_png
 from .params import ScoringParams, params_from_mapping
+from .pipeline import METHODS, score_frame
 from .result import FrameResult, Grasp, ObjectResult
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Frame",
+    "METHODS",
     "FrameResult",
     "Grasp",
     "Intrinsics",
@@ -25,6 +27,7 @@ __all__ = [
     "params_from_mapping",
     "radius_to_pixels",
     "read_frame",
+    "score_frame",
     "write_frame",
     "write_json",
     "write_png",

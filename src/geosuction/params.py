@@ -76,7 +76,7 @@ class ScoringParams:
     cup_diameter_m: float = 0.015
     max_tilt_rad: float = math.radians(20.0)
     tilt_band_rad: float = math.radians(10.0)
-    sigma_tol: float = 0.12
+    sigma_tol: float = 0.35
     flatness_norm: str = "absolute"
     window_scale: float = 1.0
     seal_tol_m: float = 0.002

@@ -110,7 +110,8 @@ class FrameResult:
     """The grasps of one frame for one method.
 
     ``score_map`` is an (H, W) float32 image of footprint-averaged scores, NaN
-    outside the scored masks (for overlays; not written to JSON).
+    outside the scored masks; ``masks`` (N, H, W) bool are the masks that were
+    scored (the frame's, or the offline segmenter's). Neither goes to JSON.
     """
 
     method: str
@@ -122,6 +123,7 @@ class FrameResult:
     source: str | None = None
     mask_source: str = "frame"
     score_map: np.ndarray | None = None
+    masks: np.ndarray | None = None
     notes: tuple[str, ...] = ()
 
     @property

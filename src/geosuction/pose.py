@@ -1,0 +1,40 @@
+"""Grasp pose from a contact point and the approach direction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["grasp_pose", "approach_frame"]
+
+
+def approach_frame(approach: np.ndarray, x_hint: np.ndarray = (1.0, 0.0, 0.0)) -> np.ndarray:
+    """(3, 3) rotation whose columns are the grasp axes in the parent frame.
+
+    z is the unit approach (the way the cup travels); x is ``x_hint`` (default
+    the camera x-axis) made orthogonal to z, or the camera y-axis when the
+    hint is parallel to z; y = z x x, so the frame is right-handed.
+    """
+    z = np.asarray(approach, dtype=np.float64)
+    nz = np.linalg.norm(z)
+    if not np.isfinite(nz) or nz < 1e-12:
+        raise ValueError(f"approach must be a non-zero finite vector, got {z.tolist()}")
+    z = z / nz
+    for hint in (np.asarray(x_hint, dtype=np.float64), np.array([0.0, 1.0, 0.0])):
+        x = hint - (hint @ z) * z
+        nx = np.linalg.norm(x)
+        if nx > 1e-6:
+            break
+    x = x / nx
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+def grasp_pose(point_m: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """(4, 4) float64 grasp pose (``grasp2cam`` when inputs are in the camera frame).
+
+    Origin at ``point_m``; rotation from :func:`approach_frame`.
+    """
+    T = np.eye(4)
+    T[:3, :3] = approach_frame(approach)
+    T[:3, 3] = np.asarray(point_m, dtype=np.float64)
+    return T

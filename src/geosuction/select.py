@@ -1,0 +1,77 @@
+"""Grasp selection: the centroid-nearest sealable point, and ranked candidates."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["orthogonal_offset", "select_point", "rank_candidates"]
+
+
+def orthogonal_offset(points: np.ndarray, centroid: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """``|| (p - c) - ((p - c) . a) a ||`` for (N, 3) points: distance to the centroid
+    measured orthogonally to the unit approach ``a`` (metres)."""
+    a = np.asarray(approach, dtype=np.float64)
+    d = np.asarray(points, dtype=np.float64) - np.asarray(centroid, dtype=np.float64)
+    along = d @ a
+    return np.linalg.norm(d - along[:, None] * a[None, :], axis=1)
+
+
+def select_point(
+    points: np.ndarray,
+    score: np.ndarray,
+    centroid: np.ndarray,
+    approach: np.ndarray,
+    *,
+    s_min: float,
+) -> tuple[int, bool]:
+    """The paper's selection rule.
+
+    Among points with ``score >= s_min`` the one with the smallest orthogonal
+    offset from the centroid; if none clears ``s_min``, the global maximum.
+
+    Parameters
+    ----------
+    points : (N, 3) float, metres
+        Candidate contact points (N >= 1).
+    score : (N,) float
+        Footprint-averaged scores.
+    centroid : (3,) float
+        Object centroid.
+    approach : (3,) float, unit
+    s_min : float
+
+    Returns
+    -------
+    index : int
+        Into ``points``.
+    fallback : bool
+        True when no point cleared ``s_min``.
+    """
+    score = np.asarray(score)
+    if score.size == 0:
+        raise ValueError("select_point needs at least one candidate point")
+    above = np.flatnonzero(score >= s_min)
+    if above.size == 0:
+        return int(np.argmax(score)), True
+    off = orthogonal_offset(points[above], centroid, approach)
+    return int(above[np.argmin(off)]), False
+
+
+def rank_candidates(
+    points: np.ndarray, score: np.ndarray, first: int, *, radius_m: float, n: int
+) -> list[int]:
+    """Up to ``n`` candidate indices: ``first``, then the best-scoring points,
+    each at least ``radius_m`` (3-D) from every one already chosen (greedy NMS)."""
+    pts = np.asarray(points, dtype=np.float64)
+    alive = np.ones(pts.shape[0], dtype=bool)
+    chosen = [int(first)]
+    r2 = float(radius_m) ** 2
+    order = np.argsort(-np.asarray(score), kind="stable")
+    while len(chosen) < n:
+        last = pts[chosen[-1]]
+        alive &= ((pts - last) ** 2).sum(axis=1) >= r2
+        remaining = order[alive[order]]
+        if remaining.size == 0:
+            break
+        chosen.append(int(remaining[0]))
+    return chosen
