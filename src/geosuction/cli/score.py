@@ -6,6 +6,7 @@ line on stderr per bad file; the other files are still scored).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import tomllib
@@ -175,8 +176,11 @@ def score(frames, method, as_json, out, overlay, config, approach, seed, profile
                 yield path, Path(path).stem, None, exc
 
     show_bar = outputs > 1 or any(Path(p).suffix.lower() in RECORDING_SUFFIXES for p in frames)
-    with click.progressbar(jobs(), label="scoring", file=sys.stderr, length=len(frames),
-                           hidden=not show_bar) as bar:
+    with contextlib.ExitStack() as stack:
+        bar = jobs()
+        if show_bar:
+            bar = stack.enter_context(
+                click.progressbar(bar, label="scoring", file=sys.stderr, length=len(frames)))
         for path, name, frame, error in bar:
             if error is not None:
                 bad += 1

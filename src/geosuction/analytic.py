@@ -1,0 +1,190 @@
+"""Analytic scenes ray-cast to exact depth: planes, boxes, spheres, cylinders.
+
+Numpy only; used by the tests (known answers), the benchmarks and the shipped
+example frame. Every primitive is intersected with the pixel rays of an
+:class:`~geosuction.frame.Intrinsics` in the camera frame; the nearest hit wins.
+
+>>> K = Intrinsics(500.0, 500.0, 32.0, 24.0, 64, 48)
+>>> depth, ids = render([Plane((0, 0, -1), 1.0)], K)
+>>> float(depth[0, 0]), int(ids[0, 0])
+(1.0, 0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .frame import Frame, Intrinsics
+
+__all__ = [
+    "Plane",
+    "Box",
+    "Sphere",
+    "Cylinder",
+    "render",
+    "rays",
+    "make_frame",
+    "rotation_matrix",
+]
+
+
+def rotation_matrix(axis, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_rad`` about ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
+
+
+def rays(intrinsics: Intrinsics) -> np.ndarray:
+    """(H, W, 3) float64 ray directions with unit z: ``((u-cx)/fx, (v-cy)/fy, 1)``."""
+    u = (np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy
+    d = np.empty((intrinsics.height, intrinsics.width, 3))
+    d[..., 0] = u[None, :]
+    d[..., 1] = v[:, None]
+    d[..., 2] = 1.0
+    return d
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Infinite plane ``normal . p + offset = 0`` (camera frame, metres)."""
+
+    normal: tuple
+    offset: float
+
+    def intersect(self, d: np.ndarray) -> np.ndarray:
+        n = np.asarray(self.normal, dtype=np.float64)
+        n = n / np.linalg.norm(n)
+        denom = d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -self.offset / denom
+        return np.where((np.abs(denom) > 1e-12) & (t > 0), t, np.inf)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Oriented box: ``center`` (3,), ``size`` (3,) full extents, ``R`` box-to-camera rotation."""
+
+    center: tuple
+    size: tuple
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def intersect(self, d: np.ndarray) -> np.ndarray:
+        R = np.asarray(self.R, dtype=np.float64)
+        o = -R.T @ np.asarray(self.center, dtype=np.float64)  # camera origin in box frame
+        dl = d @ R  # directions in box frame
+        half = 0.5 * np.asarray(self.size, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-half - o) / dl
+            t2 = (half - o) / dl
+        tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hit = (tmin <= tmax) & (tmax > 0) & (tmin > 0)
+        return np.where(hit, tmin, np.inf)
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """Sphere of ``radius`` (m) about ``center`` (3,)."""
+
+    center: tuple
+    radius: float
+
+    def intersect(self, d: np.ndarray) -> np.ndarray:
+        c = np.asarray(self.center, dtype=np.float64)
+        a = np.einsum("...i,...i->...", d, d)
+        b = -2.0 * (d @ c)
+        cc = c @ c - self.radius**2
+        disc = b * b - 4 * a * cc
+        with np.errstate(invalid="ignore"):
+            t = (-b - np.sqrt(disc)) / (2 * a)
+        return np.where((disc >= 0) & (t > 0), t, np.inf)
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Capped cylinder: axis along the local z of ``R``, ``radius``, full ``length``."""
+
+    center: tuple
+    radius: float
+    length: float
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def intersect(self, d: np.ndarray) -> np.ndarray:
+        R = np.asarray(self.R, dtype=np.float64)
+        o = -R.T @ np.asarray(self.center, dtype=np.float64)
+        dl = d @ R
+        hz = 0.5 * self.length
+        a = dl[..., 0] ** 2 + dl[..., 1] ** 2
+        b = 2 * (o[0] * dl[..., 0] + o[1] * dl[..., 1])
+        c = o[0] ** 2 + o[1] ** 2 - self.radius**2
+        disc = b * b - 4 * a * c
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ts = (-b - np.sqrt(disc)) / (2 * a)
+            zs = o[2] + ts * dl[..., 2]
+            side = np.where((disc >= 0) & (ts > 0) & (np.abs(zs) <= hz), ts, np.inf)
+            best = side
+            for zc in (-hz, hz):
+                tc = (zc - o[2]) / dl[..., 2]
+                x = o[0] + tc * dl[..., 0]
+                y = o[1] + tc * dl[..., 1]
+                cap = np.where((tc > 0) & (x * x + y * y <= self.radius**2), tc, np.inf)
+                best = np.minimum(best, cap)
+        return best
+
+
+def render(primitives, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast primitives; returns ``depth (H, W) float32`` metres (0 where nothing
+    is hit) and ``ids (H, W) int32``: the index of the visible primitive, -1 for none."""
+    d = rays(intrinsics)
+    depth = np.full(d.shape[:2], np.inf)
+    ids = np.full(d.shape[:2], -1, dtype=np.int32)
+    for i, prim in enumerate(primitives):
+        t = prim.intersect(d)
+        closer = t < depth
+        depth[closer] = t[closer]
+        ids[closer] = i
+    # With unit-z rays the ray parameter is the depth along the optical axis.
+    depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    return depth, ids
+
+
+def make_frame(
+    primitives,
+    intrinsics: Intrinsics,
+    *,
+    object_ids=None,
+    noise_m: float = 0.0,
+    rng: int | np.random.Generator | None = None,
+    labels=None,
+) -> Frame:
+    """A :class:`Frame` of the rendered primitives with one mask per object id.
+
+    ``object_ids`` (default: every primitive but the first) become instance
+    masks; ``noise_m`` adds Gaussian axial depth noise. The RGB is a shaded
+    rendering (grey support, a distinct colour per object).
+    """
+    rng = np.random.default_rng(rng)
+    depth, ids = render(primitives, intrinsics)
+    if object_ids is None:
+        object_ids = list(range(1, len(primitives)))
+    if noise_m > 0:
+        hit = depth > 0
+        depth = depth + np.where(hit, rng.normal(0.0, noise_m, depth.shape), 0.0).astype(np.float32)
+    masks = np.stack([ids == i for i in object_ids]) if len(object_ids) else np.zeros(
+        (0,) + depth.shape, bool)
+    palette = np.array([[200, 70, 60], [60, 160, 200], [230, 190, 60], [120, 200, 90],
+                        [190, 110, 210], [240, 140, 60], [90, 110, 220], [200, 200, 200]])
+    rgb = np.full(depth.shape + (3,), 90, dtype=np.uint8)
+    rgb[ids == 0] = (120, 120, 120)
+    for k, i in enumerate(object_ids):
+        rgb[ids == i] = palette[k % len(palette)]
+    shade = np.clip(1.1 - 0.3 * (depth - depth[depth > 0].min()) / max(np.ptp(depth[depth > 0]), 1e-6),
+                    0.5, 1.0) if (depth > 0).any() else 1.0
+    rgb = (rgb * np.asarray(shade)[..., None]).astype(np.uint8)
+    return Frame(rgb=rgb, depth_m=depth, intrinsics=intrinsics, masks=masks,
+                 labels=labels, meta={"source": "geosuction.analytic"})

@@ -1,0 +1,48 @@
+"""Shared fixtures: the real-data directory and small analytic scenes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geosuction import Intrinsics
+from geosuction.analytic import Plane, make_frame
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def realdata_dir() -> Path | None:
+    """``$GEOSUCTION_REALDATA`` or ``../shared/realdata`` beside the checkout."""
+    env = os.environ.get("GEOSUCTION_REALDATA")
+    candidates = [Path(env)] if env else []
+    candidates += [ROOT.parent / "shared" / "realdata", ROOT.parent.parent / "shared" / "realdata"]
+    for c in candidates:
+        if c.is_dir() and any(c.glob("*.npz")):
+            return c
+    return None
+
+
+def realdata_files() -> list[Path]:
+    d = realdata_dir()
+    return sorted(d.glob("*.npz")) if d else []
+
+
+REALDATA_REASON = "no real frames: set GEOSUCTION_REALDATA or place ../shared/realdata beside the checkout"
+
+
+@pytest.fixture
+def intrinsics() -> Intrinsics:
+    """A small 160x120 camera (focal 200 px)."""
+    return Intrinsics(fx=200.0, fy=200.0, cx=79.5, cy=59.5, width=160, height=120)
+
+
+@pytest.fixture
+def plane_frame(intrinsics):
+    """A fronto-parallel plane at 0.5 m, one mask over a central square."""
+    frame = make_frame([Plane((0, 0, -1), 0.5)], intrinsics, object_ids=[])
+    mask = np.zeros(frame.shape, bool)
+    mask[30:90, 40:120] = True
+    return frame.with_masks(mask[None])

@@ -1,0 +1,163 @@
+"""Frame validation and the .npz schema."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from geosuction import Frame, Intrinsics, read_frame, write_frame
+from geosuction.io import atomic_path, write_json
+
+from .conftest import REALDATA_REASON, realdata_files
+
+
+def _arrays(h=24, w=32):
+    return {
+        "rgb": np.zeros((h, w, 3), np.uint8),
+        "depth": np.full((h, w), 0.8, np.float32),
+        "K": np.array([[100.0, 0, w / 2], [0, 100.0, h / 2], [0, 0, 1]]),
+    }
+
+
+def _save(tmp_path, **arrays):
+    p = tmp_path / "f.npz"
+    np.savez(p, **arrays)
+    return p
+
+
+def test_round_trip_keeps_every_field(tmp_path):
+    a = _arrays()
+    masks = np.zeros((2, 24, 32), bool)
+    masks[0, 2:5, 2:5] = True
+    masks[1, 10:20, 10:20] = True
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.3]
+    frame = Frame(a["rgb"], a["depth"], Intrinsics.from_K(a["K"], 32, 24), masks=masks,
+                  labels=("a", "b"), cam2base=T, timestamp_s=12.5, meta={"x": 1})
+    path = write_frame(tmp_path / "rt.npz", frame)
+    back = read_frame(path)
+    np.testing.assert_array_equal(back.masks, masks)
+    np.testing.assert_allclose(back.cam2base, T)
+    np.testing.assert_allclose(back.intrinsics.K, a["K"])
+    assert back.labels == ("a", "b") and back.timestamp_s == 12.5
+    assert back.meta["file_meta"] == {"x": 1}
+
+
+def test_depth_raw_with_scale(tmp_path):
+    a = _arrays()
+    del a["depth"]
+    a["depth_raw"] = np.full((24, 32), 800, np.uint16)
+    a["depth_scale"] = np.float64(0.001)
+    f = read_frame(_save(tmp_path, **a))
+    assert f.depth_m.dtype == np.float32
+    np.testing.assert_allclose(f.depth_m, 0.8, rtol=1e-6)
+
+
+def test_invalid_pixels_are_not_errors(tmp_path):
+    a = _arrays()
+    a["depth"][0, 0] = np.nan
+    a["depth"][0, 1] = np.inf
+    a["depth"][0, 2] = 0
+    a["depth"][0, 3] = -1
+    f = read_frame(_save(tmp_path, **a))
+    assert not f.valid[0, :4].any() and f.valid[1:].all()
+
+
+def test_unknown_keys_are_named_not_dropped_silently(tmp_path):
+    f = read_frame(_save(tmp_path, **_arrays(), extra_thing=np.zeros(3)))
+    assert f.meta["ignored_keys"] == ["extra_thing"]
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (lambda a: a.pop("rgb"), "missing key 'rgb'"),
+        (lambda a: a.pop("K"), "missing key 'K'"),
+        (lambda a: a.pop("depth"), r"missing key 'depth' \(or 'depth_raw'"),
+        (lambda a: a.update(rgb=np.zeros((24, 32), np.uint8)), r"rgb must have shape \(H, W, 3\)"),
+        (lambda a: a.update(rgb=np.zeros((24, 32, 3), np.float32)), "rgb must be uint8"),
+        (lambda a: a.update(rgb=np.zeros((20, 32, 3), np.uint8)), "rgb is 20x32 but depth is 24x32"),
+        (lambda a: a.update(depth=np.ones((24, 32), np.uint16)), "depth must be float metres"),
+        (lambda a: a.update(depth=np.ones((24, 32, 1), np.float32)), r"depth must have shape \(H, W\)"),
+        (lambda a: a.update(depth=np.full((24, 32), 800.0, np.float32)),
+         "looks like millimetres stored as metres"),
+        (lambda a: a.update(K=np.eye(2)), r"K must have shape \(3, 3\)"),
+        (lambda a: a.update(K=np.diag([-100.0, 100.0, 1.0])), "focal length must be positive"),
+        (lambda a: a.update(K=np.array([[100.0, 0, 500], [0, 100, 12], [0, 0, 1]])),
+         "principal point"),
+        (lambda a: a.update(K=np.array([[100.0, 3, 16], [0, 100, 12], [0, 0, 1]])), "skew"),
+        (lambda a: a.update(masks=np.zeros((1, 10, 10), bool)),
+         "masks have size 10x10 but the depth is 24x32"),
+        (lambda a: a.update(masks=np.zeros((24, 32), bool)), r"masks must have shape \(N, H, W\)"),
+        (lambda a: a.update(masks=np.full((1, 24, 32), 0.5)), "masks must be bool"),
+        (lambda a: a.update(masks=np.zeros((2, 24, 32), bool), labels=np.array(["x"])),
+         "labels has 1 entries but there are 2 masks"),
+        (lambda a: a.update(cam2base=np.eye(3)), r"cam2base must have shape \(4, 4\)"),
+        (lambda a: a.update(cam2base=np.diag([1.0, 1, -1, 1])), "not a proper rotation"),
+        (lambda a: a.update(depth_raw=np.zeros((24, 32), np.uint16)), "both 'depth' and 'depth_raw'"),
+    ],
+)
+def test_bad_input_names_the_problem(tmp_path, change, match):
+    a = _arrays()
+    change(a)
+    with pytest.raises(ValueError, match=match) as info:
+        read_frame(_save(tmp_path, **a))
+    assert "\n" not in str(info.value) and str(info.value).startswith("f.npz")
+
+
+def test_depth_raw_needs_scale(tmp_path):
+    a = _arrays()
+    del a["depth"]
+    a["depth_raw"] = np.ones((24, 32), np.uint16)
+    with pytest.raises(ValueError, match="depth_raw needs 'depth_scale'"):
+        read_frame(_save(tmp_path, **a))
+
+
+def test_not_an_npz_and_missing_file(tmp_path):
+    p = tmp_path / "bad.npz"
+    p.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="bad.npz"):
+        read_frame(p)
+    with pytest.raises(ValueError, match="no such frame file"):
+        read_frame(tmp_path / "nope.npz")
+
+
+def test_pickled_object_arrays_are_refused(tmp_path):
+    a = _arrays()
+    a["labels"] = np.array([{"x": 1}], dtype=object)
+    a["masks"] = np.zeros((1, 24, 32), bool)
+    with pytest.raises(ValueError, match="f.npz"):
+        read_frame(_save(tmp_path, **a))
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    target = tmp_path / "out.json"
+    write_json(target, {"ok": 1})
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("boom")
+    assert json.loads(target.read_text()) == {"ok": 1}
+    assert sorted(os.listdir(tmp_path)) == ["out.json"]
+    with pytest.raises(ValueError, match="not JSON compliant|Out of range"):
+        write_json(target, {"bad": float("nan")})
+    assert json.loads(target.read_text()) == {"ok": 1}
+
+
+def test_frame_checks_intrinsics_size():
+    a = _arrays()
+    with pytest.raises(ValueError, match="intrinsics are for 10x24"):
+        Frame(a["rgb"], a["depth"], Intrinsics(100, 100, 5, 5, 10, 24))
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+@pytest.mark.parametrize("path", realdata_files(), ids=lambda p: p.stem)
+def test_real_frames_load_unchanged(path):
+    f = read_frame(path)
+    raw = np.load(path)
+    np.testing.assert_array_equal(f.depth_m, raw["depth"])
+    np.testing.assert_array_equal(f.rgb, raw["rgb"])
+    if "masks" in raw.files:
+        assert f.n_objects == raw["masks"].shape[0]
