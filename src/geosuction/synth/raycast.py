@@ -42,6 +42,8 @@ class MeshRaycaster:
         self._scene = o3d.t.geometry.RaycastingScene()
         self._id_to_index: dict[int, int] = {}
         for i, m in enumerate(self.meshes):
+            if len(m.triangles) == 0:
+                continue  # an empty slot keeps the indices of the others
             gid = self._scene.add_triangles(
                 o3d.core.Tensor(m.vertices.astype(np.float32)),
                 o3d.core.Tensor(m.triangles.astype(np.uint32)),

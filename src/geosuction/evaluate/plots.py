@@ -1,0 +1,150 @@
+"""PNG plots of the experiment results (matplotlib, Agg backend; written atomically)."""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .experiments import ExperimentResult
+
+__all__ = ["plot_result", "plot_grasp", "plot_consistency", "plot_clutter"]
+
+_COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("plots need matplotlib: pip install 'geosuction[sim]'") from exc
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    from ..io import write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return write_bytes(path, buf.getvalue())
+
+
+def _interval(d: dict) -> tuple[float, float, float]:
+    if not d["n"]:
+        return np.nan, 0.0, 0.0
+    r = d["rate"]
+    lo, hi = d["ci95"]
+    return r, r - lo, hi - r
+
+
+def plot_grasp(result: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Success rate per level and method with Wilson 95 % intervals; the paper's as hollow markers."""
+    plt = _pyplot()
+    methods = result.meta["methods"]
+    levels = [r["level"] for r in result.rows]
+    x = np.arange(len(levels))
+    width = 0.8 / len(methods)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, m in enumerate(methods):
+        vals = np.array([_interval(r[m]) for r in result.rows])
+        pap = np.array([_interval(r[f"paper_{m}"]) for r in result.rows])
+        xs = x - 0.4 + width * (k + 0.5)
+        ax.bar(xs, vals[:, 0], width * 0.9, color=_COLORS.get(m), alpha=0.75, label=f"{m} (sim)")
+        ax.errorbar(xs, vals[:, 0], yerr=vals[:, 1:].T, fmt="none", ecolor="k", capsize=3, lw=1)
+        ax.errorbar(xs + width * 0.2, pap[:, 0], yerr=pap[:, 1:].T, fmt="o", mfc="none",
+                    mec=_COLORS.get(m), ecolor=_COLORS.get(m), capsize=2, lw=0.8,
+                    label=f"{m} (paper, robot)")
+    ax.set_xticks(x, [f"Level {lv}" if lv != "all" else "All" for lv in levels])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("grasp success (Wilson 95% CI)")
+    ax.set_title(f"Single-object grasp success — synthetic, detection={result.meta['detection']}")
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_consistency(result: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Per-trial 3-D SD of the selected point per method and level (box plots), paper means as stars."""
+    plt = _pyplot()
+    methods = result.meta["methods"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    ax = axes[0]
+    pos, data, cols = [], [], []
+    for li, lv in enumerate((1, 2, 3)):
+        for k, m in enumerate(methods):
+            sd = [r["sd_mm"] for r in result.records if r["level"] == lv and r["method"] == m
+                  and r["sd_mm"] is not None]
+            p = li * (len(methods) + 1) + k
+            pos.append(p)
+            data.append(sd if sd else [np.nan])
+            cols.append(_COLORS.get(m))
+            row = next(r for r in result.rows if r["level"] == lv and r["method"] == m)
+            ax.plot(p, row["paper_sd_mm"], "*", color=cols[-1], mec="k", ms=10, zorder=5)
+    bp = ax.boxplot(data, positions=pos, widths=0.7, patch_artist=True, showfliers=True)
+    for patch, c in zip(bp["boxes"], cols):
+        patch.set_facecolor(c)
+        patch.set_alpha(0.6)
+    centers = [li * (len(methods) + 1) + (len(methods) - 1) / 2 for li in range(3)]
+    ax.set_xticks(centers, ["Level 1", "Level 2", "Level 3"])
+    ax.set_ylabel("3-D SD of the selected point per trial (mm)")
+    ax.set_title("Spread per method (boxes: sim, stars: paper means)")
+    ax.set_yscale("symlog", linthresh=1)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=_COLORS.get(m), alpha=0.6) for m in methods]
+    ax.legend(handles, methods, fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    ax = axes[1]
+    for k, m in enumerate(methods):
+        rows = [r for r in result.rows if r["method"] == m]
+        xs = np.arange(len(rows)) + (k - 1) * 0.25
+        ax.errorbar(xs, [r["time_ms_mean"] or np.nan for r in rows], yerr=[r["time_ms_sd"] or 0 for r in rows],
+                    fmt="o", color=_COLORS.get(m), capsize=3, label=f"{m} (sim)")
+        ax.errorbar(xs + 0.08, [r["paper_time_ms_mean"] for r in rows], yerr=[r["paper_time_ms_sd"] for r in rows],
+                    fmt="s", mfc="none", color=_COLORS.get(m), capsize=2, lw=0.8, label=f"{m} (paper)")
+    ax.set_xticks(range(4), ["Level 1", "Level 2", "Level 3", "All"])
+    ax.set_yscale("log")
+    ax.set_ylabel("scoring time per frame (ms)")
+    ax.set_title("Scoring time (sim: this machine; paper: their PC)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"Consistency — synthetic, detection={result.meta['detection']}, "
+                 f"{result.meta['frames']} frames per trial")
+    return _save(fig, path)
+
+
+def plot_clutter(result: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Recall, conditional success and retrieval per density group, paper values as hollow markers."""
+    plt = _pyplot()
+    keys = [("detection_recall", "paper_recall_pct", "Det. recall"),
+            ("conditional_success", "paper_conditional_pct", "Grasp/Det."),
+            ("retrieval", "paper_retrieval_pct", "E2E retrieval")]
+    groups = [r["group"] for r in result.rows]
+    x = np.arange(len(groups))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, (key, pkey, label) in enumerate(keys):
+        vals = np.array([_interval(r[key]) for r in result.rows])
+        xs = x - 0.3 + 0.3 * k
+        c = f"C{k}"
+        ax.bar(xs, vals[:, 0], 0.27, color=c, alpha=0.75, label=f"{label} (sim)")
+        ax.errorbar(xs, vals[:, 0], yerr=vals[:, 1:].T, fmt="none", ecolor="k", capsize=3, lw=1)
+        ax.plot(xs, [r[pkey] / 100 for r in result.rows], "o", mfc="none", mec=c, ms=8, mew=1.5,
+                label=f"{label} (paper)")
+    ax.set_xticks(x, [f"{g} cartons" if g != "all" else "All" for g in groups])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("rate (Wilson 95% CI)")
+    ax.set_title(f"Clutter — synthetic, {result.meta['method']}, detection={result.meta['detection']}")
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_result(result: ExperimentResult, path: str | os.PathLike) -> Path:
+    """The plot for ``result.name``."""
+    return {"consistency": plot_consistency, "grasp": plot_grasp, "clutter": plot_clutter}[result.name](result, path)
