@@ -46,3 +46,14 @@ def plane_frame(intrinsics):
     mask = np.zeros(frame.shape, bool)
     mask[30:90, 40:120] = True
     return frame.with_masks(mask[None])
+
+
+#: Lines tests want shown at the end of the run (e.g. real-data pass rates).
+SUMMARY: list[str] = []
+
+
+def pytest_terminal_summary(terminalreporter):
+    if SUMMARY:
+        terminalreporter.section("geosuction real-data report")
+        for line in SUMMARY:
+            terminalreporter.write_line(line)

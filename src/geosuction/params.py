@@ -65,8 +65,12 @@ class ScoringParams:
     s_min : float
         Sealing threshold on the footprint-averaged score.
     min_support_fraction : float
-        Fraction of the cup disk that must be valid pixels of the object for a
-        point to be a candidate (0 disables: the paper's behaviour).
+        Fraction of the cup disk that must be valid pixels of the object, away
+        from depth steps, for a point to be a candidate (0 disables: the
+        paper's behaviour).
+    step_tol_m : float
+        A depth jump between neighbouring pixels above this breaks the seal;
+        pixels beside such a step do not count as cup support.
     n_candidates : int
         Length of the ranked candidate list per object (with the selected grasp).
     min_object_pixels : int
@@ -89,13 +93,14 @@ class ScoringParams:
     knn_center: str = "mean"
     s_min: float = 0.5
     min_support_fraction: float = 0.9
+    step_tol_m: float = 0.004
     n_candidates: int = 5
     min_object_pixels: int = 50
 
     def __post_init__(self) -> None:
         positive = (
             "cup_diameter_m", "tilt_band_rad", "sigma_tol", "window_scale",
-            "seal_tol_m", "inlier_tol_m",
+            "seal_tol_m", "inlier_tol_m", "step_tol_m",
         )
         for name in positive:
             value = getattr(self, name)

@@ -22,7 +22,7 @@ from .params import ScoringParams
 from .planes import local_ransac
 from .pose import grasp_pose
 from .result import FrameResult, Grasp, ObjectResult
-from .segment import segment_objects, support_plane_from_points
+from .segment import depth_edges, segment_objects, support_plane_from_points
 from .select import rank_candidates, select_point
 from .terms import (
     edge_penalty,
@@ -212,7 +212,10 @@ def score_object(
     timings["tilt"] = (time.perf_counter() - t) * 1e3
 
     t = time.perf_counter()
-    smooth, coverage = footprint_average(s, ok, ctx.cup_radius_px, support=valid)
+    # The cup needs object surface under its whole disk: pixels next to a depth
+    # step larger than the cup's compliance do not count as support.
+    support = valid & ~depth_edges(points[..., 2], valid, jump_m=params.step_tol_m, jump_rel=0.0)
+    smooth, coverage = footprint_average(s, ok, ctx.cup_radius_px, support=support)
     timings["footprint"] = (time.perf_counter() - t) * 1e3
 
     t = time.perf_counter()

@@ -217,7 +217,10 @@ def local_ransac(
         )
         hn = np.cross(tp[:, :, 1] - tp[:, :, 0], tp[:, :, 2] - tp[:, :, 0])
         hnorm = np.linalg.norm(hn, axis=2)
-        degenerate = hnorm < 1e-12
+        # Near-collinear triplets give unreliable normals: require sin(angle) > 0.1.
+        e1 = np.linalg.norm(tp[:, :, 1] - tp[:, :, 0], axis=2)
+        e2 = np.linalg.norm(tp[:, :, 2] - tp[:, :, 0], axis=2)
+        degenerate = hnorm <= 0.1 * e1 * e2 + 1e-15
         hn = hn / np.maximum(hnorm, 1e-12)[..., None]
         hd = -np.einsum("nhi,nhi->nh", hn, tp[:, :, 0])
         if eval_points and eval_points < m:

@@ -1,0 +1,95 @@
+"""Support plane, local RANSAC and the offline segmenter on analytic scenes."""
+
+import numpy as np
+import pytest
+
+from geosuction import Intrinsics, depth_to_points
+from geosuction.analytic import Box, Plane, Sphere, make_frame, render, rotation_matrix
+from geosuction.planes import fit_plane_lstsq, fit_support_plane, local_ransac
+from geosuction.segment import depth_edges, segment_objects
+
+K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
+
+
+def test_lstsq_plane_recovers_plane():
+    rng = np.random.default_rng(1)
+    n = np.array([0.2, -0.3, -0.93])
+    n /= np.linalg.norm(n)
+    xy = rng.uniform(-1, 1, (200, 2))
+    z = (-0.8 - n[0] * xy[:, 0] - n[1] * xy[:, 1]) / n[2]
+    normal, d = fit_plane_lstsq(np.c_[xy, z])
+    assert abs(normal @ n) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_support_plane_ignores_objects_and_is_seeded():
+    n = rotation_matrix((1, 0, 0), np.radians(20)) @ np.array([0, 0, -1.0])
+    prims = [Plane(tuple(n), 0.7), Box((0.0, 0.0, 0.6), (0.15, 0.1, 0.08))]
+    depth, ids = render(prims, K)
+    points, valid = depth_to_points(depth, K)
+    plane = fit_support_plane(points[valid], rng=3)
+    assert plane is not None and abs(plane.normal @ n) > 0.9999
+    assert plane.normal @ points[valid].mean(axis=0) < 0  # faces the camera
+    again = fit_support_plane(points[valid], rng=3)
+    np.testing.assert_array_equal(plane.normal, again.normal)
+
+
+def test_no_plane_in_a_sphere_cloud():
+    depth, _ = render([Sphere((0, 0, 0.5), 0.2)], K)
+    points, valid = depth_to_points(depth, K)
+    assert fit_support_plane(points[valid], inlier_tol_m=0.002, rng=0) is None
+    assert fit_support_plane(np.zeros((2, 3))) is None
+
+
+def test_local_ransac_on_tilted_plane_is_exact():
+    n = rotation_matrix((0, 1, 0), np.radians(30)) @ np.array([0, 0, -1.0])
+    depth, _ = render([Plane(tuple(n), 0.5)], K)
+    points, valid = depth_to_points(depth, K)
+    normals, rms, ok = local_ransac(points, valid, radius_m=0.0075, window_radius_px=6,
+                                    inlier_tol_m=0.001, n_hypotheses=20, rng=0)
+    assert ok[10:-10, 10:-10].all()
+    assert np.abs(normals[ok] @ n).min() > 1 - 1e-4
+    assert rms[ok].max() < 1e-6
+
+
+def test_local_ransac_rms_grows_with_noise():
+    depth, _ = render([Plane((0, 0, -1.0), 0.5)], K)
+    rng = np.random.default_rng(0)
+    rms_by_noise = []
+    for sigma in (0.0002, 0.001):
+        noisy = depth + rng.normal(0, sigma, depth.shape).astype(np.float32)
+        points, valid = depth_to_points(noisy, K)
+        _, rms, ok = local_ransac(points, valid, radius_m=0.0075, window_radius_px=6,
+                                  inlier_tol_m=0.003, rng=0)
+        rms_by_noise.append(np.median(rms[ok]))
+    assert rms_by_noise[0] < 0.5e-3 < rms_by_noise[1]
+
+
+def test_strided_ransac_fills_every_valid_pixel():
+    depth, _ = render([Plane((0, 0, -1.0), 0.5)], K)
+    points, valid = depth_to_points(depth, K)
+    _, _, ok = local_ransac(points, valid, radius_m=0.0075, window_radius_px=6,
+                            inlier_tol_m=0.001, stride=3, rng=0)
+    assert ok[valid].all()
+
+
+def test_depth_edges_mark_steps():
+    depth = np.full((10, 10), 0.5, np.float32)
+    depth[:, 5:] = 0.4
+    e = depth_edges(depth, np.ones((10, 10), bool))
+    assert e[:, 4:6].all() and not e[:, :4].any() and not e[:, 6:].any()
+
+
+def test_offline_segmentation_separates_touching_objects():
+    prims = [Plane((0, 0, -1.0), 0.7),
+             Box((-0.05, 0.0, 0.65), (0.08, 0.08, 0.1)),
+             Box((0.035, 0.0, 0.62), (0.08, 0.08, 0.16)),  # touching, taller
+             Sphere((0.0, 0.1, 0.66), 0.03)]
+    frame = make_frame(prims, K, noise_m=0.0003, rng=0)
+    points, valid = depth_to_points(frame.depth_m, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and masks.shape[0] == 3
+    truth = frame.masks
+    for t in truth:
+        iou = max((m & t).sum() / (m | t).sum() for m in masks)
+        assert iou > 0.8
+    assert not (masks.sum(axis=0) > 1).any()  # disjoint
