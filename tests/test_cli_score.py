@@ -13,6 +13,7 @@ from geosuction.cli import cli
 from .conftest import ROOT
 
 EXAMPLE = ROOT / "examples" / "data" / "boxes_on_plane.npz"
+CARTONS = ROOT / "examples" / "data" / "cartons_848x480.npz"
 K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
 
 
@@ -128,3 +129,10 @@ def test_python_dash_m_runs(frame_path):
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["n_grasps"] == 1
+
+
+def test_readme_example_scores_every_carton():
+    r = run("score", CARTONS, "--json")
+    assert r.exit_code == 0, r.output
+    rec = json.loads(r.stdout)
+    assert rec["n_objects"] >= 3 and rec["n_grasps"] == rec["n_objects"]
