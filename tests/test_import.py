@@ -34,3 +34,18 @@ def test_public_api_is_curated():
     for name in gs.__all__:
         assert hasattr(gs, name), name
     assert callable(gs.score_frame) and set(gs.METHODS) == {"knn", "sobel", "ransac"}
+
+
+def test_import_linter_contracts_hold():
+    import shutil
+    from pathlib import Path
+
+    import pytest
+
+    exe = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
+    if not Path(exe).exists():
+        pytest.skip("import-linter is not installed (extra 'test')")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([exe], cwd=root, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-2000:]
+    assert "0 broken" in out.stdout
