@@ -1,6 +1,6 @@
 """Boxes to instance masks with SAM2: one image encoding per frame, the best of three masks per box.
 
-Extra: ``pip install 'geosuction[sam2]'`` (torch + transformers). Meta's ``sam2``
+Extra: ``pip install 'geosuction[sam2]'`` (torch, transformers, pillow). Meta's ``sam2``
 package works too (install it yourself; ``backend="sam2"``).
 
 A *predictor* is any object with the interface of Meta's
@@ -28,12 +28,14 @@ from typing import Any
 import numpy as np
 
 try:
+    import PIL  # noqa: F401
     import torch
     import torch.nn.functional as F
     import transformers  # noqa: F401
 except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
     raise ImportError(
-        "geosuction.adapters.sam2 needs torch and transformers: pip install 'geosuction[sam2]'"
+        "geosuction.adapters.sam2 needs torch, transformers and pillow: "
+        "pip install 'geosuction[sam2]'"
     ) from _exc
 
 from ..frame import check_rgb
@@ -114,12 +116,14 @@ class TransformersSam2Predictor:
         self.n_encodings = 0
 
     def _preprocess(self, rgb: np.ndarray) -> torch.Tensor:
-        import cv2
+        from PIL import Image
 
         s = self.input_size
-        h, w = rgb.shape[:2]
-        interp = cv2.INTER_AREA if (h > s or w > s) else cv2.INTER_LINEAR
-        img = cv2.resize(rgb, (s, s), interpolation=interp).astype(np.float32) / 255.0
+        # PIL's bilinear filter widens with the scale factor, like torchvision's
+        # antialiased resize in Sam2ImageProcessor (measured: mean |difference| of the
+        # normalised pixels 0.0007 for 1280x720 -> 1024x1024).
+        resized = Image.fromarray(rgb).resize((s, s), Image.BILINEAR)
+        img = np.asarray(resized, dtype=np.float32) / 255.0
         img = (img - _IMAGENET_MEAN) / _IMAGENET_STD
         return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))[None].to(self.device)
 

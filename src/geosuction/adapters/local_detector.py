@@ -1,0 +1,262 @@
+"""Offline, keyless open-vocabulary detection with OWLv2 (transformers), CPU or GPU.
+
+Extra: ``pip install 'geosuction[detect]'`` (torch, transformers, pillow).
+
+The same prompt that drives Gemini becomes a list of text queries
+(:func:`queries_from_prompt`); OWLv2 scores every predicted box against every
+query, and boxes above ``threshold`` survive class-agnostic non-maximum
+suppression. Boxes come back in the pixels of the original image.
+
+Weights are never downloaded unless asked: :func:`load_detector` reads a local
+directory or the local Hugging Face cache (``local_files_only=True``). Tests
+build a :class:`LocalDetector` from a tiny randomly initialised
+``Owlv2ForObjectDetection`` and an in-memory tokenizer, and run the real
+``Owlv2Processor`` pre- and post-processing.
+
+Only OWLv2 (``model_type == "owlv2"``) is supported; Grounding DINO is not
+implemented in this version.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+try:
+    import torch
+    import transformers  # noqa: F401
+    import PIL  # noqa: F401  (the PIL image processor backend)
+except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
+    raise ImportError(
+        "geosuction.adapters.local_detector needs torch, transformers and pillow: "
+        "pip install 'geosuction[detect]'"
+    ) from _exc
+
+from ..detection import BoxDetections
+from ..frame import check_rgb
+
+__all__ = [
+    "DEFAULT_MODEL",
+    "DEFAULT_QUERIES",
+    "LocalDetector",
+    "detect_boxes",
+    "load_detector",
+    "nms_xyxy",
+    "queries_from_prompt",
+]
+
+logger = logging.getLogger(__name__)
+
+#: OWLv2 base, ensemble checkpoint (must be local: a directory or the HF cache).
+DEFAULT_MODEL = "google/owlv2-base-patch16-ensemble"
+
+#: Queries used when no prompt is given: aseptic cartons in their usual states.
+DEFAULT_QUERIES = (
+    "an aseptic beverage carton",
+    "a crushed drink carton",
+    "a milk carton",
+    "a juice carton",
+)
+
+
+def queries_from_prompt(prompt: str | None, template: str | None = None) -> tuple[str, ...]:
+    """Text queries from a prompt: split at commas, semicolons and new lines.
+
+    ``template`` (a prompt file) holds one query per line; a ``{prompt}`` line
+    is replaced by the prompt's queries. Lines starting with ``#`` are comments.
+    """
+    def split(text: str) -> list[str]:
+        return [q.strip() for q in re.split(r"[,;\n]", text) if q.strip()]
+
+    if template is not None:
+        out: list[str] = []
+        for line in template.splitlines():
+            line = line.strip()
+            if not line or line.startswith("#"):
+                continue
+            if line in ("{prompt}", "{target}"):
+                out.extend(split(prompt or "") or DEFAULT_QUERIES)
+            else:
+                out.append(line)
+        if not out:
+            raise ValueError("prompt file holds no queries")
+        if prompt and prompt.strip() and not any(
+            line.strip() in ("{prompt}", "{target}") for line in template.splitlines()
+        ):
+            raise ValueError(
+                "both a prompt and a prompt file were given, but the prompt file has no "
+                "{prompt} line to put the prompt in"
+            )
+        return tuple(out)
+    if prompt is None or not prompt.strip():
+        return DEFAULT_QUERIES
+    return tuple(split(prompt))
+
+
+@dataclass(frozen=True, eq=False)
+class LocalDetector:
+    """A loaded open-vocabulary detector.
+
+    Attributes
+    ----------
+    model : transformers.Owlv2ForObjectDetection
+    processor : transformers.Owlv2Processor
+    device : torch.device
+    name : str
+        Model id or path, for provenance.
+    """
+
+    model: Any
+    processor: Any
+    device: Any
+    name: str = "owlv2"
+
+
+def load_detector(
+    model: str = DEFAULT_MODEL, *, device: str | None = None, local_files_only: bool = True
+) -> LocalDetector:
+    """Load OWLv2 weights and processor from a directory or the local HF cache.
+
+    ``local_files_only=False`` allows a download from the Hugging Face hub.
+    """
+    from transformers import AutoProcessor, Owlv2ForObjectDetection
+
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        net = Owlv2ForObjectDetection.from_pretrained(model, local_files_only=local_files_only)
+        proc = AutoProcessor.from_pretrained(model, local_files_only=local_files_only)
+    except OSError as exc:
+        raise ValueError(
+            f"cannot load OWLv2 model {model!r} (local_files_only={local_files_only}): "
+            f"{str(exc).splitlines()[0]}"
+        ) from None
+    dev = torch.device(device)
+    return LocalDetector(model=net.eval().to(dev), processor=proc, device=dev, name=model)
+
+
+def nms_xyxy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Indices kept by greedy class-agnostic non-maximum suppression, best first.
+
+    ``boxes`` (N, 4) xyxy, ``scores`` (N,). The loop runs over kept boxes, each
+    step vectorised over the rest.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    area = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
+    keep: list[int] = []
+    while order.size:
+        i = int(order[0])
+        keep.append(i)
+        rest = order[1:]
+        x0 = np.maximum(boxes[i, 0], boxes[rest, 0])
+        y0 = np.maximum(boxes[i, 1], boxes[rest, 1])
+        x1 = np.minimum(boxes[i, 2], boxes[rest, 2])
+        y1 = np.minimum(boxes[i, 3], boxes[rest, 3])
+        inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+        iou = inter / np.maximum(area[i] + area[rest] - inter, 1e-12)
+        order = rest[iou <= iou_threshold]
+    return np.asarray(keep, dtype=int)
+
+
+def detect_boxes(
+    rgb: np.ndarray,
+    queries: Any = None,
+    *,
+    detector: LocalDetector | None = None,
+    model: str = DEFAULT_MODEL,
+    device: str | None = None,
+    threshold: float = 0.2,
+    nms_iou: float = 0.5,
+    max_boxes: int = 50,
+    min_box_px: float = 2.0,
+) -> BoxDetections:
+    """Open-vocabulary boxes for text queries.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8
+    queries : sequence of str, optional
+        Text queries (see :func:`queries_from_prompt`); default :data:`DEFAULT_QUERIES`.
+    detector : LocalDetector, optional
+        Loaded with :func:`load_detector` (``model``, ``device``) when None.
+    threshold : float
+        Minimum sigmoid score of the best-matching query.
+    nms_iou : float
+        Class-agnostic NMS IoU threshold.
+    max_boxes : int
+        Keep at most this many boxes (highest scores).
+    min_box_px : float
+        Boxes narrower or shorter than this after clipping to the image are dropped.
+
+    Returns
+    -------
+    BoxDetections
+        Pixel boxes, labels (the best-matching query), scores, notes and timings.
+    """
+    t0 = time.perf_counter()
+    rgb = check_rgb(rgb)
+    if queries is None:
+        queries = DEFAULT_QUERIES
+    if isinstance(queries, str):
+        queries = (queries,)
+    queries = tuple(str(q) for q in queries)
+    if not queries or not all(q.strip() for q in queries):
+        raise ValueError(f"queries must be non-empty strings, got {queries!r}")
+    if not (0.0 <= threshold <= 1.0):
+        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+    if detector is None:
+        detector = load_detector(model, device=device)
+    h, w = rgb.shape[:2]
+    from PIL import Image
+
+    image = Image.fromarray(rgb)
+    inputs = detector.processor(text=[list(queries)], images=image, return_tensors="pt")
+    inputs = {k: (v.to(detector.device) if hasattr(v, "to") else v) for k, v in inputs.items()}
+    t1 = time.perf_counter()
+    with torch.inference_mode():
+        outputs = detector.model(**inputs)
+    t2 = time.perf_counter()
+    # OWLv2 pads the image to a square at the bottom and right before resizing,
+    # so its normalised boxes are relative to that square.
+    side = max(h, w)
+    result = detector.processor.post_process_grounded_object_detection(
+        outputs, threshold=threshold, target_sizes=[(side, side)], text_labels=[list(queries)]
+    )[0]
+    boxes = result["boxes"].detach().cpu().numpy().astype(np.float64).reshape(-1, 4)
+    scores = result["scores"].detach().cpu().numpy().astype(np.float64).reshape(-1)
+    label_idx = result["labels"].detach().cpu().numpy().astype(int).reshape(-1)
+    n_raw = boxes.shape[0]
+    boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
+    boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
+    ok = ((boxes[:, 2] - boxes[:, 0]) >= min_box_px) & ((boxes[:, 3] - boxes[:, 1]) >= min_box_px)
+    notes: list[str] = []
+    if (~ok).any():
+        notes.append(
+            f"local: dropped {int((~ok).sum())} of {n_raw} boxes above threshold: under "
+            f"{min_box_px:g} px after clipping to the image (e.g. in OWLv2's padding)"
+        )
+    boxes, scores, label_idx = boxes[ok], scores[ok], label_idx[ok]
+    keep = nms_xyxy(boxes, scores, nms_iou)
+    if keep.size > max_boxes:
+        notes.append(f"local: kept the {max_boxes} best of {keep.size} boxes after NMS")
+        keep = keep[:max_boxes]
+    boxes, scores, label_idx = boxes[keep], scores[keep], label_idx[keep]
+    for note in notes:
+        logger.warning(note)
+    t3 = time.perf_counter()
+    return BoxDetections(
+        boxes_xyxy=boxes,
+        labels=tuple(queries[i] for i in label_idx),
+        scores=scores,
+        notes=tuple(notes),
+        timings_ms={"preprocess": 1e3 * (t1 - t0), "model": 1e3 * (t2 - t1),
+                    "postprocess": 1e3 * (t3 - t2), "total": 1e3 * (t3 - t0)},
+        meta={"detector": "local", "model": detector.name, "queries": list(queries),
+              "n_above_threshold": int(n_raw)},
+    )
