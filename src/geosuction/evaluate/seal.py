@@ -34,9 +34,11 @@ constant                 default   where it comes from
 cup_radius_m             7.5 mm    the paper's 15 mm cup
 n_ring                   32        lip samples (SuctionNet samples its ring similarly)
 n_inner                  9         centre + 8 at r / 2
-max_ring_deviation_m     1.5 mm    lip compliance of a ~15 mm flat silicone cup with a
-                                   2-3 mm soft lip (vendor drawings of 15 mm flat cups);
-                                   Dex-Net 3.0 bounds the analogous spring stretch
+max_ring_deviation_m     1.0 mm    lip compliance of a ~15 mm flat silicone cup with a
+                                   2-3 mm soft lip (vendor drawings of 15 mm flat cups),
+                                   taken as about a third of the lip height; Dex-Net 3.0
+                                   bounds the analogous spring stretch. With it the cup
+                                   seals across a 20 deg convex crease, not a 30 deg one
 max_perimeter_strain     0.05      a silicone lip stretches a few percent
 max_tilt_rad             25 deg    flat cups tolerate ~20-30 deg on smooth faces; the
                                    scorer's band theta_max +/- beta spans 10-30 deg
@@ -62,7 +64,7 @@ class SealParams:
     cup_radius_m: float = 0.0075
     n_ring: int = 32
     n_inner: int = 9
-    max_ring_deviation_m: float = 0.0015
+    max_ring_deviation_m: float = 0.001
     max_perimeter_strain: float = 0.05
     max_tilt_rad: float = math.radians(25.0)
     max_inner_protrusion_m: float = 0.0025

@@ -1,0 +1,317 @@
+"""geosuction.evaluate: seal and wrench models, statistics, detection matching, SuctionNet export."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geosuction.evaluate.stats import clutter_rates, consistency, point_spread, rate, wilson_interval
+from geosuction.evaluate.wrench import VacuumParams, check_hold
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "data" / "cartons_848x480.npz"
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+# ---------------------------------------------------------------- statistics
+
+
+@pytest.mark.parametrize(
+    "k, n, lo, hi",
+    [  # the paper's Tables II and III (rounded to 2 or 3 digits there)
+        (30, 30, 0.886, 1.000), (26, 30, 0.703, 0.947), (27, 30, 0.744, 0.965),
+        (23, 33, 0.527, 0.826), (25, 33, 0.590, 0.872), (26, 33, 0.622, 0.893),
+        (79, 93, 0.763, 0.908), (82, 93, 0.801, 0.933),
+        (146, 175, 0.772, 0.882), (127, 146, 0.806, 0.915), (127, 175, 0.655, 0.786),
+    ],
+)
+def test_wilson_matches_the_papers_intervals(k, n, lo, hi):
+    low, high = wilson_interval(k, n)
+    assert low == pytest.approx(lo, abs=6e-4) and high == pytest.approx(hi, abs=6e-4)
+
+
+def test_wilson_closed_forms_and_edge_cases():
+    z2 = 1.959963984540054 ** 2
+    assert wilson_interval(0, 10) == pytest.approx((0.0, z2 / (10 + z2)))
+    assert wilson_interval(10, 10)[0] == pytest.approx(10 / (10 + z2))
+    lo99, hi99 = wilson_interval(5, 10, confidence=0.99)
+    lo95, hi95 = wilson_interval(5, 10)
+    assert lo99 < lo95 < 0.5 < hi95 < hi99
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))
+    with pytest.raises(ValueError, match="successes <= n"):
+        wilson_interval(3, 2)
+    with pytest.raises(ValueError, match="confidence"):
+        wilson_interval(1, 2, confidence=1.5)
+
+
+def test_rate_formats_like_the_paper():
+    assert str(rate(26, 30)) == "26/30 (.87) [.70, .95]"
+    assert str(rate(30, 30)) == "30/30 (1.00) [.89, 1.00]"
+
+
+def test_point_spread_and_consistency():
+    sd, mx = point_spread(np.array([[0.0, 0, 0], [0.002, 0, 0]]))
+    assert sd == pytest.approx(0.001) and mx == pytest.approx(0.001)
+    pts = np.random.default_rng(0).normal(scale=0.004, size=(20000, 3))
+    sd, _ = point_spread(pts)
+    assert sd == pytest.approx(0.004 * math.sqrt(3), rel=0.02)
+    c = consistency([np.zeros((5, 3)), np.array([[0, 0, 0], [0, 0, 0.01]]), np.zeros((1, 3))])
+    assert c["n"] == 2 and c["sd_mean_m"] == pytest.approx(0.0025) and c["max_dev_m"] == pytest.approx(0.005)
+    with pytest.raises(ValueError, match=r"\(F, 3\)"):
+        point_spread(np.zeros((4, 2)))
+
+
+def test_clutter_rates_reproduce_table_iii():
+    r = clutter_rates(175, 146, 127)
+    assert r["detection_recall"].value == pytest.approx(0.834, abs=5e-4)
+    assert r["conditional_success"].value == pytest.approx(0.870, abs=5e-4)
+    assert r["retrieval"].value == pytest.approx(0.726, abs=5e-4)
+    with pytest.raises(ValueError, match="grasped <= detected"):
+        clutter_rates(10, 5, 6)
+
+
+# ---------------------------------------------------------------- wrench
+
+
+def test_hold_force_is_pressure_times_area():
+    p = VacuumParams()
+    assert p.hold_force_n == pytest.approx(60e3 * math.pi * 0.0075 ** 2)
+    assert VacuumParams(vacuum_kpa=80).hold_force_n > p.hold_force_n
+    with pytest.raises(ValueError, match="vacuum_kpa"):
+        VacuumParams(vacuum_kpa=120)
+
+
+def test_heavy_carton_far_off_centre_peels_but_holds_at_its_centre():
+    com = np.array([0.0, 0.0, 0.03])
+    heavy = 0.30  # a 1 l carton with ~270 ml left
+    at_centre = check_hold(np.array([0.0, 0.0, 0.064]), DOWN, com, heavy)
+    far = check_hold(np.array([0.07, 0.0, 0.064]), DOWN, com, heavy)
+    assert at_centre.holds and at_centre.reason is None
+    assert not far.holds and far.reason == "peel"
+    assert far.offset_m == pytest.approx(0.07)
+    empty_far = check_hold(np.array([0.07, 0.0, 0.064]), DOWN, com, 0.03)
+    assert empty_far.holds  # an empty carton is light enough anywhere
+
+
+def test_too_heavy_fails_on_weight_and_tilted_cup_on_shear():
+    com = np.zeros(3)
+    assert check_hold(com, DOWN, com, 1.2).reason == "weight"
+    tilted = np.array([np.sin(np.radians(45)), 0, -np.cos(np.radians(45))])
+    assert check_hold(com, tilted, com, 0.4).reason == "shear"
+    assert check_hold(com, tilted, com, 0.05).holds
+    with pytest.raises(ValueError, match="mass_kg"):
+        check_hold(com, DOWN, com, 0.0)
+
+
+# ---------------------------------------------------------------- seal (Open3D ray casts)
+
+
+@pytest.fixture(scope="module")
+def o3d():
+    return pytest.importorskip("open3d")
+
+
+def _belt():
+    from geosuction.synth import Mesh
+
+    s = 1.0
+    v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], float)
+    return Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), np.zeros((4, 3)), closed=False)
+
+
+def _box(size=(0.2, 0.1, 0.05)):
+    """A box on the belt, top face at z = size[2], x in +-0.1, y in +-0.05."""
+    from geosuction.synth import Mesh
+    from geosuction.synth.mesh import box_grid
+
+    v, t = box_grid(size, 0.004)
+    return Mesh(v, t, np.zeros_like(v))
+
+
+def _caster(*meshes):
+    from geosuction.synth import MeshRaycaster
+
+    return MeshRaycaster([_belt(), *meshes])
+
+
+def _seal(caster, point, approach=DOWN, **kw):
+    from geosuction.evaluate.seal import evaluate_seal
+
+    return evaluate_seal(caster, np.asarray(point, float), np.asarray(approach, float), target_index=1, **kw)
+
+
+def test_seal_at_the_centre_of_a_flat_face(o3d):
+    r = _seal(_caster(_box()), [0, 0, 0.05])
+    assert r.sealed and r.reason is None
+    assert r.max_deviation_m < 1e-6 and r.tilt_rad < 1e-6
+    np.testing.assert_allclose(r.contact_m, [0, 0, 0.05], atol=1e-6)
+    # the grasp point's depth does not matter, only the cup axis
+    assert _seal(_caster(_box()), [0.01, 0.01, 0.058]).sealed
+
+
+def test_no_seal_on_an_edge_or_a_corner(o3d):
+    c = _caster(_box())
+    assert _seal(c, [0.1 - 0.009, 0, 0.05]).sealed  # lip 1.5 mm inside the edge
+    edge = _seal(c, [0.1 - 0.004, 0, 0.05])  # lip hangs over the edge
+    assert not edge.sealed and edge.reason == "ring_off_object"
+    corner = _seal(c, [0.1, 0.05, 0.05])
+    assert not corner.sealed and corner.reason in ("ring_off_object", "ring_on_other_object")
+
+
+def test_no_seal_across_a_sharp_fold_but_a_mild_crease_is_compliant(o3d):
+    from geosuction.synth.cartons import _fold
+
+    box = _box()
+    point = np.array([0.0, 0.0, 0.05])
+
+    def folded(angle_deg):
+        v = _fold(box.vertices, point, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]),
+                  np.radians(angle_deg), 0.001)
+        return box.with_vertices(v)
+
+    sharp = _seal(_caster(folded(50)), point)
+    assert not sharp.sealed and sharp.reason in ("ring_deviation", "perimeter_strain", "tilt")
+    mild = _seal(_caster(folded(4)), point)
+    assert mild.sealed and mild.max_deviation_m > 1e-5
+
+
+def test_no_seal_over_a_hole(o3d):
+    box = _box()
+    centre = box.vertices[box.triangles].mean(axis=1)
+    top = np.isclose(centre[:, 2], 0.05)
+
+    def holed(radius):
+        d = np.linalg.norm(centre[:, :2] - [0.03, 0.0], axis=1)
+        keep = ~(top & (d < radius))
+        return type(box)(box.vertices, box.triangles[keep], box.colors, closed=False)
+
+    small = _seal(_caster(holed(0.004)), [0.03, 0, 0.05])  # inside the lip: leaks
+    assert not small.sealed and small.reason == "inner_leak"
+    big = _seal(_caster(holed(0.012)), [0.03, 0, 0.05])  # the lip falls in
+    assert not big.sealed and big.reason in ("back_face", "ring_deviation", "ring_off_object")
+
+
+def test_tilt_tolerance(o3d):
+    from geosuction.synth.mesh import rotation_about
+
+    box = _box((0.2, 0.2, 0.05))
+    for angle, ok in ((15, True), (40, False)):
+        T = np.eye(4)
+        T[:3, :3] = rotation_about([0, 1.0, 0], np.radians(angle))
+        T[2, 3] = 0.2
+        tilted = box.transformed(T)
+        top = T[:3, :3] @ [0, 0, 0.05] + T[:3, 3]
+        r = _seal(_caster(tilted), top)
+        assert r.sealed is ok, (angle, r.reason)
+        assert math.degrees(r.tilt_rad) == pytest.approx(angle, abs=0.5)
+        if not ok:
+            assert r.reason == "tilt"
+        assert r.to_dict()["tilt_deg"] == pytest.approx(angle, abs=0.5)
+
+
+def test_ring_on_another_object_is_not_the_target(o3d):
+    r = _seal(_caster(_box()), [0.3, 0.3, 0.0])
+    assert not r.sealed and r.reason == "ring_on_other_object" and r.object_index == 0
+
+
+def test_seal_validates_its_input(o3d):
+    from geosuction.evaluate.seal import SealParams
+
+    with pytest.raises(ValueError, match="approach"):
+        _seal(_caster(_box()), [0, 0, 0.05], approach=[0, 0, 0])
+    with pytest.raises(ValueError, match="n_ring"):
+        SealParams(n_ring=3)
+
+
+def _scene_with_box(mass_kg: float):
+    from geosuction.synth import Scene, SceneObject, camera_pose, d455_intrinsics
+    from geosuction.synth.cartons import CartonSpec
+
+    box = _box()
+    spec = CartonSpec("brick", 1, 1000.0, (0.2, 0.1, 0.05), mass_kg)
+    return Scene((SceneObject(box, spec, box.volume_and_centroid()[1]),), camera_pose(0.7),
+                 d455_intrinsics(424, 240))
+
+
+def _grasp_at(scene, point_world):
+    from geosuction import Grasp
+    from geosuction.pose import grasp_pose
+
+    w2c = np.linalg.inv(scene.cam2world)
+    p = w2c[:3, :3] @ point_world + w2c[:3, 3]
+    a = w2c[:3, :3] @ DOWN
+    return Grasp((0, 0), p, -a, a, grasp_pose(p, a), 0.9, 0.9, 0.0, "test")
+
+
+def test_judge_reproduces_seal_formed_but_broke_during_lift(o3d):
+    from geosuction.evaluate import judge_grasp
+    from geosuction.synth import MeshRaycaster
+
+    heavy = _scene_with_box(0.30)
+    caster = MeshRaycaster(heavy.meshes())
+    centre = judge_grasp(heavy, caster, _grasp_at(heavy, np.array([0.0, 0, 0.05])), 0)
+    off = judge_grasp(heavy, caster, _grasp_at(heavy, np.array([0.08, 0, 0.05])), 0)
+    assert centre["success"] and centre["seal"]["sealed"]
+    assert not off["success"] and off["seal"]["sealed"] and off["failure"] == "lift:peel"
+    assert off["offset_mm"] == pytest.approx(80, abs=0.5)
+    light = _scene_with_box(0.03)
+    assert judge_grasp(light, MeshRaycaster(light.meshes()), _grasp_at(light, np.array([0.08, 0, 0.05])), 0)["success"]
+    edge = judge_grasp(light, caster, _grasp_at(light, np.array([0.099, 0, 0.05])), 0)
+    assert edge["failure"] == "seal:ring_off_object"
+    assert judge_grasp(light, caster, None, 0)["failure"] == "no_grasp"
+
+
+def test_offline_detection_matches_the_example_cartons(o3d):
+    from geosuction import read_frame
+    from geosuction.evaluate import detect
+
+    frame = read_frame(EXAMPLE)
+    with np.load(EXAMPLE) as d:
+        instance = d["gt_instance"]
+        kinds = d["gt_kinds"]
+    n = len(kinds)
+    truth = {"instance": instance, "is_carton": np.isin(kinds, ["brick", "gable"]),
+             "visible_px": np.bincount(instance[instance >= 0].ravel(), minlength=n)}
+    gt, info_gt = detect(frame, truth, "gt")
+    assert [j for _m, j in gt] == list(np.flatnonzero(truth["is_carton"]))
+    off, info = detect(frame, truth, "offline", rng=0)
+    assert len(off) >= 3 and info["n_segments"] >= len(off)
+    for m, j in off:
+        inter = (m & (instance == j)).sum()
+        assert inter / (m | (instance == j)).sum() >= 0.5
+
+
+# ---------------------------------------------------------------- SuctionNet export
+
+
+def test_suctionnet_export_layout_and_rows(tmp_path):
+    from geosuction import read_frame, score_frame
+    from geosuction.evaluate.export import suction_array, suctionnet_path, write_suctionnet_view
+
+    res = score_frame(read_frame(EXAMPLE), method="sobel", rng=0)
+    arr = suction_array(res)
+    n_cand = sum(len(o.candidates) for o in res.objects)
+    assert arr.shape == (n_cand, 7) and arr.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(arr[:, 1:4], axis=1), 1.0, atol=1e-5)
+    g = res.objects[0].candidates[0]
+    np.testing.assert_allclose(arr[0, 1:4], -g.approach, atol=1e-6)  # outward, toward the camera
+    np.testing.assert_allclose(arr[0, 4:7], g.point_m, atol=1e-6)
+    assert arr[0, 0] == pytest.approx(g.score)
+    assert np.all(arr[:, 3] < 0)  # camera looks down: outward points back at it
+    sel = suction_array(res, direction="approach", candidates=False)
+    assert sel.shape == (res.n_grasps, 7)
+    np.testing.assert_allclose(sel[0, 1:4], res.objects[0].grasp.approach, atol=1e-6)
+    path = write_suctionnet_view(tmp_path, 3, 7, arr)
+    assert path == suctionnet_path(tmp_path, 3, 7)
+    assert path.relative_to(tmp_path).as_posix() == "test_seen/scene_0003/realsense/suction/0007.npz"
+    with np.load(path) as data:
+        np.testing.assert_array_equal(data["arr_0"], arr)
+    with pytest.raises(ValueError, match="shape"):
+        write_suctionnet_view(tmp_path, 0, 0, np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="scene_id"):
+        suctionnet_path(tmp_path, -1, 0)
+    with pytest.raises(ValueError, match="direction"):
+        suction_array(res, direction="up")

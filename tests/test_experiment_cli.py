@@ -1,0 +1,113 @@
+"""``geosuction experiment ...`` and ``geosuction export``, and the runners behind them, at tiny scale."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("open3d")
+
+from geosuction.cli import cli  # noqa: E402
+from geosuction.evaluate import experiments as ex  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "data" / "cartons_848x480.npz"
+
+
+def _invoke(*args):
+    return CliRunner().invoke(cli, list(args), catch_exceptions=False)
+
+
+def test_experiment_grasp_prints_table_ii_and_writes_outputs(tmp_path):
+    r = _invoke("experiment", "grasp", "--scale", "0.03", "--method", "sobel", "--method", "knn",
+                "--out", str(tmp_path), "--no-progress")
+    assert r.exit_code == 0, r.output
+    assert "Table II" in r.stdout and "paper" in r.stdout and "30/30 (1.00) [.89, 1.00]" in r.stdout
+    for line in ("1    sim", "all  sim"):
+        assert line in r.stdout
+    for suffix in (".csv", "_records.csv", ".json", ".txt", ".png"):
+        assert (tmp_path / f"grasp_gt{suffix}").stat().st_size > 0
+    data = json.loads((tmp_path / "grasp_gt.json").read_text())
+    assert data["meta"]["poses_per_level"] == {"1": 1, "2": 1, "3": 1}
+    assert len(data["records"]) == 3 * 2
+    assert {r["method"] for r in data["records"]} == {"sobel", "knn"}
+    assert (tmp_path / "grasp_gt.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    header = (tmp_path / "grasp_gt.csv").read_text().splitlines()[0]
+    assert "sobel_rate" in header and "paper_sobel_ci_low" in header
+
+
+def test_experiment_consistency_json(tmp_path):
+    r = _invoke("experiment", "consistency", "--scale", "0.02", "--frames", "3", "--method", "sobel",
+                "--json", "--no-progress")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)
+    rows = {(row["level"], row["method"]): row for row in data["rows"]}
+    assert set(rows) == {(1, "sobel"), (2, "sobel"), (3, "sobel"), ("all", "sobel")}
+    assert rows[("all", "sobel")]["n"] == 3 and rows[("all", "sobel")]["paper_sd_mm"] == 13.8
+    assert rows[(1, "sobel")]["sd_mm"] is not None and rows[(1, "sobel")]["sd_mm"] >= 0
+
+
+def test_experiment_clutter_offline_progress(tmp_path):
+    r = _invoke("experiment", "clutter", "--scale", "0.03", "--detection", "offline", "--out", str(tmp_path))
+    assert r.exit_code == 0, r.output
+    assert "Table III" in r.stdout and "86.7%" in r.stdout
+    assert "clutter" in r.stderr  # the progress bar / runtime line
+    data = json.loads((tmp_path / "clutter_offline.json").read_text())
+    total = data["rows"][-1]
+    assert total["cartons"] == sum(s["n_cartons"] for s in data["meta"]["scenes"])
+    assert 0 <= total["grasped"] <= total["detected"] <= total["cartons"]
+
+
+def test_bad_input_exits_2():
+    r = _invoke("experiment", "grasp", "--scale", "0")
+    assert r.exit_code == 2
+    r = _invoke("experiment", "grasp", "--method", "magic")
+    assert r.exit_code == 2
+
+
+def test_export_writes_suctionnet_views(tmp_path):
+    r = _invoke("export", str(EXAMPLE), str(EXAMPLE), "--out", str(tmp_path), "--scene-id", "5", "--json")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)
+    assert [v["view"] for v in data["views"]] == [0, 1]
+    for v in (0, 1):
+        p = tmp_path / "test_seen" / "scene_0005" / "realsense" / "suction" / f"{v:04d}.npz"
+        with np.load(p) as d:
+            assert d["arr_0"].shape[1] == 7 and d["arr_0"].shape[0] >= 4
+    r = _invoke("export", str(tmp_path / "missing.npz"), "--out", str(tmp_path))
+    assert r.exit_code == 2 and "missing.npz" in r.stderr
+
+
+def test_runners_are_deterministic_and_validate():
+    a = ex.run_grasp(scale=0.03, methods=("sobel",), seed=3)
+    b = ex.run_grasp(scale=0.03, methods=("sobel",), seed=3)
+    assert a.rows == b.rows
+    assert [r["failure"] for r in a.records] == [r["failure"] for r in b.records]
+    with pytest.raises(ValueError, match="scale"):
+        ex.run_grasp(scale=2.0)
+    with pytest.raises(ValueError, match="methods"):
+        ex.run_consistency(methods=("fft",))
+    with pytest.raises(ValueError, match="detection"):
+        ex.run_clutter(detection="vlm")
+    with pytest.raises(ValueError, match="frames"):
+        ex.run_consistency(frames=1)
+
+
+def test_clutter_plan_has_the_papers_size():
+    plan = ex._clutter_plan(1.0)
+    assert len(plan) == 35 and sum(n for _g, n in plan) == 175
+    assert sum(g == "2-4" for g, _n in plan) == 15
+    assert all(2 <= n <= 4 for g, n in plan if g == "2-4") and all(5 <= n <= 8 for g, n in plan if g == "5-8")
+
+
+def test_all_methods_on_one_pose():
+    res = ex.run_grasp(scale=0.01, methods=("knn", "sobel", "ransac"), seed=1)
+    text = ex.format_table(res)
+    assert "KNN" in text and "RANSAC" in text and "Sobel" in text
+    assert len(res.records) == 9
+    for rec in res.records:
+        assert rec["failure"] is None or rec["failure"].split(":")[0] in ("no_grasp", "seal", "lift", "detection_miss")

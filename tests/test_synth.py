@@ -1,0 +1,282 @@
+"""geosuction.synth: carton meshes, the D455-like camera model, scenes and the example file."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geosuction import read_frame
+from geosuction.synth import cartons, mesh as meshmod
+from geosuction.synth.camera import DepthNoiseModel, apply_depth_noise, axial_sigma_m, d455_intrinsics
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "data" / "cartons_848x480.npz"
+
+
+def _edge_counts(tris: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return counts
+
+
+# ---------------------------------------------------------------- meshes (numpy only)
+
+
+def test_box_grid_is_watertight_and_outward():
+    v, t = meshmod.box_grid((0.1, 0.06, 0.2), 0.01)
+    assert np.all(_edge_counts(t) == 2)
+    m = meshmod.Mesh(v, t, np.zeros_like(v))
+    vol, c = m.volume_and_centroid()
+    assert vol == pytest.approx(0.1 * 0.06 * 0.2, rel=1e-9)
+    np.testing.assert_allclose(c, [0, 0, 0.1], atol=1e-12)
+
+
+@pytest.mark.parametrize("level", [1, 2, 3])
+def test_make_carton_is_deterministic_per_seed(level):
+    a, sa = cartons.make_carton(level, rng=123)
+    b, sb = cartons.make_carton(level, rng=123)
+    c, _ = cartons.make_carton(level, rng=124)
+    assert sa == sb
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert a.vertices.shape != c.vertices.shape or not np.array_equal(a.vertices, c.vertices)
+
+
+def test_level1_carton_has_its_nominal_size_and_volume():
+    m, spec = cartons.make_carton(1, kind="brick", volume_ml=1000, rng=0)
+    ext = m.vertices.max(0) - m.vertices.min(0)
+    np.testing.assert_allclose(ext, spec.size_m, atol=1e-9)
+    vol, _ = m.volume_and_centroid()
+    assert vol * 1e6 == pytest.approx(95 * 64 * 195 / 1000, rel=1e-6)
+    assert np.all(_edge_counts(m.triangles) == 2)
+    assert 0.025 <= spec.mass_kg - spec.liquid_kg <= 0.04
+
+
+def _deviation_from_box_mm(level: int, seed: int) -> float:
+    """RMS distance (mm) of a deformed carton's vertices from the undeformed ones."""
+    rng = np.random.default_rng(seed)
+    m1, _ = cartons.make_carton(1, kind="brick", volume_ml=1000, rng=np.random.default_rng(seed))
+    m, _ = cartons.make_carton(level, kind="brick", volume_ml=1000, rng=rng)
+    return float(1e3 * np.sqrt(np.mean(np.sum((m.vertices - m1.vertices) ** 2, axis=1))))
+
+
+def test_deformation_grows_with_level():
+    dev2 = np.median([_deviation_from_box_mm(2, s) for s in range(5)])
+    dev3 = np.median([_deviation_from_box_mm(3, s) for s in range(5)])
+    assert 0.5 < dev2 < dev3
+    assert dev3 > 8.0  # heavily crushed: centimetre-scale changes
+
+
+def test_level3_carton_is_flattened():
+    vols = []
+    for s in range(5):
+        m, spec = cartons.make_carton(3, kind="brick", volume_ml=1000, rng=s)
+        vols.append(m.volume_and_centroid()[0])
+    assert np.median(vols) < 0.9 * 95 * 64 * 195e-9
+
+
+@pytest.mark.parametrize("kind", cartons.DISTRACTOR_KINDS)
+def test_distractors_are_valid_and_outward(kind):
+    m, spec = cartons.make_distractor(kind, rng=3)
+    assert spec.kind == kind and not spec.is_carton and spec.level == 0
+    assert m.vertices.shape[1] == 3 and np.isfinite(m.vertices).all()
+    if m.closed:
+        assert m.volume_and_centroid()[0] > 0  # outward orientation
+    else:  # film: a height field with normals up
+        assert np.mean(m.triangle_normals[:, 2]) > 0.5
+
+
+def test_rest_on_conveyor_puts_the_lowest_point_on_the_belt():
+    m, spec = cartons.make_carton(2, rng=5)
+    moved, T = cartons.rest_on_conveyor(m, spec, rng=5)
+    assert moved.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+def test_bad_arguments_raise_value_errors():
+    with pytest.raises(ValueError, match="level"):
+        cartons.make_carton(4)
+    with pytest.raises(ValueError, match="kind"):
+        cartons.make_carton(1, kind="can")
+    with pytest.raises(ValueError, match="volume_ml"):
+        cartons.make_carton(1, kind="gable", volume_ml=200)
+    with pytest.raises(ValueError, match="distractor kind"):
+        cartons.make_distractor("tyre")
+
+
+# ---------------------------------------------------------------- sensor model (numpy only)
+
+
+def test_d455_intrinsics_follow_the_field_of_view():
+    k = d455_intrinsics(848, 480)
+    assert 2 * np.degrees(np.arctan(424 / k.fx)) == pytest.approx(87.0)
+    assert (k.width, k.height) == (848, 480)
+    assert d455_intrinsics(1280, 720).fx == pytest.approx(k.fx * 1280 / 848)
+
+
+def test_axial_noise_matches_the_stereo_formula_and_quantisation():
+    K = d455_intrinsics(320, 240)
+    z = np.full((240, 320), 0.8, np.float32)
+    model = DepthNoiseModel(stereo_shadow=False, flying_prob=0.0)
+    out = apply_depth_noise(z, np.ones_like(z), np.zeros(z.shape, bool), K, model, rng=0)
+    expected = float(axial_sigma_m(0.8, K.f_px, model))
+    # quantisation to 1 mm adds ~0.29 mm (uniform) in quadrature
+    measured = float(out.std())
+    assert measured == pytest.approx(np.hypot(expected, 0.001 / np.sqrt(12)), rel=0.15)
+    np.testing.assert_allclose(out / 0.001, np.round(out / 0.001), atol=1e-3)
+    noise_far = apply_depth_noise(z * 1.5, np.ones_like(z), np.zeros(z.shape, bool), K, model, rng=0).std()
+    assert noise_far > 1.8 * measured  # grows ~ with z^2
+
+
+def test_clean_model_leaves_depth_untouched():
+    K = d455_intrinsics(64, 48)
+    z = np.linspace(0.5, 0.9, 64 * 48, dtype=np.float32).reshape(48, 64)
+    out = apply_depth_noise(z, np.ones_like(z), np.ones(z.shape, bool), K, DepthNoiseModel.clean(), rng=0)
+    np.testing.assert_array_equal(out, z)
+
+
+def test_holes_at_grazing_angles_and_on_specular_surfaces():
+    K = d455_intrinsics(200, 100)
+    z = np.full((100, 200), 0.7, np.float32)
+    cos = np.ones_like(z)
+    cos[:, :50] = np.cos(np.radians(88))  # grazing
+    drop = np.zeros(z.shape, bool)
+    drop[:, 100:] = True  # specular half
+    out = apply_depth_noise(z, cos, drop, K, DepthNoiseModel(stereo_shadow=False), rng=1)
+    assert (out[:, :50] == 0).mean() > 0.99
+    assert 0.2 < (out[:, 100:] == 0).mean() < 0.5
+    assert (out[:, 50:100] == 0).mean() < 0.01
+
+
+def test_stereo_shadow_lies_left_of_a_raised_object():
+    K = d455_intrinsics(200, 100)
+    z = np.full((100, 200), 0.8, np.float32)
+    z[30:70, 100:140] = 0.6  # a box 20 cm high
+    model = DepthNoiseModel(subpixel_px=0.0, depth_unit_m=0.0, flying_prob=0.0)
+    out = apply_depth_noise(z, np.ones_like(z), np.zeros(z.shape, bool), K, model, rng=0)
+    width = K.fx * model.baseline_m * (1 / 0.6 - 1 / 0.8)
+    left = out[30:70, 100 - int(width) + 1:100]
+    right = out[30:70, 141:150]
+    assert np.all(left == 0) and np.all(right > 0)
+    assert np.all(out[30:70, 100:140] == pytest.approx(0.6))
+
+
+# ---------------------------------------------------------------- rendering (Open3D)
+
+
+@pytest.fixture(scope="module")
+def o3d():
+    return pytest.importorskip("open3d")
+
+
+def test_importing_geosuction_or_synth_does_not_import_open3d():
+    code = ("import sys, geosuction, geosuction.synth, geosuction.evaluate; "
+            "print(any(m.split('.')[0] in ('open3d', 'matplotlib') for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_missing_open3d_raises_a_helpful_import_error():
+    code = ("import sys; sys.modules['open3d'] = None\n"
+            "from geosuction.synth import render_scene, compose_scene\n"
+            "try:\n    render_scene(compose_scene(1, rng=0))\n"
+            "except ImportError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "pip install 'geosuction[sim]'" in out.stdout
+
+
+def test_render_flat_carton_gives_the_analytic_depth(o3d):
+    from geosuction.synth import Scene, SceneObject, camera_pose, render_clean
+
+    m, spec = cartons.make_carton(1, kind="brick", volume_ml=1000, rng=0)
+    R = meshmod.rotation_about([1.0, 0, 0], np.pi / 2)  # lying on a large face: 64 mm high
+    T = np.eye(4)
+    T[:3, :3] = R
+    m = m.transformed(T)
+    T2 = np.eye(4)
+    lo, hi = m.vertices.min(0), m.vertices.max(0)
+    T2[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]
+    m = m.transformed(T2)
+    K = d455_intrinsics(424, 240)
+    scene = Scene((SceneObject(m, spec, m.volume_and_centroid()[1]),), camera_pose(0.7), K)
+    clean = render_clean(scene)
+    centre = clean.depth_m[115:125, 207:217]
+    np.testing.assert_allclose(centre, 0.7 - 0.064, atol=1e-5)
+    assert np.all(clean.index[115:125, 207:217] == 1)
+    assert clean.index[5, 5] == 0  # the belt
+    np.testing.assert_allclose(clean.depth_m[5, 5], 0.7, atol=1e-5)
+
+
+def test_scene_render_is_deterministic_and_valid(o3d):
+    from geosuction.synth import compose_scene, render_scene
+
+    s1 = compose_scene(3, 2, rng=11)
+    s2 = compose_scene(3, 2, rng=11)
+    f1, t1 = render_scene(s1, rng=5)
+    f2, t2 = render_scene(s2, rng=5)
+    np.testing.assert_array_equal(f1.depth_m, f2.depth_m)
+    np.testing.assert_array_equal(f1.rgb, f2.rgb)
+    f3, _ = render_scene(compose_scene(3, 2, rng=12), rng=5)
+    assert not np.array_equal(f1.depth_m, f3.depth_m)
+    assert f1.rgb.dtype == np.uint8 and f1.depth_m.dtype == np.float32
+    assert f1.masks.dtype == bool and f1.masks.shape[1:] == f1.shape
+    assert f1.labels == ("carton",) * f1.n_objects
+    assert 0.8 < f1.valid.mean() < 1.0  # noise model leaves holes, but few
+    for mask, j in zip(f1.masks, t1["mask_object"]):
+        assert t1["is_carton"][j]
+        np.testing.assert_array_equal(mask, t1["instance"] == j)
+    # the ground-truth centres of mass project into their objects' masks
+    K = f1.intrinsics
+    for mask, j in zip(f1.masks, t1["mask_object"]):
+        c = t1["com_cam_m"][j]
+        u, v = K.fx * c[0] / c[2] + K.cx, K.fy * c[1] / c[2] + K.cy
+        ys, xs = np.nonzero(mask)
+        assert xs.min() - 5 <= u <= xs.max() + 5 and ys.min() - 5 <= v <= ys.max() + 5
+    np.testing.assert_allclose(f1.cam2base, s1.cam2world)
+
+
+def test_valid_depth_is_close_to_the_clean_depth(o3d):
+    from geosuction.synth import compose_scene, render_scene
+
+    f, t = render_scene(compose_scene(2, 1, rng=2), rng=2)
+    ok = f.valid & (t["depth_clean"] > 0)
+    err = np.abs(f.depth_m[ok] - t["depth_clean"][ok])
+    assert np.median(err) < 0.002  # millimetre-level noise
+    assert np.mean(err > 0.01) < 0.02  # flying pixels are rare
+
+
+def test_compose_scene_respects_counts_and_validates(o3d):
+    from geosuction.synth import compose_scene
+
+    s = compose_scene(6, 3, levels=(1, 1, 2, 2, 3, 3), rng=1)
+    placed = sorted(int(o.spec.level) for o in s.objects if o.is_carton)
+    n_distractors = sum(not o.is_carton for o in s.objects)
+    assert len(placed) + n_distractors + s.meta["n_skipped_no_room"] == 9
+    remaining = [1, 1, 2, 2, 3, 3]
+    for lv in placed:
+        remaining.remove(lv)  # the placed levels are among the requested ones
+    with pytest.raises(ValueError, match="levels"):
+        compose_scene(2, levels=(1,), rng=0)
+    with pytest.raises(ValueError, match="n_cartons"):
+        compose_scene(-1, rng=0)
+
+
+def test_example_file_is_small_valid_and_reproducible(o3d):
+    assert EXAMPLE.is_file(), "examples/data/cartons_848x480.npz is committed"
+    assert EXAMPLE.stat().st_size < 1.5e6
+    frame = read_frame(EXAMPLE)
+    assert frame.shape == (480, 848) and frame.n_objects == 4
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import make_example_scene
+    finally:
+        sys.path.pop(0)
+    again, extra = make_example_scene.make()
+    np.testing.assert_array_equal(again.depth_m, frame.depth_m)
+    np.testing.assert_array_equal(again.masks, frame.masks)
+    with np.load(EXAMPLE) as data:
+        np.testing.assert_array_equal(data["gt_instance"], extra["gt_instance"])
+        assert list(data["gt_levels"][data["gt_mask_object"]]) == [1, 2, 3, 2]
