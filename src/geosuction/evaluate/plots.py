@@ -10,7 +10,7 @@ import numpy as np
 
 from .experiments import ExperimentResult
 
-__all__ = ["plot_result", "plot_grasp", "plot_consistency", "plot_clutter"]
+__all__ = ["plot_result", "plot_grasp", "plot_consistency", "plot_clutter", "plot_levels"]
 
 _COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
 
@@ -148,3 +148,37 @@ def plot_clutter(result: ExperimentResult, path: str | os.PathLike) -> Path:
 def plot_result(result: ExperimentResult, path: str | os.PathLike) -> Path:
     """The plot for ``result.name``."""
     return {"consistency": plot_consistency, "grasp": plot_grasp, "clutter": plot_clutter}[result.name](result, path)
+
+
+def plot_levels(path: str | os.PathLike, *, per_level: int = 4, seed: int = 0) -> Path:
+    """A figure like the paper's Fig. 3: synthetic cartons at deformation levels 1-3.
+
+    Each carton is rendered alone on the belt (RGB, and the noisy depth below
+    it), cropped around its ground-truth mask.
+    """
+    from ..synth import render_scene, single_carton_scene
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(6, per_level, figsize=(2.2 * per_level, 9.5))
+    for li, lv in enumerate((1, 2, 3)):
+        for k in range(per_level):
+            scene = single_carton_scene(lv, camera_height_m=0.5, rng=np.random.default_rng([seed, lv, k]))
+            frame, truth = render_scene(scene, rng=np.random.default_rng([seed, lv, k, 1]))
+            ys, xs = np.nonzero(truth["instance"] == 0)
+            r0, r1 = max(ys.min() - 10, 0), min(ys.max() + 10, frame.shape[0])
+            c0, c1 = max(xs.min() - 10, 0), min(xs.max() + 10, frame.shape[1])
+            spec = scene.objects[0].spec
+            ax = axes[2 * li, k]
+            ax.imshow(frame.rgb[r0:r1, c0:c1])
+            ax.set_title(f"L{lv} {spec.kind} {spec.volume_ml:.0f} ml", fontsize=8)
+            d = frame.depth_m[r0:r1, c0:c1].astype(float)
+            d[d <= 0] = np.nan
+            ax = axes[2 * li + 1, k]
+            ax.imshow(d, cmap="viridis_r")
+            ax.set_title("depth (holes white)", fontsize=7)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle("Synthetic cartons: level 1 (undeformed), 2 (mild), 3 (crushed)")
+    fig.tight_layout()
+    return _save(fig, path)

@@ -192,8 +192,8 @@ def compose_scene(
     height = float(camera_height_m if camera_height_m is not None else rng.uniform(0.55, 0.8))
     tilt = np.radians(rng.uniform(0, max_tilt_deg))
     cam2world = camera_pose(height, tilt, rng.uniform(0, 2 * np.pi))
-    hx, hy = _visible_extent(K, height)
-    hx, hy = hx * spread, hy * spread
+    vx, vy = _visible_extent(K, height)  # objects must lie inside this
+    hx, hy = vx * spread, vy * spread  # their centres are drawn inside this
     if levels is None:
         levels = tuple(int(x) for x in rng.integers(1, 4, n_cartons))
     kinds = [("carton", lv) for lv in levels] + [("distractor", 0)] * n_distractors
@@ -216,7 +216,7 @@ def compose_scene(
             T[:2, 3] = xy
             cand = mesh.transformed(T)
             lo, hi = cand.vertices.min(0), cand.vertices.max(0)
-            if lo[0] < -hx * 1.15 or hi[0] > hx * 1.15 or lo[1] < -hy * 1.15 or hi[1] > hy * 1.15:
+            if lo[0] < -vx or hi[0] > vx or lo[1] < -vy or hi[1] > vy:
                 continue
             fp = _footprint(cand, cell, half)
             area = fp.sum()
@@ -244,9 +244,16 @@ def compose_scene(
 
 def single_carton_scene(level: int, *, intrinsics: Intrinsics | None = None,
                         camera_height_m: float | None = None, rng=None) -> Scene:
-    """One carton at ``level`` on an empty belt near the image centre (Experiments 1-2)."""
-    return compose_scene(1, 0, levels=(level,), intrinsics=intrinsics,
-                         camera_height_m=camera_height_m, spread=0.35, rng=rng)
+    """One carton at ``level`` on an empty belt near the image centre (Experiments 1-2).
+
+    Raises ``RuntimeError`` if the carton could not be placed in view (it always
+    fits at the default heights; a very low camera may not see a 1 l carton whole).
+    """
+    scene = compose_scene(1, 0, levels=(level,), intrinsics=intrinsics,
+                          camera_height_m=camera_height_m, spread=0.35, rng=rng)
+    if len(scene.objects) != 1:
+        raise RuntimeError("the carton did not fit in the camera's view; raise camera_height_m")
+    return scene
 
 
 @dataclass(frozen=True, eq=False)
