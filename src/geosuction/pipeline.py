@@ -235,7 +235,7 @@ def score_object(
         r, c = int(er[i]), int(ec[i])
         pose = grasp_pose(cand_pts[i], approach)
         grasps.append(Grasp(
-            pixel_uv=(c + c0, r + r0),
+            pixel_uv=(int(c + c0), int(r + r0)),
             point_m=cand_pts[i],
             normal=est.normals[r, c].astype(np.float64),
             approach=approach.copy(),
