@@ -162,7 +162,7 @@ def plot_levels(path: str | os.PathLike, *, per_level: int = 4, seed: int = 0) -
     fig, axes = plt.subplots(6, per_level, figsize=(2.2 * per_level, 9.5))
     for li, lv in enumerate((1, 2, 3)):
         for k in range(per_level):
-            scene = single_carton_scene(lv, camera_height_m=0.5, rng=np.random.default_rng([seed, lv, k]))
+            scene = single_carton_scene(lv, camera_height_m=0.7, rng=np.random.default_rng([seed, lv, k]))
             frame, truth = render_scene(scene, rng=np.random.default_rng([seed, lv, k, 1]))
             ys, xs = np.nonzero(truth["instance"] == 0)
             r0, r1 = max(ys.min() - 10, 0), min(ys.max() + 10, frame.shape[0])

@@ -164,7 +164,8 @@ def compose_scene(
     intrinsics : Intrinsics, optional
         Default: D455 at 848x480.
     camera_height_m : float, optional
-        Default: uniform in [0.55, 0.8] m.
+        Default: uniform in [0.65, 0.9] m, so that the top of a standing 1 l
+        gable-top carton (0.235 m) stays beyond the D455's minimum depth (0.4 m).
     max_tilt_deg : float
         Largest camera tilt from straight down.
     max_overlap : float
@@ -189,7 +190,7 @@ def compose_scene(
     seed = rng if isinstance(rng, (int, np.integer)) else None
     rng = np.random.default_rng(rng)
     K = intrinsics or d455_intrinsics()
-    height = float(camera_height_m if camera_height_m is not None else rng.uniform(0.55, 0.8))
+    height = float(camera_height_m if camera_height_m is not None else rng.uniform(0.65, 0.9))
     tilt = np.radians(rng.uniform(0, max_tilt_deg))
     cam2world = camera_pose(height, tilt, rng.uniform(0, 2 * np.pi))
     vx, vy = _visible_extent(K, height)  # objects must lie inside this
