@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from geosuction import write_frame
 from geosuction.synth import compose_scene, d455_intrinsics, render_scene
 

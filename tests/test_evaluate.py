@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geosuction.evaluate.stats import clutter_rates, consistency, point_spread, rate, wilson_interval
+from geosuction.evaluate.stats import (
+    clutter_rates,
+    consistency,
+    point_spread,
+    rate,
+    wilson_interval,
+)
 from geosuction.evaluate.wrench import VacuumParams, check_hold
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -275,7 +281,7 @@ def test_offline_detection_matches_the_example_cartons(o3d):
     n = len(kinds)
     truth = {"instance": instance, "is_carton": np.isin(kinds, ["brick", "gable"]),
              "visible_px": np.bincount(instance[instance >= 0].ravel(), minlength=n)}
-    gt, info_gt = detect(frame, truth, "gt")
+    gt, _info_gt = detect(frame, truth, "gt")
     assert [j for _m, j in gt] == list(np.flatnonzero(truth["is_carton"]))
     off, info = detect(frame, truth, "offline", rng=0)
     assert len(off) >= 3 and info["n_segments"] >= len(off)

@@ -11,8 +11,8 @@ from click.testing import CliRunner
 
 pytest.importorskip("open3d")
 
-from geosuction.cli import cli  # noqa: E402
-from geosuction.evaluate import experiments as ex  # noqa: E402
+from geosuction.cli import cli
+from geosuction.evaluate import experiments as ex
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "cartons_848x480.npz"

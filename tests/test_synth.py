@@ -10,8 +10,14 @@ import numpy as np
 import pytest
 
 from geosuction import read_frame
-from geosuction.synth import cartons, mesh as meshmod
-from geosuction.synth.camera import DepthNoiseModel, apply_depth_noise, axial_sigma_m, d455_intrinsics
+from geosuction.synth import cartons
+from geosuction.synth import mesh as meshmod
+from geosuction.synth.camera import (
+    DepthNoiseModel,
+    apply_depth_noise,
+    axial_sigma_m,
+    d455_intrinsics,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "cartons_848x480.npz"
@@ -73,7 +79,7 @@ def test_deformation_grows_with_level():
 def test_level3_carton_is_flattened():
     vols = []
     for s in range(5):
-        m, spec = cartons.make_carton(3, kind="brick", volume_ml=1000, rng=s)
+        m, _spec = cartons.make_carton(3, kind="brick", volume_ml=1000, rng=s)
         vols.append(m.volume_and_centroid()[0])
     assert np.median(vols) < 0.9 * 95 * 64 * 195e-9
 
@@ -216,7 +222,7 @@ def test_scene_render_is_deterministic_and_valid(o3d):
     s1 = compose_scene(3, 2, rng=11)
     s2 = compose_scene(3, 2, rng=11)
     f1, t1 = render_scene(s1, rng=5)
-    f2, t2 = render_scene(s2, rng=5)
+    f2, _t2 = render_scene(s2, rng=5)
     np.testing.assert_array_equal(f1.depth_m, f2.depth_m)
     np.testing.assert_array_equal(f1.rgb, f2.rgb)
     f3, _ = render_scene(compose_scene(3, 2, rng=12), rng=5)

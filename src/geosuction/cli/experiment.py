@@ -12,8 +12,9 @@ import csv
 import io
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import click
 
@@ -58,8 +59,8 @@ def _csv_bytes(rows: list[dict]) -> bytes:
 
 
 def _write_outputs(result, out: Path, table: str) -> list[Path]:
-    from ..io import write_bytes, write_json
     from ..evaluate.plots import plot_result
+    from ..io import write_bytes, write_json
 
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{result.name}_{result.meta['detection']}"

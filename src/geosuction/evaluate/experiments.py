@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -36,19 +37,19 @@ from .stats import clutter_rates, consistency, point_spread, rate
 from .wrench import VacuumParams, check_hold
 
 __all__ = [
-    "ExperimentResult",
-    "run_consistency",
-    "run_grasp",
-    "run_clutter",
-    "judge_grasp",
-    "detect",
-    "format_table",
     "EXPERIMENTS",
+    "MATCH_IOU",
+    "MIN_VISIBLE_PX",
     "PAPER_TABLE_I",
     "PAPER_TABLE_II",
     "PAPER_TABLE_III",
-    "MIN_VISIBLE_PX",
-    "MATCH_IOU",
+    "ExperimentResult",
+    "detect",
+    "format_table",
+    "judge_grasp",
+    "run_clutter",
+    "run_consistency",
+    "run_grasp",
 ]
 
 METHODS_ALL = ("knn", "sobel", "ransac")
@@ -187,7 +188,7 @@ def detect(frame, truth: dict, detection: str, *, rng=None) -> tuple[list[tuple[
         else:
             distract += 1
     dets.sort(key=lambda d: d[1])
-    return dets, {"n_segments": int(len(masks)), "false_positives": fp, "distractor_segments": distract,
+    return dets, {"n_segments": len(masks), "false_positives": fp, "distractor_segments": distract,
                   "merged": merged}
 
 
@@ -338,8 +339,8 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
             "frames": frames, "seed": seed, "trials_per_level": n_trials,
             "runtime_s": round(time.perf_counter() - t_start, 2),
             "notes": ["frames in which detection found no matching carton are excluded (as in the paper)",
-                      "time is geosuction.score_frame's total per frame (support-plane fit + scoring of "
-                      "the one mask), on this machine"]}
+                      ("time is geosuction.score_frame's total per frame (support-plane fit + scoring "
+                       "of the one mask), on this machine")]}
     return ExperimentResult("consistency", rows, records, meta)
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["suction_array", "suctionnet_path", "write_suctionnet_view", "DIRECTIONS"]
+__all__ = ["DIRECTIONS", "suction_array", "suctionnet_path", "write_suctionnet_view"]
 
 DIRECTIONS = ("outward", "approach")
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from .experiments import ExperimentResult
 
-__all__ = ["plot_result", "plot_grasp", "plot_consistency", "plot_clutter", "plot_levels"]
+__all__ = ["plot_clutter", "plot_consistency", "plot_grasp", "plot_levels", "plot_result"]
 
 _COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
 

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "wilson_interval",
     "Rate",
-    "rate",
-    "point_spread",
-    "consistency",
     "clutter_rates",
+    "consistency",
+    "point_spread",
+    "rate",
+    "wilson_interval",
 ]
 
 
@@ -98,7 +98,7 @@ class Rate:
 def _dot(x: float) -> str:
     """0.87 -> '.87', 1.0 -> '1.00' (the paper's table style)."""
     s = f"{x:.2f}"
-    return s[1:] if s.startswith("0") else s
+    return s.removeprefix("0")
 
 
 def rate(k: int, n: int, confidence: float = 0.95) -> Rate:

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["VacuumParams", "WrenchResult", "check_hold", "GRAVITY_WORLD"]
+__all__ = ["GRAVITY_WORLD", "VacuumParams", "WrenchResult", "check_hold"]
 
 #: Gravity direction in the synthetic world frame (conveyor plane z = 0, z up).
 GRAVITY_WORLD = np.array([0.0, 0.0, -1.0])

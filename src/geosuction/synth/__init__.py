@@ -10,7 +10,14 @@ imported only when something is rendered, and a missing install raises
 """
 
 from .camera import DepthNoiseModel, apply_depth_noise, axial_sigma_m, d455_intrinsics, shade_rgb
-from .cartons import CARTON_SIZES, LEVELS, CartonSpec, make_carton, make_distractor, rest_on_conveyor
+from .cartons import (
+    CARTON_SIZES,
+    LEVELS,
+    CartonSpec,
+    make_carton,
+    make_distractor,
+    rest_on_conveyor,
+)
 from .mesh import Mesh
 from .raycast import MeshRaycaster, require_open3d
 from .scene import (

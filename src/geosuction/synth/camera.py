@@ -35,13 +35,13 @@ import numpy as np
 from ..frame import Intrinsics
 
 __all__ = [
-    "D455_HFOV_DEG",
     "D455_BASELINE_M",
-    "d455_intrinsics",
+    "D455_HFOV_DEG",
     "DepthNoiseModel",
     "apply_depth_noise",
-    "shade_rgb",
     "axial_sigma_m",
+    "d455_intrinsics",
+    "shade_rgb",
 ]
 
 D455_HFOV_DEG = 87.0

@@ -42,16 +42,16 @@ import numpy as np
 from .mesh import Mesh, box_grid, heightfield_sheet, revolve, rotation_about, vertex_normals
 
 __all__ = [
-    "CartonSpec",
     "CARTON_SIZES",
     "DISTRACTOR_KINDS",
     "LEVELS",
+    "RESIDUAL_LIQUID_MAX_FRACTION",
+    "RESIDUAL_LIQUID_PROB",
+    "CartonSpec",
+    "deform",
     "make_carton",
     "make_distractor",
-    "deform",
     "rest_on_conveyor",
-    "RESIDUAL_LIQUID_PROB",
-    "RESIDUAL_LIQUID_MAX_FRACTION",
 ]
 
 LEVELS = (1, 2, 3)
@@ -190,7 +190,7 @@ def deform(verts: np.ndarray, tris: np.ndarray, size: np.ndarray, level: int,
     v = verts.copy()
     if level == 1:
         return v
-    w, d, h = size
+    h = size[2]
     centre = np.array([0.0, 0.0, h / 2])
     if level == 2:
         # Gentle bends about horizontal axes across the long side.

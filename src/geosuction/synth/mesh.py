@@ -13,11 +13,11 @@ import numpy as np
 __all__ = [
     "Mesh",
     "box_grid",
-    "revolve",
-    "heightfield_sheet",
-    "vertex_normals",
-    "rotation_about",
     "concatenate",
+    "heightfield_sheet",
+    "revolve",
+    "rotation_about",
+    "vertex_normals",
 ]
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from .mesh import Mesh
 
-__all__ = ["require_open3d", "MeshRaycaster"]
+__all__ = ["MeshRaycaster", "require_open3d"]
 
 
 def require_open3d() -> Any:

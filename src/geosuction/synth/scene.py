@@ -28,15 +28,15 @@ from .cartons import LEVELS, CartonSpec, make_carton, make_distractor, rest_on_c
 from .mesh import Mesh, rotation_about
 
 __all__ = [
-    "SceneObject",
-    "Scene",
     "CleanRender",
-    "compose_scene",
-    "single_carton_scene",
-    "render_clean",
-    "noisy_frame",
-    "render_scene",
+    "Scene",
+    "SceneObject",
     "camera_pose",
+    "compose_scene",
+    "noisy_frame",
+    "render_clean",
+    "render_scene",
+    "single_carton_scene",
 ]
 
 #: Belt colour (dark grey rubber) and its size, metres.
