@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -36,8 +35,21 @@ def run(args, env=None):
 def test_plane_grabcut_offline(scene, tmp_path, offline_env):
     path, frame, gt, _ = scene
     out, png = tmp_path / "masks.npz", tmp_path / "overlay.png"
-    res = run(["detect", str(path), "--detector", "plane", "--segmenter", "grabcut",
-               "--out", str(out), "--overlay", str(png), "--json"])
+    res = run(
+        [
+            "detect",
+            str(path),
+            "--detector",
+            "plane",
+            "--segmenter",
+            "grabcut",
+            "--out",
+            str(out),
+            "--overlay",
+            str(png),
+            "--json",
+        ]
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert summary["detector"] == "plane" and summary["segmenter"] == "grabcut"
@@ -62,14 +74,42 @@ def test_default_is_plane_and_table_output(scene, tmp_path, offline_env):
 def test_bad_inputs_exit_2_with_one_line(scene, tmp_path, offline_env):
     path, *_ = scene
     cases = [
-        (["detect", str(tmp_path / "nope.npz"), "--out", str(tmp_path / "o.npz")], "no such frame file"),
-        (["detect", str(path), "--detector", "plane", "--base-url", "http://127.0.0.1:1",
-          "--out", str(tmp_path / "o.npz")], "--base-url do(es) not apply to --detector plane"),
-        (["detect", str(path), "--prompt", "cartons", "--out", str(tmp_path / "o.npz")],
-         "no Gemini API key: set GEMINI_API_KEY"),
-        (["detect", str(path), "--prompt-file", str(tmp_path / "missing.txt"),
-          "--out", str(tmp_path / "o.npz")], "no such prompt file"),
-        (["detect", str(path), "--out", str(tmp_path / "no_dir" / "o.npz")], "output directory does not exist"),
+        (
+            ["detect", str(tmp_path / "nope.npz"), "--out", str(tmp_path / "o.npz")],
+            "no such frame file",
+        ),
+        (
+            [
+                "detect",
+                str(path),
+                "--detector",
+                "plane",
+                "--base-url",
+                "http://127.0.0.1:1",
+                "--out",
+                str(tmp_path / "o.npz"),
+            ],
+            "--base-url do(es) not apply to --detector plane",
+        ),
+        (
+            ["detect", str(path), "--prompt", "cartons", "--out", str(tmp_path / "o.npz")],
+            "no Gemini API key: set GEMINI_API_KEY",
+        ),
+        (
+            [
+                "detect",
+                str(path),
+                "--prompt-file",
+                str(tmp_path / "missing.txt"),
+                "--out",
+                str(tmp_path / "o.npz"),
+            ],
+            "no such prompt file",
+        ),
+        (
+            ["detect", str(path), "--out", str(tmp_path / "no_dir" / "o.npz")],
+            "output directory does not exist",
+        ),
     ]
     for args, message in cases:
         res = run(args)
@@ -81,7 +121,9 @@ def test_bad_inputs_exit_2_with_one_line(scene, tmp_path, offline_env):
 
 @pytest.fixture
 def gemini_env(monkeypatch):
-    pytest.importorskip("google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'")
+    pytest.importorskip(
+        "google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'"
+    )
     from .test_vlm import GeminiServer
 
     for var in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy", "all_proxy"):
@@ -100,8 +142,15 @@ def gemini_reply(frame, boxes, labels):
 
     h, w = frame.shape
     entries = [
-        {"label": lab, "box_2d": [round(y0 / h * 1000), round(x0 / w * 1000),
-                                  round(y1 / h * 1000), round(x1 / w * 1000)]}
+        {
+            "label": lab,
+            "box_2d": [
+                round(y0 / h * 1000),
+                round(x0 / w * 1000),
+                round(y1 / h * 1000),
+                round(x1 / w * 1000),
+            ],
+        }
         for lab, (x0, y0, x1, y1) in zip(labels, boxes)
     ]
     return 200, reply("```json\n" + json.dumps(entries) + "\n```"), 0.0
@@ -113,8 +162,23 @@ def test_detect_with_gemini_over_loopback(scene, tmp_path, gemini_env):
     prompt_file = tmp_path / "prompt.txt"
     prompt_file.write_text("Find {prompt} and answer with box_2d JSON.")
     out = tmp_path / "m.npz"
-    res = run(["detect", str(path), "--prompt", "milk cartons only", "--prompt-file", str(prompt_file),
-               "--segmenter", "grabcut", "--out", str(out), "--json", "--timeout", "10"])
+    res = run(
+        [
+            "detect",
+            str(path),
+            "--prompt",
+            "milk cartons only",
+            "--prompt-file",
+            str(prompt_file),
+            "--segmenter",
+            "grabcut",
+            "--out",
+            str(out),
+            "--json",
+            "--timeout",
+            "10",
+        ]
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert [o["label"] for o in summary["objects"]] == ["milk carton"]
@@ -149,8 +213,17 @@ def test_score_with_prompt_grasps_exactly_the_boxes_sent(scene, gemini_env):
     path, frame, gt, boxes = scene
     # the server names only the red block (index 0); the blue one must not be scored
     gemini_env.script.append(gemini_reply(frame, boxes[:1], ["crushed carton"]))
-    res = run(["score", str(path), "--prompt", "heavily deformed only", "--segmenter", "grabcut",
-               "--json"])
+    res = run(
+        [
+            "score",
+            str(path),
+            "--prompt",
+            "heavily deformed only",
+            "--segmenter",
+            "grabcut",
+            "--json",
+        ]
+    )
     assert res.exit_code == 0, res.output
     (record,) = [json.loads(line) for line in res.stdout.splitlines() if line.strip()]
     objects = record["objects"]

@@ -17,8 +17,10 @@ from .test_grabcut import iou, make_scene
 def norm_boxes(boxes, shape):
     """Pixel xyxy -> Gemini's [ymin, xmin, ymax, xmax] in 0-1000 (rounded)."""
     h, w = shape
-    return [[round(y0 / h * 1000), round(x0 / w * 1000), round(y1 / h * 1000), round(x1 / w * 1000)]
-            for x0, y0, x1, y1 in boxes]
+    return [
+        [round(y0 / h * 1000), round(x0 / w * 1000), round(y1 / h * 1000), round(x1 / w * 1000)]
+        for x0, y0, x1, y1 in boxes
+    ]
 
 
 def matched_iou(masks, gt):
@@ -44,8 +46,9 @@ def test_plane_detector_is_the_default_without_a_prompt():
 
 def test_plane_detector_with_grabcut_and_an_ignored_prompt():
     frame, gt, _ = make_scene(seed=2)
-    det = detect_frame(frame, prompt="milk cartons only", detector="plane", segmenter="grabcut",
-                       rng=0)
+    det = detect_frame(
+        frame, prompt="milk cartons only", detector="plane", segmenter="grabcut", rng=0
+    )
     assert det.segmenter == "grabcut"
     assert min(matched_iou(det.masks, gt)) > 0.9
     assert any("prompt is ignored" in n for n in det.notes)
@@ -71,7 +74,9 @@ def test_bad_arguments(tmp_path):
 
 @pytest.fixture
 def gemini(monkeypatch):
-    pytest.importorskip("google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'")
+    pytest.importorskip(
+        "google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'"
+    )
     from geosuction.adapters import vlm
 
     from .test_vlm import GeminiServer
@@ -89,10 +94,11 @@ def test_gemini_boxes_become_grabcut_masks(gemini):
     from .test_vlm import reply
 
     frame, gt, boxes = make_scene(seed=4)
-    entries = [{"label": "red carton", "box_2d": b}
-               for b in norm_boxes(boxes[:1], frame.shape)]
-    entries += [{"label": "blue carton", "box_2d": norm_boxes(boxes[1:], frame.shape)[0]},
-                {"label": "broken", "box_2d": [1, 2, 3]}]
+    entries = [{"label": "red carton", "box_2d": b} for b in norm_boxes(boxes[:1], frame.shape)]
+    entries += [
+        {"label": "blue carton", "box_2d": norm_boxes(boxes[1:], frame.shape)[0]},
+        {"label": "broken", "box_2d": [1, 2, 3]},
+    ]
     gemini.script.append((200, reply(json.dumps(entries)), 0.0))
     det = detect_frame(frame, prompt="cartons", client=gemini.client, rng=0)
     assert det.detector == "gemini" and det.segmenter == "grabcut"
@@ -145,7 +151,8 @@ def test_missing_extras_name_their_pip_commands():
         "from geosuction.detection import detect_frame\n"
         "from geosuction.analytic import make_frame, Plane\n"
         "from geosuction import Intrinsics\n"
-        "f = make_frame([Plane((0, 0, -1), 0.5)], Intrinsics(100., 100., 31.5, 23.5, 64, 48), object_ids=[])\n"
+        "K = Intrinsics(100., 100., 31.5, 23.5, 64, 48)\n"
+        "f = make_frame([Plane((0, 0, -1), 0.5)], K, object_ids=[])\n"
         "for det, seg in (('gemini', None), ('local', None), ('plane', 'sam2')):\n"
         "    try:\n"
         "        detect_frame(f, prompt='x', detector=det, segmenter=seg, client=object())\n"
@@ -161,7 +168,8 @@ def test_detection_module_imports_no_optional_package():
     code = (
         "import sys, geosuction, geosuction.detection, geosuction.grabcut\n"
         "bad = [m for m in ('torch', 'transformers', 'google.genai', 'geosuction.adapters.vlm',\n"
-        "       'geosuction.adapters.sam2', 'geosuction.adapters.local_detector') if m in sys.modules]\n"
+        "       'geosuction.adapters.sam2', 'geosuction.adapters.local_detector')\n"
+        "       if m in sys.modules]\n"
         "print(bad)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -189,8 +197,14 @@ def test_local_detector_through_detect_frame():
     from .test_local_detector import tiny_owlv2
 
     frame, _, _ = make_scene()
-    det = detect_frame(frame, prompt="milk cartons, juice cartons", detector="local",
-                       client=tiny_owlv2(), detector_options={"threshold": 0.0}, rng=0)
+    det = detect_frame(
+        frame,
+        prompt="milk cartons, juice cartons",
+        detector="local",
+        client=tiny_owlv2(),
+        detector_options={"threshold": 0.0},
+        rng=0,
+    )
     assert det.detector == "local" and det.masks.shape[0] == det.boxes_xyxy.shape[0] >= 1
     assert set(det.labels) <= {"milk cartons", "juice cartons"}
     assert det.scores is not None

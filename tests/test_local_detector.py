@@ -12,15 +12,20 @@ import pytest
 pytestmark = pytest.mark.torch
 
 torch = pytest.importorskip("torch", reason="torch not installed: pip install 'geosuction[detect]'")
-pytest.importorskip("transformers", reason="transformers not installed: pip install 'geosuction[detect]'")
+pytest.importorskip(
+    "transformers", reason="transformers not installed: pip install 'geosuction[detect]'"
+)
 pytest.importorskip("PIL", reason="pillow not installed: pip install 'geosuction[detect]'")
 
 from geosuction.adapters import local_detector as ld  # noqa: E402
 
 
 def _byte_chars():
-    keep = list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1)) + list(
-        range(ord("®"), ord("ÿ") + 1))
+    keep = (
+        list(range(ord("!"), ord("~") + 1))
+        + list(range(ord("¡"), ord("¬") + 1))
+        + list(range(ord("®"), ord("ÿ") + 1))
+    )
     chars, extra = keep[:], 0
     for b in range(256):
         if b not in keep:
@@ -45,22 +50,35 @@ def tiny_owlv2(seed=0):
     tokenizer = CLIPTokenizer(vocab=vocab, merges=[], model_max_length=16)
     config = Owlv2Config(
         text_config=dict(
-            vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=2,
-            num_attention_heads=4, max_position_embeddings=16,
-            bos_token_id=vocab["<|startoftext|>"], eos_token_id=vocab["<|endoftext|>"],
+            vocab_size=len(vocab),
+            hidden_size=32,
+            intermediate_size=37,
+            num_hidden_layers=2,
+            num_attention_heads=4,
+            max_position_embeddings=16,
+            bos_token_id=vocab["<|startoftext|>"],
+            eos_token_id=vocab["<|endoftext|>"],
             pad_token_id=vocab["<|endoftext|>"],
         ),
-        vision_config=dict(hidden_size=32, intermediate_size=37, num_hidden_layers=2,
-                           num_attention_heads=4, image_size=64, patch_size=16),
+        vision_config=dict(
+            hidden_size=32,
+            intermediate_size=37,
+            num_hidden_layers=2,
+            num_attention_heads=4,
+            image_size=64,
+            patch_size=16,
+        ),
         projection_dim=32,
     )
     torch.manual_seed(seed)
     model = Owlv2ForObjectDetection(config).eval()
     processor = Owlv2Processor(
-        image_processor=Owlv2ImageProcessorPil(size={"height": 64, "width": 64}), tokenizer=tokenizer
+        image_processor=Owlv2ImageProcessorPil(size={"height": 64, "width": 64}),
+        tokenizer=tokenizer,
     )
-    return ld.LocalDetector(model=model, processor=processor, device=torch.device("cpu"),
-                            name="tiny-owlv2")
+    return ld.LocalDetector(
+        model=model, processor=processor, device=torch.device("cpu"), name="tiny-owlv2"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -123,11 +141,14 @@ class KnownOutputs(torch.nn.Module):
 
 def test_boxes_map_to_original_pixels_through_square_padding(detector, rgb):
     # 120x160 image: OWLv2 pads it to 160x160 (bottom), so normalised y is over 160 px.
-    pred = [[0.5, 0.25, 0.25, 0.25],   # (cx, cy, w, h) -> xyxy (60, 20, 100, 60)
-            [0.5, 0.9, 0.2, 0.1]]      # centre at y=144, inside the padding: clipped away
+    pred = [
+        [0.5, 0.25, 0.25, 0.25],  # (cx, cy, w, h) -> xyxy (60, 20, 100, 60)
+        [0.5, 0.9, 0.2, 0.1],
+    ]  # centre at y=144, inside the padding: clipped away
     logits = [[-10.0, 5.0], [6.0, -10.0]]
-    known = ld.LocalDetector(KnownOutputs(detector.model, pred, logits), detector.processor,
-                             detector.device, "known")
+    known = ld.LocalDetector(
+        KnownOutputs(detector.model, pred, logits), detector.processor, detector.device, "known"
+    )
     det = ld.detect_boxes(rgb, ["a milk carton", "a juice carton"], detector=known, threshold=0.5)
     np.testing.assert_allclose(det.boxes_xyxy, [[60, 20, 100, 60]], atol=1e-4)
     assert det.labels == ("a juice carton",)
@@ -138,8 +159,14 @@ def test_boxes_map_to_original_pixels_through_square_padding(detector, rgb):
 def test_queries_from_prompt():
     assert ld.queries_from_prompt(None) == ld.DEFAULT_QUERIES
     assert ld.queries_from_prompt("milk cartons, juice cartons; cans") == (
-        "milk cartons", "juice cartons", "cans")
-    assert ld.queries_from_prompt("bags", "# my queries\na bottle\n{prompt}\n") == ("a bottle", "bags")
+        "milk cartons",
+        "juice cartons",
+        "cans",
+    )
+    assert ld.queries_from_prompt("bags", "# my queries\na bottle\n{prompt}\n") == (
+        "a bottle",
+        "bags",
+    )
     assert ld.queries_from_prompt(None, "a tray\n") == ("a tray",)
     with pytest.raises(ValueError, match="no \\{prompt\\} line"):
         ld.queries_from_prompt("bags", "a tray\n")

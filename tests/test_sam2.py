@@ -16,7 +16,9 @@ transformers = pytest.importorskip(
     "transformers", reason="transformers not installed: pip install 'geosuction[sam2]'"
 )
 if not hasattr(transformers, "Sam2Model"):
-    pytest.skip(f"transformers {transformers.__version__} has no Sam2Model", allow_module_level=True)
+    pytest.skip(
+        f"transformers {transformers.__version__} has no Sam2Model", allow_module_level=True
+    )
 
 from geosuction.adapters import sam2 as gs_sam2  # noqa: E402
 
@@ -24,18 +26,29 @@ from geosuction.adapters import sam2 as gs_sam2  # noqa: E402
 def tiny_sam2(seed=0):
     """A ~190k-parameter Sam2Model at 128 px input, randomly initialised."""
     from transformers import (
-        Sam2Config, Sam2HieraDetConfig, Sam2MaskDecoderConfig, Sam2Model,
-        Sam2PromptEncoderConfig, Sam2VisionConfig,
+        Sam2Config,
+        Sam2HieraDetConfig,
+        Sam2MaskDecoderConfig,
+        Sam2Model,
+        Sam2PromptEncoderConfig,
+        Sam2VisionConfig,
     )
 
     backbone = Sam2HieraDetConfig(
-        hidden_size=12, image_size=128, patch_stride=4, patch_kernel_size=7, patch_padding=3,
-        blocks_per_stage=[1, 1, 1, 1], embed_dim_per_stage=[12, 24, 48, 96],
+        hidden_size=12,
+        image_size=128,
+        patch_stride=4,
+        patch_kernel_size=7,
+        patch_padding=3,
+        blocks_per_stage=[1, 1, 1, 1],
+        embed_dim_per_stage=[12, 24, 48, 96],
         num_attention_heads_per_stage=[1, 1, 1, 1],
     )
     vision = Sam2VisionConfig(
-        backbone_config=backbone, backbone_channel_list=[96, 48, 24, 12],
-        backbone_feature_sizes=[[32, 32], [16, 16], [8, 8]], fpn_hidden_size=32,
+        backbone_config=backbone,
+        backbone_channel_list=[96, 48, 24, 12],
+        backbone_feature_sizes=[[32, 32], [16, 16], [8, 8]],
+        fpn_hidden_size=32,
     )
     config = Sam2Config(
         vision_config=vision,
@@ -45,8 +58,12 @@ def tiny_sam2(seed=0):
         mask_decoder_config=Sam2MaskDecoderConfig(
             hidden_size=32, mlp_dim=64, num_attention_heads=4, iou_head_hidden_dim=32
         ),
-        memory_attention_hidden_size=12, memory_encoder_hidden_size=32, image_size=128,
-        mask_downsampler_embed_dim=32, memory_fuser_embed_dim=32, memory_attention_num_layers=1,
+        memory_attention_hidden_size=12,
+        memory_encoder_hidden_size=32,
+        image_size=128,
+        mask_downsampler_embed_dim=32,
+        memory_fuser_embed_dim=32,
+        memory_attention_num_layers=1,
         memory_attention_feed_forward_hidden_size=32,
     )
     torch.manual_seed(seed)
@@ -87,7 +104,9 @@ def test_tiny_model_one_encoding_best_of_three(predictor, rgb, monkeypatch):
     assert calls["encode"] == 1 and len(calls["decode"]) == 1  # all boxes in one decoder call
     sent = calls["decode"][0]["input_boxes"].numpy()[0]
     # boxes scaled to the 128 px square input
-    np.testing.assert_allclose(sent, BOXES * [128 / 160, 128 / 120, 128 / 160, 128 / 120], rtol=1e-6)
+    np.testing.assert_allclose(
+        sent, BOXES * [128 / 160, 128 / 120, 128 / 160, 128 / 120], rtol=1e-6
+    )
     assert calls["decode"][0]["multimask_output"] is True
     assert result.masks.shape == (3, 120, 160) and result.masks.dtype == bool
     iou = calls["out"].iou_scores[0].numpy()
@@ -96,8 +115,9 @@ def test_tiny_model_one_encoding_best_of_three(predictor, rgb, monkeypatch):
     # the chosen mask is the chosen low-res logit map upsampled and thresholded at 0
     low = calls["out"].pred_masks[0]
     for i, c in enumerate(result.chosen):
-        up = torch.nn.functional.interpolate(low[i:i + 1, c:c + 1].float(), (120, 160),
-                                             mode="bilinear", align_corners=False)[0, 0]
+        up = torch.nn.functional.interpolate(
+            low[i : i + 1, c : c + 1].float(), (120, 160), mode="bilinear", align_corners=False
+        )[0, 0]
         np.testing.assert_array_equal(result.masks[i], up.numpy() > 0)
     assert set(result.timings_ms) == {"encode", "decode", "total"}
 
@@ -120,7 +140,7 @@ def test_predict_before_set_image_raises():
 
 
 class FakeSAM2ImagePredictor:
-    """Behaves like sam2's SAM2ImagePredictor: set_image, then predict(box=..., multimask_output=...)
+    """Behaves like sam2's SAM2ImagePredictor: set_image, then predict(box=, multimask_output=)
     returns float 0/1 masks (N, 3, H, W) (or (3, H, W) for one box), scores (N, 3), logits.
     Output k is the box shrunk by k*4 px; the scores favour output ``favour[i]``."""
 
@@ -133,8 +153,16 @@ class FakeSAM2ImagePredictor:
         self.hw = image.shape[:2]
         self.images += 1
 
-    def predict(self, point_coords=None, point_labels=None, box=None, mask_input=None,
-                multimask_output=True, return_logits=False, normalize_coords=True):
+    def predict(
+        self,
+        point_coords=None,
+        point_labels=None,
+        box=None,
+        mask_input=None,
+        multimask_output=True,
+        return_logits=False,
+        normalize_coords=True,
+    ):
         boxes = np.asarray(box, dtype=np.float32)
         single = boxes.ndim == 1
         boxes = boxes.reshape(-1, 4)
@@ -143,7 +171,7 @@ class FakeSAM2ImagePredictor:
         scores = np.full((len(boxes), 3), 0.1, np.float32)
         for i, (x0, y0, x1, y1) in enumerate(boxes.astype(int)):
             for k in range(3):
-                masks[i, k, y0 + 4 * k:y1 - 4 * k, x0 + 4 * k:x1 - 4 * k] = 1
+                masks[i, k, y0 + 4 * k : y1 - 4 * k, x0 + 4 * k : x1 - 4 * k] = 1
             scores[i, self.favour[i]] = 0.9
         low = np.zeros((len(boxes), 3, 64, 64), np.float32)
         if single:

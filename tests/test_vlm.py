@@ -14,7 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
-pytest.importorskip("google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'")
+pytest.importorskip(
+    "google.genai", reason="google-genai not installed: pip install 'geosuction[vlm]'"
+)
 
 from geosuction.adapters import vlm  # noqa: E402
 
@@ -59,16 +61,27 @@ class GeminiServer:
                 body = self.rfile.read(n) if n else b""
                 with server.lock:
                     server.requests.append(
-                        {"path": self.path, "headers": dict(self.headers),
-                         "json": json.loads(body or b"{}")}
+                        {
+                            "path": self.path,
+                            "headers": dict(self.headers),
+                            "json": json.loads(body or b"{}"),
+                        }
                     )
                     count = len(server.requests)
                     if count > MAX_REQUESTS:
-                        status, payload, delay = 503, error(503, "UNAVAILABLE", "request budget"), 0.0
+                        status, payload, delay = (
+                            503,
+                            error(503, "UNAVAILABLE", "request budget"),
+                            0.0,
+                        )
                     elif server.script:
                         status, payload, delay = server.script.pop(0)
                     else:
-                        status, payload, delay = 500, error(500, "INTERNAL", "script exhausted"), 0.0
+                        status, payload, delay = (
+                            500,
+                            error(500, "INTERNAL", "script exhausted"),
+                            0.0,
+                        )
                 if not self.path.endswith(":generateContent"):
                     status, payload, delay = 404, error(404, "NOT_FOUND", self.path), 0.0
                 if delay:
@@ -91,8 +104,9 @@ class GeminiServer:
         self.httpd.block_on_close = False
         self.httpd.timeout = 5
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}"
-        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.05},
-                                       daemon=True)
+        self.thread = threading.Thread(
+            target=self.httpd.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True
+        )
         self.thread.start()
 
     def close(self):
@@ -138,8 +152,9 @@ def test_boxes_in_pixels_and_request_shape(server, client, rgb):
     server.script.append(
         (200, reply('[{"label": "milk carton", "box_2d": [100, 250, 500, 750]}]'), 0.0)
     )
-    det = vlm.detect_boxes(rgb, "milk cartons only", client=client, max_side_px=200,
-                           thinking_budget=0)
+    det = vlm.detect_boxes(
+        rgb, "milk cartons only", client=client, max_side_px=200, thinking_budget=0
+    )
     # ymin=100 -> 30 px of 300 rows, xmin=250 -> 100 px of 400 columns
     np.testing.assert_allclose(det.boxes_xyxy, [[100.0, 30.0, 300.0, 150.0]])
     assert det.labels == ("milk carton",)
@@ -205,7 +220,9 @@ def test_malformed_entries_dropped_and_counted(server, client, rgb):
     assert np.all(det.boxes_xyxy[:, [0, 2]] <= 400) and np.all(det.boxes_xyxy >= 0)
 
 
-@pytest.mark.parametrize("text", ["", "I could not find any cartons.", '[{"label": "x", "box_2d": [1, 2'])
+@pytest.mark.parametrize(
+    "text", ["", "I could not find any cartons.", '[{"label": "x", "box_2d": [1, 2']
+)
 def test_unusable_reply_gives_no_boxes_and_a_note(server, client, rgb, text):
     server.script.append((200, reply(text), 0.0))
     det = vlm.detect_boxes(rgb, client=client)
@@ -237,8 +254,9 @@ def test_persistent_500_gives_up_after_retries(server, client, rgb):
     server.script += [(500, error(500, "INTERNAL"), 0.0)] * 5
     waits: list[float] = []
     with pytest.raises(vlm.GeminiError, match=r"failed after 3 attempt\(s\): HTTP 500"):
-        vlm.detect_boxes(rgb, client=client, retries=2, backoff_s=1.0, max_backoff_s=1.5,
-                         sleep=no_sleep(waits))
+        vlm.detect_boxes(
+            rgb, client=client, retries=2, backoff_s=1.0, max_backoff_s=1.5, sleep=no_sleep(waits)
+        )
     assert len(server.requests) == 3
     assert waits == [1.0, 1.5]
 
@@ -258,8 +276,9 @@ def test_slow_reply_past_timeout(server, client, rgb):
 
 
 @pytest.mark.parametrize("code, status", [(401, "UNAUTHENTICATED"), (403, "PERMISSION_DENIED")])
-def test_auth_error_is_clear_not_retried_and_key_never_logged(server, client, rgb, caplog, code,
-                                                              status):
+def test_auth_error_is_clear_not_retried_and_key_never_logged(
+    server, client, rgb, caplog, code, status
+):
     caplog.set_level(logging.DEBUG)
     server.script.append((code, error(code, status, "API key not valid"), 0.0))
     with pytest.raises(vlm.GeminiAuthError, match=f"HTTP {code}.*GEMINI_API_KEY") as info:
@@ -292,11 +311,20 @@ def test_environment_base_url_and_key_are_honoured(server, monkeypatch, rgb, cap
 
 def test_full_image_upload_png(server, client, rgb):
     server.script.append((200, reply("[]"), 0.0))
-    vlm.detect_boxes(rgb, client=client, max_side_px=None, image_format="png", thinking_budget=None,
-                     temperature=None)
+    vlm.detect_boxes(
+        rgb,
+        client=client,
+        max_side_px=None,
+        image_format="png",
+        thinking_budget=None,
+        temperature=None,
+    )
     parts = server.requests[0]["json"]["contents"][0]["parts"]
-    inline = next(p.get("inlineData") or p.get("inline_data") for p in parts
-                  if "inlineData" in p or "inline_data" in p)
+    inline = next(
+        p.get("inlineData") or p.get("inline_data")
+        for p in parts
+        if "inlineData" in p or "inline_data" in p
+    )
     img = cv2.imdecode(np.frombuffer(b64(inline["data"]), np.uint8), cv2.IMREAD_COLOR)
     np.testing.assert_array_equal(img[..., ::-1], rgb)  # lossless, full size, RGB order kept
     gen = server.requests[0]["json"].get("generationConfig", {})
@@ -306,7 +334,10 @@ def test_full_image_upload_png(server, client, rgb):
 def test_build_prompt_and_templates():
     assert "Target objects: plastic wrappings." in vlm.build_prompt("plastic wrappings")
     assert vlm.DEFAULT_TARGET in vlm.build_prompt(None)
-    assert vlm.build_prompt("cans", template="Find {prompt}. JSON please.") == "Find cans. JSON please."
+    assert (
+        vlm.build_prompt("cans", template="Find {prompt}. JSON please.")
+        == "Find cans. JSON please."
+    )
     assert vlm.build_prompt(None, template="Find things.") == "Find things."
     with pytest.raises(ValueError, match="no \\{prompt\\} placeholder"):
         vlm.build_prompt("cans", template="Find things.")

@@ -15,8 +15,8 @@ segmenter               what it does                                 needs
 ======================= ============================================ ==========================
 ``"grabcut"``           GrabCut on RGB + support-plane depth         nothing (core)
 ``"sam2"``              SAM2, best of the multimask outputs per box  extra ``sam2``, weights
-``None`` (default)      the plane detector's own masks; otherwise    
-                        ``"grabcut"``                                
+``None`` (default)      the plane detector's own masks; otherwise
+                        ``"grabcut"``
 ======================= ============================================ ==========================
 
 Adapters are imported only when chosen, so ``import geosuction.detection``
@@ -83,12 +83,16 @@ class BoxDetections:
         object.__setattr__(self, "boxes_xyxy", boxes)
         labels = tuple(str(x) for x in self.labels)
         if len(labels) != boxes.shape[0]:
-            raise ValueError(f"labels has {len(labels)} entries but there are {boxes.shape[0]} boxes")
+            raise ValueError(
+                f"labels has {len(labels)} entries but there are {boxes.shape[0]} boxes"
+            )
         object.__setattr__(self, "labels", labels)
         if self.scores is not None:
             scores = np.asarray(self.scores, dtype=np.float64).reshape(-1)
             if scores.shape[0] != boxes.shape[0]:
-                raise ValueError(f"scores has {scores.shape[0]} entries but there are {boxes.shape[0]} boxes")
+                raise ValueError(
+                    f"scores has {scores.shape[0]} entries but there are {boxes.shape[0]} boxes"
+                )
             object.__setattr__(self, "scores", scores)
 
 
@@ -170,21 +174,39 @@ def _adapter(name: str) -> Any:
     return importlib.import_module(f"geosuction.adapters.{name}")
 
 
-def _detect_gemini(frame: Frame, prompt: str | None, template: str | None, client: Any,
-                   options: dict, rng: np.random.Generator) -> BoxDetections:
+def _detect_gemini(
+    frame: Frame,
+    prompt: str | None,
+    template: str | None,
+    client: Any,
+    options: dict,
+    rng: np.random.Generator,
+) -> BoxDetections:
     vlm = _adapter("vlm")
     return vlm.detect_boxes(frame.rgb, prompt, prompt_template=template, client=client, **options)
 
 
-def _detect_local(frame: Frame, prompt: str | None, template: str | None, client: Any,
-                  options: dict, rng: np.random.Generator) -> BoxDetections:
+def _detect_local(
+    frame: Frame,
+    prompt: str | None,
+    template: str | None,
+    client: Any,
+    options: dict,
+    rng: np.random.Generator,
+) -> BoxDetections:
     local = _adapter("local_detector")
     queries = local.queries_from_prompt(prompt, template)
     return local.detect_boxes(frame.rgb, queries, detector=client, **options)
 
 
-def _detect_plane(frame: Frame, prompt: str | None, template: str | None, client: Any,
-                  options: dict, rng: np.random.Generator) -> BoxDetections:
+def _detect_plane(
+    frame: Frame,
+    prompt: str | None,
+    template: str | None,
+    client: Any,
+    options: dict,
+    rng: np.random.Generator,
+) -> BoxDetections:
     from .cloud import depth_to_points
     from .segment import segment_objects
 
@@ -194,11 +216,16 @@ def _detect_plane(frame: Frame, prompt: str | None, template: str | None, client
     boxes = _mask_boxes(masks)
     notes = []
     if prompt is not None or template is not None:
-        notes.append("plane detector: the prompt is ignored (it segments every object above the support plane)")
+        notes.append(
+            "plane detector: the prompt is ignored "
+            "(it segments every object above the support plane)"
+        )
     if plane is None:
         notes.append("plane detector: no support plane found")
     return BoxDetections(
-        boxes_xyxy=boxes, labels=("object",) * masks.shape[0], notes=tuple(notes),
+        boxes_xyxy=boxes,
+        labels=("object",) * masks.shape[0],
+        notes=tuple(notes),
         timings_ms={"total": 1000.0 * (time.perf_counter() - t)},
         meta={"detector": "plane", "masks": masks},
     )
@@ -213,15 +240,17 @@ def _mask_boxes(masks: np.ndarray) -> np.ndarray:
     return boxes
 
 
-def _segment_grabcut(frame: Frame, boxes: np.ndarray, model: Any, options: dict,
-                     rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...]]:
+def _segment_grabcut(
+    frame: Frame, boxes: np.ndarray, model: Any, options: dict, rng: np.random.Generator
+) -> tuple[np.ndarray, tuple[str, ...]]:
     from .grabcut import boxes_to_masks_report
 
     return boxes_to_masks_report(frame, boxes, rng=rng, **options)
 
 
-def _segment_sam2(frame: Frame, boxes: np.ndarray, model: Any, options: dict,
-                  rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...]]:
+def _segment_sam2(
+    frame: Frame, boxes: np.ndarray, model: Any, options: dict, rng: np.random.Generator
+) -> tuple[np.ndarray, tuple[str, ...]]:
     sam2 = _adapter("sam2")
     result = sam2.boxes_to_masks(frame.rgb, boxes, predictor=model, **options)
     return result.masks, result.notes
@@ -361,8 +390,18 @@ def detect_frame(
 
 #: Distinct RGB colours for instances (cycled).
 _PALETTE = np.array(
-    [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),
-     (145, 30, 180), (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212)],
+    [
+        (230, 25, 75),
+        (60, 180, 75),
+        (255, 225, 25),
+        (0, 130, 200),
+        (245, 130, 48),
+        (145, 30, 180),
+        (70, 240, 240),
+        (240, 50, 230),
+        (210, 245, 60),
+        (250, 190, 212),
+    ],
     dtype=np.uint8,
 )
 
@@ -387,7 +426,8 @@ def draw_detections(rgb: np.ndarray, detection: Detection, *, alpha: float = 0.4
     masks = detection.masks
     if masks.shape[1:] != rgb.shape[:2]:
         raise ValueError(
-            f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but the masks are {masks.shape[2]}x{masks.shape[1]}"
+            f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but the masks are "
+            f"{masks.shape[2]}x{masks.shape[1]}"
         )
     out = rgb.astype(np.float32)
     for i, m in enumerate(masks):
@@ -407,6 +447,7 @@ def draw_detections(rgb: np.ndarray, detection: Detection, *, alpha: float = 0.4
         (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
         ty = y0 - 3 if y0 - th - base - 3 >= 0 else min(h - 1, y0 + th + 3)
         cv2.rectangle(img, (x0, ty - th - 2), (min(w - 1, x0 + tw + 2), ty + base - 1), colour, -1)
-        cv2.putText(img, label, (x0 + 1, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            img, label, (x0 + 1, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA
+        )
     return img

@@ -120,7 +120,9 @@ def boxes_to_masks_report(
     if max_side_px < 16:
         raise ValueError(f"max_side_px must be >= 16, got {max_side_px}")
     if not (np.isfinite(min_height_m) and min_height_m >= 0):
-        raise ValueError(f"min_height_m must be a non-negative number of metres, got {min_height_m}")
+        raise ValueError(
+            f"min_height_m must be a non-negative number of metres, got {min_height_m}"
+        )
     rng = np.random.default_rng(rng)
     h, w = shape
     n = boxes.shape[0]
@@ -159,7 +161,7 @@ def boxes_to_masks_report(
         C0, C1 = max(0, c0 - mc), min(w, c1 + mc)
         roi_h, roi_w = R1 - R0, C1 - C0
         init = np.full((roi_h, roi_w), cv2.GC_BGD, dtype=np.uint8)
-        init[r0 - R0:r1 - R0, c0 - C0:c1 - C0] = cv2.GC_PR_FGD
+        init[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] = cv2.GC_PR_FGD
         if not (init == cv2.GC_BGD).any():
             # The box (with its margin) covers the whole image: take its border as
             # probable background so GrabCut has two classes to model.
@@ -180,8 +182,13 @@ def boxes_to_masks_report(
             cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
             try:
                 cv2.grabCut(
-                    np.ascontiguousarray(img), gc_mask, None, bgd_model, fgd_model,
-                    iterations, cv2.GC_INIT_WITH_MASK,
+                    np.ascontiguousarray(img),
+                    gc_mask,
+                    None,
+                    bgd_model,
+                    fgd_model,
+                    iterations,
+                    cv2.GC_INIT_WITH_MASK,
                 )
                 out = (gc_mask == cv2.GC_FGD) | (gc_mask == cv2.GC_PR_FGD)
                 if scale < 1.0:
@@ -192,7 +199,7 @@ def boxes_to_masks_report(
             except cv2.error as exc:  # e.g. a colour model that cannot be estimated
                 notes.append(f"grabcut: box {i} GrabCut failed ({str(exc).splitlines()[-1][:80]})")
         roi_box = np.zeros((roi_h, roi_w), dtype=bool)
-        roi_box[r0 - R0:r1 - R0, c0 - C0:c1 - C0] = True
+        roi_box[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] = True
         roi_above = above[R0:R1, C0:C1]
         if result is not None:
             # Depth refinement: drop pixels on the plane; pixels without depth stay
@@ -272,8 +279,15 @@ def boxes_to_masks(
     (1, 480, 640)
     """
     masks, _ = boxes_to_masks_report(
-        frame, boxes_xyxy, plane=plane, use_depth=use_depth, min_height_m=min_height_m,
-        iterations=iterations, margin_frac=margin_frac, max_side_px=max_side_px,
-        largest_component=largest_component, rng=rng,
+        frame,
+        boxes_xyxy,
+        plane=plane,
+        use_depth=use_depth,
+        min_height_m=min_height_m,
+        iterations=iterations,
+        margin_frac=margin_frac,
+        max_side_px=max_side_px,
+        largest_component=largest_component,
+        rng=rng,
     )
     return masks

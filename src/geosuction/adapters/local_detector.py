@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 
 try:
+    import PIL  # noqa: F401  (the PIL image processor backend)
     import torch
     import transformers  # noqa: F401
-    import PIL  # noqa: F401  (the PIL image processor backend)
 except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
     raise ImportError(
         "geosuction.adapters.local_detector needs torch, transformers and pillow: "
@@ -70,6 +70,7 @@ def queries_from_prompt(prompt: str | None, template: str | None = None) -> tupl
     ``template`` (a prompt file) holds one query per line; a ``{prompt}`` line
     is replaced by the prompt's queries. Lines starting with ``#`` are comments.
     """
+
     def split(text: str) -> list[str]:
         return [q.strip() for q in re.split(r"[,;\n]", text) if q.strip()]
 
@@ -85,8 +86,10 @@ def queries_from_prompt(prompt: str | None, template: str | None = None) -> tupl
                 out.append(line)
         if not out:
             raise ValueError("prompt file holds no queries")
-        if prompt and prompt.strip() and not any(
-            line.strip() in ("{prompt}", "{target}") for line in template.splitlines()
+        if (
+            prompt
+            and prompt.strip()
+            and not any(line.strip() in ("{prompt}", "{target}") for line in template.splitlines())
         ):
             raise ValueError(
                 "both a prompt and a prompt file were given, but the prompt file has no "
@@ -255,8 +258,16 @@ def detect_boxes(
         labels=tuple(queries[i] for i in label_idx),
         scores=scores,
         notes=tuple(notes),
-        timings_ms={"preprocess": 1e3 * (t1 - t0), "model": 1e3 * (t2 - t1),
-                    "postprocess": 1e3 * (t3 - t2), "total": 1e3 * (t3 - t0)},
-        meta={"detector": "local", "model": detector.name, "queries": list(queries),
-              "n_above_threshold": int(n_raw)},
+        timings_ms={
+            "preprocess": 1e3 * (t1 - t0),
+            "model": 1e3 * (t2 - t1),
+            "postprocess": 1e3 * (t3 - t2),
+            "total": 1e3 * (t3 - t0),
+        },
+        meta={
+            "detector": "local",
+            "model": detector.name,
+            "queries": list(queries),
+            "n_above_threshold": int(n_raw),
+        },
     )

@@ -106,7 +106,9 @@ class TransformersSam2Predictor:
 
     def __init__(self, model: Any, *, device: Any = None, mask_threshold: float = 0.0) -> None:
         self.model = model.eval()
-        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.device = (
+            torch.device(device) if device is not None else next(model.parameters()).device
+        )
         if device is not None:
             self.model.to(self.device)
         self.mask_threshold = float(mask_threshold)
@@ -266,8 +268,13 @@ def boxes_to_masks(
     boxes = check_boxes(boxes_xyxy, (h, w))
     n = boxes.shape[0]
     if n == 0:
-        return Sam2Masks(np.zeros((0, h, w), bool), np.zeros(0), np.zeros(0, int), (),
-                         {"encode": 0.0, "decode": 0.0, "total": 0.0})
+        return Sam2Masks(
+            np.zeros((0, h, w), bool),
+            np.zeros(0),
+            np.zeros(0, int),
+            (),
+            {"encode": 0.0, "decode": 0.0, "total": 0.0},
+        )
     if predictor is None:
         predictor = load_predictor(model, backend=backend, device=device)
     predictor.set_image(rgb)
@@ -286,7 +293,8 @@ def boxes_to_masks(
     chosen = np.argmax(scores, axis=1)
     best = masks[np.arange(n), chosen] > 0
     notes = tuple(
-        f"sam2: box {i} gave an empty mask" for i in np.flatnonzero(~best.reshape(n, -1).any(axis=1))
+        f"sam2: box {i} gave an empty mask"
+        for i in np.flatnonzero(~best.reshape(n, -1).any(axis=1))
     )
     for note in notes:
         logger.warning(note)

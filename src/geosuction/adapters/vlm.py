@@ -154,7 +154,9 @@ def make_client(*, api_key: str | None = None, base_url: str | None = None) -> A
     return genai.Client(api_key=key, http_options=http_options)
 
 
-def _encode_image(rgb: np.ndarray, max_side_px: int | None, image_format: str) -> tuple[bytes, str, tuple[int, int]]:
+def _encode_image(
+    rgb: np.ndarray, max_side_px: int | None, image_format: str
+) -> tuple[bytes, str, tuple[int, int]]:
     import cv2
 
     h, w = rgb.shape[:2]
@@ -208,7 +210,9 @@ def _integer(value: Any) -> float | None:
     return float(value)
 
 
-def parse_boxes(text: str | None, shape: tuple[int, int]) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...]]:
+def parse_boxes(
+    text: str | None, shape: tuple[int, int]
+) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...]]:
     """Parse a Robotics-ER reply into pixel boxes.
 
     Parameters
@@ -236,7 +240,11 @@ def parse_boxes(text: str | None, shape: tuple[int, int]) -> tuple[np.ndarray, t
     entries = _extract_list(text)
     if entries is None:
         snippet = " ".join(text.split())[:80]
-        return empty, (), (f"gemini: reply holds no JSON list: no boxes (reply starts {snippet!r})",)
+        return (
+            empty,
+            (),
+            (f"gemini: reply holds no JSON list: no boxes (reply starts {snippet!r})",),
+        )
     boxes: list[list[float]] = []
     labels: list[str] = []
     dropped = {"malformed": 0, "non-integer": 0, "empty": 0}
@@ -406,7 +414,8 @@ def detect_boxes(
         temperature=temperature,
         thinking_config=(
             genai_types.ThinkingConfig(thinking_budget=thinking_budget)
-            if thinking_budget is not None else None
+            if thinking_budget is not None
+            else None
         ),
         http_options=genai_types.HttpOptions(timeout=max(1, int(round(timeout_s * 1000)))),
     )
@@ -436,9 +445,12 @@ def detect_boxes(
                 continue
             if code in RETRY_CODES:
                 raise GeminiError(
-                    f"Gemini API failed after {attempts} attempt(s): HTTP {code} {status} {message}".rstrip()
+                    f"Gemini API failed after {attempts} attempt(s): "
+                    f"HTTP {code} {status} {message}".rstrip()
                 ) from None
-            raise GeminiError(f"Gemini API error: HTTP {code} {status} {message}".rstrip()) from None
+            raise GeminiError(
+                f"Gemini API error: HTTP {code} {status} {message}".rstrip()
+            ) from None
         except Exception as exc:  # transport errors of the client's HTTP library
             if _is_timeout(exc):
                 raise GeminiTimeoutError(
@@ -446,7 +458,9 @@ def detect_boxes(
                 ) from None
             if _is_connect_error(exc) and attempts <= retries:
                 wait = min(max_backoff_s, backoff_s * 2 ** (attempts - 1))
-                notes.append(f"gemini: connection failed on attempt {attempts}; retried after {wait:g} s")
+                notes.append(
+                    f"gemini: connection failed on attempt {attempts}; retried after {wait:g} s"
+                )
                 logger.warning(notes[-1])
                 sleep(wait)
                 continue
@@ -473,8 +487,14 @@ def detect_boxes(
     }
     logger.info(
         "gemini: %s on %dx%d (uploaded %dx%d) -> %d boxes in %.0f ms, %d attempt(s)",
-        model, rgb.shape[1], rgb.shape[0], up_shape[1], up_shape[0], len(labels),
-        timings["total"], attempts,
+        model,
+        rgb.shape[1],
+        rgb.shape[0],
+        up_shape[1],
+        up_shape[0],
+        len(labels),
+        timings["total"],
+        attempts,
     )
     return BoxDetections(
         boxes_xyxy=boxes,
