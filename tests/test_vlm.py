@@ -370,3 +370,34 @@ def test_missing_extra_names_the_pip_command():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert "pip install 'geosuction[vlm]'" in out.stdout, out.stderr
+
+
+def test_refused_connection_is_retried_then_reported(rgb, monkeypatch):
+    import socket
+
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    with socket.socket() as s:  # a port on loopback that nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    client = vlm.make_client(api_key=KEY, base_url=f"http://127.0.0.1:{port}")
+    waits: list[float] = []
+    with pytest.raises(vlm.GeminiError, match=r"cannot reach the Gemini endpoint after 3 attempt"):
+        vlm.detect_boxes(rgb, client=client, retries=2, backoff_s=0.25, sleep=no_sleep(waits))
+    assert waits == [0.25, 0.5]
+
+
+def test_any_client_object_with_generate_content(rgb):
+    from types import SimpleNamespace
+
+    calls = []
+
+    def generate_content(model, contents, config):
+        calls.append(model)
+        part = SimpleNamespace(text='[{"label": "x", "box_2d": [0, 0, 500, 500]}]', thought=None)
+        cand = SimpleNamespace(content=SimpleNamespace(parts=[part]), finish_reason="STOP")
+        return SimpleNamespace(candidates=[cand])
+
+    fake = SimpleNamespace(models=SimpleNamespace(generate_content=generate_content))
+    det = vlm.detect_boxes(rgb, client=fake, model="m")
+    assert calls == ["m"] and det.labels == ("x",)
+    np.testing.assert_allclose(det.boxes_xyxy, [[0, 0, 200, 150]])
