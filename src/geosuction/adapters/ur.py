@@ -600,6 +600,27 @@ def _move(control: Any, receive: Any, io: Any, config: CellConfig, step: Step, w
         raise _abort(control, io, config, f"{problem} during {step.name} ({where})")
 
 
+def move_to(control: Any, receive: Any, io: Any, config: CellConfig, pose: Any,
+            name: str = "move") -> None:
+    """Move the TCP to a UR pose, with the workspace and robot-state checks of a plan.
+
+    Raises ``ValueError`` for a pose outside the workspace (nothing sent) and
+    :class:`RobotError` as :func:`execute_plan` does.
+    """
+    p = check_pose(pose, name)
+    why = check_motion_poses({name: p}, config)
+    if why is not None:
+        raise ValueError(f"refusing to move: {why}")
+    if config.transfer == "moveJ_IK":
+        step = Step("moveJ_IK", name, _tuple(p), config.joint_speed_rad_s, config.joint_accel_rad_s2)
+    else:
+        step = Step("moveL", name, _tuple(p), config.speed_mps, config.accel_mps2)
+    _move(control, receive, io, config, step, name)
+
+
+__all__.append("move_to")
+
+
 def _safe_problem(control: Any, receive: Any, io: Any) -> str | None:
     try:
         return robot_state_problem(control, receive, io)
