@@ -81,6 +81,86 @@ def tiny_owlv2(seed=0):
     )
 
 
+GDINO_VOCAB = [
+    "[PAD]",
+    "[UNK]",
+    "[CLS]",
+    "[SEP]",
+    "[MASK]",
+    ".",
+    "a",
+    "carton",
+    "milk",
+    "bottle",
+    "juice",
+    "crushed",
+    "drink",
+    "an",
+    "aseptic",
+    "beverage",
+]
+
+
+def tiny_grounding_dino(seed=0):
+    """A ~380k-parameter Grounding DINO (Swin + BERT, 64 px) with an in-memory BERT vocabulary."""
+    from transformers import (
+        BertConfig,
+        BertTokenizer,
+        GroundingDinoConfig,
+        GroundingDinoForObjectDetection,
+        GroundingDinoProcessor,
+        SwinConfig,
+    )
+    from transformers.models.grounding_dino.image_processing_pil_grounding_dino import (
+        GroundingDinoImageProcessorPil,
+    )
+
+    tokenizer = BertTokenizer(vocab={w: i for i, w in enumerate(GDINO_VOCAB)})
+    config = GroundingDinoConfig(
+        backbone_config=SwinConfig(
+            image_size=64,
+            patch_size=4,
+            embed_dim=16,
+            depths=[1, 1, 1, 1],
+            num_heads=[1, 1, 1, 1],
+            window_size=4,
+            out_indices=[2, 3, 4],
+        ),
+        text_config=BertConfig(
+            vocab_size=len(GDINO_VOCAB),
+            hidden_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            intermediate_size=37,
+            max_position_embeddings=64,
+        ),
+        d_model=32,
+        encoder_layers=1,
+        decoder_layers=2,
+        encoder_attention_heads=2,
+        decoder_attention_heads=2,
+        encoder_ffn_dim=32,
+        decoder_ffn_dim=32,
+        num_queries=10,
+        num_feature_levels=3,
+        encoder_n_points=2,
+        decoder_n_points=2,
+        max_text_len=32,
+        use_timm_backbone=False,
+    )
+    torch.manual_seed(seed)
+    model = GroundingDinoForObjectDetection(config).eval()
+    processor = GroundingDinoProcessor(
+        image_processor=GroundingDinoImageProcessorPil(
+            size={"shortest_edge": 64, "longest_edge": 96}
+        ),
+        tokenizer=tokenizer,
+    )
+    return ld.LocalDetector(
+        model=model, processor=processor, device=torch.device("cpu"), name="tiny-gdino"
+    )
+
+
 @pytest.fixture(scope="module")
 def detector():
     return tiny_owlv2()
@@ -124,6 +204,7 @@ class KnownOutputs(torch.nn.Module):
     def __init__(self, model, pred_boxes, logits):
         super().__init__()
         self.inner = model
+        self.config = model.config
         self.pred_boxes = torch.tensor(pred_boxes, dtype=torch.float32)
         self.logits = torch.tensor(logits, dtype=torch.float32)
 
@@ -198,7 +279,7 @@ def test_saved_tiny_detector_loads_offline(tmp_path, rgb, monkeypatch):
     a = ld.detect_boxes(rgb, ["a carton"], detector=loaded, threshold=0.0)
     b = ld.detect_boxes(rgb, ["a carton"], detector=tiny, threshold=0.0)
     np.testing.assert_allclose(a.boxes_xyxy, b.boxes_xyxy, atol=1e-4)
-    with pytest.raises(ValueError, match="cannot load OWLv2 model 'no-such/owl'"):
+    with pytest.raises(ValueError, match="cannot load detector model 'no-such/owl'"):
         ld.load_detector("no-such/owl", device="cpu")
 
 
@@ -210,3 +291,62 @@ def test_missing_extra_names_the_pip_command():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "pip install 'geosuction[detect]'" in out.stdout, out.stderr
+
+
+@pytest.fixture(scope="module")
+def gdino():
+    return tiny_grounding_dino()
+
+
+def test_tiny_grounding_dino_end_to_end(gdino, rgb):
+    queries = ("a milk carton", "a bottle")
+    det = ld.detect_boxes(
+        rgb, queries, detector=gdino, threshold=0.0, text_threshold=0.0, nms_iou=0.3
+    )
+    n = det.boxes_xyxy.shape[0]
+    assert n >= 1 and len(det.labels) == n and det.meta["model_type"] == "grounding-dino"
+    b = det.boxes_xyxy
+    assert np.all(b >= 0) and np.all(b[:, [0, 2]] <= 160) and np.all(b[:, [1, 3]] <= 120)
+    iou = iou_matrix(b, b)
+    np.fill_diagonal(iou, 0)
+    assert iou.max() <= 0.3 + 1e-9
+
+
+def test_grounding_dino_known_outputs_map_to_pixels_and_phrases(gdino, rgb):
+    # caption "a milk carton. a bottle." -> tokens [CLS] a milk carton . a bottle . [SEP]
+    n_tok = 32
+    logits = np.full((2, n_tok), -10.0)
+    logits[0, [5, 6]] = 4.0  # box 0 matches "a bottle"
+    logits[1, [2, 3]] = 3.0  # box 1 matches "milk carton"
+    pred = [
+        [0.5, 0.5, 0.25, 0.5],  # -> xyxy (60, 30, 100, 90) on 160x120
+        [0.25, 0.25, 0.2, 0.2],
+    ]  # -> (24, 18, 56, 42)
+
+    class Known(KnownOutputs):
+        def forward(self, **inputs):
+            out = self.inner(**inputs)
+            boxes = out.pred_boxes.clone()
+            lg = torch.full_like(out.logits, -10.0)
+            boxes[0, :2] = self.pred_boxes
+            lg[0, :2, : self.logits.shape[1]] = self.logits[:, : lg.shape[2]]
+            out.pred_boxes, out.logits = boxes, lg
+            return out
+
+    known = ld.LocalDetector(Known(gdino.model, pred, logits), gdino.processor, gdino.device, "k")
+    det = ld.detect_boxes(rgb, ["a milk carton", "a bottle"], detector=known, threshold=0.5)
+    np.testing.assert_allclose(det.boxes_xyxy, [[60, 30, 100, 90], [24, 18, 56, 42]], atol=1e-3)
+    assert det.labels == ("a bottle", "a milk carton")
+    np.testing.assert_allclose(det.scores, 1 / (1 + np.exp(-np.array([4.0, 3.0]))), rtol=1e-6)
+
+
+def test_saved_grounding_dino_loads_offline(tmp_path, rgb, monkeypatch):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    tiny = tiny_grounding_dino(seed=1)
+    tiny.model.save_pretrained(tmp_path / "gd")
+    tiny.processor.save_pretrained(tmp_path / "gd")
+    loaded = ld.load_detector(str(tmp_path / "gd"), device="cpu")
+    assert loaded.model.config.model_type == "grounding-dino"
+    a = ld.detect_boxes(rgb, ["a carton"], detector=loaded, threshold=0.0, text_threshold=0.0)
+    b = ld.detect_boxes(rgb, ["a carton"], detector=tiny, threshold=0.0, text_threshold=0.0)
+    np.testing.assert_allclose(a.boxes_xyxy, b.boxes_xyxy, atol=1e-3)

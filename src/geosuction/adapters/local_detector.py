@@ -1,20 +1,20 @@
-"""Offline, keyless open-vocabulary detection with OWLv2 (transformers), CPU or GPU.
+"""Offline, keyless open-vocabulary detection (OWLv2 or Grounding DINO via transformers).
 
 Extra: ``pip install 'geosuction[detect]'`` (torch, transformers, pillow).
 
 The same prompt that drives Gemini becomes a list of text queries
-(:func:`queries_from_prompt`); OWLv2 scores every predicted box against every
-query, and boxes above ``threshold`` survive class-agnostic non-maximum
-suppression. Boxes come back in the pixels of the original image.
+(:func:`queries_from_prompt`). OWLv2 scores every predicted box against every
+query; Grounding DINO gets the queries as one caption ("a milk carton. a
+bottle.") and labels each box with the phrase it matched. Boxes above
+``threshold`` survive class-agnostic non-maximum suppression and come back in
+the pixels of the original image. Which model runs follows from the loaded
+model's ``config.model_type`` (``"owlv2"`` or ``"grounding-dino"``), CPU or GPU.
 
 Weights are never downloaded unless asked: :func:`load_detector` reads a local
 directory or the local Hugging Face cache (``local_files_only=True``). Tests
-build a :class:`LocalDetector` from a tiny randomly initialised
-``Owlv2ForObjectDetection`` and an in-memory tokenizer, and run the real
-``Owlv2Processor`` pre- and post-processing.
-
-Only OWLv2 (``model_type == "owlv2"``) is supported; Grounding DINO is not
-implemented in this version.
+build a :class:`LocalDetector` from tiny randomly initialised OWLv2 and Grounding
+DINO models with in-memory tokenizers, and run the real processors' pre- and
+post-processing.
 """
 
 from __future__ import annotations
@@ -53,7 +53,11 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: OWLv2 base, ensemble checkpoint (must be local: a directory or the HF cache).
+#: ``IDEA-Research/grounding-dino-tiny`` selects Grounding DINO.
 DEFAULT_MODEL = "google/owlv2-base-patch16-ensemble"
+
+#: ``config.model_type`` values this adapter runs.
+MODEL_TYPES = ("owlv2", "grounding-dino")
 
 #: Queries used when no prompt is given: aseptic cartons in their usual states.
 DEFAULT_QUERIES = (
@@ -107,8 +111,8 @@ class LocalDetector:
 
     Attributes
     ----------
-    model : transformers.Owlv2ForObjectDetection
-    processor : transformers.Owlv2Processor
+    model : transformers.Owlv2ForObjectDetection or GroundingDinoForObjectDetection
+    processor : the matching transformers processor
     device : torch.device
     name : str
         Model id or path, for provenance.
@@ -123,22 +127,28 @@ class LocalDetector:
 def load_detector(
     model: str = DEFAULT_MODEL, *, device: str | None = None, local_files_only: bool = True
 ) -> LocalDetector:
-    """Load OWLv2 weights and processor from a directory or the local HF cache.
+    """Load OWLv2 or Grounding DINO weights and processor from a directory or the HF cache.
 
     ``local_files_only=False`` allows a download from the Hugging Face hub.
     """
-    from transformers import AutoProcessor, Owlv2ForObjectDetection
+    from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
 
     if device is None:
         device = "cuda" if torch.cuda.is_available() else "cpu"
     try:
-        net = Owlv2ForObjectDetection.from_pretrained(model, local_files_only=local_files_only)
+        net = AutoModelForZeroShotObjectDetection.from_pretrained(
+            model, local_files_only=local_files_only
+        )
         proc = AutoProcessor.from_pretrained(model, local_files_only=local_files_only)
     except OSError as exc:
         raise ValueError(
-            f"cannot load OWLv2 model {model!r} (local_files_only={local_files_only}): "
+            f"cannot load detector model {model!r} (local_files_only={local_files_only}): "
             f"{str(exc).splitlines()[0]}"
         ) from None
+    if net.config.model_type not in MODEL_TYPES:
+        raise ValueError(
+            f"model {model!r} is a {net.config.model_type!r}; supported: {', '.join(MODEL_TYPES)}"
+        )
     dev = torch.device(device)
     return LocalDetector(model=net.eval().to(dev), processor=proc, device=dev, name=model)
 
@@ -167,6 +177,22 @@ def nms_xyxy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.
     return np.asarray(keep, dtype=int)
 
 
+def _caption(queries: tuple[str, ...]) -> str:
+    """Grounding DINO's caption: lower-case phrases each ended by a period."""
+    return " ".join(q.strip().lower().rstrip(".") + "." for q in queries)
+
+
+def _query_for_phrase(phrase: str, queries: tuple[str, ...]) -> str:
+    """The first query containing the phrase Grounding DINO matched (else the phrase)."""
+    p = " ".join(phrase.replace("[SEP]", " ").replace("[CLS]", " ").replace(".", " ").split())
+    if not p:
+        return "object"
+    for q in queries:
+        if p in q.lower() or q.lower().rstrip(".") in p:
+            return q
+    return p
+
+
 def detect_boxes(
     rgb: np.ndarray,
     queries: Any = None,
@@ -175,6 +201,7 @@ def detect_boxes(
     model: str = DEFAULT_MODEL,
     device: str | None = None,
     threshold: float = 0.2,
+    text_threshold: float = 0.25,
     nms_iou: float = 0.5,
     max_boxes: int = 50,
     min_box_px: float = 2.0,
@@ -189,7 +216,10 @@ def detect_boxes(
     detector : LocalDetector, optional
         Loaded with :func:`load_detector` (``model``, ``device``) when None.
     threshold : float
-        Minimum sigmoid score of the best-matching query.
+        Minimum sigmoid score of the best-matching query (OWLv2) or caption token
+        (Grounding DINO's box threshold).
+    text_threshold : float
+        Grounding DINO only: caption tokens above this score form a box's phrase.
     nms_iou : float
         Class-agnostic NMS IoU threshold.
     max_boxes : int
@@ -200,7 +230,8 @@ def detect_boxes(
     Returns
     -------
     BoxDetections
-        Pixel boxes, labels (the best-matching query), scores, notes and timings.
+        Pixel boxes, labels (the best-matching query; for Grounding DINO the query
+        containing the matched phrase, else the phrase), scores, notes and timings.
     """
     t0 = time.perf_counter()
     rgb = check_rgb(rgb)
@@ -215,25 +246,44 @@ def detect_boxes(
         raise ValueError(f"threshold must be in [0, 1], got {threshold}")
     if detector is None:
         detector = load_detector(model, device=device)
+    kind = getattr(detector.model.config, "model_type", None)
+    if kind not in MODEL_TYPES:
+        raise ValueError(f"detector model is a {kind!r}; supported: {', '.join(MODEL_TYPES)}")
     h, w = rgb.shape[:2]
     from PIL import Image
 
     image = Image.fromarray(rgb)
-    inputs = detector.processor(text=[list(queries)], images=image, return_tensors="pt")
+    if kind == "owlv2":
+        inputs = detector.processor(text=[list(queries)], images=image, return_tensors="pt")
+    else:
+        inputs = detector.processor(images=image, text=_caption(queries), return_tensors="pt")
     inputs = {k: (v.to(detector.device) if hasattr(v, "to") else v) for k, v in inputs.items()}
     t1 = time.perf_counter()
     with torch.inference_mode():
         outputs = detector.model(**inputs)
     t2 = time.perf_counter()
-    # OWLv2 pads the image to a square at the bottom and right before resizing,
-    # so its normalised boxes are relative to that square.
-    side = max(h, w)
-    result = detector.processor.post_process_grounded_object_detection(
-        outputs, threshold=threshold, target_sizes=[(side, side)], text_labels=[list(queries)]
-    )[0]
+    if kind == "owlv2":
+        # OWLv2 pads the image to a square at the bottom and right before resizing,
+        # so its normalised boxes are relative to that square.
+        side = max(h, w)
+        result = detector.processor.post_process_grounded_object_detection(
+            outputs, threshold=threshold, target_sizes=[(side, side)], text_labels=[list(queries)]
+        )[0]
+        label_idx = result["labels"].detach().cpu().numpy().astype(int).reshape(-1)
+        labels = np.asarray([queries[i] for i in label_idx], dtype=object)
+    else:
+        result = detector.processor.post_process_grounded_object_detection(
+            outputs,
+            inputs["input_ids"],
+            threshold=threshold,
+            text_threshold=text_threshold,
+            target_sizes=[(h, w)],
+        )[0]
+        labels = np.asarray(
+            [_query_for_phrase(p, queries) for p in result["text_labels"]], dtype=object
+        )
     boxes = result["boxes"].detach().cpu().numpy().astype(np.float64).reshape(-1, 4)
     scores = result["scores"].detach().cpu().numpy().astype(np.float64).reshape(-1)
-    label_idx = result["labels"].detach().cpu().numpy().astype(int).reshape(-1)
     n_raw = boxes.shape[0]
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
@@ -244,18 +294,18 @@ def detect_boxes(
             f"local: dropped {int((~ok).sum())} of {n_raw} boxes above threshold: under "
             f"{min_box_px:g} px after clipping to the image (e.g. in OWLv2's padding)"
         )
-    boxes, scores, label_idx = boxes[ok], scores[ok], label_idx[ok]
+    boxes, scores, labels = boxes[ok], scores[ok], labels[ok]
     keep = nms_xyxy(boxes, scores, nms_iou)
     if keep.size > max_boxes:
         notes.append(f"local: kept the {max_boxes} best of {keep.size} boxes after NMS")
         keep = keep[:max_boxes]
-    boxes, scores, label_idx = boxes[keep], scores[keep], label_idx[keep]
+    boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
     for note in notes:
         logger.warning(note)
     t3 = time.perf_counter()
     return BoxDetections(
         boxes_xyxy=boxes,
-        labels=tuple(queries[i] for i in label_idx),
+        labels=tuple(str(x) for x in labels),
         scores=scores,
         notes=tuple(notes),
         timings_ms={
@@ -267,6 +317,7 @@ def detect_boxes(
         meta={
             "detector": "local",
             "model": detector.name,
+            "model_type": kind,
             "queries": list(queries),
             "n_above_threshold": int(n_raw),
         },
