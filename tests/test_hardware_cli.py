@@ -135,9 +135,9 @@ def test_pick_uses_the_cell_camera_pose_when_the_frame_has_none(tmp_path):
 
 
 def _fake_connect(monkeypatch, **robot_kw):
-    from .test_ur import FakeRobot, interfaces
-
     from geosuction.adapters import ur
+
+    from .test_ur import FakeRobot, interfaces
 
     robot = FakeRobot(**robot_kw)
     monkeypatch.setattr(ur, "connect", lambda host: interfaces(robot))

@@ -17,12 +17,12 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 not installed (extra 'realsense')")
 
-from geosuction.adapters import realsense as R  # noqa: E402
-from geosuction.frame import Frame, Intrinsics  # noqa: E402
+from geosuction.adapters import realsense as R
+from geosuction.frame import Frame, Intrinsics
 
 # depth grid and colour grid differ (as on a D455), 5 cm baseline along x
-DEPTH_K = dict(width=96, height=72, fx=70.0, fy=70.0, ppx=48.0, ppy=36.0)
-COLOR_K = dict(width=120, height=90, fx=80.0, fy=82.0, ppx=61.0, ppy=44.0)
+DEPTH_K = {"width": 96, "height": 72, "fx": 70.0, "fy": 70.0, "ppx": 48.0, "ppy": 36.0}
+COLOR_K = {"width": 120, "height": 90, "fx": 80.0, "fy": 82.0, "ppx": 61.0, "ppy": 44.0}
 BASELINE_M = 0.05
 DEPTH_UNITS = 0.0001  # not the common 1 mm: the adapter must use the device's scale
 
@@ -168,7 +168,8 @@ def test_depth_in_metres_and_aligned_to_colour(recording):
     v, u = int(rows.mean()), int(cols.mean())
     x_colour = (u - ck["ppx"]) * z / ck["fx"]
     u_depth = (x_colour - BASELINE_M) * dk["fx"] / z + dk["ppx"]
-    assert 29.5 <= u_depth <= 55.5
+    v_depth = ((v - ck["ppy"]) * z / ck["fy"]) * dk["fy"] / z + dk["ppy"]
+    assert 29.5 <= u_depth <= 55.5 and 19.5 <= v_depth <= 35.5
 
 
 def test_capture_from_a_started_pipeline_with_averaging(recording):

@@ -91,7 +91,7 @@ class FakeControl:
             self.r.tcp = list(pose)
         return ok
 
-    def moveUntilContact(self, xd, direction=[0.0] * 6, acceleration=1.2):  # noqa: B006
+    def moveUntilContact(self, xd, direction=[0.0] * 6, acceleration=1.2):
         return self.r.record("control", "moveUntilContact", list(xd), list(direction), acceleration)
 
     def stopL(self, a=10.0, asynchronous=False):
@@ -204,13 +204,13 @@ def make_object(points, index=0, label="carton"):
 
 
 def base_config(**kw):
-    defaults = dict(
-        mount="fixed", cam2base=CAM2BASE, tcp_offset=[0, 0, 0.2, 0, 0, 0],
-        workspace_min_m=[-0.8, -1.0, 0.0], workspace_max_m=[0.8, 0.0, 0.9],
-        max_approach_tilt_rad=math.radians(30), standoff_m=0.08, press_m=0.005, lift_m=0.12,
-        dropoff_pose=[0.5, -0.3, 0.4, math.pi, 0, 0], capture_pose=[0.1, -0.6, 0.5, math.pi, 0, 0],
-        vacuum_output=3, seal_input_kind="digital", seal_input=2, max_attempts=3,
-    )
+    defaults = {
+        "mount": "fixed", "cam2base": CAM2BASE, "tcp_offset": [0, 0, 0.2, 0, 0, 0],
+        "workspace_min_m": [-0.8, -1.0, 0.0], "workspace_max_m": [0.8, 0.0, 0.9],
+        "max_approach_tilt_rad": math.radians(30), "standoff_m": 0.08, "press_m": 0.005, "lift_m": 0.12,
+        "dropoff_pose": [0.5, -0.3, 0.4, math.pi, 0, 0], "capture_pose": [0.1, -0.6, 0.5, math.pi, 0, 0],
+        "vacuum_output": 3, "seal_input_kind": "digital", "seal_input": 2, "max_attempts": 3,
+    }
     defaults.update(kw)
     return CellConfig(**defaults)
 

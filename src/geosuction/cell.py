@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -27,13 +28,13 @@ from .frame import check_transform
 __all__ = [
     "CellConfig",
     "Conveyor",
-    "load_cell_config",
     "cell_config_from_mapping",
-    "pose_to_matrix",
-    "matrix_to_pose",
-    "rotvec_to_matrix",
-    "matrix_to_rotvec",
     "check_pose",
+    "load_cell_config",
+    "matrix_to_pose",
+    "matrix_to_rotvec",
+    "pose_to_matrix",
+    "rotvec_to_matrix",
 ]
 
 
@@ -368,7 +369,7 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
     for table, values in data.items():
         if table == "conveyor":
             if not isinstance(values, Mapping):
-                raise ValueError("[conveyor] must be a table")
+                raise ValueError("[conveyor] must be a table")  # noqa: TRY004 - config input
             unknown = set(values) - _CONVEYOR_KEYS
             if unknown:
                 raise ValueError(f"unknown key(s) in [conveyor]: {', '.join(sorted(unknown))}")

@@ -29,27 +29,28 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
 from ..frame import Frame, Intrinsics
 
 __all__ = [
+    "D455_MODES",
     "CaptureSettings",
     "RealSenseError",
-    "D455_MODES",
+    "average_frames",
     "capture_frame",
     "capture_frames",
-    "record",
-    "iter_recording",
-    "write_recording",
-    "list_devices",
     "check_device",
     "frameset_to_frame",
-    "average_frames",
+    "iter_recording",
+    "list_devices",
+    "record",
+    "write_recording",
 ]
 
 logger = logging.getLogger(__name__)
@@ -434,7 +435,6 @@ def capture_frames(
     RealSenseError
         No device, wrong serial, USB 2 bandwidth, unsupported mode, timeout.
     """
-    rs = _rs()
     settings = CaptureSettings() if settings is None else settings
     if n_frames < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")

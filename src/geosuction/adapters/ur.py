@@ -29,8 +29,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,25 +40,25 @@ from ..frame import check_transform
 from ..result import Grasp, ObjectResult
 
 __all__ = [
-    "RobotError",
-    "Step",
-    "PickPlan",
+    "SAFETY_MODES",
     "Attempt",
     "PickOutcome",
-    "connect",
-    "prepare_robot",
-    "tool_orientation",
-    "grasp_to_tcp",
+    "PickPlan",
+    "RobotError",
+    "Step",
     "approach_tilt_rad",
     "check_motion_poses",
+    "connect",
     "conveyor_shift",
-    "plan_pick",
-    "plan_object",
-    "format_plans",
     "execute_plan",
+    "format_plans",
+    "grasp_to_tcp",
     "pick_object",
+    "plan_object",
+    "plan_pick",
+    "prepare_robot",
     "robot_state_problem",
-    "SAFETY_MODES",
+    "tool_orientation",
 ]
 
 logger = logging.getLogger(__name__)
@@ -482,8 +483,8 @@ def format_plans(objects: Sequence[ObjectResult], plans: Sequence[Sequence[PickP
     """Human-readable dry-run text: every pose (base frame) and IO change."""
     lines = [
         f"TCP offset (flange frame): {np.round(config.tcp_offset, 4).tolist()}",
-        f"workspace box: {config.workspace_min_m.tolist()} .. {config.workspace_max_m.tolist()} m,"
-        f" max approach tilt {math.degrees(config.max_approach_tilt_rad):.1f} deg",
+        (f"workspace box: {config.workspace_min_m.tolist()} .. {config.workspace_max_m.tolist()} "
+         f"m, max approach tilt {math.degrees(config.max_approach_tilt_rad):.1f} deg"),
     ]
     for obj, obj_plans in zip(objects, plans):
         head = f"object {obj.index}" + (f" ({obj.label})" if obj.label else "")
@@ -655,12 +656,12 @@ def execute_plan(
         raise ValueError(f"refusing to execute: {plan.reason}")
     where = f"object {plan.object_index}, candidate {plan.candidate}"
     for step in plan.steps:
-        if step.pose is not None and hasattr(control, "isPoseWithinSafetyLimits"):
-            if not control.isPoseWithinSafetyLimits(list(step.pose)):
-                raise ValueError(
-                    f"refusing to execute: the controller reports the {step.name} pose outside "
-                    f"its safety limits ({where})"
-                )
+        if (step.pose is not None and hasattr(control, "isPoseWithinSafetyLimits")
+                and not control.isPoseWithinSafetyLimits(list(step.pose))):
+            raise ValueError(
+                f"refusing to execute: the controller reports the {step.name} pose outside "
+                f"its safety limits ({where})"
+            )
     held = False
     for step in plan.steps:
         if step.action in ("moveL", "moveJ_IK", "moveUntilContact"):
