@@ -4,6 +4,13 @@ Every function returns ``normals (H, W, 3) float32`` (unit length, oriented to
 face the camera, zeros where undefined) and ``ok (H, W) bool`` (where a normal
 was estimated). Only pixels in ``valid`` are used: pixels outside it never
 contribute to any normal.
+
+Speed notes (see ``docs/performance.md``): coordinates stay float32 and are
+handled channel by channel; the 3x3 eigenproblems are solved in closed form
+(float64); KNN neighbours are first looked for in an image window around each
+pixel, and the window result is used only where it is *provably* the exact
+k-nearest set (search ``"exact"``), or everywhere (search ``"window"``, a
+documented approximation).
 """
 
 from __future__ import annotations
@@ -12,9 +19,24 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["normals_knn", "normals_sobel", "orient_to_camera", "pca_normals"]
+__all__ = [
+    "KNN_SEARCHES",
+    "normals_knn",
+    "normals_sobel",
+    "orient_to_camera",
+    "pca_normals",
+    "smallest_eigenvectors",
+    "window_offsets",
+]
+
+#: Neighbour searches of :func:`normals_knn`: ``"exact"`` (the k nearest 3-D
+#: neighbours, as a k-d tree finds them) and ``"window"`` (the k nearest among
+#: the pixels of an image disk around each pixel: an approximation).
+KNN_SEARCHES = ("exact", "window")
 
 _TINY = np.float32(1e-12)
+_FAR = np.float32(1.0e4)  # coordinate given to pixels outside the cloud (metres)
+_FAR_D2 = np.float32(1.0e7)  # squared distances above this involve a _FAR pixel
 
 
 def orient_to_camera(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -24,6 +46,63 @@ def orient_to_camera(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
     """
     flip = np.einsum("...i,...i->...", normals, points) > 0
     return np.where(flip[..., None], -normals, normals)
+
+
+def smallest_eigenvectors(
+    cxx: np.ndarray, cxy: np.ndarray, cxz: np.ndarray,
+    cyy: np.ndarray, cyz: np.ndarray, czz: np.ndarray,
+) -> np.ndarray:
+    """Unit eigenvectors of the smallest eigenvalue of batched symmetric 3x3 matrices.
+
+    Closed form (no LAPACK call): the smallest eigenvalue from the
+    trigonometric solution of the characteristic cubic, the eigenvector as the
+    longest cross product of two rows of ``C - lambda I``. Where the smallest
+    eigenvalue is (numerically) not simple the direction is arbitrary within
+    its eigenspace, as with :func:`numpy.linalg.eigh`.
+
+    Parameters
+    ----------
+    cxx, cxy, cxz, cyy, cyz, czz : (N,) float
+        The six distinct entries of each matrix (any consistent unit).
+
+    Returns
+    -------
+    (N, 3) float64 unit vectors (sign arbitrary).
+    """
+    a, b, c, d, e, f = (np.asarray(v, dtype=np.float64) for v in (cxx, cxy, cxz, cyy, cyz, czz))
+    # Scale each matrix to unit trace-ish magnitude for a well-conditioned cubic.
+    s = np.abs(a) + np.abs(d) + np.abs(f) + 2.0 * (np.abs(b) + np.abs(c) + np.abs(e))
+    s = np.where(s > 0, s, 1.0)
+    a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+    q = (a + d + f) / 3.0
+    aq, dq, fq = a - q, d - q, f - q
+    p1 = b * b + c * c + e * e
+    p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+    ps = np.where(p > 0, p, 1.0)
+    # det((C - qI) / p) / 2
+    det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+    r = np.clip(det / (2.0 * ps ** 3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    a0, d0, f0 = a - lam, d - lam, f - lam
+    # Rows (a0, b, c), (b, d0, e), (c, e, f0); their pairwise cross products.
+    v1 = np.stack([b * e - c * d0, c * b - a0 * e, a0 * d0 - b * b], axis=1)
+    v2 = np.stack([b * f0 - c * e, c * c - a0 * f0, a0 * e - b * c], axis=1)
+    v3 = np.stack([d0 * f0 - e * e, e * c - b * f0, b * e - d0 * c], axis=1)
+    n1 = np.einsum("ij,ij->i", v1, v1)
+    n2 = np.einsum("ij,ij->i", v2, v2)
+    n3 = np.einsum("ij,ij->i", v3, v3)
+    best = np.where(n1 >= n2, np.where(n1 >= n3, 0, 2), np.where(n2 >= n3, 1, 2))
+    v = np.where((best == 0)[:, None], v1, np.where((best == 1)[:, None], v2, v3))
+    nv = np.sqrt(np.maximum(np.maximum(n1, n2), n3))
+    degenerate = ~(nv > 1e-30)
+    v = v / np.where(degenerate, 1.0, nv)[:, None]
+    if degenerate.any():
+        # Isotropic or rank <= 1 matrices: every direction (or a plane of them)
+        # is an eigenvector; fall back to LAPACK for those few.
+        cov = np.stack([np.stack([a, b, c], 1), np.stack([b, d, e], 1), np.stack([c, e, f], 1)], 1)
+        v[degenerate] = np.linalg.eigh(cov[degenerate])[1][:, :, 0]
+    return v
 
 
 def pca_normals(neighbours: np.ndarray, centers: np.ndarray | None = None) -> np.ndarray:
@@ -45,13 +124,113 @@ def pca_normals(neighbours: np.ndarray, centers: np.ndarray | None = None) -> np
     c = nb.mean(axis=1) if centers is None else np.asarray(centers, dtype=np.float64)
     d = nb - c[:, None, :]
     cov = np.einsum("nki,nkj->nij", d, d)
-    _, vecs = np.linalg.eigh(cov)
-    return vecs[:, :, 0].astype(np.float32)
+    return smallest_eigenvectors(
+        cov[:, 0, 0], cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 1], cov[:, 1, 2], cov[:, 2, 2]
+    ).astype(np.float32)
+
+
+def window_offsets(radius_px: float) -> tuple[np.ndarray, float]:
+    """Pixel offsets of an image disk, nearest first, and the exterior distance.
+
+    Returns ``offsets (M, 2) int (drow, dcol)`` with ``drow**2 + dcol**2 <=
+    radius_px**2`` sorted by distance (ties row-major), and the smallest pixel
+    distance of any offset *outside* the disk.
+    """
+    R = int(np.floor(radius_px))
+    yy, xx = np.mgrid[-R - 2 : R + 3, -R - 2 : R + 3]
+    d2 = (yy * yy + xx * xx).ravel()
+    inside = d2 <= radius_px * radius_px + 1e-9
+    order = np.argsort(d2[inside], kind="stable")
+    offsets = np.stack([yy.ravel()[inside], xx.ravel()[inside]], axis=1)[order]
+    return offsets, float(np.sqrt(d2[~inside].min()))
+
+
+def _pinhole_steps(points: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[float, float] | None:
+    """``(1/fx, 1/fy)`` when the valid points are a pinhole back-projection, else None.
+
+    Checks that ``x/z`` is affine in the column and ``y/z`` in the row (to 1e-3
+    pixel); the certificate of the window search relies on it.
+    """
+    z = points[rows, cols, 2].astype(np.float64)
+    if not np.all(z > 0):
+        return None
+    steps = []
+    for coord, idx in ((points[rows, cols, 0], cols), (points[rows, cols, 1], rows)):
+        ratio = coord.astype(np.float64) / z
+        lo, hi = int(np.argmin(idx)), int(np.argmax(idx))
+        if idx[hi] == idx[lo]:
+            return None
+        step = (ratio[hi] - ratio[lo]) / float(idx[hi] - idx[lo])
+        if not step > 0:
+            return None
+        resid = ratio - (ratio[lo] + step * (idx - idx[lo]))
+        if np.abs(resid).max() > 1e-3 * step:
+            return None
+        steps.append(float(step))
+    return steps[0], steps[1]
+
+
+def _select_k(d2: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row, exactly ``min(k, #finite)`` smallest entries of (n, M) squared distances.
+
+    Returns ``(selected (n, M) bool, count (n,) int, kth (n,) float32)``;
+    ties at the k-th distance are taken in column order (nearest offsets first).
+    """
+    srt = np.sort(d2, axis=1)
+    kth = np.ascontiguousarray(srt[:, k - 1])
+    sel = d2 <= kth[:, None]
+    count = np.full(d2.shape[0], k, dtype=np.intp)
+    if d2.shape[1] > k:
+        over = np.flatnonzero(srt[:, k] == kth)
+        if over.size:
+            sub = d2[over]
+            below = sub < kth[over, None]
+            eq = sub == kth[over, None]
+            strict = np.count_nonzero(below, axis=1)
+            sel[over] = below | (eq & (np.cumsum(eq, axis=1) <= (k - strict)[:, None]))
+    short = np.flatnonzero(kth >= _FAR_D2)
+    if short.size:
+        sel[short] &= d2[short] < _FAR_D2
+        count[short] = np.count_nonzero(sel[short], axis=1)
+    return sel, count, kth
+
+
+def _moments(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, sel: np.ndarray | None):
+    """First and second moments (float64) of the selected relative coordinates.
+
+    ``dx, dy, dz`` (n, M) float32 are zeroed in place outside ``sel``. The sums
+    are taken in float32: the coordinates are relative to the query point
+    (millimetres), so the relative rounding stays near 1e-7.
+    """
+    if sel is not None:
+        np.multiply(dx, sel, out=dx)
+        np.multiply(dy, sel, out=dy)
+        np.multiply(dz, sel, out=dz)
+    s1 = [np.einsum("ij->i", v).astype(np.float64) for v in (dx, dy, dz)]
+    s2 = [np.einsum("ij,ij->i", u, v).astype(np.float64)
+          for u, v in ((dx, dx), (dx, dy), (dx, dz), (dy, dy), (dy, dz), (dz, dz))]
+    return s1, s2
+
+
+def _covariance_normals(cnt, s1, s2, center: str) -> np.ndarray:
+    """Normals from moments about the query point: (n, 3) float64."""
+    sxx, sxy, sxz, syy, syz, szz = s2
+    if center == "mean":
+        inv = 1.0 / np.maximum(cnt, 1.0)
+        mx, my, mz = s1[0] * inv, s1[1] * inv, s1[2] * inv
+        sxx = sxx - s1[0] * mx
+        sxy = sxy - s1[0] * my
+        sxz = sxz - s1[0] * mz
+        syy = syy - s1[1] * my
+        syz = syz - s1[1] * mz
+        szz = szz - s1[2] * mz
+    return smallest_eigenvectors(sxx, sxy, sxz, syy, syz, szz)
 
 
 def normals_knn(
     points: np.ndarray, valid: np.ndarray, *, k: int = 30, center: str = "mean",
-    workers: int = -1,
+    workers: int = -1, search: str = "exact", window_radius_px: float = 4.5,
+    chunk: int = 1024,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Normals by PCA of the k nearest 3-D neighbours (Hoppe et al.).
 
@@ -68,29 +247,127 @@ def normals_knn(
         query point itself (the paper's equation).
     workers : int
         Threads for the k-d tree query (-1: all cores).
+    search : {"exact", "window"}
+        ``"exact"``: the k nearest 3-D neighbours among all of ``valid``. The
+        k nearest among the pixels of an image disk of ``window_radius_px``
+        are computed first; where the k-th of them is closer than any point
+        outside the disk can possibly be (a bound from the angle between pixel
+        rays, valid for a pinhole back-projection, which is checked) they *are*
+        the exact answer. The other pixels are tried once more with a disk
+        3 pixels wider; what is still uncertain is queried in a k-d tree. ``"window"``: the first disk's answer everywhere (an
+        approximation: near mask borders and on steep surfaces a true
+        neighbour may lie outside the disk). Ties at the k-th distance may be
+        broken differently from a k-d tree.
+    window_radius_px : float
+        Radius of the image disk of candidate neighbours (pixels).
+    chunk : int
+        Pixels per vectorised batch (bounds memory).
 
     Returns
     -------
     normals : (H, W, 3) float32, ok : (H, W) bool
     """
+    if search not in KNN_SEARCHES:
+        raise ValueError(f"search must be one of {KNN_SEARCHES}, got {search!r}")
+    if center not in ("mean", "point"):
+        raise ValueError(f"center must be 'mean' or 'point', got {center!r}")
     h, w = valid.shape
     normals = np.zeros((h, w, 3), dtype=np.float32)
     ok = np.zeros((h, w), dtype=bool)
-    pts = points[valid]
-    n = pts.shape[0]
-    if n < 3:
-        return normals, ok
+    rows, cols = np.nonzero(valid)
+    n = rows.size
     k = min(int(k), n)
-    tree = cKDTree(pts)
-    _, idx = tree.query(pts, k=k, workers=workers)
-    if k == 1:
+    if k < 3:
         return normals, ok
-    nb = pts[idx]
-    est = pca_normals(nb, pts if center == "point" else None)
-    est = orient_to_camera(est, pts)
-    normals[valid] = est
-    ok[valid] = True
+    pts = np.ascontiguousarray(points[rows, cols], dtype=np.float32)
+    if search == "window":
+        est, _ = _window_normals(points, valid, rows, cols, window_radius_px, k, center, chunk)
+    else:
+        steps = _pinhole_steps(points, rows, cols)
+        todo = np.arange(n)
+        est = np.full((n, 3), np.nan)
+        if steps is not None:  # else: not a pinhole image, no certificate
+            # A point outside the disk lies at least |p| sin(angle between the
+            # pixel rays) away; sin >= t / (|d|(|d| + t)) with t the smallest
+            # normalised exterior offset and d = (x/z, y/z, 1).
+            z = pts[:, 2].astype(np.float64)
+            dn = np.sqrt((pts[:, 0] / z) ** 2 + (pts[:, 1] / z) ** 2 + 1.0)
+            for radius in (window_radius_px, window_radius_px + 3.0):
+                sub, kth = _window_normals(points, valid, rows[todo], cols[todo], radius, k,
+                                           center, chunk)
+                t = window_offsets(radius)[1] * min(steps)
+                bound = z[todo] * t / (dn[todo] + t)
+                sure = kth <= bound * bound
+                est[todo[sure]] = sub[sure]
+                todo = todo[~sure]
+                if todo.size == 0:
+                    break
+        if todo.size:
+            est[todo] = _kdtree_normals(pts, todo, k, center, workers)
+    good = np.all(np.isfinite(est), axis=1)
+    est32 = est.astype(np.float32)
+    flip = np.einsum("ij,ij->i", est32, pts) > 0
+    est32[flip] *= -1.0
+    normals[rows[good], cols[good]] = est32[good]
+    ok[rows[good], cols[good]] = True
     return normals, ok
+
+
+def _kdtree_normals(pts: np.ndarray, which: np.ndarray, k: int, center: str, workers: int):
+    """Exact k-nearest normals of ``pts[which]`` among all ``pts``: (len(which), 3) float64."""
+    tree = cKDTree(pts)
+    q = pts[which]
+    # Thread start-up costs more than it saves on small batches.
+    _, idx = tree.query(q, k=k, workers=workers if q.shape[0] > 4096 else 1)
+    dx = pts[idx, 0] - q[:, 0, None]
+    dy = pts[idx, 1] - q[:, 1, None]
+    dz = pts[idx, 2] - q[:, 2, None]
+    s1, s2 = _moments(dx, dy, dz, None)
+    return _covariance_normals(np.full(q.shape[0], float(k)), s1, s2, center)
+
+
+def _window_normals(points, valid, rows, cols, radius_px, k, center, chunk):
+    """Window-candidate KNN normals of the valid pixels ``(rows, cols)``.
+
+    Returns ``(normals (n, 3) float64, kth_d2 (n,) float32)``: NaN normals
+    where fewer than 3 neighbours were found, and the squared distance of the
+    k-th selected neighbour (inf where the disk held fewer than k cloud points).
+    """
+    offsets, _ = window_offsets(radius_px)
+    h, w = valid.shape
+    R = int(np.abs(offsets).max())
+    wp = w + 2 * R
+    planes = []
+    for ch in range(3):
+        plane = np.full((h + 2 * R, wp), _FAR, dtype=np.float32)
+        np.copyto(plane[R : R + h, R : R + w], points[..., ch], where=valid)
+        planes.append(plane.ravel())
+    off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
+    centre = (rows + R).astype(np.intp) * wp + (cols + R)
+    n = rows.size
+    out = np.empty((n, 3), dtype=np.float64)
+    kth_all = np.empty(n, dtype=np.float32)
+    kk = min(k, off.size)
+    for start in range(0, n, chunk):
+        c = centre[start : start + chunk]
+        cand = c[:, None] + off[None, :]
+        rel = []
+        for plane in planes:
+            v = np.take(plane, cand)
+            v -= np.take(plane, c)[:, None]
+            rel.append(v)
+        d2 = rel[0] * rel[0]
+        d2 += rel[1] * rel[1]
+        d2 += rel[2] * rel[2]
+        sel, count, kth = _select_k(d2, kk)
+        s1, s2 = _moments(rel[0], rel[1], rel[2], sel)
+        normals = _covariance_normals(count.astype(np.float64), s1, s2, center)
+        normals[count < 3] = np.nan
+        out[start : start + chunk] = normals
+        if kk < k:
+            kth[:] = np.inf
+        kth_all[start : start + chunk] = np.where(kth < _FAR_D2, kth, np.float32(np.inf))
+    return out, kth_all
 
 
 def normals_sobel(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,11 +391,24 @@ def normals_sobel(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np
     # cv2.Sobel filters every channel on its own: no smoothing across x, y, z.
     tu = cv2.Sobel(pts, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
     tv = cv2.Sobel(pts, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
-    n = np.cross(tu, tv)
-    norm = np.linalg.norm(n, axis=2)
+    ux, uy, uz = tu[..., 0], tu[..., 1], tu[..., 2]
+    vx, vy, vz = tv[..., 0], tv[..., 1], tv[..., 2]
+    n = np.empty_like(pts)
+    np.subtract(uy * vz, uz * vy, out=n[..., 0])
+    np.subtract(uz * vx, ux * vz, out=n[..., 1])
+    np.subtract(ux * vy, uy * vx, out=n[..., 2])
+    norm2 = n[..., 0] * n[..., 0]
+    norm2 += n[..., 1] * n[..., 1]
+    norm2 += n[..., 2] * n[..., 2]
     ok = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8),
-                   borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-    ok &= norm > _TINY
-    n = np.where(ok[..., None], n / np.maximum(norm, _TINY)[..., None], np.float32(0.0))
-    n = orient_to_camera(n.astype(np.float32), pts)
+                   borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
+    ok &= norm2 > _TINY * _TINY
+    # Scale by +-1/|n| (negative where n . p > 0, so normals face the camera), 0 outside ok.
+    facing = n[..., 0] * pts[..., 0]
+    facing += n[..., 1] * pts[..., 1]
+    facing += n[..., 2] * pts[..., 2]
+    scale = np.zeros(norm2.shape, dtype=np.float32)
+    np.divide(np.float32(1.0), np.sqrt(norm2, out=norm2), out=scale, where=ok)
+    np.negative(scale, out=scale, where=facing > 0)
+    n *= scale[..., None]
     return n, ok
