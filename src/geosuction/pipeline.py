@@ -12,9 +12,10 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
+import cv2
 import numpy as np
 
-from .cloud import depth_to_points
+from .cloud import depth_to_points, valid_depth
 from .footprint import footprint_average
 from .frame import Frame
 from .normals import normals_knn, normals_sobel
@@ -174,8 +175,15 @@ def score_object(
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     depth = frame.depth_m
-    obj_valid = mask & frame.valid
-    n_pixels, n_valid = int(mask.sum()), int(obj_valid.sum())
+    h, w = frame.shape
+    # Only the mask's bounding box is ever looked at: the one full-frame pass
+    # is OpenCV's bounding-rectangle scan of the (uint8 view of the) mask.
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
+    box_mask = mask[br : br + bh, bc : bc + bw]
+    box_valid = box_mask & valid_depth(depth[br : br + bh, bc : bc + bw])
+    n_pixels = int(np.count_nonzero(box_mask))
+    n_valid = int(np.count_nonzero(box_valid))
 
     def done(reason: str | None, grasp=None, candidates=()) -> ObjectResult:
         timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -185,17 +193,16 @@ def score_object(
     if n_valid < params.min_object_pixels:
         return done(f"only {n_valid} valid depth pixels in the mask "
                     f"(min_object_pixels={params.min_object_pixels})")
-    rows = np.flatnonzero(obj_valid.any(axis=1))
-    cols = np.flatnonzero(obj_valid.any(axis=0))
-    ctx = object_scales(depth[obj_valid], frame.intrinsics.f_px, params)
+    vc, vr, vw, vh = cv2.boundingRect(box_valid.view(np.uint8))
+    ctx = object_scales(depth[br : br + bh, bc : bc + bw][box_valid], frame.intrinsics.f_px,
+                        params)
     margin = int(math.ceil(max(ctx.window_px / 2, ctx.cup_radius_px, ctx.sphere_radius_px))) + 2
-    h, w = frame.shape
-    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, h)
-    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, w)
+    r0, r1 = max(br + vr - margin, 0), min(br + vr + vh + margin, h)
+    c0, c1 = max(bc + vc - margin, 0), min(bc + vc + vw + margin, w)
     crop_k = frame.intrinsics.crop(r0, c0, r1 - r0, c1 - c0)
     t = time.perf_counter()
-    points, _ = depth_to_points(depth[r0:r1, c0:c1], crop_k)
-    valid = obj_valid[r0:r1, c0:c1]
+    points, crop_valid = depth_to_points(depth[r0:r1, c0:c1], crop_k)
+    valid = mask[r0:r1, c0:c1] & crop_valid
     timings["backproject"] = (time.perf_counter() - t) * 1e3
 
     t = time.perf_counter()
