@@ -135,17 +135,23 @@ def local_ransac(
     n_hypotheses: int = 50,
     eval_points: int = 48,
     stride: int = 1,
-    chunk: int = 2048,
+    chunk: int = 1024,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-point RANSAC planes on the cup sphere around every valid pixel.
 
     For each pixel, the neighbours are the valid pixels within ``window_radius_px``
     in the image whose 3-D distance is at most ``radius_m`` (the cup sphere).
-    ``n_hypotheses`` random neighbour triplets give planes; the one with the
-    most inliers (distance < ``inlier_tol_m``) among ``eval_points`` random
-    neighbours (0: all neighbours) wins and gives the normal. The RMS distance
-    of that plane's inliers among *all* the sphere's neighbours is returned.
+    ``n_hypotheses`` random neighbour triplets give planes (near-collinear
+    triplets, sine of the angle at the first point below 0.1, are discarded);
+    the one with the most inliers (distance < ``inlier_tol_m``) among
+    ``eval_points`` random neighbours (0: all neighbours) wins and gives the
+    normal. The RMS distance of that plane's inliers among *all* the sphere's
+    neighbours is returned.
+
+    Everything is vectorised over batches of pixels, float32, pixel axis
+    innermost; neighbours are sampled uniformly (with replacement) from each
+    pixel's compacted list of in-sphere neighbours, no sorting.
 
     Parameters
     ----------
@@ -178,71 +184,112 @@ def local_ransac(
     ok = np.zeros((h, w), dtype=bool)
     offsets = sphere_offsets(window_radius_px)
     R = int(np.ceil(window_radius_px))
-    pad_pts = np.pad(points.astype(np.float32), ((R, R), (R, R), (0, 0)))
-    pad_valid = np.pad(valid, R)
     wp = w + 2 * R
-    flat_pts = pad_pts.reshape(-1, 3)
-    flat_valid = pad_valid.ravel()
-    off_flat = offsets[:, 0] * wp + offsets[:, 1]
-    query = valid.copy()
+    far = np.float32(1.0e4)  # pixels outside ``valid`` sit far outside every sphere
+    planes = []
+    for ch in range(3):
+        plane = np.full((h + 2 * R, wp), far, dtype=np.float32)
+        np.copyto(plane[R : R + h, R : R + w], points[..., ch], where=valid)
+        planes.append(plane.ravel())
+    off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
+    query = valid
     if stride > 1:
-        grid = np.zeros_like(valid)
-        grid[::stride, ::stride] = True
-        query &= grid
+        query = np.zeros_like(valid)
+        query[::stride, ::stride] = valid[::stride, ::stride]
     rows, cols = np.nonzero(query)
     if rows.size == 0:
         return normals, rms, ok
-    centre_flat = (rows + R) * wp + (cols + R)
+    centre_flat = (rows + R).astype(np.intp) * wp + (cols + R)
     r2 = np.float32(radius_m) ** 2
     tol = np.float32(inlier_tol_m)
-    m = off_flat.size
+    m = off.size
+    H = int(n_hypotheses)
+    E = int(eval_points) if eval_points and eval_points < m else 0
     for start in range(0, rows.size, chunk):
         sl = slice(start, start + chunk)
         cidx = centre_flat[sl]
-        nidx = cidx[:, None] + off_flat[None, :]  # (n, M)
-        nb = flat_pts[nidx]  # (n, M, 3)
-        centre = flat_pts[cidx]  # (n, 3)
-        rel = nb - centre[:, None, :]
-        inside = flat_valid[nidx] & (np.einsum("nmi,nmi->nm", rel, rel) <= r2)
-        count = inside.sum(axis=1)
         n = cidx.size
-        # Put each pixel's in-sphere neighbours first, in random order.
-        keys = np.where(inside, rng.random((n, m), dtype=np.float32), np.float32(2.0))
-        order = np.argsort(keys, axis=1)
-        cnt = np.maximum(count, 1)[:, None, None]
-        tri = (rng.random((n, n_hypotheses, 3)) * cnt).astype(np.int64)
-        tri_idx = np.take_along_axis(order, tri.reshape(n, -1), axis=1).reshape(n, n_hypotheses, 3)
-        tp = np.take_along_axis(rel, tri_idx.reshape(n, -1)[..., None], axis=1).reshape(
-            n, n_hypotheses, 3, 3
-        )
-        hn = np.cross(tp[:, :, 1] - tp[:, :, 0], tp[:, :, 2] - tp[:, :, 0])
-        hnorm = np.linalg.norm(hn, axis=2)
+        nidx = cidx[:, None] + off[None, :]  # (n, M)
+        rel = []
+        for plane in planes:
+            v = np.take(plane, nidx)
+            v -= np.take(plane, cidx)[:, None]
+            rel.append(v)
+        d2 = rel[0] * rel[0]
+        d2 += rel[1] * rel[1]
+        d2 += rel[2] * rel[2]
+        inside = d2 <= r2  # (n, M); the centre itself is always inside
+        count = np.count_nonzero(inside, axis=1)
+        # Uniform samples (with replacement) from each pixel's in-sphere list.
+        flat = np.flatnonzero(inside)
+        first = np.cumsum(count) - count
+        n_samp = 3 * H + E
+        pick = rng.random((n, n_samp), dtype=np.float32)
+        pick *= count[:, None].astype(np.float32)
+        pick = pick.astype(np.intp)
+        np.minimum(pick, (count - 1)[:, None], out=pick)
+        pick += first[:, None]
+        pos = np.take(flat, pick)  # (n, n_samp) into the (n, M) grid
+        sx, sy, sz = (np.take(v, pos) for v in rel)  # (n, n_samp)
+        p0x, p1x, p2x = sx[:, :H], sx[:, H : 2 * H], sx[:, 2 * H : 3 * H]
+        p0y, p1y, p2y = sy[:, :H], sy[:, H : 2 * H], sy[:, 2 * H : 3 * H]
+        p0z, p1z, p2z = sz[:, :H], sz[:, H : 2 * H], sz[:, 2 * H : 3 * H]
+        ax, ay, az = p1x - p0x, p1y - p0y, p1z - p0z
+        bx, by, bz = p2x - p0x, p2y - p0y, p2z - p0z
+        hyp = np.empty((n, 4, H), dtype=np.float32)  # rows: normal x, y, z, offset
+        hx, hy, hz, hd = hyp[:, 0], hyp[:, 1], hyp[:, 2], hyp[:, 3]
+        np.subtract(ay * bz, az * by, out=hx)
+        np.subtract(az * bx, ax * bz, out=hy)
+        np.subtract(ax * by, ay * bx, out=hz)
+        hnorm = np.sqrt(hx * hx + hy * hy + hz * hz)
+        e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
         # Near-collinear triplets give unreliable normals: require sin(angle) > 0.1.
-        e1 = np.linalg.norm(tp[:, :, 1] - tp[:, :, 0], axis=2)
-        e2 = np.linalg.norm(tp[:, :, 2] - tp[:, :, 0], axis=2)
-        degenerate = hnorm <= 0.1 * e1 * e2 + 1e-15
-        hn = hn / np.maximum(hnorm, 1e-12)[..., None]
-        hd = -np.einsum("nhi,nhi->nh", hn, tp[:, :, 0])
-        if eval_points and eval_points < m:
-            ev = (rng.random((n, eval_points)) * np.maximum(count, 1)[:, None]).astype(np.int64)
-            ev_idx = np.take_along_axis(order, ev, axis=1)
-            ev_pts = np.take_along_axis(rel, ev_idx[..., None], axis=1)  # (n, E, 3)
-            ev_ok = np.take_along_axis(inside, ev_idx, axis=1)
+        degenerate = hnorm <= np.float32(0.1) * e1e2 + np.float32(1e-15)
+        inv = np.float32(1.0) / np.maximum(hnorm, np.float32(1e-12))
+        hx *= inv
+        hy *= inv
+        hz *= inv
+        np.negative(hx * p0x + hy * p0y + hz * p0z, out=hd)
+        if E:
+            ev = np.empty((n, E, 4), dtype=np.float32)  # homogeneous eval points
+            ev[:, :, 0] = sx[:, 3 * H :]
+            ev[:, :, 1] = sy[:, 3 * H :]
+            ev[:, :, 2] = sz[:, 3 * H :]
+            ev[:, :, 3] = 1.0
+            dist = np.matmul(ev, hyp)  # (n, E, H) signed distances
+            np.abs(dist, out=dist)
+            inside_e = np.less(dist, tol)
+            if E < 256:  # count along E with a uint8 accumulator (no overflow)
+                inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
+            else:
+                inl = inside_e.sum(axis=1, dtype=np.int32)
         else:
-            ev_pts, ev_ok = rel, inside
-        dist = np.abs(np.einsum("nei,nhi->nhe", ev_pts, hn) + hd[:, :, None])
-        inl = ((dist < tol) & ev_ok[:, None, :]).sum(axis=2)
+            inl = np.zeros((n, H), dtype=np.int32)
+            for j in range(H):
+                dj = rel[0] * hx[:, j, None]
+                dj += rel[1] * hy[:, j, None]
+                dj += rel[2] * hz[:, j, None]
+                dj += hd[:, j, None]
+                np.abs(dj, out=dj)
+                inl[:, j] = np.count_nonzero((dj < tol) & inside, axis=1)
         inl[degenerate] = -1
-        best = np.argmax(inl, axis=1)
-        bn = hn[np.arange(n), best]  # (n, 3)
-        bd = hd[np.arange(n), best]
-        full = np.abs(np.einsum("nmi,ni->nm", rel, bn) + bd[:, None])
+        best = np.argmax(inl, axis=1)  # first maximum
+        cols_n = np.arange(n)
+        bn = np.stack([hx[cols_n, best], hy[cols_n, best], hz[cols_n, best]], axis=1)
+        bd = hd[cols_n, best]
+        full = rel[0] * bn[:, 0, None]
+        full += rel[1] * bn[:, 1, None]
+        full += rel[2] * bn[:, 2, None]
+        full += bd[:, None]
+        np.abs(full, out=full)
         full_in = (full < tol) & inside
-        n_in = full_in.sum(axis=1)
-        r = np.sqrt((np.where(full_in, full, 0.0) ** 2).sum(axis=1) / np.maximum(n_in, 1))
-        good = (count >= 3) & ~degenerate[np.arange(n), best] & (n_in >= 3)
+        n_in = np.count_nonzero(full_in, axis=1)
+        full *= full_in
+        r = np.sqrt(np.einsum("ij,ij->i", full, full) / np.maximum(n_in, 1).astype(np.float32))
+        good = (count >= 3) & ~degenerate[cols_n, best] & (n_in >= 3)
+        centre = np.stack([np.take(p, cidx) for p in planes], axis=1)
         flip = np.einsum("ni,ni->n", bn, centre) > 0
-        bn = np.where(flip[:, None], -bn, bn)
+        bn[flip] *= -1.0
         rr, cc = rows[sl][good], cols[sl][good]
         normals[rr, cc] = bn[good]
         rms[rr, cc] = r[good]
