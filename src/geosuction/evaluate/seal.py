@@ -14,6 +14,9 @@ The test, for a grasp point ``p`` and unit approach ``a`` (the way the cup trave
    plus ``n_inner`` rays inside the lip (the centre and a circle of radius r / 2).
 2. Every lip ray must hit the **same object**, on a **front face** (a ray that
    falls off the edge, through a hole, or onto another object breaks the seal).
+   Back faces count as holes only on open meshes: on a closed (generated)
+   carton they are where a fold made the surface pass through itself (the
+   generator has no collision handling), and material is there all the same.
 3. The lip hits are fitted with a least-squares plane. The largest distance of a
    lip hit from it must be at most ``max_ring_deviation_m`` (the lip's
    compliance: how far it can stretch out of its plane to follow a fold, crease or corner).
@@ -195,7 +198,10 @@ def evaluate_seal(caster, point_m: np.ndarray, approach: np.ndarray, params: Sea
         return _fail("ring_off_object", first, ring)
     if target_index is not None and first != target_index:
         return _fail("ring_on_other_object", first, ring)
-    if not np.all(facing[:nr]):
+    # A back face means a hole only in an open mesh; on a closed one it is a
+    # self-intersection of a generated fold, with material there all the same.
+    open_mesh = not getattr(caster.meshes[first], "closed", False)
+    if open_mesh and not np.all(facing[:nr]):
         return _fail("back_face", first, ring)
     centre = ring.mean(axis=0)
     _, _, vt = np.linalg.svd(ring - centre)
@@ -220,7 +226,7 @@ def evaluate_seal(caster, point_m: np.ndarray, approach: np.ndarray, params: Sea
     if tilt > params.max_tilt_rad:
         return _fail("tilt", first, ring, **kw)
     in_idx, in_t, in_hits = idx[nr:], t[nr:], hits[nr:]
-    if np.any(in_idx != first) or not np.all(np.isfinite(in_t)) or not np.all(facing[nr:]):
+    if np.any(in_idx != first) or not np.all(np.isfinite(in_t)) or (open_mesh and not np.all(facing[nr:])):
         return _fail("inner_leak", first, ring, **kw)
     protrusion = float(((in_hits - centre) @ normal).max())
     kw["inner_protrusion_m"] = protrusion

@@ -29,8 +29,10 @@ Deformation levels (the paper, Sec. IV-A):
 1. undeformed prism;
 2. mild folding and surface irregularity: one or two gentle bends, panel
    bulging of a few millimetres, at most one shallow dent;
-3. heavily crushed: partial flattening, two to four sharp creases, several
-   deep dents, crumple noise; the original geometry is largely lost.
+3. heavily crushed: partial flattening to 25-50 % of the depth, two or three
+   sharp creases of 11-34 degrees, two to four dents of 3-10 mm, a sub-millimetre
+   wrinkle; the original geometry is largely lost, but (paperboard being stiff)
+   between the creases it stays faceted rather than finely crumpled.
 """
 
 from __future__ import annotations
@@ -207,7 +209,7 @@ def deform(verts: np.ndarray, tris: np.ndarray, size: np.ndarray, level: int,
             v = _dents(v, n, c, np.array([rng.uniform(0.01, 0.02)]), np.array([rng.uniform(0.002, 0.005)]))
         return v
     # Level 3: partial flattening along the depth axis, stronger near one end.
-    squash = rng.uniform(0.3, 0.6)
+    squash = rng.uniform(0.25, 0.5)
     t = np.clip((v[:, 2] / h - rng.uniform(0.0, 0.4)) / 0.6, 0, 1)
     if rng.random() < 0.5:
         t = 1 - t
@@ -215,21 +217,23 @@ def deform(verts: np.ndarray, tris: np.ndarray, size: np.ndarray, level: int,
     v[:, 1] *= fy
     v[:, 0] *= 1 + 0.25 * (1 - fy) * (1 - (2 * v[:, 2] / h - 1) ** 2)
     # Sharp creases along random planes.
-    for _ in range(rng.integers(2, 5)):
+    for _ in range(rng.integers(2, 4)):
         normal = rng.normal(size=3)
         normal[2] += 2.0 * rng.choice([-1, 1])
         normal /= np.linalg.norm(normal)
         point = centre + rng.uniform(-0.3, 0.3, 3) * size
         axis = np.cross(normal, rng.normal(size=3))
         axis /= np.linalg.norm(axis)
-        v = _fold(v, point, normal, axis, rng.uniform(0.3, 0.8) * rng.choice([-1, 1]),
+        v = _fold(v, point, normal, axis, rng.uniform(0.2, 0.6) * rng.choice([-1, 1]),
                   rng.uniform(0.002, 0.006))
+    # Dents, then a low wrinkle: paperboard is stiff, it facets along creases
+    # rather than wrinkling finely, so the wrinkle stays below a millimetre.
     n = vertex_normals(v, tris)
-    k = rng.integers(2, 6)
-    v = _dents(v, n, v[rng.integers(len(v), size=k)], rng.uniform(0.01, 0.025, k),
-               rng.uniform(0.005, 0.015, k))
+    k = rng.integers(2, 5)
+    v = _dents(v, n, v[rng.integers(len(v), size=k)], rng.uniform(0.012, 0.025, k),
+               rng.uniform(0.003, 0.010, k))
     n = vertex_normals(v, tris)
-    v = v + n * (rng.uniform(0.0015, 0.003) * _noise_field(v, rng.uniform(0.02, 0.04), rng, 16))[:, None]
+    v = v + n * (rng.uniform(0.0004, 0.001) * _noise_field(v, rng.uniform(0.03, 0.06), rng, 16))[:, None]
     return v
 
 
@@ -331,12 +335,71 @@ def make_distractor(kind: str | None = None, *, rng=None) -> tuple[Mesh, CartonS
     raise ValueError(f"distractor kind must be one of {DISTRACTOR_KINDS}, got {kind!r}")
 
 
+def _stable_rotation(mesh: Mesh, rng: np.random.Generator) -> np.ndarray:
+    """A rotation putting a quasi-statically stable facet of the convex hull down.
+
+    Hull triangles are grouped into planar facets (normals within ~3 deg, offsets
+    within 1 mm); a facet is stable when the centre of mass projects inside it.
+    One stable facet is drawn with probability proportional to its area (large
+    flat sides are where a crushed carton comes to rest).
+    """
+    from scipy.spatial import ConvexHull
+
+    v = mesh.vertices
+    _, com = mesh.volume_and_centroid()
+    hull = ConvexHull(v)
+    normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
+    a, b, c = (v[hull.simplices[:, i]] for i in range(3))
+    areas = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    order = np.argsort(-areas)
+    group = -np.ones(len(areas), int)
+    reps: list[int] = []
+    for i in order:
+        for g, j in enumerate(reps):
+            if normals[i] @ normals[j] > 0.9986 and abs(offsets[i] - offsets[j]) < 0.001:
+                group[i] = g
+                break
+        else:
+            group[i] = len(reps)
+            reps.append(i)
+    weights = []
+    for g, j in enumerate(reps):
+        n = normals[j]
+        idx = np.unique(hull.simplices[group == g])
+        # 2-D basis of the facet plane; is the projected centre of mass inside?
+        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        pts = np.stack([v[idx] @ e1, v[idx] @ e2], axis=1)
+        q = np.array([com @ e1, com @ e2])
+        inside = False
+        if len(idx) >= 3:
+            try:
+                h2 = ConvexHull(pts)
+                inside = bool(np.all(h2.equations[:, :2] @ q + h2.equations[:, 2] <= -1e-4))
+            except Exception:  # degenerate (collinear) facet  # noqa: BLE001
+                inside = False
+        weights.append(areas[group == g].sum() if inside else 0.0)
+    weights = np.asarray(weights)
+    if weights.sum() <= 0:
+        weights = np.array([areas[group == g].sum() for g in range(len(reps))])
+    g = int(rng.choice(len(reps), p=weights / weights.sum()))
+    n = normals[reps[g]]  # outward facet normal: turn it to -z
+    target = np.array([0.0, 0.0, -1.0])
+    axis = np.cross(n, target)
+    s_, c_ = np.linalg.norm(axis), float(n @ target)
+    if s_ < 1e-9:
+        return np.eye(3) if c_ > 0 else rotation_about([1.0, 0, 0], np.pi)
+    return rotation_about(axis / s_, np.arctan2(s_, c_))
+
+
 def rest_on_conveyor(mesh: Mesh, spec: CartonSpec, rng=None) -> tuple[Mesh, np.ndarray]:
     """Lay an object down as it lands on a belt: choose a resting side and a yaw.
 
-    Cartons mostly lie on a large face (70 %), else on a narrow side (20 %) or
-    stand (10 %, levels 1-2 only); bottles lie down; cups stand or lie; film
-    stays flat. The result is centred at x = y = 0 with its lowest point at z = 0.
+    Undeformed cartons lie on a large face (70 %), a narrow side (20 %) or stand
+    (10 %); deformed ones (levels 2-3) rest on a stable facet of their convex
+    hull drawn by area (:func:`_stable_rotation`); bottles lie down; cups stand
+    or lie; film stays flat. The result is centred at x = y = 0 with its lowest point at z = 0.
 
     Returns
     -------
@@ -346,7 +409,9 @@ def rest_on_conveyor(mesh: Mesh, spec: CartonSpec, rng=None) -> tuple[Mesh, np.n
     """
     rng = np.random.default_rng(rng)
     R = np.eye(3)
-    if spec.is_carton:
+    if spec.is_carton and spec.level > 1:
+        R = _stable_rotation(mesh, rng)
+    elif spec.is_carton:
         u = rng.random()
         if u < 0.7 or spec.level == 3:
             R = rotation_about([1.0, 0, 0], np.pi / 2 * rng.choice([-1, 1]))  # on a large face
