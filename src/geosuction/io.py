@@ -122,20 +122,23 @@ def read_frame(path: str | os.PathLike) -> Frame:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no such frame file: {path}")
-    try:
-        npz = np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
-        raise ValueError(f"{path.name}: not a readable .npz file ({exc})") from None
-    except ValueError as exc:
-        raise ValueError(f"{path.name}: cannot load ({exc})") from None
-    with npz as data:
+    with open(path, "rb") as fh:  # we own the handle: closed on every error path
         try:
-            return _frame_from_npz(data, path)
-        except ValueError as exc:
-            msg = str(exc)
-            raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+            npz = np.load(fh, allow_pickle=False)
         except (zipfile.BadZipFile, OSError, EOFError) as exc:
-            raise ValueError(f"{path.name}: corrupt .npz member ({exc})") from None
+            raise ValueError(f"{path.name}: not a readable .npz file ({exc})") from None
+        except ValueError as exc:
+            raise ValueError(f"{path.name}: cannot load ({exc})") from None
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path.name}: a single .npy array, not an .npz archive")
+        with npz as data:
+            try:
+                return _frame_from_npz(data, path)
+            except ValueError as exc:
+                msg = str(exc)
+                raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+            except (zipfile.BadZipFile, OSError, EOFError) as exc:
+                raise ValueError(f"{path.name}: corrupt .npz member ({exc})") from None
 
 
 def _frame_from_npz(data: Any, path: Path) -> Frame:
