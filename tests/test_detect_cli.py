@@ -28,6 +28,14 @@ def offline_env(monkeypatch):
         monkeypatch.delenv(var, raising=False)
 
 
+try:
+    import google.genai  # noqa: F401
+
+    NO_KEY_MESSAGE = "no Gemini API key: set GEMINI_API_KEY"
+except ImportError:  # without the vlm extra the adapter says what to install
+    NO_KEY_MESSAGE = "pip install 'geosuction[vlm]'"
+
+
 def run(args, env=None):
     return CliRunner().invoke(cli, args, env=env, catch_exceptions=False)
 
@@ -93,7 +101,7 @@ def test_bad_inputs_exit_2_with_one_line(scene, tmp_path, offline_env):
         ),
         (
             ["detect", str(path), "--prompt", "cartons", "--out", str(tmp_path / "o.npz")],
-            "no Gemini API key: set GEMINI_API_KEY",
+            NO_KEY_MESSAGE,
         ),
         (
             [
