@@ -45,13 +45,14 @@ def footprint_average(
     """
     k = disk_kernel(radius_px)
     m = valid.astype(np.float32)
-    kw = dict(ddepth=cv2.CV_32F, kernel=k, borderType=cv2.BORDER_CONSTANT)
-    num = cv2.filter2D(np.ascontiguousarray(score * m, dtype=np.float32), **kw)
-    den = cv2.filter2D(m, **kw)
-    avg = np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
-    if support is None:
-        cov = den
-    else:
-        cov = cv2.filter2D(support.astype(np.float32), **kw)
-    coverage = np.clip(cov / np.float32(k.sum()), 0.0, 1.0).astype(np.float32)
-    return np.clip(avg, 0.0, 1.0), coverage
+    sup = m if support is None else support.astype(np.float32)
+    # One 3-channel filter for numerator, denominator and coverage.
+    stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
+    out = cv2.filter2D(stack, cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
+    num, den, cov = out[..., 0], out[..., 1], out[..., 2]
+    avg = np.zeros(num.shape, dtype=np.float32)
+    np.divide(num, den, out=avg, where=den > 1e-6)
+    np.clip(avg, 0.0, 1.0, out=avg)
+    coverage = cov * np.float32(1.0 / k.sum())
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    return avg, coverage

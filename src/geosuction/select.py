@@ -63,15 +63,14 @@ def rank_candidates(
     """Up to ``n`` candidate indices: ``first``, then the best-scoring points,
     each at least ``radius_m`` (3-D) from every one already chosen (greedy NMS)."""
     pts = np.asarray(points, dtype=np.float64)
-    alive = np.ones(pts.shape[0], dtype=bool)
+    left = np.asarray(score, dtype=np.float64).copy()  # -inf once suppressed
     chosen = [int(first)]
     r2 = float(radius_m) ** 2
-    order = np.argsort(-np.asarray(score), kind="stable")
     while len(chosen) < n:
-        last = pts[chosen[-1]]
-        alive &= ((pts - last) ** 2).sum(axis=1) >= r2
-        remaining = order[alive[order]]
-        if remaining.size == 0:
+        d = pts - pts[chosen[-1]]
+        left[np.einsum("ij,ij->i", d, d) < r2] = -np.inf
+        best = int(np.argmax(left))  # first maximum: the stable best-first order
+        if left[best] == -np.inf:
             break
-        chosen.append(int(remaining[0]))
+        chosen.append(best)
     return chosen

@@ -45,15 +45,23 @@ def normal_window_sigma(
     """
     size = int(window_px) | 1
     m = valid.astype(np.float32)
-    nm = normals * m[..., None]
+    m3 = cv2.merge([m, m, m])  # same layout as the normals: no broadcasting
+    nm = np.multiply(normals, m3, dtype=np.float32)
     count = _box(m, size)
     s1 = _box(nm, size)
-    s2 = _box(nm * nm, size)
-    safe = np.maximum(count, 1.0)[..., None]
-    mean = s1 / safe
-    var = np.maximum(s2 / safe - mean * mean, 0.0)
-    sigma = np.sqrt(var).mean(axis=2)
-    return np.where(valid & (count >= 2), sigma, np.float32(np.inf)).astype(np.float32)
+    s2 = _box(np.multiply(nm, nm, out=nm), size)
+    inv = np.float32(1.0) / np.maximum(count, np.float32(1.0))
+    inv3 = cv2.merge([inv, inv, inv])
+    s1 *= inv3  # the window mean
+    s2 *= inv3
+    s2 -= s1 * s1  # the window variance
+    np.maximum(s2, np.float32(0.0), out=s2)
+    np.sqrt(s2, out=s2)
+    sigma = s2[..., 0] + s2[..., 1]
+    sigma += s2[..., 2]
+    sigma *= np.float32(1.0 / 3.0)
+    sigma[~(valid & (count >= 2))] = np.inf
+    return sigma
 
 
 def flatness_from_sigma(
