@@ -195,26 +195,29 @@ def _select_k(d2: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return sel, count, kth
 
 
-def _moments(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, sel: np.ndarray | None):
-    """First and second moments (float64) of the selected relative coordinates.
+def _moments(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, sel: np.ndarray | None,
+             out: np.ndarray) -> None:
+    """First and second moments of the selected relative coordinates into ``out`` (9, n).
 
-    ``dx, dy, dz`` (n, M) float32 are zeroed in place outside ``sel``. The sums
-    are taken in float32: the coordinates are relative to the query point
-    (millimetres), so the relative rounding stays near 1e-7.
+    ``dx, dy, dz`` (n, M) float32 are zeroed in place outside ``sel``. Rows of
+    ``out``: sx, sy, sz, sxx, sxy, sxz, syy, syz, szz. The sums are float32:
+    the coordinates are relative to the query point (millimetres), so the
+    relative rounding stays near 1e-7.
     """
     if sel is not None:
         np.multiply(dx, sel, out=dx)
         np.multiply(dy, sel, out=dy)
         np.multiply(dz, sel, out=dz)
-    s1 = [np.einsum("ij->i", v).astype(np.float64) for v in (dx, dy, dz)]
-    s2 = [np.einsum("ij,ij->i", u, v).astype(np.float64)
-          for u, v in ((dx, dx), (dx, dy), (dx, dz), (dy, dy), (dy, dz), (dz, dz))]
-    return s1, s2
+    for i, v in enumerate((dx, dy, dz)):
+        np.einsum("ij->i", v, out=out[i])
+    for i, (u, v) in enumerate(((dx, dx), (dx, dy), (dx, dz), (dy, dy), (dy, dz), (dz, dz))):
+        np.einsum("ij,ij->i", u, v, out=out[3 + i])
 
 
-def _covariance_normals(cnt, s1, s2, center: str) -> np.ndarray:
-    """Normals from moments about the query point: (n, 3) float64."""
-    sxx, sxy, sxz, syy, syz, szz = s2
+def _covariance_normals(cnt: np.ndarray, mom: np.ndarray, center: str) -> np.ndarray:
+    """Normals (n, 3) float64 from (9, n) moments about the query point."""
+    m = mom.astype(np.float64)
+    s1, (sxx, sxy, sxz, syy, syz, szz) = m[:3], m[3:]
     if center == "mean":
         inv = 1.0 / np.maximum(cnt, 1.0)
         mx, my, mz = s1[0] * inv, s1[1] * inv, s1[2] * inv
@@ -250,18 +253,21 @@ def normals_knn(
     search : {"exact", "window"}
         ``"exact"``: the k nearest 3-D neighbours among all of ``valid``. The
         k nearest among the pixels of an image disk of ``window_radius_px``
-        are computed first; where the k-th of them is closer than any point
-        outside the disk can possibly be (a bound from the angle between pixel
-        rays, valid for a pinhole back-projection, which is checked) they *are*
-        the exact answer. The other pixels are tried once more with a disk
-        3 pixels wider; what is still uncertain is queried in a k-d tree. ``"window"``: the first disk's answer everywhere (an
-        approximation: near mask borders and on steep surfaces a true
-        neighbour may lie outside the disk). Ties at the k-th distance may be
-        broken differently from a k-d tree.
+        are computed first. A point outside a disk of exterior pixel distance
+        rho lies at least ``z t / (|d| + t)`` from the query (``t = rho /
+        max(fx, fy)``, ``d = (x/z, y/z, 1)``: the angle between pixel rays;
+        valid for a pinhole back-projection, which is checked). Where the
+        k-th window distance is below that bound the window answer *is* the
+        exact one; the other pixels (about 20% on real 1280x720 frames,
+        mostly along mask borders) are queried in a k-d tree.
+        ``"window"``: the first disk's answer everywhere (an approximation:
+        near mask borders and on steep surfaces a true neighbour may lie
+        outside the disk). Ties at the k-th distance may be broken
+        differently from a k-d tree.
     window_radius_px : float
-        Radius of the image disk of candidate neighbours (pixels).
+        Radius of the first image disk of candidate neighbours (pixels).
     chunk : int
-        Pixels per vectorised batch (bounds memory).
+        Pixels per vectorised batch (bounds memory; cache-sized by default).
 
     Returns
     -------
@@ -280,31 +286,24 @@ def normals_knn(
     if k < 3:
         return normals, ok
     pts = np.ascontiguousarray(points[rows, cols], dtype=np.float32)
-    if search == "window":
-        est, _ = _window_normals(points, valid, rows, cols, window_radius_px, k, center, chunk)
-    else:
-        steps = _pinhole_steps(points, rows, cols)
+    mom = np.empty((9, n), dtype=np.float32)
+    count = np.full(n, k, dtype=np.intp)
+    steps = _pinhole_steps(points, rows, cols) if search == "exact" else None
+    if search == "window" or steps is not None:
+        kth = _window_moments(points, valid, rows, cols, window_radius_px, k, chunk, mom, count)
+    if search == "exact":
         todo = np.arange(n)
-        est = np.full((n, 3), np.nan)
-        if steps is not None:  # else: not a pinhole image, no certificate
-            # A point outside the disk lies at least |p| sin(angle between the
-            # pixel rays) away; sin >= t / (|d|(|d| + t)) with t the smallest
-            # normalised exterior offset and d = (x/z, y/z, 1).
+        if steps is not None:
             z = pts[:, 2].astype(np.float64)
             dn = np.sqrt((pts[:, 0] / z) ** 2 + (pts[:, 1] / z) ** 2 + 1.0)
-            for radius in (window_radius_px, window_radius_px + 3.0):
-                sub, kth = _window_normals(points, valid, rows[todo], cols[todo], radius, k,
-                                           center, chunk)
-                t = window_offsets(radius)[1] * min(steps)
-                bound = z[todo] * t / (dn[todo] + t)
-                sure = kth <= bound * bound
-                est[todo[sure]] = sub[sure]
-                todo = todo[~sure]
-                if todo.size == 0:
-                    break
+            t = window_offsets(window_radius_px)[1] * min(steps)
+            bound = z * t / (dn + t)
+            todo = np.flatnonzero(~(kth <= bound * bound))
         if todo.size:
-            est[todo] = _kdtree_normals(pts, todo, k, center, workers)
-    good = np.all(np.isfinite(est), axis=1)
+            _kdtree_moments(pts, todo, k, workers, mom)
+            count[todo] = k
+    est = _covariance_normals(count.astype(np.float64), mom, center)
+    good = (count >= 3) & np.all(np.isfinite(est), axis=1)
     est32 = est.astype(np.float32)
     flip = np.einsum("ij,ij->i", est32, pts) > 0
     est32[flip] *= -1.0
@@ -313,8 +312,9 @@ def normals_knn(
     return normals, ok
 
 
-def _kdtree_normals(pts: np.ndarray, which: np.ndarray, k: int, center: str, workers: int):
-    """Exact k-nearest normals of ``pts[which]`` among all ``pts``: (len(which), 3) float64."""
+def _kdtree_moments(pts: np.ndarray, which: np.ndarray, k: int, workers: int,
+                    mom: np.ndarray) -> None:
+    """Exact k-nearest moments of ``pts[which]`` among all ``pts`` into ``mom[:, which]``."""
     tree = cKDTree(pts)
     q = pts[which]
     # Thread start-up costs more than it saves on small batches.
@@ -322,16 +322,17 @@ def _kdtree_normals(pts: np.ndarray, which: np.ndarray, k: int, center: str, wor
     dx = pts[idx, 0] - q[:, 0, None]
     dy = pts[idx, 1] - q[:, 1, None]
     dz = pts[idx, 2] - q[:, 2, None]
-    s1, s2 = _moments(dx, dy, dz, None)
-    return _covariance_normals(np.full(q.shape[0], float(k)), s1, s2, center)
+    sub = np.empty((9, which.size), dtype=np.float32)
+    _moments(dx, dy, dz, None, sub)
+    mom[:, which] = sub
 
 
-def _window_normals(points, valid, rows, cols, radius_px, k, center, chunk):
-    """Window-candidate KNN normals of the valid pixels ``(rows, cols)``.
+def _window_moments(points, valid, rows, cols, radius_px, k, chunk, mom, count) -> np.ndarray:
+    """Window-candidate KNN moments of the valid pixels ``(rows, cols)``.
 
-    Returns ``(normals (n, 3) float64, kth_d2 (n,) float32)``: NaN normals
-    where fewer than 3 neighbours were found, and the squared distance of the
-    k-th selected neighbour (inf where the disk held fewer than k cloud points).
+    Fills ``mom`` (9, n) and ``count`` (n,) (neighbours used: fewer than k
+    only where the disk held fewer cloud points); returns the squared distance
+    of the k-th selected neighbour (n,) float32, inf where there was none.
     """
     offsets, _ = window_offsets(radius_px)
     h, w = valid.shape
@@ -345,11 +346,11 @@ def _window_normals(points, valid, rows, cols, radius_px, k, center, chunk):
     off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
     centre = (rows + R).astype(np.intp) * wp + (cols + R)
     n = rows.size
-    out = np.empty((n, 3), dtype=np.float64)
     kth_all = np.empty(n, dtype=np.float32)
     kk = min(k, off.size)
     for start in range(0, n, chunk):
-        c = centre[start : start + chunk]
+        sl = slice(start, start + chunk)
+        c = centre[sl]
         cand = c[:, None] + off[None, :]
         rel = []
         for plane in planes:
@@ -359,15 +360,14 @@ def _window_normals(points, valid, rows, cols, radius_px, k, center, chunk):
         d2 = rel[0] * rel[0]
         d2 += rel[1] * rel[1]
         d2 += rel[2] * rel[2]
-        sel, count, kth = _select_k(d2, kk)
-        s1, s2 = _moments(rel[0], rel[1], rel[2], sel)
-        normals = _covariance_normals(count.astype(np.float64), s1, s2, center)
-        normals[count < 3] = np.nan
-        out[start : start + chunk] = normals
+        sel, cnt, kth = _select_k(d2, kk)
+        _moments(rel[0], rel[1], rel[2], sel, mom[:, sl])
+        count[sl] = cnt
+        kth[kth >= _FAR_D2] = np.inf
         if kk < k:
             kth[:] = np.inf
-        kth_all[start : start + chunk] = np.where(kth < _FAR_D2, kth, np.float32(np.inf))
-    return out, kth_all
+        kth_all[sl] = kth
+    return kth_all
 
 
 def normals_sobel(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -62,6 +62,16 @@ class ScoringParams:
     knn_center : str
         ``"mean"`` (Hoppe / Open3D: covariance about the neighbourhood mean) or
         ``"point"`` (the paper's equation: about the query point).
+    knn_search : str
+        ``"exact"`` (default): the k nearest 3-D neighbours (an image-window
+        search whose answer is used only where it is provably exact, a k-d
+        tree elsewhere). ``"window"``: the k nearest among the pixels of an
+        image disk of ``knn_window_radius_px`` around each pixel, an
+        approximation (about 2x faster; see ``docs/performance.md`` for its
+        effect on the selected grasps).
+    knn_window_radius_px : float
+        Radius in pixels of that image disk (both searches; for ``"exact"``
+        it only changes the speed).
     s_min : float
         Sealing threshold on the footprint-averaged score.
     min_support_fraction : float
@@ -91,6 +101,8 @@ class ScoringParams:
     edge_penalty: bool = True
     knn_k: int = 30
     knn_center: str = "mean"
+    knn_search: str = "exact"
+    knn_window_radius_px: float = 4.5
     s_min: float = 0.5
     min_support_fraction: float = 0.9
     step_tol_m: float = 0.004
@@ -127,6 +139,11 @@ class ScoringParams:
             )
         if self.knn_center not in ("mean", "point"):
             raise ValueError(f"knn_center must be 'mean' or 'point', got {self.knn_center!r}")
+        if self.knn_search not in ("exact", "window"):
+            raise ValueError(f"knn_search must be 'exact' or 'window', got {self.knn_search!r}")
+        r = self.knn_window_radius_px
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 1.0 <= r <= 50.0:
+            raise ValueError(f"knn_window_radius_px must be a number in [1, 50], got {r!r}")
         if not isinstance(self.edge_penalty, bool):
             raise ValueError(f"edge_penalty must be true or false, got {self.edge_penalty!r}")
 

@@ -87,7 +87,9 @@ def _window_flatness(normals, ok, ctx: ObjectContext, params: ScoringParams) -> 
 
 def surface_knn(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
     """KNN-PCA normals, window flatness."""
-    normals, ok = normals_knn(points, valid, k=params.knn_k, center=params.knn_center)
+    normals, ok = normals_knn(points, valid, k=params.knn_k, center=params.knn_center,
+                              search=params.knn_search,
+                              window_radius_px=params.knn_window_radius_px)
     return SurfaceEstimate(normals, _window_flatness(normals, ok, ctx, params), ok)
 
 
@@ -232,15 +234,17 @@ def score_object(
         eligible = ok
     cand_pts = points[eligible].astype(np.float64)
     cand_score = smooth[eligible]
-    centroid = points[valid].astype(np.float64).mean(axis=0)
+    centroid = np.array(cv2.mean(points, mask=valid.view(np.uint8))[:3])  # float64 sums
     first, fallback = select_point(cand_pts, cand_score, centroid, approach, s_min=params.s_min)
     picks = rank_candidates(cand_pts, cand_score, first, radius_m=params.cup_radius_m,
                             n=params.n_candidates)
     er, ec = np.nonzero(eligible)
     grasps = []
+    pose0 = grasp_pose(np.zeros(3), approach)  # the rotation depends on the approach only
     for rank, i in enumerate(picks):
         r, c = int(er[i]), int(ec[i])
-        pose = grasp_pose(cand_pts[i], approach)
+        pose = pose0.copy()
+        pose[:3, 3] = cand_pts[i]
         grasps.append(Grasp(
             pixel_uv=(int(c + c0), int(r + r0)),
             point_m=cand_pts[i],
