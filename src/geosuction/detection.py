@@ -446,8 +446,9 @@ def draw_detections(rgb: np.ndarray, detection: Detection, *, alpha: float = 0.4
             label += f" {detection.scores[i]:.2f}"
         (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
         ty = y0 - 3 if y0 - th - base - 3 >= 0 else min(h - 1, y0 + th + 3)
-        cv2.rectangle(img, (x0, ty - th - 2), (min(w - 1, x0 + tw + 2), ty + base - 1), colour, -1)
+        tx = max(0, min(x0, w - tw - 3))  # keep the label inside the image
+        cv2.rectangle(img, (tx, ty - th - 2), (min(w - 1, tx + tw + 2), ty + base - 1), colour, -1)
         cv2.putText(
-            img, label, (x0 + 1, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA
+            img, label, (tx + 1, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA
         )
     return img
