@@ -152,9 +152,7 @@ def test_boxes_in_pixels_and_request_shape(server, client, rgb):
     server.script.append(
         (200, reply('[{"label": "milk carton", "box_2d": [100, 250, 500, 750]}]'), 0.0)
     )
-    det = vlm.detect_boxes(
-        rgb, "milk cartons only", client=client, max_side_px=200, thinking_budget=0
-    )
+    det = vlm.detect_boxes(rgb, "milk cartons only", client=client, max_side_px=200)
     # ymin=100 -> 30 px of 300 rows, xmin=250 -> 100 px of 400 columns
     np.testing.assert_allclose(det.boxes_xyxy, [[100.0, 30.0, 300.0, 150.0]])
     assert det.labels == ("milk carton",)
@@ -174,7 +172,7 @@ def test_boxes_in_pixels_and_request_shape(server, client, rgb):
     assert "Target objects: milk cartons only." in text and "box_2d" in text
     gen = req["json"]["generationConfig"]
     thinking = gen.get("thinkingConfig") or gen.get("thinking_config")
-    assert thinking and 0 in thinking.values()
+    assert thinking and "LOW" in thinking.values()  # the default level
 
 
 def test_fenced_reply_with_surrounding_text(server, client, rgb):
@@ -316,7 +314,7 @@ def test_full_image_upload_png(server, client, rgb):
         client=client,
         max_side_px=None,
         image_format="png",
-        thinking_budget=None,
+        thinking_level=None,
         temperature=None,
     )
     parts = server.requests[0]["json"]["contents"][0]["parts"]
@@ -401,3 +399,16 @@ def test_any_client_object_with_generate_content(rgb):
     det = vlm.detect_boxes(rgb, client=fake, model="m")
     assert calls == ["m"] and det.labels == ("x",)
     np.testing.assert_allclose(det.boxes_xyxy, [[0, 0, 200, 150]])
+
+
+def test_thinking_budget_instead_of_level(server, client, rgb):
+    server.script.append((200, reply("[]"), 0.0))
+    vlm.detect_boxes(rgb, client=client, thinking_level=None, thinking_budget=0)
+    gen = server.requests[0]["json"]["generationConfig"]
+    thinking = gen.get("thinkingConfig") or gen.get("thinking_config")
+    assert thinking == {"thinking_budget": 0} or thinking == {"thinkingBudget": 0}
+    with pytest.raises(ValueError, match="not both"):
+        vlm.detect_boxes(rgb, client=client, thinking_level="low", thinking_budget=0)
+    with pytest.raises(ValueError, match="thinking_level must be one of"):
+        vlm.detect_boxes(rgb, client=client, thinking_level="turbo")
+    assert len(server.requests) == 1

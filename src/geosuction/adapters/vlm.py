@@ -82,6 +82,9 @@ nothing else. Return only a JSON list, with no other text, where each entry is \
 {"label": "<short description>", "box_2d": [ymin, xmin, ymax, xmax]} with \
 integer coordinates normalised to 0-1000. Return [] when nothing matches."""
 
+#: Accepted ``thinking_level`` values (case-insensitive).
+THINKING_LEVELS = ("MINIMAL", "LOW", "MEDIUM", "HIGH")
+
 #: HTTP codes that are retried with exponential backoff.
 RETRY_CODES = frozenset({408, 429, 500, 502, 503, 504, 529})
 
@@ -337,7 +340,8 @@ def detect_boxes(
     base_url: str | None = None,
     max_side_px: int | None = 1024,
     image_format: str = "jpeg",
-    thinking_budget: int | None = 0,
+    thinking_level: str | None = "low",
+    thinking_budget: int | None = None,
     temperature: float | None = 0.5,
     timeout_s: float = 60.0,
     retries: int = 3,
@@ -364,8 +368,12 @@ def detect_boxes(
         (the boxes are normalised, so they map back to the full image). None
         uploads the full image.
     image_format : {"jpeg", "png"}
+    thinking_level : {"minimal", "low", "medium", "high"} or None
+        How much the model thinks before answering. The Robotics-ER 2 docs
+        recommend a low level for spatial tasks such as detection (lower latency).
     thinking_budget : int or None
-        Thinking tokens (0: no thinking, lowest latency); None leaves the model's default.
+        Thinking tokens instead (0: none; the control of older models such as ER
+        1.5/1.6). Give at most one of the two; both None keep the model's default.
     temperature : float or None
     timeout_s : float, seconds
         Per-request timeout; a request that runs past it raises
@@ -404,6 +412,13 @@ def detect_boxes(
         raise ValueError(f"retries must be >= 0, got {retries}")
     if thinking_budget is not None and thinking_budget < -1:
         raise ValueError(f"thinking_budget must be >= -1 or None, got {thinking_budget}")
+    if thinking_level is not None and thinking_budget is not None:
+        raise ValueError("give thinking_level or thinking_budget, not both")
+    if thinking_level is not None and thinking_level.upper() not in THINKING_LEVELS:
+        raise ValueError(
+            f"thinking_level must be one of {sorted(x.lower() for x in THINKING_LEVELS)}, "
+            f"got {thinking_level!r}"
+        )
     text_prompt = build_prompt(prompt, template=prompt_template)
     if client is None:
         client = make_client(api_key=api_key, base_url=base_url)
@@ -413,8 +428,11 @@ def detect_boxes(
     config = genai_types.GenerateContentConfig(
         temperature=temperature,
         thinking_config=(
-            genai_types.ThinkingConfig(thinking_budget=thinking_budget)
-            if thinking_budget is not None
+            genai_types.ThinkingConfig(
+                thinking_level=thinking_level.upper() if thinking_level is not None else None,
+                thinking_budget=thinking_budget,
+            )
+            if thinking_level is not None or thinking_budget is not None
             else None
         ),
         http_options=genai_types.HttpOptions(timeout=max(1, int(round(timeout_s * 1000)))),

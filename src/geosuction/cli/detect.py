@@ -57,7 +57,16 @@ def _fail(message: str) -> None:
     "--base-url", help="Gemini endpoint (default: $GOOGLE_GEMINI_BASE_URL, else Google's)."
 )
 @click.option("--timeout", "timeout_s", type=float, help="Gemini request timeout (s).")
-@click.option("--thinking-budget", type=int, help="Gemini thinking tokens (0: none, fastest).")
+@click.option(
+    "--thinking-level",
+    type=click.Choice(["minimal", "low", "medium", "high"]),
+    help="Gemini thinking level (default low: lower latency).",
+)
+@click.option(
+    "--thinking-budget",
+    type=int,
+    help="Gemini thinking tokens instead of a level (0: none; ER 1.x models).",
+)
 @click.option(
     "--max-side",
     "max_side_px",
@@ -82,6 +91,7 @@ def detect(
     device,
     base_url,
     timeout_s,
+    thinking_level,
     thinking_budget,
     max_side_px,
     threshold,
@@ -102,6 +112,7 @@ def detect(
     gemini_only = {
         "--base-url": base_url,
         "--timeout": timeout_s,
+        "--thinking-level": thinking_level,
         "--thinking-budget": thinking_budget,
         "--max-side": max_side_px,
     }
@@ -120,6 +131,7 @@ def detect(
             "model": model,
             "base_url": base_url,
             "timeout_s": timeout_s,
+            "thinking_level": thinking_level,
             "thinking_budget": thinking_budget,
             "max_side_px": max_side_px,
         }
