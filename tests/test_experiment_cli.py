@@ -111,3 +111,15 @@ def test_all_methods_on_one_pose():
     assert len(res.records) == 9
     for rec in res.records:
         assert rec["failure"] is None or rec["failure"].split(":")[0] in ("no_grasp", "seal", "lift", "detection_miss")
+
+
+def test_judge_options_change_the_verdicts():
+    base = _invoke("experiment", "grasp", "--scale", "0.03", "--method", "knn", "--json", "--no-progress")
+    strict = _invoke("experiment", "grasp", "--scale", "0.03", "--method", "knn", "--json", "--no-progress",
+                     "--lip-compliance-mm", "0.01", "--cup-tilt-deg", "1", "--vacuum-kpa", "0.5")
+    assert base.exit_code == 0 and strict.exit_code == 0
+    b, s = json.loads(base.stdout), json.loads(strict.stdout)
+    assert s["meta"]["seal_params"]["max_ring_deviation_m"] == pytest.approx(1e-5)
+    assert s["meta"]["vacuum_params"]["vacuum_kpa"] == 0.5
+    assert s["rows"][-1]["knn"]["k"] <= b["rows"][-1]["knn"]["k"]
+    assert s["rows"][-1]["knn"]["k"] == 0  # 0.5 kPa holds 0.09 N: not even a 9 g carton at s = 2

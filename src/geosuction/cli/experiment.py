@@ -161,6 +161,42 @@ def _with_common(f):
     return f
 
 
+_judge = [
+    click.option("--lip-compliance-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
+                 help="Seal model: largest lip deviation from a plane (default 1.0 mm)."),
+    click.option("--cup-tilt-deg", type=click.FloatRange(min=0.0, min_open=True, max=90.0), default=None,
+                 help="Seal model: largest tilt of the surface from the approach (default 25)."),
+    click.option("--vacuum-kpa", type=click.FloatRange(min=0.0, min_open=True, max=101.0), default=None,
+                 help="Wrench model: vacuum at the cup below atmospheric (default 60 kPa)."),
+]
+
+
+def _with_judge(f):
+    for opt in reversed(_judge):
+        f = opt(f)
+    return f
+
+
+def _judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa) -> dict:
+    """SealParams / VacuumParams from the CLI's user units (None keeps the defaults)."""
+    import math
+
+    from ..evaluate.seal import SealParams
+    from ..evaluate.wrench import VacuumParams
+
+    seal: dict = {}
+    if lip_compliance_mm is not None:
+        seal["max_ring_deviation_m"] = lip_compliance_mm * 1e-3
+    if cup_tilt_deg is not None:
+        seal["max_tilt_rad"] = math.radians(cup_tilt_deg)
+    out: dict = {}
+    if seal:
+        out["seal"] = SealParams(**seal)
+    if vacuum_kpa is not None:
+        out["vacuum"] = VacuumParams(vacuum_kpa=vacuum_kpa)
+    return out
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 def experiment() -> None:
     """Run the paper's experiments on synthetic scenes (needs the 'sim' extra).
@@ -189,25 +225,31 @@ def consistency_cmd(methods, frames, scale, detection, seed, out, as_json, progr
 @experiment.command("grasp")
 @click.option("--method", "methods", type=click.Choice(_METHODS), multiple=True,
               help="Scoring method (repeat; default all three).")
+@_with_judge
 @_with_common
-def grasp_cmd(methods, scale, detection, seed, out, as_json, progress) -> None:
+def grasp_cmd(methods, scale, detection, seed, out, as_json, progress, lip_compliance_mm, cup_tilt_deg,
+              vacuum_kpa) -> None:
     """Table II: single-object grasp success per method and deformation level."""
     from ..evaluate.experiments import run_grasp
 
-    _run("grasp", run_grasp, dict(scale=scale, methods=methods or _METHODS, detection=detection, seed=seed),
-         out, as_json, progress)
+    kwargs = {"scale": scale, "methods": methods or _METHODS, "detection": detection, "seed": seed,
+              **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
+    _run("grasp", run_grasp, kwargs, out, as_json, progress)
 
 
 @experiment.command("clutter")
 @click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True,
               help="Scoring method (the paper's final system uses Sobel).")
+@_with_judge
 @_with_common
-def clutter_cmd(method, scale, detection, seed, out, as_json, progress) -> None:
+def clutter_cmd(method, scale, detection, seed, out, as_json, progress, lip_compliance_mm, cup_tilt_deg,
+                vacuum_kpa) -> None:
     """Table III: detection recall, conditional grasp success and retrieval in clutter."""
     from ..evaluate.experiments import run_clutter
 
-    _run("clutter", run_clutter, dict(scale=scale, method=method, detection=detection, seed=seed),
-         out, as_json, progress)
+    kwargs = {"scale": scale, "method": method, "detection": detection, "seed": seed,
+              **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
+    _run("clutter", run_clutter, kwargs, out, as_json, progress)
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})

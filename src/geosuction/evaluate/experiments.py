@@ -492,6 +492,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
         if not r["grasped"]:
             fails[r["failure"]] = fails.get(r["failure"], 0) + 1
     meta = {"experiment": "clutter", "scale": scale, "method": method, "detection": detection, "seed": seed,
+            "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
             "scenes": scene_info, "failures": dict(sorted(fails.items())),
             "runtime_s": round(time.perf_counter() - t_start, 2),
             "notes": ["one detection-scoring cycle per scene, then sequential picks without re-planning",
@@ -531,6 +532,13 @@ def format_table(result: ExperimentResult) -> str:
     name = result.name
     m = result.meta
     head = f"{name} (synthetic, detection={m.get('detection')}, scale={m.get('scale')}, seed={m.get('seed')})"
+    if name == "clutter":
+        head += f", method={m.get('method')}"
+    if "seal_params" in m:
+        sp, vp = m["seal_params"], m["vacuum_params"]
+        head += (f"\njudge: lip compliance {1e3 * sp['max_ring_deviation_m']:.2g} mm, cup tilt "
+                 f"{math.degrees(sp['max_tilt_rad']):.3g} deg, vacuum {vp['vacuum_kpa']:.3g} kPa "
+                 f"(hold force {vp['vacuum_kpa'] * 1e3 * math.pi * (vp['cup_diameter_m'] / 2) ** 2:.3g} N)")
     if name == "consistency":
         header = ["Lvl", "Method", "N", "SD (mm)", "max dev (mm)", "Time (ms)", "sealed",
                   "| paper N", "SD (mm)", "Time (ms)"]
@@ -565,7 +573,7 @@ def format_table(result: ExperimentResult) -> str:
                          _fmt_rate(r["conditional_success"]), _fmt_rate(r["retrieval"])])
             body.append(["", "paper", str(r["paper_scenes"]), f"{r['paper_recall_pct']}%",
                          f"{r['paper_conditional_pct']}%", f"{r['paper_retrieval_pct']}%"])
-        text = head + f", method={m.get('method')}\nTable III: cluttered scenes\n" + _grid(header, body)
+        text = head + "\nTable III: cluttered scenes\n" + _grid(header, body)
         if m.get("failures"):
             text += "\nnot retrieved: " + ", ".join(f"{k} {v}" for k, v in m["failures"].items())
         return text
