@@ -136,15 +136,41 @@ def object_scales(depth_m: np.ndarray, f_px: float, params: ScoringParams) -> Ob
 
 
 def estimate_approach(
-    frame: Frame, *, exclude: np.ndarray | None = None, rng=None
+    frame: Frame, *, exclude: np.ndarray | None = None, rng=None, max_points: int = 20000
 ) -> tuple[np.ndarray, str, object]:
     """Default approach: minus the support-plane normal, else the optical axis.
 
-    Returns ``(approach (3,), source, plane)`` with source ``"support_plane"`` or
+    Only a regular grid of about ``max_points`` pixels is back-projected and
+    searched for the plane (never the whole frame).
+
+    Parameters
+    ----------
+    frame : Frame
+    exclude : (H, W) or (N, H, W) bool, optional
+        Pixels that are not support (e.g. the instance masks; with N masks
+        their union is taken on the sampled grid only).
+    rng : seed or Generator
+    max_points : int
+        Grid size budget.
+
+    Returns
+    -------
+    ``(approach (3,), source, plane)`` with source ``"support_plane"`` or
     ``"optical_axis"``.
     """
-    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    plane = support_plane_from_points(points, valid, exclude=exclude, rng=rng)
+    h, w = frame.shape
+    step = max(1, int(np.sqrt(h * w / max_points)))
+    k = frame.intrinsics
+    depth = frame.depth_m[::step, ::step]
+    grid_k = type(k)(k.fx / step, k.fy / step, k.cx / step, k.cy / step,
+                     depth.shape[1], depth.shape[0])
+    points, valid = depth_to_points(depth, grid_k)
+    if exclude is not None:
+        ex = np.asarray(exclude, dtype=bool)
+        ex = ex[..., ::step, ::step]
+        exclude = ex.any(axis=0) if ex.ndim == 3 else ex
+    plane = support_plane_from_points(points, valid, exclude=exclude, max_points=max_points,
+                                      rng=rng)
     if plane is None:
         return OPTICAL_AXIS.copy(), "optical_axis", None
     return -plane.normal, "support_plane", plane
@@ -324,7 +350,8 @@ def score_frame(
     elif plane is not None:
         a, source = -plane.normal, "support_plane"
     else:
-        exclude = masks.any(axis=0) if masks.shape[0] else None
+        # The union of the masks is taken on estimate_approach's sampled grid only.
+        exclude = masks if masks.shape[0] else None
         a, source, plane = estimate_approach(frame, exclude=exclude, rng=rng)
         if plane is None:
             notes.append("no support plane found: approach is the camera's optical axis")

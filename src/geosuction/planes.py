@@ -43,8 +43,9 @@ def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
         raise ValueError(f"points must have shape (N>=3, 3), got {p.shape}")
     c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    n = vt[2]
+    d = p - c
+    # Smallest eigenvector of the 3x3 scatter = smallest right singular vector of d.
+    n = np.linalg.eigh(d.T @ d)[1][:, 0]
     if n @ c > 0:
         n = -n
     return n, float(-n @ c)
@@ -96,7 +97,13 @@ def fit_support_plane(
         return None
     normals = normals[good] / norms[good, None]
     offsets = -np.einsum("hi,hi->h", normals, tri[good, 0])
-    counts = (np.abs(score_set @ normals.T + offsets) < inlier_tol_m).sum(axis=0)
+    # (hypotheses, points) float32 distances, counted along rows. einsum, not
+    # BLAS: a K=3 product is memory-bound and BLAS threads only add latency.
+    dist = np.einsum("hk,kn->hn", normals.astype(np.float32),
+                     np.ascontiguousarray(score_set.T, dtype=np.float32))
+    dist += offsets.astype(np.float32)[:, None]
+    np.abs(dist, out=dist)
+    counts = np.count_nonzero(dist < np.float32(inlier_tol_m), axis=1)
     best = int(np.argmax(counts))
     n, d = normals[best], offsets[best]
     for _ in range(3):  # refine on the inliers of all points
