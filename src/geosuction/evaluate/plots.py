@@ -10,7 +10,7 @@ import numpy as np
 
 from .experiments import ExperimentResult
 
-__all__ = ["plot_clutter", "plot_consistency", "plot_grasp", "plot_levels", "plot_result"]
+__all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_grasp", "plot_levels", "plot_result"]
 
 _COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
 
@@ -180,5 +180,57 @@ def plot_levels(path: str | os.PathLike, *, per_level: int = 4, seed: int = 0) -
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle("Synthetic cartons: level 1 (undeformed), 2 (mild), 3 (crushed)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_clutter_example(path: str | os.PathLike, *, n_cartons: int = 7, n_distractors: int = 4,
+                         method: str = "sobel", seed: int = 5) -> Path:
+    """One dense synthetic scene like the paper's Fig. 4: masks, score map, grasps and verdicts.
+
+    Left: RGB with the cartons' ground-truth mask outlines and each selected
+    grasp (green: the judge says sealed and held; red: failed, with the
+    reason). Right: the noisy depth with the footprint-averaged score map.
+    """
+    import cv2
+
+    from ..pipeline import score_frame
+    from ..synth import compose_scene, render_scene
+    from ..synth.raycast import MeshRaycaster
+    from .experiments import judge_grasp
+
+    plt = _pyplot()
+    rng = np.random.default_rng(seed)
+    scene = compose_scene(n_cartons, n_distractors, spread=0.8, max_overlap=0.1, rng=rng)
+    frame, truth = render_scene(scene, rng=rng)
+    result = score_frame(frame, method=method, rng=0)
+    caster = MeshRaycaster(scene.meshes())
+    rgb = frame.rgb.copy()
+    for mask in frame.masks:
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(rgb, contours, -1, (255, 255, 255), 1)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
+    axes[0].imshow(rgb)
+    for obj, j in zip(result.objects, truth["mask_object"]):
+        verdict = judge_grasp(scene, caster, obj.grasp, int(j))
+        if obj.grasp is None:
+            continue
+        u, v = obj.grasp.pixel_uv
+        ok = verdict["success"]
+        axes[0].plot(u, v, "o", ms=7, mfc="lime" if ok else "red", mec="k")
+        if not ok:
+            axes[0].annotate(verdict["failure"], (u, v), xytext=(6, -6), textcoords="offset points",
+                             fontsize=7, color="red", weight="bold")
+    axes[0].set_title(f"{len(frame.masks)} cartons + {n_distractors} distractors: "
+                      f"{method} grasps (green = seal and hold)", fontsize=9)
+    d = frame.depth_m.astype(float)
+    d[d <= 0] = np.nan
+    axes[1].imshow(d, cmap="gray_r")
+    sm = axes[1].imshow(result.score_map, cmap="turbo", vmin=0, vmax=1, alpha=0.85)
+    fig.colorbar(sm, ax=axes[1], fraction=0.03, label="footprint-averaged score")
+    axes[1].set_title("noisy depth (D455-like) and score map", fontsize=9)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
     fig.tight_layout()
     return _save(fig, path)
