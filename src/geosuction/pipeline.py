@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 import cv2
@@ -54,11 +54,13 @@ class SurfaceEstimate:
     normals : (h, w, 3) float32 unit, facing the camera
     flatness : (h, w) float32 in [0, 1], the method's f (edge penalty included)
     ok : (h, w) bool, where both were estimated
+    timings_ms : dict, optional stage times of the method ("normals", "flatness")
     """
 
     normals: np.ndarray
     flatness: np.ndarray
     ok: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -85,22 +87,37 @@ def _window_flatness(normals, ok, ctx: ObjectContext, params: ScoringParams) -> 
     return flatness_from_sigma(sigma, params.sigma_tol, norm=params.flatness_norm, valid=ok)
 
 
+def _ms_since(t: float) -> float:
+    return (time.perf_counter() - t) * 1e3
+
+
 def surface_knn(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
     """KNN-PCA normals, window flatness."""
+    t = time.perf_counter()
     normals, ok = normals_knn(points, valid, k=params.knn_k, center=params.knn_center,
                               search=params.knn_search,
                               window_radius_px=params.knn_window_radius_px)
-    return SurfaceEstimate(normals, _window_flatness(normals, ok, ctx, params), ok)
+    t_n, t = _ms_since(t), time.perf_counter()
+    f = _window_flatness(normals, ok, ctx, params)
+    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
 
 
 def surface_sobel(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
     """Sobel cross-product normals, window flatness."""
+    t = time.perf_counter()
     normals, ok = normals_sobel(points, valid)
-    return SurfaceEstimate(normals, _window_flatness(normals, ok, ctx, params), ok)
+    t_n, t = _ms_since(t), time.perf_counter()
+    f = _window_flatness(normals, ok, ctx, params)
+    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
 
 
 def surface_ransac(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
-    """Local RANSAC planes on the cup sphere, RMS flatness, edge penalty."""
+    """Local RANSAC planes on the cup sphere, RMS flatness, edge penalty.
+
+    Timings: "normals" is the local RANSAC (planes and their inlier RMS),
+    "flatness" the RMS-to-f mapping and the edge penalty.
+    """
+    t = time.perf_counter()
     normals, rms, ok = local_ransac(
         points, valid,
         radius_m=params.cup_radius_m,
@@ -111,10 +128,12 @@ def surface_ransac(points, valid, *, ctx: ObjectContext, params: ScoringParams, 
         stride=params.ransac_stride,
         rng=rng,
     )
+    t_n, t = _ms_since(t), time.perf_counter()
     f = flatness_from_rms(rms, params.seal_tol_m)
     if params.edge_penalty:
         f = f * edge_penalty(valid, points[..., 2], ctx.f_px, params.cup_radius_m)
-    return SurfaceEstimate(normals, np.where(ok, f, 0.0).astype(np.float32), ok)
+    f = np.where(ok, f, 0.0).astype(np.float32)
+    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
 
 
 #: The scoring methods: name -> function(points, valid, *, ctx, params, rng) -> SurfaceEstimate.
@@ -236,6 +255,7 @@ def score_object(
     t = time.perf_counter()
     est = METHODS[method](points, valid, ctx=ctx, params=params, rng=rng)
     timings["surface"] = (time.perf_counter() - t) * 1e3
+    timings.update(est.timings_ms)
     ok = est.ok & valid
     if not ok.any():
         return done(f"{method}: no surface estimate on the object's {n_valid} valid pixels")
