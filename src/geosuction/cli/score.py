@@ -142,9 +142,9 @@ def _add_override_options(func):
 @click.option("--prompt", help="Detect objects from this text first (see 'geosuction detect').")
 @click.option("--prompt-file", type=click.Path(dir_okay=False), help="A full custom detection prompt.")
 @click.option("--detector", type=click.Choice(["gemini", "local", "plane"]), default=None,
-              help="Detector when a prompt is given (default gemini), or 'plane' (offline).")
+              help="Detector: gemini (default with a prompt), local, or plane (offline).")
 @click.option("--segmenter", type=click.Choice(["sam2", "grabcut"]), default=None,
-              help="Box-to-mask segmenter for detections (default sam2).")
+              help="Box-to-mask segmenter for detected boxes (default grabcut).")
 @_add_override_options
 def score(frames, method, as_json, out, overlay, config, approach, seed, profile, prompt,
           prompt_file, detector, segmenter, **overrides):
@@ -194,8 +194,7 @@ def score(frames, method, as_json, out, overlay, config, approach, seed, profile
                     from ..detection import detect_frame
 
                     detection = detect_frame(frame, prompt=prompt, prompt_file=prompt_file,
-                                             detector=detector or "gemini",
-                                             segmenter=segmenter or "sam2", rng=seed)
+                                             detector=detector, segmenter=segmenter, rng=seed)
                 except (ValueError, ImportError, RuntimeError, TimeoutError) as exc:
                     bad += 1
                     click.echo(f"\ngeosuction score: detection failed on {path}: {exc}", err=True)
