@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -302,10 +303,39 @@ def local_ransac(
         rms[rr, cc] = r[good]
         ok[rr, cc] = True
     if stride > 1 and ok.any():
-        # Copy each evaluated result to the nearest valid pixel (within the object).
-        _, (ir, ic) = ndimage.distance_transform_edt(~ok, return_indices=True)
-        fill = valid & ~ok
-        normals[fill] = normals[ir[fill], ic[fill]]
-        rms[fill] = rms[ir[fill], ic[fill]]
-        ok[fill] = ok[ir[fill], ic[fill]]
+        _fill_strided(normals, rms, ok, valid, stride)
     return normals, rms, ok
+
+
+def _fill_strided(normals, rms, ok, valid, stride):
+    """Fill the valid pixels between the evaluated grid nodes, in place.
+
+    Bilinear interpolation of the RMS and of the normals (renormalised) from
+    the evaluated nodes of the surrounding grid cell, weighted by which of them
+    gave a plane; pixels with no such node copy the nearest evaluated pixel.
+    """
+    h, w = valid.shape
+    g_ok = ok[::stride, ::stride].astype(np.float32)
+    layers = [g_ok] + [normals[::stride, ::stride, c] * g_ok for c in range(3)]
+    layers.append(np.where(ok, rms, 0.0)[::stride, ::stride].astype(np.float32) * g_ok)
+    grid = np.ascontiguousarray(np.stack(layers, axis=-1))
+    # dst(x, y) = grid(x / stride, y / stride), bilinear; outside the grid: no weight.
+    M = np.array([[1.0 / stride, 0.0, 0.0], [0.0, 1.0 / stride, 0.0]])
+    up = cv2.warpAffine(grid, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    wsum = up[..., 0]
+    fill = valid & ~ok & (wsum > 1e-3)
+    n = up[..., 1:4][fill]
+    norm = np.linalg.norm(n, axis=1)
+    good = norm > 1e-6
+    idx = tuple(a[good] for a in np.nonzero(fill))
+    normals[idx] = n[good] / norm[good, None]
+    rms[idx] = up[..., 4][idx] / wsum[idx]
+    ok[idx] = True
+    rest = valid & ~ok
+    if rest.any():
+        # No evaluated node around: copy the nearest evaluated pixel.
+        _, (ir, ic) = ndimage.distance_transform_edt(~ok, return_indices=True)
+        normals[rest] = normals[ir[rest], ic[rest]]
+        rms[rest] = rms[ir[rest], ic[rest]]
+        ok[rest] = ok[ir[rest], ic[rest]]
