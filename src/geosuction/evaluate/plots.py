@@ -10,7 +10,7 @@ import numpy as np
 
 from .experiments import ExperimentResult
 
-__all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_grasp", "plot_levels", "plot_result"]
+__all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_grasp", "plot_levels", "plot_result", "result_from_json"]
 
 _COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
 
@@ -75,7 +75,7 @@ def plot_consistency(result: ExperimentResult, path: str | os.PathLike) -> Path:
     """Per-trial 3-D SD of the selected point per method and level (box plots), paper means as stars."""
     plt = _pyplot()
     methods = result.meta["methods"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     ax = axes[0]
     pos, data, cols = [], [], []
     for li, lv in enumerate((1, 2, 3)):
@@ -84,7 +84,7 @@ def plot_consistency(result: ExperimentResult, path: str | os.PathLike) -> Path:
                   and r["sd_mm"] is not None]
             p = li * (len(methods) + 1) + k
             pos.append(p)
-            data.append(sd if sd else [np.nan])
+            data.append(np.maximum(sd, 0.1) if sd else [np.nan])  # log axis: floor at 0.1 mm
             cols.append(_COLORS.get(m))
             row = next(r for r in result.rows if r["level"] == lv and r["method"] == m)
             ax.plot(p, row["paper_sd_mm"], "*", color=cols[-1], mec="k", ms=10, zorder=5)
@@ -95,8 +95,9 @@ def plot_consistency(result: ExperimentResult, path: str | os.PathLike) -> Path:
     centers = [li * (len(methods) + 1) + (len(methods) - 1) / 2 for li in range(3)]
     ax.set_xticks(centers, ["Level 1", "Level 2", "Level 3"])
     ax.set_ylabel("3-D SD of the selected point per trial (mm)")
-    ax.set_title("Spread per method (boxes: sim, stars: paper means)")
-    ax.set_yscale("symlog", linthresh=1)
+    ax.set_title("Point spread per trial (boxes: sim; stars: paper means)", fontsize=9)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=0.1)
     handles = [plt.Rectangle((0, 0), 1, 1, color=_COLORS.get(m), alpha=0.6) for m in methods]
     ax.legend(handles, methods, fontsize=8)
     ax.grid(axis="y", alpha=0.3)
@@ -111,11 +112,12 @@ def plot_consistency(result: ExperimentResult, path: str | os.PathLike) -> Path:
     ax.set_xticks(range(4), ["Level 1", "Level 2", "Level 3", "All"])
     ax.set_yscale("log")
     ax.set_ylabel("scoring time per frame (ms)")
-    ax.set_title("Scoring time (sim: this machine; paper: their PC)")
-    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("Scoring time per frame (sim: this machine; paper: their PC)", fontsize=9)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"Consistency — synthetic, detection={result.meta['detection']}, "
                  f"{result.meta['frames']} frames per trial")
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -143,6 +145,17 @@ def plot_clutter(result: ExperimentResult, path: str | os.PathLike) -> Path:
     ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+def result_from_json(path: str | os.PathLike) -> ExperimentResult:
+    """An :class:`ExperimentResult` read back from the ``.json`` the CLI wrote (to re-plot it)."""
+    import json
+
+    data = json.loads(Path(path).read_text())
+    for row in data["rows"]:
+        if isinstance(row.get("level"), str) and row["level"].isdigit():
+            row["level"] = int(row["level"])
+    return ExperimentResult(data["name"], data["rows"], data["records"], data["meta"])
 
 
 def plot_result(result: ExperimentResult, path: str | os.PathLike) -> Path:
