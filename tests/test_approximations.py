@@ -1,0 +1,110 @@
+"""The speed options against the exact mode, on the real frames.
+
+* ``knn_search="exact"`` (default) must give the k-d tree's neighbourhoods:
+  its normals equal brute-force cKDTree + eigh normals (up to ties).
+* ``knn_search="window"`` (approximation): every selected grasp within 5 mm of
+  the exact mode's (measured on the 54 masked objects of ../shared/realdata:
+  median 0.0 mm, max 4.5 mm).
+* ``ransac_stride=2`` (approximation): RANSAC is random, so it is held to the
+  exact mode's own seed-to-seed spread. Measured: median 1.4 mm, 80% of the
+  objects within 5 mm (exact mode, seed 0 vs seed 1: median 1.4 mm, 87%);
+  the rest jump to another region of near-equal score (scores near s_min).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import geosuction as gs
+from geosuction.normals import normals_knn
+
+from .conftest import REALDATA_REASON, SUMMARY, realdata_files
+
+pytestmark = pytest.mark.realdata
+
+FILES = realdata_files()
+skip_no_data = pytest.mark.skipif(not FILES, reason=REALDATA_REASON)
+
+
+def _frames():
+    for path in FILES:
+        frame = gs.read_frame(path)
+        if frame.masks is not None and frame.n_objects:
+            yield path.stem, frame
+
+
+def _distances_mm(a: gs.FrameResult, b: gs.FrameResult) -> list[float]:
+    out = []
+    for oa, ob in zip(a.objects, b.objects):
+        if oa.grasp is not None and ob.grasp is not None:
+            out.append(float(np.linalg.norm(oa.grasp.point_m - ob.grasp.point_m)) * 1e3)
+    return out
+
+
+@skip_no_data
+def test_exact_knn_equals_kdtree_on_real_objects():
+    checked = compared = 0
+    for name, frame in _frames():
+        for mask in frame.masks[:3]:
+            obj = mask & frame.valid
+            if obj.sum() < 500:
+                continue
+            rows, cols = np.nonzero(obj)
+            r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+            K = frame.intrinsics.crop(r0, c0, r1 - r0, c1 - c0)
+            points, _ = gs.depth_to_points(frame.depth_m[r0:r1, c0:c1], K)
+            valid = obj[r0:r1, c0:c1]
+            normals, ok = normals_knn(points, valid, k=30, search="exact")
+            pts = points[valid].astype(np.float64)
+            dist, idx = cKDTree(pts).query(pts, k=31)
+            nb = pts[idx[:, :30]]
+            nb = nb - nb.mean(axis=1, keepdims=True)
+            ref = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))[1][:, :, 0]
+            dots = np.abs(np.einsum("ij,ij->i", normals[valid], ref))
+            assert ok[valid].all()
+            # Where the 30th and 31st distances (nearly) tie, the neighbourhood is
+            # ambiguous (quantised depth, float32 coordinates); elsewhere: identical.
+            tie = np.isclose(dist[:, 29], dist[:, 30], rtol=1e-4)
+            assert (dots[~tie] > 0.9999).all(), name
+            checked += 1
+            compared += int((~tie).sum())
+    assert checked >= 5
+    assert compared >= 50000  # the check is not vacuous
+
+
+@skip_no_data
+def test_knn_window_search_stays_within_5mm():
+    exact = gs.ScoringParams()
+    window = exact.replace(knn_search="window")
+    d = []
+    for _, frame in _frames():
+        d += _distances_mm(gs.score_frame(frame, exact, method="knn", rng=0),
+                           gs.score_frame(frame, window, method="knn", rng=0))
+    d = np.array(d)
+    SUMMARY.append(f"knn_search='window' vs 'exact': {d.size} objects, median "
+                   f"{np.median(d):.1f} mm, max {d.max():.1f} mm")
+    assert d.size >= 40
+    assert d.max() <= 5.0
+
+
+@skip_no_data
+def test_ransac_stride2_within_the_exact_modes_own_spread():
+    exact = gs.ScoringParams()
+    strided = exact.replace(ransac_stride=2)
+    approx, spread = [], []
+    for _, frame in _frames():
+        ref = gs.score_frame(frame, exact, method="ransac", rng=0)
+        approx += _distances_mm(ref, gs.score_frame(frame, strided, method="ransac", rng=0))
+        spread += _distances_mm(ref, gs.score_frame(frame, exact, method="ransac", rng=1))
+    a, s = np.array(approx), np.array(spread)
+    SUMMARY.append(
+        f"ransac_stride=2 vs stride 1: {a.size} objects, median {np.median(a):.1f} mm, "
+        f"{np.mean(a <= 5):.0%} within 5 mm (stride 1 seed 0 vs 1: median "
+        f"{np.median(s):.1f} mm, {np.mean(s <= 5):.0%} within 5 mm)")
+    assert a.size >= 40
+    assert np.median(a) <= 3.0
+    assert np.mean(a <= 5.0) >= 0.75
+    # Not far outside what the exact mode itself does from one seed to the next.
+    assert np.mean(a <= 5.0) >= np.mean(s <= 5.0) - 0.15
