@@ -123,3 +123,12 @@ def test_judge_options_change_the_verdicts():
     assert s["meta"]["vacuum_params"]["vacuum_kpa"] == 0.5
     assert s["rows"][-1]["knn"]["k"] <= b["rows"][-1]["knn"]["k"]
     assert s["rows"][-1]["knn"]["k"] == 0  # 0.5 kPa holds 0.09 N: not even a 9 g carton at s = 2
+
+
+def test_resolution_option_renders_at_1280x720():
+    r = _invoke("experiment", "grasp", "--scale", "0.01", "--method", "knn", "--resolution", "1280x720",
+                "--json", "--no-progress")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["meta"]["resolution"] == [1280, 720]
+    with pytest.raises(ValueError, match="resolution"):
+        ex.run_grasp(scale=0.01, resolution=(10, 10))

@@ -148,6 +148,8 @@ _common = [
     click.option("--detection", type=click.Choice(["gt", "offline"]), default="gt", show_default=True,
                  help="Ground-truth masks, or the offline depth segmenter."),
     click.option("--seed", type=int, default=0, show_default=True, help="Everything is a function of it."),
+    click.option("--resolution", type=click.Choice(["848x480", "1280x720"]), default="848x480",
+                 show_default=True, help="Camera resolution (D455 depth modes)."),
     click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
                  help="Directory for <name>_<detection>.csv/.json/.txt/.png and _records.csv."),
     click.option("--json", "as_json", is_flag=True, help="Print JSON (meta and rows) instead of the table."),
@@ -175,6 +177,11 @@ def _with_judge(f):
     for opt in reversed(_judge):
         f = opt(f)
     return f
+
+
+def _res(text: str) -> tuple[int, int]:
+    w, h = text.split("x")
+    return int(w), int(h)
 
 
 def _judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa) -> dict:
@@ -213,12 +220,13 @@ def experiment() -> None:
 @click.option("--frames", type=click.IntRange(min=2), default=15, show_default=True,
               help="Noisy frames per trial.")
 @_with_common
-def consistency_cmd(methods, frames, scale, detection, seed, out, as_json, progress) -> None:
+def consistency_cmd(methods, frames, scale, detection, seed, resolution, out, as_json, progress) -> None:
     """Table I: spread of the selected point over repeated noisy frames, and scoring time."""
     from ..evaluate.experiments import run_consistency
 
     _run("consistency", run_consistency,
-         dict(scale=scale, methods=methods or _METHODS, detection=detection, frames=frames, seed=seed),
+         dict(scale=scale, methods=methods or _METHODS, detection=detection, frames=frames, seed=seed,
+              resolution=_res(resolution)),
          out, as_json, progress)
 
 
@@ -227,12 +235,13 @@ def consistency_cmd(methods, frames, scale, detection, seed, out, as_json, progr
               help="Scoring method (repeat; default all three).")
 @_with_judge
 @_with_common
-def grasp_cmd(methods, scale, detection, seed, out, as_json, progress, lip_compliance_mm, cup_tilt_deg,
-              vacuum_kpa) -> None:
+def grasp_cmd(methods, scale, detection, seed, resolution, out, as_json, progress, lip_compliance_mm,
+              cup_tilt_deg, vacuum_kpa) -> None:
     """Table II: single-object grasp success per method and deformation level."""
     from ..evaluate.experiments import run_grasp
 
     kwargs = {"scale": scale, "methods": methods or _METHODS, "detection": detection, "seed": seed,
+              "resolution": _res(resolution),
               **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
     _run("grasp", run_grasp, kwargs, out, as_json, progress)
 
@@ -242,12 +251,13 @@ def grasp_cmd(methods, scale, detection, seed, out, as_json, progress, lip_compl
               help="Scoring method (the paper's final system uses Sobel).")
 @_with_judge
 @_with_common
-def clutter_cmd(method, scale, detection, seed, out, as_json, progress, lip_compliance_mm, cup_tilt_deg,
-                vacuum_kpa) -> None:
+def clutter_cmd(method, scale, detection, seed, resolution, out, as_json, progress, lip_compliance_mm,
+                cup_tilt_deg, vacuum_kpa) -> None:
     """Table III: detection recall, conditional grasp success and retrieval in clutter."""
     from ..evaluate.experiments import run_clutter
 
     kwargs = {"scale": scale, "method": method, "detection": detection, "seed": seed,
+              "resolution": _res(resolution),
               **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
     _run("clutter", run_clutter, kwargs, out, as_json, progress)
 

@@ -131,6 +131,19 @@ def _rng(seed: int, *keys: int) -> np.random.Generator:
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, *[int(k) for k in keys]])
 
 
+def _intrinsics(resolution):
+    """D455-like intrinsics for ``(width, height)``."""
+    from ..synth.camera import d455_intrinsics
+
+    try:
+        w, h = (int(x) for x in resolution)
+    except (TypeError, ValueError):
+        raise ValueError(f"resolution must be (width, height), got {resolution!r}") from None
+    if w < 64 or h < 48:
+        raise ValueError(f"resolution must be at least 64x48, got {w}x{h}")
+    return d455_intrinsics(w, h)
+
+
 def _tick(progress: Progress | None, done: int, total: int) -> None:
     if progress is not None:
         progress(done, total)
@@ -236,7 +249,8 @@ def _score(frame, masks: list[np.ndarray], method: str, params, rng) -> Any:
 
 
 def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt", frames: int = 15,
-                    seed: int = 0, params=None, progress: Progress | None = None) -> ExperimentResult:
+                    seed: int = 0, params=None, resolution: tuple[int, int] = (848, 480),
+                    progress: Progress | None = None) -> ExperimentResult:
     """Table I: scoring consistency and runtime under sensor noise.
 
     Parameters
@@ -262,6 +276,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
     from ..synth.raycast import MeshRaycaster
 
     methods = _check_common(scale, methods, detection)
+    K = _intrinsics(resolution)
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 2:
         raise ValueError(f"frames must be an integer >= 2, got {frames!r}")
     t_start = time.perf_counter()
@@ -272,7 +287,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
     records = []
     for lv in (1, 2, 3):
         for trial in range(n_trials[lv]):
-            scene = single_carton_scene(lv, rng=_rng(seed, 1, lv, trial))
+            scene = single_carton_scene(lv, intrinsics=K, rng=_rng(seed, 1, lv, trial))
             clean = render_clean(scene)
             caster = MeshRaycaster(scene.meshes())
             pts = {m: [] for m in methods}
@@ -336,7 +351,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
                 "paper_n": pn, "paper_sd_mm": psd, "paper_time_ms_mean": pt, "paper_time_ms_sd": pts_,
             })
     meta = {"experiment": "consistency", "scale": scale, "methods": list(methods), "detection": detection,
-            "frames": frames, "seed": seed, "trials_per_level": n_trials,
+            "frames": frames, "seed": seed, "trials_per_level": n_trials, "resolution": list(resolution),
             "runtime_s": round(time.perf_counter() - t_start, 2),
             "notes": ["frames in which detection found no matching carton are excluded (as in the paper)",
                       ("time is geosuction.score_frame's total per frame (support-plane fit + scoring "
@@ -349,7 +364,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
 
 def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt", seed: int = 0,
               params=None, seal: SealParams | None = None, vacuum: VacuumParams | None = None,
-              progress: Progress | None = None) -> ExperimentResult:
+              resolution: tuple[int, int] = (848, 480), progress: Progress | None = None) -> ExperimentResult:
     """Table II: single-object grasp success per method and deformation level.
 
     ``scale`` shrinks the paper's 30 / 30 / 33 poses per level (at least 1 each).
@@ -359,6 +374,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
     from ..synth.raycast import MeshRaycaster
 
     methods = _check_common(scale, methods, detection)
+    K = _intrinsics(resolution)
     t_start = time.perf_counter()
     n_poses = {lv: _scaled(PAPER_TABLE_II[lv]["knn"][1], scale) for lv in (1, 2, 3)}
     total = sum(n_poses.values()) * len(methods)
@@ -367,7 +383,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
     records = []
     for lv in (1, 2, 3):
         for pose in range(n_poses[lv]):
-            scene = single_carton_scene(lv, rng=_rng(seed, 2, lv, pose))
+            scene = single_carton_scene(lv, intrinsics=K, rng=_rng(seed, 2, lv, pose))
             clean = render_clean(scene)
             caster = MeshRaycaster(scene.meshes())
             obj = scene.objects[0]
@@ -405,7 +421,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
             row[f"failures_{m}"] = dict(sorted(fails.items()))
         rows.append(row)
     meta = {"experiment": "grasp", "scale": scale, "methods": list(methods), "detection": detection,
-            "seed": seed, "poses_per_level": n_poses, "runtime_s": round(time.perf_counter() - t_start, 2),
+            "seed": seed, "poses_per_level": n_poses, "resolution": list(resolution), "runtime_s": round(time.perf_counter() - t_start, 2),
             "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
             "notes": ["each method gets its own noisy capture of the same pose",
                       "a detection miss counts as a failed attempt"]}
@@ -424,7 +440,7 @@ def _clutter_plan(scale: float) -> list[tuple[str, int]]:
 
 def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "gt", seed: int = 0,
                 params=None, seal: SealParams | None = None, vacuum: VacuumParams | None = None,
-                progress: Progress | None = None) -> ExperimentResult:
+                resolution: tuple[int, int] = (848, 480), progress: Progress | None = None) -> ExperimentResult:
     """Table III: detection recall, conditional grasp success and retrieval in clutter.
 
     The paper's Sobel method by default. ``scale`` shrinks the 15 sparse and 20
@@ -434,6 +450,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
     from ..synth.raycast import MeshRaycaster
 
     _check_common(scale, (method,), detection)
+    K = _intrinsics(resolution)
     t_start = time.perf_counter()
     plan = _clutter_plan(scale)
     total = len(plan)
@@ -444,7 +461,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
         srng = _rng(seed, 3, si)
         dense = group == "5-8"
         n_distract = int(srng.integers(2, 6) if dense else srng.integers(1, 4))
-        scene = compose_scene(n_cartons, n_distract, spread=0.8 if dense else 1.0,
+        scene = compose_scene(n_cartons, n_distract, intrinsics=K, spread=0.8 if dense else 1.0,
                               max_overlap=0.1 if dense else 0.03, rng=srng)
         clean = render_clean(scene)
         frame, truth = noisy_frame(scene, clean, carton_masks=False, rng=srng)
@@ -492,6 +509,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
         if not r["grasped"]:
             fails[r["failure"]] = fails.get(r["failure"], 0) + 1
     meta = {"experiment": "clutter", "scale": scale, "method": method, "detection": detection, "seed": seed,
+            "resolution": list(resolution),
             "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
             "scenes": scene_info, "failures": dict(sorted(fails.items())),
             "runtime_s": round(time.perf_counter() - t_start, 2),
