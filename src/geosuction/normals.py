@@ -230,6 +230,10 @@ def _covariance_normals(cnt: np.ndarray, mom: np.ndarray, center: str) -> np.nda
     return smallest_eigenvectors(sxx, sxy, sxz, syy, syz, szz)
 
 
+#: Extra radius (pixels) of the retry disk for pixels the first disk could not certify.
+_RETRY_EXTRA_PX = 3.0
+
+
 def normals_knn(
     points: np.ndarray, valid: np.ndarray, *, k: int = 30, center: str = "mean",
     workers: int = -1, search: str = "exact", window_radius_px: float = 4.5,
@@ -258,8 +262,11 @@ def normals_knn(
         max(fx, fy)``, ``d = (x/z, y/z, 1)``: the angle between pixel rays;
         valid for a pinhole back-projection, which is checked). Where the
         k-th window distance is below that bound the window answer *is* the
-        exact one; the other pixels (about 20% on real 1280x720 frames,
-        mostly along mask borders) are queried in a k-d tree.
+        exact one. The k-th window distance also bounds the true k-th
+        distance from above, so for the other pixels (about 20% on real
+        1280x720 frames, mostly along mask borders) a disk 3 px wider is
+        exact wherever its bound exceeds that distance; the remaining pixels
+        are queried in a k-d tree.
         ``"window"``: the first disk's answer everywhere (an approximation:
         near mask borders and on steep surfaces a true neighbour may lie
         outside the disk). Ties at the k-th distance may be broken
@@ -296,9 +303,32 @@ def normals_knn(
         if steps is not None:
             z = pts[:, 2].astype(np.float64)
             dn = np.sqrt((pts[:, 0] / z) ** 2 + (pts[:, 1] / z) ** 2 + 1.0)
-            t = window_offsets(window_radius_px)[1] * min(steps)
-            bound = z * t / (dn + t)
-            todo = np.flatnonzero(~(kth <= bound * bound))
+            step = min(steps)
+
+            def bound2(radius, which):
+                t = window_offsets(radius)[1] * step
+                b = z[which] * t / (dn[which] + t)
+                return b * b
+
+            todo = np.flatnonzero(~(kth <= bound2(window_radius_px, todo)))
+            # The k-th window distance bounds the true k-th distance from above, so
+            # a disk whose exterior bound exceeds it is exact by construction: redo
+            # the pixels for which the retry disk suffices, the rest go to the tree.
+            kd = np.sqrt(kth[todo].astype(np.float64))
+            need = np.full(todo.size, np.inf)
+            near = z[todo] > kd
+            need[near] = kd[near] * dn[todo][near] / (z[todo][near] - kd[near]) / step
+            retry = window_radius_px + _RETRY_EXTRA_PX
+            group = todo[need <= window_offsets(retry)[1]]
+            if group.size:
+                sub_mom = np.empty((9, group.size), dtype=np.float32)
+                sub_count = np.full(group.size, k, dtype=np.intp)
+                sub_kth = _window_moments(points, valid, rows[group], cols[group], retry, k,
+                                          chunk, sub_mom, sub_count)
+                sure = sub_kth <= bound2(retry, group)
+                mom[:, group[sure]] = sub_mom[:, sure]
+                count[group[sure]] = sub_count[sure]
+                todo = np.setdiff1d(todo, group[sure], assume_unique=True)
         if todo.size:
             _kdtree_moments(pts, todo, k, workers, mom)
             count[todo] = k
