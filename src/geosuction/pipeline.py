@@ -178,7 +178,7 @@ def estimate_approach(
     ``"optical_axis"``.
     """
     h, w = frame.shape
-    step = max(1, int(np.sqrt(h * w / max_points)))
+    step = max(1, int(math.ceil(math.sqrt(h * w / max_points))))
     k = frame.intrinsics
     depth = frame.depth_m[::step, ::step]
     grid_k = type(k)(k.fx / step, k.fy / step, k.cx / step, k.cy / step,

@@ -45,8 +45,9 @@ def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
         raise ValueError(f"points must have shape (N>=3, 3), got {p.shape}")
     c = p.mean(axis=0)
     d = p - c
-    # Smallest eigenvector of the 3x3 scatter = smallest right singular vector of d.
-    n = np.linalg.eigh(d.T @ d)[1][:, 0]
+    # Smallest eigenvector of the 3x3 scatter = smallest right singular vector of d
+    # (einsum, not a BLAS call: threads only add latency to a K=3 product).
+    n = np.linalg.eigh(np.einsum("ni,nj->ij", d, d))[1][:, 0]
     if n @ c > 0:
         n = -n
     return n, float(-n @ c)
@@ -83,7 +84,9 @@ def fit_support_plane(
     """
     rng = np.random.default_rng(rng)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    p = p[np.all(np.isfinite(p), axis=1)]
+    finite = np.isfinite(p)
+    if not finite.all():
+        p = p[finite.all(axis=1)]
     if p.shape[0] < 3:
         return None
     if p.shape[0] > max_points:
