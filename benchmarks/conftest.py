@@ -57,6 +57,13 @@ def _cpu_model() -> str:
     return platform.processor() or "?"
 
 
+_LOAD_AT_START: list = []
+
+
+def pytest_sessionstart(session):
+    _LOAD_AT_START[:] = list(os.getloadavg())
+
+
 def pytest_benchmark_update_machine_info(config, machine_info):
     import numpy  # noqa: F401  (so threadpoolctl sees its BLAS)
     import scipy.spatial  # noqa: F401
@@ -64,7 +71,7 @@ def pytest_benchmark_update_machine_info(config, machine_info):
     machine_info["geosuction"] = {
         "cpu_model": _cpu_model(),
         "logical_cpus": os.cpu_count(),
-        "load_average_at_start": os.getloadavg(),
+        "load_average_at_start": _LOAD_AT_START or None,
         "env": {k: os.environ.get(k) for k in
                 ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS",
                  "OPENBLAS_NUM_THREADS")},

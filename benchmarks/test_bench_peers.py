@@ -93,7 +93,7 @@ def _plane_frame(kind):
 def _grid_cloud(frame, max_points=20000):
     """The non-object points on the same grid geosuction's estimate_approach samples."""
     h, w = frame.shape
-    step = max(1, int(np.sqrt(h * w / max_points)))
+    step = max(1, int(np.ceil(np.sqrt(h * w / max_points))))
     points, valid = gs.depth_to_points(frame.depth_m, frame.intrinsics)
     keep = valid & ~frame.masks.any(axis=0)
     return points[::step, ::step][keep[::step, ::step]].astype(np.float64), \

@@ -1,7 +1,7 @@
 """Time versus masked pixels (1k..200k, one box in a 1280x720 frame), per method.
 
-The last test fits ``t = a + b * pixels`` per method and reports how far the
-cost is from linear (the per-pixel cost at the largest size relative to the
+The last test fits ``t = a + b * pixels`` per method (least squares on
+relative errors) and reports how far the cost is from linear (the per-pixel cost at the largest size relative to the
 fitted slope, and R^2); ``benchmarks/plot_scaling.py`` draws the curves from
 the benchmark JSON.
 """
@@ -45,7 +45,8 @@ def test_linearity():
             continue
         done = True
         x, y = np.array(pts, dtype=float).T
-        b, a = np.polyfit(x, y, 1)
+        # Least squares on relative errors (weights 1/t): every size counts alike.
+        b, a = np.polyfit(x, y, 1, w=1.0 / y)
         r2 = 1 - np.sum((y - (a + b * x)) ** 2) / np.sum((y - y.mean()) ** 2)
         i = int(np.argmax(x))
         j = int(np.argmin(np.abs(x - 10000)))

@@ -1,0 +1,107 @@
+"""Plot the scaling sweep and print the summary tables from a benchmark JSON.
+
+Usage::
+
+    python benchmarks/plot_scaling.py BENCHMARK.json [OUT.png]
+
+Reads the file written by ``pytest benchmarks/ --benchmark-json=BENCHMARK.json``
+and draws time versus masked pixels per method (log-log, with the fitted
+linear model), then prints the machine record, the per-frame medians and
+the summary in Markdown for ``docs/performance.md``. Needs matplotlib.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def load(path: Path) -> dict:
+    data = json.loads(path.read_text())
+    if "geosuction" not in data:
+        raise SystemExit(f"{path}: no 'geosuction' section (not written by benchmarks/conftest.py)")
+    return data
+
+
+def plot(data: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    results = data["geosuction"]["results"]
+    fig, ax = plt.subplots(figsize=(7, 4.6), dpi=120)
+    colours = {"sobel": "tab:blue", "knn": "tab:orange", "ransac": "tab:green"}
+    for method, colour in colours.items():
+        pts = sorted((v["mask_px"], v["median_ms"]) for k, v in results.items()
+                     if k.startswith(f"scaling/{method}/") and v.get("median_ms") is not None)
+        if not pts:
+            continue
+        x, y = np.array(pts, dtype=float).T
+        ax.loglog(x, y, "o-", color=colour, label=method)
+        lin = results.get(f"linearity/{method}")
+        if lin:
+            xs = np.geomspace(x.min(), x.max(), 50)
+            ax.loglog(xs, lin["intercept_ms"] + lin["slope_us_per_px"] * 1e-3 * xs, ":",
+                      color=colour, alpha=0.7,
+                      label=f"{method} fit: {lin['slope_us_per_px']:.2f} us/px, "
+                            f"R$^2$={lin['r2']:.3f}")
+    ax.set_xlabel("masked pixels (one box, 1280x720 frame)")
+    ax.set_ylabel("score_frame median (ms)")
+    machine = data.get("machine_info", {}).get("geosuction", {})
+    load_avg = machine.get("load_average_at_start")
+    ax.set_title("geosuction scoring time vs object size"
+                 + (f" (load avg at start {load_avg[0]:.1f})" if load_avg else ""), fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    tmp.replace(out)
+    print(f"wrote {out}")
+
+
+def markdown(data: dict) -> str:
+    g = data["geosuction"]
+    m = data.get("machine_info", {})
+    mi = m.get("geosuction", {})
+    libs = mi.get("libraries", {})
+    pools = libs.get("threadpools")
+    blas = ", ".join(f"{p.get('internal_api')} {p.get('version')} ({p.get('architecture')}, "
+                     f"{p.get('num_threads')} threads)" for p in pools) if isinstance(pools, list) \
+        else str(pools)
+    lines = [
+        f"- CPU: {mi.get('cpu_model')} ({mi.get('logical_cpus')} logical CPUs), "
+        f"Python {libs.get('python')}, {m.get('system', '')} {m.get('release', '')}",
+        f"- numpy {libs.get('numpy')}, scipy {libs.get('scipy')}, opencv {libs.get('cv2')}, "
+        f"open3d {libs.get('open3d')}, pytest-benchmark {libs.get('pytest_benchmark')}",
+        f"- BLAS: {blas}; env {mi.get('env')}",
+        f"- load average at start {mi.get('load_average_at_start')}, at end "
+        f"{g.get('load_average_at_end')} (a shared 2-core machine)",
+        f"- run: {data.get('datetime')}, commit {data.get('commit_info', {}).get('id', '?')[:10]}"
+        f"{' (dirty)' if data.get('commit_info', {}).get('dirty') else ''}",
+        "",
+        "```",
+        *g["summary"],
+        "```",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2:
+        print(__doc__)
+        return 2
+    src = Path(argv[1])
+    out = Path(argv[2]) if len(argv) > 2 else Path("docs/figures/performance/scaling.png")
+    data = load(src)
+    plot(data, out)
+    print(markdown(data))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
