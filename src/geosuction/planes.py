@@ -35,7 +35,8 @@ class Plane:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (metres) of (..., 3) points; positive toward the camera."""
-        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset_m
+        return np.einsum("...i,i->...", np.asarray(points, dtype=np.float64),
+                         self.normal) + self.offset_m
 
 
 def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -110,16 +111,32 @@ def fit_support_plane(
     counts = np.count_nonzero(dist < np.float32(inlier_tol_m), axis=1)
     best = int(np.argmax(counts))
     n, d = normals[best], offsets[best]
-    for _ in range(3):  # refine on the inliers of all points
-        inl = np.abs(p @ n + d) < inlier_tol_m
-        if inl.sum() < 3:
+    # Refine on the inliers of all points: least squares from weighted moments of
+    # contiguous, centred coordinate columns (no gathers, no BLAS calls).
+    origin = p.mean(axis=0)
+    cols = [np.ascontiguousarray(p[:, i] - origin[i]) for i in range(3)]
+    d = d + n @ origin  # the plane in centred coordinates
+
+    def distance(n, d):
+        return cols[0] * n[0] + cols[1] * n[1] + cols[2] * n[2] + d
+
+    for _ in range(3):
+        w = (np.abs(distance(n, d)) < inlier_tol_m).astype(np.float64)
+        cnt = w.sum()
+        if cnt < 3:
             return None
-        n, d = fit_plane_lstsq(p[inl])
-    dist = p @ n + d
+        wc = [w * c for c in cols]
+        m = np.array([v.sum() for v in wc]) / cnt
+        S = np.array([[np.einsum("i,i->", wc[i], cols[j]) for j in range(3)]
+                      for i in range(3)]) / cnt
+        n = np.linalg.eigh(S - np.outer(m, m))[1][:, 0]
+        d = -float(n @ m)
+    dist = distance(n, d)
     inl = np.abs(dist) < inlier_tol_m
     frac = float(inl.mean())
     if frac < min_inlier_fraction:
         return None
+    d = d - n @ origin  # back to camera coordinates
     if n @ p[inl].mean(axis=0) > 0:
         n, d = -n, -d
     return Plane(

@@ -12,7 +12,7 @@ def orthogonal_offset(points: np.ndarray, centroid: np.ndarray, approach: np.nda
     measured orthogonally to the unit approach ``a`` (metres)."""
     a = np.asarray(approach, dtype=np.float64)
     d = np.asarray(points, dtype=np.float64) - np.asarray(centroid, dtype=np.float64)
-    along = d @ a
+    along = np.einsum("ij,j->i", d, a)  # not a BLAS gemv: no thread start-up
     return np.linalg.norm(d - along[:, None] * a[None, :], axis=1)
 
 

@@ -95,7 +95,12 @@ def flatness_from_rms(rms_m: np.ndarray, seal_tol_m: float) -> np.ndarray:
 def tilt_angle(normals: np.ndarray, approach: np.ndarray) -> np.ndarray:
     """theta = arccos(|n . a|) in radians, for (..., 3) normals and a unit approach."""
     a = np.asarray(approach, dtype=np.float32)
-    cos = np.abs(normals @ a)
+    n = np.asarray(normals, dtype=np.float32)
+    # Explicit products, not a BLAS gemv (its threads stall on a busy machine).
+    cos = n[..., 0] * a[0]
+    cos += n[..., 1] * a[1]
+    cos += n[..., 2] * a[2]
+    np.abs(cos, out=cos)
     return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
 
 
