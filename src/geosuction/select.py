@@ -63,12 +63,16 @@ def rank_candidates(
     """Up to ``n`` candidate indices: ``first``, then the best-scoring points,
     each at least ``radius_m`` (3-D) from every one already chosen (greedy NMS)."""
     pts = np.asarray(points, dtype=np.float64)
+    cols = [np.ascontiguousarray(pts[:, i]) for i in range(3)]  # contiguous x, y, z
     left = np.asarray(score, dtype=np.float64).copy()  # -inf once suppressed
     chosen = [int(first)]
     r2 = float(radius_m) ** 2
     while len(chosen) < n:
-        d = pts - pts[chosen[-1]]
-        left[np.einsum("ij,ij->i", d, d) < r2] = -np.inf
+        last = pts[chosen[-1]]
+        d2 = (cols[0] - last[0]) ** 2
+        d2 += (cols[1] - last[1]) ** 2
+        d2 += (cols[2] - last[2]) ** 2
+        left[d2 < r2] = -np.inf
         best = int(np.argmax(left))  # first maximum: the stable best-first order
         if left[best] == -np.inf:
             break
