@@ -16,9 +16,18 @@ def median_ms(benchmark) -> float | None:
     return float(stats.stats.median) * 1e3
 
 
+def min_ms(benchmark) -> float | None:
+    """The benchmark's fastest round in ms (what the code does when it has the CPU)."""
+    stats = getattr(benchmark, "stats", None)
+    if stats is None or getattr(benchmark, "disabled", False):
+        return None
+    return float(stats.stats.min) * 1e3
+
+
 def record(name: str, benchmark=None, **extra) -> None:
     """Register a result for the summary (``extra`` also goes to the JSON's extra_info)."""
-    entry = {"median_ms": median_ms(benchmark) if benchmark is not None else None}
+    entry = {"median_ms": median_ms(benchmark) if benchmark is not None else None,
+             "min_ms": min_ms(benchmark) if benchmark is not None else None}
     entry.update(extra)
     RESULTS[name] = entry
     if benchmark is not None:

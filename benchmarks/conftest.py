@@ -116,25 +116,34 @@ def summary_lines() -> list[str]:
     lines.append("")
     lines.append("Targets (issue 3):")
 
-    def target(label, value, limit, unit="ms", lower_is_better=True):
+    def target(label, value, limit, unit="ms", lower_is_better=True, best=None):
         if value is None:
             lines.append(f"  {label:52s} {'-':>10s}  (target <= {limit}{unit}; not measured)")
             return
         ok = value <= limit if lower_is_better else value >= limit
         lines.append(f"  {label:52s} {_fmt(value):>10s}{unit:3s} target <= {limit}{unit}  "
-                     f"{'MET' if ok else f'MISSED by {value / limit:.1f}x'}")
+                     f"{'MET' if ok else f'MISSED by {value / limit:.1f}x'}"
+                     + ("" if best is None else f"  (min {_fmt(best)}{unit})"))
+
+    def _min(name):
+        r = RESULTS.get(name)
+        return None if r is None else r.get("min_ms")
 
     for m in ("sobel", "knn", "ransac"):
-        target(f"{m}, 1 object ~15k px, 1280x720 (synthetic)",
-               _get(f"frame/{m}/1280x720/1obj/approach_given"),
-               TARGETS[f"{m}_1obj_720p_ms"])
-        target(f"{m}, m2t2_real_00 object 1 (15.7k px, real)",
-               _get(f"reference/{m}/ours"), TARGETS[f"{m}_1obj_720p_ms"])
-    for m in ("ransac",):
-        target("ransac stride 2 (approximation), m2t2_real_00 obj 1",
-               _get(f"reference/{m}/ours_stride2"), TARGETS["ransac_1obj_720p_ms"])
-    target("sobel, 8 objects, 1280x720, approach estimated",
-           _get("frame/sobel/1280x720/8obj/approach_estimated"), TARGETS["sobel_8obj_720p_ms"])
+        key = f"frame/{m}/1280x720/1obj/approach_given"
+        target(f"{m}, 1 object ~15k px, 1280x720 (synthetic)", _get(key),
+               TARGETS[f"{m}_1obj_720p_ms"], best=_min(key))
+        key = f"reference/{m}/ours"
+        target(f"{m}, m2t2_real_00 object 1 (15.7k px, real)", _get(key),
+               TARGETS[f"{m}_1obj_720p_ms"], best=_min(key))
+    target("knn window (approximation), m2t2_real_00 obj 1", _get("reference/knn/ours_window"),
+           TARGETS["knn_1obj_720p_ms"], best=_min("reference/knn/ours_window"))
+    target("ransac stride 2 (approximation), m2t2_real_00 obj 1",
+           _get("reference/ransac/ours_stride2"), TARGETS["ransac_1obj_720p_ms"],
+           best=_min("reference/ransac/ours_stride2"))
+    key = "frame/sobel/1280x720/8obj/approach_estimated"
+    target("sobel, 8 objects, 1280x720, approach estimated", _get(key),
+           TARGETS["sobel_8obj_720p_ms"], best=_min(key))
     for label, key in (("KNN normals / Open3D estimate_normals (synthetic)", "synthetic"),
                        ("KNN normals / Open3D estimate_normals (m2t2 obj 1)", "real")):
         r = _ratio(_get(f"peer/knn_normals/{key}/ours"), _get(f"peer/knn_normals/{key}/open3d"))

@@ -30,36 +30,45 @@ from geosuction.analytic import rotation_matrix
 from geosuction.pipeline import estimate_approach
 
 METHODS = ["sobel", "knn", "ransac"]
-ROUNDS = {"sobel": 15, "knn": 7, "ransac": 5}
+ROUNDS = {"sobel": 25, "knn": 9, "ransac": 5}
 STAGES = ("backproject", "normals", "flatness", "tilt", "footprint", "select")
 OBJECT_PX = 14000  # box size target: the masks come out at ~15k pixels
 #: The table's normal (facing the camera) in the synthetic scenes; the cup travels against it.
 DOWN = -(rotation_matrix((1, 0, 0), math.radians(5.0)) @ np.array([0.0, 0.0, -1.0]))
 
 
+def _stage_sums(r) -> dict:
+    acc = defaultdict(float)
+    for o in getattr(r, "objects", ()):
+        for k, v in o.timings_ms.items():
+            acc[k] += v
+    if hasattr(r, "timings_ms"):
+        acc["approach"] = r.timings_ms.get("approach", 0.0)
+    return dict(acc)
+
+
 def run_rounds(benchmark, fn, rounds):
-    """pedantic() with a warm-up; returns the results of the timed rounds."""
-    results = []
+    """pedantic() with a warm-up; returns ``(last result, per-round stage sums)``.
+
+    Only the stage times of each round are kept, not the results themselves:
+    keeping every FrameResult alive (each holds a full-frame score map) would
+    make every round allocate fresh pages and time the page faults.
+    """
+    stages = []
+    last = []
 
     def target():
         r = fn()
-        results.append(r)
-        return r
+        stages.append(_stage_sums(r))
+        last[:] = [r]
+        return None
 
     benchmark.pedantic(target, rounds=rounds, warmup_rounds=1, iterations=1)
-    return results[1:] if len(results) > 1 else results
+    return last[0], (stages[1:] if len(stages) > 1 else stages)
 
 
-def stage_medians(results) -> dict:
+def stage_medians(per_round) -> dict:
     """Median over rounds of the per-stage times summed over the objects."""
-    per_round = []
-    for r in results:
-        acc = defaultdict(float)
-        for o in r.objects:
-            for k, v in o.timings_ms.items():
-                acc[k] += v
-        acc["approach"] = r.timings_ms.get("approach", 0.0)
-        per_round.append(acc)
     keys = sorted({k for d in per_round for k in d})
     return {k: float(np.median([d.get(k, 0.0) for d in per_round])) for k in keys}
 
@@ -69,12 +78,12 @@ def stage_medians(results) -> dict:
 @pytest.mark.parametrize("method", METHODS)
 def test_frame_approach_given(benchmark, method, size, n_objects):
     frame = box_scene(size[0], size[1], n_objects, OBJECT_PX)
-    results = run_rounds(
+    last, stages = run_rounds(
         benchmark, lambda: gs.score_frame(frame, method=method, approach=DOWN, rng=0),
         ROUNDS[method])
-    assert all(o.grasp is not None for o in results[-1].objects)
+    assert all(o.grasp is not None for o in last.objects)
     record(f"frame/{method}/{size[0]}x{size[1]}/{n_objects}obj/approach_given", benchmark,
-           mask_px=mask_pixels(frame), stages_ms=stage_medians(results))
+           mask_px=mask_pixels(frame), stages_ms=stage_medians(stages))
 
 
 @pytest.mark.parametrize("n_objects", [1, 8])
@@ -82,13 +91,12 @@ def test_frame_approach_given(benchmark, method, size, n_objects):
 def test_frame_sobel_approach_estimated(benchmark, size, n_objects):
     """The whole score_frame, support plane fitted on the frame (the 40 ms target)."""
     frame = box_scene(size[0], size[1], n_objects, OBJECT_PX)
-    results = run_rounds(benchmark, lambda: gs.score_frame(frame, method="sobel", rng=0),
-                         ROUNDS["sobel"])
-    r = results[-1]
+    r, stages = run_rounds(benchmark, lambda: gs.score_frame(frame, method="sobel", rng=0),
+                           ROUNDS["sobel"])
     assert r.approach_source == "support_plane"
     assert float(np.degrees(np.arccos(np.clip(r.approach @ DOWN, -1, 1)))) < 1.0
     record(f"frame/sobel/{size[0]}x{size[1]}/{n_objects}obj/approach_estimated", benchmark,
-           mask_px=mask_pixels(frame), stages_ms=stage_medians(results))
+           mask_px=mask_pixels(frame), stages_ms=stage_medians(stages))
 
 
 def _real_params():
@@ -105,9 +113,10 @@ def test_real_frame(benchmark, path, method):
     if frame.masks is None or frame.n_objects == 0:
         pytest.skip(f"{path.name} has no instance masks")
     rounds = {"sobel": 7, "knn": 5, "ransac": 3}[method]
-    results = run_rounds(benchmark, lambda: gs.score_frame(frame, method=method, rng=0), rounds)
+    _, stages = run_rounds(benchmark, lambda: gs.score_frame(frame, method=method, rng=0),
+                           rounds)
     record(f"real/{method}/{path.stem}", benchmark, mask_px=mask_pixels(frame),
-           size=f"{frame.shape[1]}x{frame.shape[0]}", stages_ms=stage_medians(results))
+           size=f"{frame.shape[1]}x{frame.shape[0]}", stages_ms=stage_medians(stages))
 
 
 @pytest.fixture(scope="module")
@@ -139,20 +148,19 @@ def test_reference_object(benchmark, reference, method, impl):
         params = params.replace(ransac_stride=2)
     if impl == "paper_style":
         rounds = {"sobel": 7, "knn": 5, "ransac": 3}[method]
-        results = run_rounds(
+        (uv, point), _ = run_rounds(
             benchmark, lambda: score_object_paper_style(frame, mask, method, params, a, rng=0),
             rounds)
-        uv, point = results[-1]
         record(f"reference/{method}/{impl}", benchmark, mask_px=int((mask & frame.valid).sum()),
                pixel_uv=list(uv))
         return
-    results = run_rounds(
+    last, stages = run_rounds(
         benchmark, lambda: gs.score_frame(one, params, method=method, approach=a, rng=0),
         ROUNDS[method])
-    g = results[-1].grasps[0]
+    g = last.grasps[0]
     assert g is not None
     record(f"reference/{method}/{impl}", benchmark, mask_px=int((mask & frame.valid).sum()),
-           pixel_uv=list(g.pixel_uv), stages_ms=stage_medians(results))
+           pixel_uv=list(g.pixel_uv), stages_ms=stage_medians(stages))
 
 
 def test_stage_table():
