@@ -321,3 +321,40 @@ def test_suctionnet_export_layout_and_rows(tmp_path):
         suctionnet_path(tmp_path, -1, 0)
     with pytest.raises(ValueError, match="direction"):
         suction_array(res, direction="up")
+
+
+def test_plane_noise_of_a_synthetic_frame_matches_the_sensor_formula(o3d):
+    from geosuction.evaluate.stats import plane_noise_rms
+    from geosuction.synth import compose_scene, d455_intrinsics, render_scene
+    from geosuction.synth.camera import DepthNoiseModel, axial_sigma_m
+
+    scene = compose_scene(1, 0, intrinsics=d455_intrinsics(424, 240), camera_height_m=0.8, max_tilt_deg=0, rng=1)
+    frame, _ = render_scene(scene, rng=1)
+    out = plane_noise_rms(frame)
+    expected = float(axial_sigma_m(out["depth_m"], frame.intrinsics.f_px, DepthNoiseModel()))
+    # the local RMS sees the white half of the noise fully and the correlated half partly;
+    # quantisation adds ~0.29 mm
+    assert 0.6 * expected < out["rms_m"] < 1.3 * np.hypot(expected, 0.001 / np.sqrt(12))
+    assert out["depth_m"] == pytest.approx(0.8, abs=0.01)
+    with pytest.raises(ValueError, match="window_px"):
+        plane_noise_rms(frame, window_px=4)
+
+
+@pytest.mark.realdata
+def test_real_d435_plane_noise_is_of_the_formulas_order():
+    """The sensor model's constants against a real RealSense D435 frame (ClearGrasp)."""
+    from geosuction import read_frame
+    from geosuction.evaluate.stats import plane_noise_rms
+    from geosuction.synth.camera import DepthNoiseModel, axial_sigma_m
+
+    from .conftest import REALDATA_REASON, realdata_dir
+
+    d = realdata_dir()
+    path = None if d is None else d / "cleargrasp_d435_080_opaque.npz"
+    if path is None or not path.is_file():
+        pytest.skip(REALDATA_REASON)
+    frame = read_frame(path)
+    out = plane_noise_rms(frame)
+    d435 = DepthNoiseModel(baseline_m=0.050)  # D435: 50 mm baseline, same subpixel figure
+    expected = float(axial_sigma_m(out["depth_m"], frame.intrinsics.f_px, d435))
+    assert 0.5 * expected < out["rms_m"] < 2.0 * expected

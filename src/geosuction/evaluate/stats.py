@@ -25,6 +25,7 @@ __all__ = [
     "Rate",
     "clutter_rates",
     "consistency",
+    "plane_noise_rms",
     "point_spread",
     "rate",
     "wilson_interval",
@@ -161,3 +162,55 @@ def clutter_rates(present: int, detected: int, grasped: int) -> dict[str, Rate]:
         "conditional_success": rate(grasped, detected),
         "retrieval": rate(grasped, present),
     }
+
+
+def plane_noise_rms(frame, *, window_px: int = 11, band_m: float = 0.008, rng=0) -> dict:
+    """Local depth noise on a frame's support plane (belt or table), to compare sensors.
+
+    The dominant plane is fitted with :func:`geosuction.planes.fit_support_plane`;
+    its inlier pixels (within ``band_m``, outside any instance mask) are split
+    into ``window_px`` square windows, and the RMS of the point-to-plane
+    distance about each full window's mean is taken: the median over windows
+    measures the high-frequency (pixel-to-pixel) noise, insensitive to a slight
+    warp of the plane.
+
+    Parameters
+    ----------
+    frame : geosuction.Frame
+    window_px : int, odd, >= 3
+    band_m : float, metres
+    rng : seed for the plane fit
+
+    Returns
+    -------
+    dict with ``rms_m`` (float, metres), ``depth_m`` (median depth of the plane
+    pixels, metres) and ``n_px`` (pixels in full windows); ``rms_m`` is NaN when no
+    plane or no full window is found.
+    """
+    import cv2
+
+    from ..cloud import depth_to_points
+    from ..planes import fit_support_plane
+
+    if window_px < 3 or window_px % 2 == 0:
+        raise ValueError(f"window_px must be an odd integer >= 3, got {window_px!r}")
+    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+    plane = fit_support_plane(points[valid], rng=rng) if valid.any() else None
+    if plane is None:
+        return {"rms_m": float("nan"), "depth_m": float("nan"), "n_px": 0}
+    d = plane.distance(points)
+    m = (np.abs(d) < band_m) & valid
+    if frame.masks is not None and len(frame.masks):
+        m &= ~frame.masks.any(axis=0)
+    k = (int(window_px), int(window_px))
+    mf = m.astype(np.float32)
+    dd = np.where(m, d, 0).astype(np.float32)
+    cnt = cv2.boxFilter(mf, -1, k, normalize=False)
+    s1 = cv2.boxFilter(dd, -1, k, normalize=False)
+    s2 = cv2.boxFilter(dd * dd, -1, k, normalize=False)
+    full = (cnt >= window_px * window_px - 0.5) & m
+    if not full.any():
+        return {"rms_m": float("nan"), "depth_m": float("nan"), "n_px": 0}
+    var = s2 / np.maximum(cnt, 1) - (s1 / np.maximum(cnt, 1)) ** 2
+    return {"rms_m": float(np.median(np.sqrt(np.maximum(var[full], 0)))),
+            "depth_m": float(np.median(frame.depth_m[m])), "n_px": int(full.sum())}
