@@ -31,6 +31,8 @@ from geosuction.pipeline import estimate_approach
 
 METHODS = ["sobel", "knn", "ransac"]
 ROUNDS = {"sobel": 25, "knn": 9, "ransac": 5}
+#: Single-object cases are cheap: more rounds make their medians robust to load spikes.
+ROUNDS_ONE = {"sobel": 41, "knn": 21, "ransac": 11}
 STAGES = ("backproject", "normals", "flatness", "tilt", "footprint", "select")
 OBJECT_PX = 14000  # box size target: the masks come out at ~15k pixels
 #: The table's normal (facing the camera) in the synthetic scenes; the cup travels against it.
@@ -80,7 +82,7 @@ def test_frame_approach_given(benchmark, method, size, n_objects):
     frame = box_scene(size[0], size[1], n_objects, OBJECT_PX)
     last, stages = run_rounds(
         benchmark, lambda: gs.score_frame(frame, method=method, approach=DOWN, rng=0),
-        ROUNDS[method])
+        (ROUNDS_ONE if n_objects == 1 else ROUNDS)[method])
     assert all(o.grasp is not None for o in last.objects)
     record(f"frame/{method}/{size[0]}x{size[1]}/{n_objects}obj/approach_given", benchmark,
            mask_px=mask_pixels(frame), stages_ms=stage_medians(stages))
@@ -156,7 +158,7 @@ def test_reference_object(benchmark, reference, method, impl):
         return
     last, stages = run_rounds(
         benchmark, lambda: gs.score_frame(one, params, method=method, approach=a, rng=0),
-        ROUNDS[method])
+        ROUNDS_ONE[method])
     g = last.grasps[0]
     assert g is not None
     record(f"reference/{method}/{impl}", benchmark, mask_px=int((mask & frame.valid).sum()),
