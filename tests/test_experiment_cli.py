@@ -132,3 +132,13 @@ def test_resolution_option_renders_at_1280x720():
     assert json.loads(r.stdout)["meta"]["resolution"] == [1280, 720]
     with pytest.raises(ValueError, match="resolution"):
         ex.run_grasp(scale=0.01, resolution=(10, 10))
+
+
+def test_param_overrides_reach_the_scorer():
+    r = _invoke("experiment", "grasp", "--scale", "0.01", "--method", "sobel", "--param", "sigma_tol=0.3",
+                "--param", "cup_diameter_mm=20", "--json", "--no-progress")
+    assert r.exit_code == 0, r.output
+    meta = json.loads(r.stdout)["meta"]
+    assert meta["scoring_overrides"] == {"sigma_tol": 0.3, "cup_diameter_m": pytest.approx(0.02)}
+    assert _invoke("experiment", "grasp", "--param", "sigma_tol").exit_code == 2
+    assert _invoke("experiment", "grasp", "--param", "bogus=1").exit_code == 2

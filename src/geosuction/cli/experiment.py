@@ -152,6 +152,8 @@ _common = [
                  show_default=True, help="Camera resolution (D455 depth modes)."),
     click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
                  help="Directory for <name>_<detection>.csv/.json/.txt/.png and _records.csv."),
+    click.option("--param", "param", multiple=True, metavar="KEY=VALUE",
+                 help="Override a scoring parameter (repeatable), e.g. sigma_tol=0.2 or cup_diameter_mm=20."),
     click.option("--json", "as_json", is_flag=True, help="Print JSON (meta and rows) instead of the table."),
     click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr."),
 ]
@@ -177,6 +179,28 @@ def _with_judge(f):
     for opt in reversed(_judge):
         f = opt(f)
     return f
+
+
+def _scoring_params(pairs: tuple[str, ...]):
+    """ScoringParams from KEY=VALUE pairs (None when there are none); bad input exits 2."""
+    if not pairs:
+        return None
+    from ..params import params_from_mapping
+
+    values: dict = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            _fail(f"--param must be KEY=VALUE, got {pair!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        values[key.strip()] = value
+    try:
+        return params_from_mapping(values)
+    except ValueError as exc:
+        _fail(str(exc).splitlines()[0])
 
 
 def _res(text: str) -> tuple[int, int]:
@@ -220,13 +244,14 @@ def experiment() -> None:
 @click.option("--frames", type=click.IntRange(min=2), default=15, show_default=True,
               help="Noisy frames per trial.")
 @_with_common
-def consistency_cmd(methods, frames, scale, detection, seed, resolution, out, as_json, progress) -> None:
+def consistency_cmd(methods, frames, scale, detection, seed, resolution, out, param, as_json,
+                    progress) -> None:
     """Table I: spread of the selected point over repeated noisy frames, and scoring time."""
     from ..evaluate.experiments import run_consistency
 
     _run("consistency", run_consistency,
          dict(scale=scale, methods=methods or _METHODS, detection=detection, frames=frames, seed=seed,
-              resolution=_res(resolution)),
+              resolution=_res(resolution), params=_scoring_params(param)),
          out, as_json, progress)
 
 
@@ -235,13 +260,13 @@ def consistency_cmd(methods, frames, scale, detection, seed, resolution, out, as
               help="Scoring method (repeat; default all three).")
 @_with_judge
 @_with_common
-def grasp_cmd(methods, scale, detection, seed, resolution, out, as_json, progress, lip_compliance_mm,
+def grasp_cmd(methods, scale, detection, seed, resolution, out, param, as_json, progress, lip_compliance_mm,
               cup_tilt_deg, vacuum_kpa) -> None:
     """Table II: single-object grasp success per method and deformation level."""
     from ..evaluate.experiments import run_grasp
 
     kwargs = {"scale": scale, "methods": methods or _METHODS, "detection": detection, "seed": seed,
-              "resolution": _res(resolution),
+              "resolution": _res(resolution), "params": _scoring_params(param),
               **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
     _run("grasp", run_grasp, kwargs, out, as_json, progress)
 
@@ -251,13 +276,13 @@ def grasp_cmd(methods, scale, detection, seed, resolution, out, as_json, progres
               help="Scoring method (the paper's final system uses Sobel).")
 @_with_judge
 @_with_common
-def clutter_cmd(method, scale, detection, seed, resolution, out, as_json, progress, lip_compliance_mm,
+def clutter_cmd(method, scale, detection, seed, resolution, out, param, as_json, progress, lip_compliance_mm,
                 cup_tilt_deg, vacuum_kpa) -> None:
     """Table III: detection recall, conditional grasp success and retrieval in clutter."""
     from ..evaluate.experiments import run_clutter
 
     kwargs = {"scale": scale, "method": method, "detection": detection, "seed": seed,
-              "resolution": _res(resolution),
+              "resolution": _res(resolution), "params": _scoring_params(param),
               **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
     _run("clutter", run_clutter, kwargs, out, as_json, progress)
 

@@ -144,6 +144,15 @@ def _intrinsics(resolution):
     return d455_intrinsics(w, h)
 
 
+def _params_meta(params) -> dict:
+    """The scoring parameters used, and those that differ from the defaults."""
+    from ..params import ScoringParams
+
+    used = (params or ScoringParams()).to_dict()
+    default = ScoringParams().to_dict()
+    return {"scoring_params": used, "scoring_overrides": {k: v for k, v in used.items() if default[k] != v}}
+
+
 def _tick(progress: Progress | None, done: int, total: int) -> None:
     if progress is not None:
         progress(done, total)
@@ -352,6 +361,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
             })
     meta = {"experiment": "consistency", "scale": scale, "methods": list(methods), "detection": detection,
             "frames": frames, "seed": seed, "trials_per_level": n_trials, "resolution": list(resolution),
+            **_params_meta(params),
             "runtime_s": round(time.perf_counter() - t_start, 2),
             "notes": ["frames in which detection found no matching carton are excluded (as in the paper)",
                       ("time is geosuction.score_frame's total per frame (support-plane fit + scoring "
@@ -421,7 +431,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
             row[f"failures_{m}"] = dict(sorted(fails.items()))
         rows.append(row)
     meta = {"experiment": "grasp", "scale": scale, "methods": list(methods), "detection": detection,
-            "seed": seed, "poses_per_level": n_poses, "resolution": list(resolution), "runtime_s": round(time.perf_counter() - t_start, 2),
+            "seed": seed, "poses_per_level": n_poses, "resolution": list(resolution), **_params_meta(params), "runtime_s": round(time.perf_counter() - t_start, 2),
             "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
             "notes": ["each method gets its own noisy capture of the same pose",
                       "a detection miss counts as a failed attempt"]}
@@ -509,7 +519,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
         if not r["grasped"]:
             fails[r["failure"]] = fails.get(r["failure"], 0) + 1
     meta = {"experiment": "clutter", "scale": scale, "method": method, "detection": detection, "seed": seed,
-            "resolution": list(resolution),
+            "resolution": list(resolution), **_params_meta(params),
             "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
             "scenes": scene_info, "failures": dict(sorted(fails.items())),
             "runtime_s": round(time.perf_counter() - t_start, 2),
@@ -552,6 +562,9 @@ def format_table(result: ExperimentResult) -> str:
     head = f"{name} (synthetic, detection={m.get('detection')}, scale={m.get('scale')}, seed={m.get('seed')})"
     if name == "clutter":
         head += f", method={m.get('method')}"
+    if m.get("scoring_overrides"):
+        head += "\nscoring overrides: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                                   for k, v in m["scoring_overrides"].items())
     if "seal_params" in m:
         sp, vp = m["seal_params"], m["vacuum_params"]
         head += (f"\njudge: lip compliance {1e3 * sp['max_ring_deviation_m']:.2g} mm, cup tilt "
