@@ -281,8 +281,13 @@ def test_example_file_is_small_valid_and_reproducible(o3d):
     finally:
         sys.path.pop(0)
     again, extra = make_example_scene.make()
-    np.testing.assert_array_equal(again.depth_m, frame.depth_m)
-    np.testing.assert_array_equal(again.masks, frame.masks)
+    # Same seed, same scene. Allow for float-level differences of another
+    # Open3D/Embree build: a depth may round to the next millimetre, a mask
+    # edge pixel may flip; nothing more.
+    differ = np.abs(again.depth_m - frame.depth_m) > 0.0015
+    assert differ.mean() < 1e-3
+    assert (again.masks != frame.masks).sum() <= 20
     with np.load(EXAMPLE) as data:
-        np.testing.assert_array_equal(data["gt_instance"], extra["gt_instance"])
+        assert (data["gt_instance"] != extra["gt_instance"]).sum() <= 20
         assert list(data["gt_levels"][data["gt_mask_object"]]) == [1, 2, 3, 2]
+        np.testing.assert_allclose(data["gt_mass_kg"], extra["gt_mass_kg"])
