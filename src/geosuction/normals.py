@@ -85,18 +85,23 @@ def smallest_eigenvectors(
     phi = np.arccos(r) / 3.0
     lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     a0, d0, f0 = a - lam, d - lam, f - lam
-    # Rows (a0, b, c), (b, d0, e), (c, e, f0); their pairwise cross products.
-    v1 = np.stack([b * e - c * d0, c * b - a0 * e, a0 * d0 - b * b], axis=1)
-    v2 = np.stack([b * f0 - c * e, c * c - a0 * f0, a0 * e - b * c], axis=1)
-    v3 = np.stack([d0 * f0 - e * e, e * c - b * f0, b * e - d0 * c], axis=1)
-    n1 = np.einsum("ij,ij->i", v1, v1)
-    n2 = np.einsum("ij,ij->i", v2, v2)
-    n3 = np.einsum("ij,ij->i", v3, v3)
-    best = np.where(n1 >= n2, np.where(n1 >= n3, 0, 2), np.where(n2 >= n3, 1, 2))
-    v = np.where((best == 0)[:, None], v1, np.where((best == 1)[:, None], v2, v3))
+    # Rows (a0, b, c), (b, d0, e), (c, e, f0); their pairwise cross products,
+    # component by component (1-D arrays: no stacking, no broadcasting).
+    be, bb, cc, ee = b * e, b * b, c * c, e * e
+    v1 = (be - c * d0, c * b - a0 * e, a0 * d0 - bb)
+    v2 = (b * f0 - c * e, cc - a0 * f0, a0 * e - b * c)
+    v3 = (d0 * f0 - ee, e * c - b * f0, be - d0 * c)
+    n1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
+    n2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
+    n3 = v3[0] * v3[0] + v3[1] * v3[1] + v3[2] * v3[2]
+    use1 = (n1 >= n2) & (n1 >= n3)
+    use2 = ~use1 & (n2 >= n3)
     nv = np.sqrt(np.maximum(np.maximum(n1, n2), n3))
     degenerate = ~(nv > 1e-30)
-    v = v / np.where(degenerate, 1.0, nv)[:, None]
+    inv = 1.0 / np.where(degenerate, 1.0, nv)
+    v = np.empty((a.shape[0], 3))
+    for i in range(3):
+        v[:, i] = np.where(use1, v1[i], np.where(use2, v2[i], v3[i])) * inv
     if degenerate.any():
         # Isotropic or rank <= 1 matrices: every direction (or a plane of them)
         # is an eigenvector; fall back to LAPACK for those few.
