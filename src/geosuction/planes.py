@@ -163,7 +163,7 @@ def local_ransac(
     n_hypotheses: int = 50,
     eval_points: int = 48,
     stride: int = 1,
-    chunk: int = 1024,
+    chunk: int = 256,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-point RANSAC planes on the cup sphere around every valid pixel.
@@ -233,6 +233,10 @@ def local_ransac(
     m = off.size
     H = int(n_hypotheses)
     E = int(eval_points) if eval_points and eval_points < m else 0
+    if E:
+        size = min(chunk, rows.size)
+        dist_buf = np.empty((size, E, H), dtype=np.float32)
+        less_buf = np.empty((size, E, H), dtype=bool)
     for start in range(0, rows.size, chunk):
         sl = slice(start, start + chunk)
         cidx = centre_flat[sl]
@@ -284,9 +288,11 @@ def local_ransac(
             ev[:, :, 1] = sy[:, 3 * H :]
             ev[:, :, 2] = sz[:, 3 * H :]
             ev[:, :, 3] = 1.0
-            dist = np.matmul(ev, hyp)  # (n, E, H) signed distances
+            # (n, E, H) signed distances into buffers reused across chunks: a
+            # fresh ~10 MB array per chunk costs its page faults every time.
+            dist = np.matmul(ev, hyp, out=dist_buf[:n])
             np.abs(dist, out=dist)
-            inside_e = np.less(dist, tol)
+            inside_e = np.less(dist, tol, out=less_buf[:n])
             if E < 256:  # count along E with a uint8 accumulator (no overflow)
                 inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
             else:
