@@ -172,16 +172,27 @@ def test_depth_in_metres_and_aligned_to_colour(recording):
     assert 29.5 <= u_depth <= 55.5 and 19.5 <= v_depth <= 35.5
 
 
-def test_capture_from_a_started_pipeline_with_averaging(recording):
+def _capture_from_playback(path, settings):
     cfg = rs.config()
-    cfg.enable_device_from_file(str(recording), repeat_playback=False)
+    cfg.enable_device_from_file(str(path), repeat_playback=False)
     pipe = rs.pipeline()
     cfg.resolve(rs.pipeline_wrapper(pipe)).get_device().as_playback().set_real_time(False)
     pipe.start(cfg)
     try:
-        frame = R.capture_frame(R.CaptureSettings(n_average=3), pipeline=pipe)
+        return R.capture_frame(settings, pipeline=pipe)
     finally:
         pipe.stop()
+
+
+def test_capture_from_a_started_pipeline_with_averaging(recording):
+    # A raw librealsense playback sometimes starts late (the adapter's iter_recording
+    # handles that; this test drives the pipeline itself), so retry such starts.
+    for _ in range(4):
+        frame = _capture_from_playback(recording, R.CaptureSettings(n_average=3))
+        if frame.meta["frame_number"]["depth"] == 2:
+            break
+    # the pipeline's framesets (0,0), (1,1), (2,1): depth frames 0, 1, 2 averaged
+    assert frame.meta["frame_number"]["depth"] == 2
     assert frame.meta["n_averaged"] == 3
     # frames 0, 1, 2 have +0, +1, +2 units of 0.1 mm on the 1.0 m plane: mean +0.1 mm
     plane = frame.depth_m[np.isclose(frame.depth_m, 1.0, atol=0.001)]
@@ -207,10 +218,12 @@ def test_average_frames_votes_on_validity():
 def test_filters_run_on_playback(recording):
     plain = next(R.iter_recording(recording))
     filled = next(R.iter_recording(recording, settings=R.CaptureSettings(
-        spatial=True, temporal=True, hole_filling=True)))
+        spatial=True, hole_filling=True)))
     assert filled.shape == plain.shape
     # hole filling gives depth to the isolated holes
     assert (filled.depth_m > 0).sum() > (plain.depth_m > 0).sum()
+    with pytest.raises(ValueError, match="temporal filter needs a live stream"):
+        next(R.iter_recording(recording, settings=R.CaptureSettings(temporal=True)))
 
 
 def test_write_recording_round_trip(tmp_path):

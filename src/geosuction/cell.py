@@ -369,7 +369,7 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
     for table, values in data.items():
         if table == "conveyor":
             if not isinstance(values, Mapping):
-                raise ValueError("[conveyor] must be a table")  # noqa: TRY004 - config input
+                raise ValueError("[conveyor] must be a table")
             unknown = set(values) - _CONVEYOR_KEYS
             if unknown:
                 raise ValueError(f"unknown key(s) in [conveyor]: {', '.join(sorted(unknown))}")
@@ -389,7 +389,7 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
                 f"unknown table [{table}] (known: {', '.join(sorted([*_SCHEMA, 'conveyor']))})"
             )
         if not isinstance(values, Mapping):
-            raise ValueError(f"[{table}] must be a table")
+            raise ValueError(f"[{table}] must be a table")  # noqa: TRY004 - config input
         for key, value in values.items():
             if key not in schema:
                 raise ValueError(

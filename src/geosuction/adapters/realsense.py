@@ -26,11 +26,12 @@ the pinhole part only (D455 colour distortion is small).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -443,18 +444,24 @@ def capture_frames(
         pipeline = _start_live(settings, context)
     try:
         scale = _depth_scale(pipeline)
-        align = _aligner(pipeline.get_active_profile())
-        filters = _filters(settings)
+        profile = pipeline.get_active_profile()
+        # The temporal filter keeps history across frames; the other blocks are made
+        # fresh per frame, since a block holds on to its last input frame.
+        temporal = _rs().temporal_filter() if settings.temporal else None
+        stateless = replace(settings, temporal=False)
         for _ in range(settings.warmup_frames if own else 0):
             _wait(pipeline, settings.timeout_ms)
         out = []
         for _ in range(n_frames):
-            group = [
-                frameset_to_frame(_wait(pipeline, settings.timeout_ms), align=align,
-                                  depth_scale_m=scale, filters=filters, cam2base=cam2base,
-                                  source=f"realsense:{settings.serial or 'live'}")
-                for _ in range(settings.n_average)
-            ]
+            group = []
+            for _ in range(settings.n_average):
+                blocks = _filters(stateless)
+                if temporal is not None:
+                    blocks.insert(1 if settings.spatial else 0, temporal)
+                group.append(frameset_to_frame(
+                    _wait(pipeline, settings.timeout_ms), align=_aligner(profile),
+                    depth_scale_m=scale, filters=blocks, cam2base=cam2base,
+                    source=f"realsense:{settings.serial or 'live'}"))
             out.append(group[0] if len(group) == 1 else average_frames(group))
         return out
     finally:
@@ -541,20 +548,30 @@ def iter_recording(
     max_frames: int | None = None,
     cam2base: np.ndarray | None = None,
     timeout_ms: int = 2000,
+    max_retries: int = 2,
 ) -> Iterator[Frame]:
     """Play a ``.db3`` (or older ``.bag``) recording back as frames, no device needed.
 
-    Playback runs as fast as the consumer reads (not in real time), so no
-    frame is dropped. A frame is yielded each time both the depth and the
-    colour stream have a new frame; the pipeline's repeats of one stream while
-    the other advances are skipped.
+    Playback runs as fast as the consumer reads (not in real time). A frame is
+    yielded for each depth/colour pair whose timestamps agree to within half a
+    frame interval; the pipeline's repeats of one stream while the other
+    advances are skipped.
+
+    librealsense 2.59's playback occasionally starts late and loses the
+    opening frames (a race inside the library, seen here in about 1 start in
+    30). Two short probe playbacks find the recording's first pair; a pass
+    that starts later is restarted (up to ``max_retries`` times) before it
+    yields anything. For ``.db3`` files the recorded frame count is read from
+    the file's index, and frames that still could not be played are reported
+    with a logged warning.
 
     Parameters
     ----------
     path : str or Path
         The recording.
     settings : CaptureSettings, optional
-        Only the filter switches are used here.
+        Only the spatial and hole-filling switches are used here; the temporal
+        filter needs a live stream and is refused (``ValueError``).
     max_frames : int, optional
         Stop after this many frames.
     cam2base : (4, 4) float64, optional
@@ -567,9 +584,72 @@ def iter_recording(
     Frame
         Depth aligned to colour, metres from the recorded depth scale.
     """
-    rs = _rs()
     path = _check_recording_path(path, for_writing=False)
     settings = CaptureSettings() if settings is None else settings
+    if settings.temporal:
+        raise ValueError("the temporal filter needs a live stream; in playback use averaging")
+    expected = _recorded_pairs(path)
+    # librealsense 2.59 sometimes starts a playback late (the first frames never
+    # arrive). A late start only ever skips frames, so the earliest first pair
+    # over two short probes is the recording's first pair; a pass that starts
+    # later than that is restarted before it yields anything.
+    probes = [_first_pair(path, timeout_ms) for _ in range(2)]
+    first = min((p for p in probes if p is not None), default=None)
+    n = 0
+    for attempt in range(max_retries + 1):
+        started = False
+        with contextlib.closing(_play_once(path, settings, cam2base, timeout_ms)) as pairs:
+            for depth_ts, _colour_ts, frame in pairs:
+                if not started:
+                    if first is not None and depth_ts > first[0] + 1e-6 and attempt < max_retries:
+                        logger.info("%s: playback started late; playing it again", path.name)
+                        break
+                    started = True
+                frame.meta["source"] = f"{path}#{n}"
+                yield frame
+                n += 1
+                if max_frames is not None and n >= max_frames:
+                    return
+        if started:
+            break
+    if expected is not None and n < expected and max_frames is None:
+        logger.warning("%s: %d of %d recorded frames could not be played back", path.name,
+                       expected - n, expected)
+
+
+def _first_pair(path: Path, timeout_ms: int) -> tuple[float, float] | None:
+    """Timestamps (ms) of the first depth/colour pair one playback delivers."""
+    with contextlib.closing(_play_once(path, None, None, timeout_ms, convert=False)) as pairs:
+        for depth_ts, colour_ts in pairs:
+            return depth_ts, colour_ts
+    return None
+
+
+def _recorded_pairs(path: Path) -> int | None:
+    """min(depth frames, colour frames) recorded in a rosbag2 ``.db3`` (None if unknown)."""
+    if path.suffix != ".db3":
+        return None
+    import sqlite3
+
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+            rows = db.execute(
+                "SELECT t.name, COUNT(m.id) FROM topics t JOIN messages m ON m.topic_id = t.id "
+                "WHERE t.name LIKE '%/image/data%' GROUP BY t.name"
+            ).fetchall()
+    except sqlite3.Error:
+        return None
+    depth = sum(c for name, c in rows if "/Depth_" in name)
+    colour = sum(c for name, c in rows if "/Color_" in name)
+    return min(depth, colour) if depth and colour else None
+
+
+def _play_once(
+    path: Path, settings: CaptureSettings | None, cam2base: np.ndarray | None, timeout_ms: int,
+    *, convert: bool = True,
+) -> Iterator[Any]:
+    """Yield ``(depth_ts_ms, colour_ts_ms, Frame)`` per matched pair (no Frame if not convert)."""
+    rs = _rs()
     config = rs.config()
     config.enable_device_from_file(str(path), repeat_playback=False)
     pipeline = rs.pipeline()
@@ -583,30 +663,37 @@ def iter_recording(
     except RuntimeError as exc:
         raise RealSenseError(f"cannot play {path.name}: {exc}") from None
     try:
-        streams = {s.stream_type() for s in profile.get_streams()}
+        streams = {s.stream_type(): s for s in profile.get_streams()}
         missing = [n for n, s in (("depth", rs.stream.depth), ("colour", rs.stream.color))
                    if s not in streams]
         if missing:
             raise RealSenseError(f"{path.name} has no {' or '.join(missing)} stream")
+        tol_ms = 500.0 / max(streams[rs.stream.color].fps(), streams[rs.stream.depth].fps(), 1)
         scale = _depth_scale(pipeline)
-        align = _aligner(profile)
-        filters = _filters(settings)
-        last: tuple[int, int] | None = None
-        n = 0
-        while max_frames is None or n < max_frames:
+        last = (-math.inf, -math.inf)
+        while True:
             ok, frameset = pipeline.try_wait_for_frames(timeout_ms)
             if not ok:
                 break
             d, c = frameset.get_depth_frame(), frameset.get_color_frame()
             if not d or not c:
                 continue
-            key = (int(d.get_frame_number()), int(c.get_frame_number()))
-            if last is not None and (key[0] == last[0] or key[1] == last[1]):
+            t_d, t_c = float(d.get_timestamp()), float(c.get_timestamp())
+            del d, c
+            if abs(t_d - t_c) > tol_ms or t_d <= last[0] or t_c <= last[1]:
                 continue
-            last = key
-            yield frameset_to_frame(frameset, align=align, depth_scale_m=scale, filters=filters,
-                                    cam2base=cam2base, source=f"{path}#{n}")
-            n += 1
+            last = (t_d, t_c)
+            if not convert:
+                del frameset
+                yield t_d, t_c
+                continue
+            # Fresh processing blocks per frame: a block keeps its last input alive,
+            # and a held frame stalls non-real-time playback.
+            frame = frameset_to_frame(frameset, align=_aligner(profile), depth_scale_m=scale,
+                                      filters=_filters(settings), cam2base=cam2base,
+                                      source=str(path))
+            del frameset
+            yield t_d, t_c, frame
     finally:
         pipeline.stop()
 
