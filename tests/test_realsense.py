@@ -329,3 +329,30 @@ def test_core_import_does_not_load_hardware_modules():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+@pytest.mark.realdata
+def test_real_realsense_frame_survives_a_recording_and_scores(tmp_path):
+    """A real D435 frame (ClearGrasp) through a .db3 recording and back, then scored."""
+    from geosuction.io import read_frame
+    from geosuction.pipeline import score_frame
+
+    from .conftest import REALDATA_REASON, realdata_files
+
+    files = [f for f in realdata_files() if f.name == "cleargrasp_d435_080_opaque.npz"]
+    if not files:
+        pytest.skip(REALDATA_REASON)
+    real = read_frame(files[0])
+    real = real.replace(masks=None, labels=None, depth_m=np.nan_to_num(real.depth_m, nan=0.0))
+    path = R.write_recording(tmp_path / "real.db3", [real, real])
+    back = list(R.iter_recording(path))
+    assert len(back) == 2
+    f = back[0]
+    assert f.intrinsics == real.intrinsics
+    np.testing.assert_array_equal(f.rgb, real.rgb)
+    ok = real.depth_m > 0
+    np.testing.assert_array_equal(f.depth_m > 0, ok)
+    np.testing.assert_allclose(f.depth_m[ok], real.depth_m[ok], atol=0.0005 + 1e-6)
+    result = score_frame(f, method="sobel", rng=0)
+    reference = score_frame(real, method="sobel", rng=0)
+    assert result.n_grasps == reference.n_grasps and result.n_grasps > 0
