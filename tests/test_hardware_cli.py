@@ -248,3 +248,19 @@ def test_run_closed_loop_on_a_replayed_camera(recording, monkeypatch):
     np.testing.assert_allclose(moves[0][2][0], capture)
     np.testing.assert_allclose(moves[-1][2][0], capture)
     assert math.isfinite(moves[1][2][0][2])
+
+
+def test_missing_extras_name_the_install(scene_file, recording, tmp_path, monkeypatch):
+    import sys
+
+    for name in ("rtde_control", "rtde_receive", "rtde_io"):
+        monkeypatch.setitem(sys.modules, name, None)
+    result = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
+                                      "--config", str(EXAMPLE_CELL)])
+    assert result.exit_code == 2
+    assert "pip install 'geosuction[ur]'" in result.stderr
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    result = CliRunner().invoke(cli, ["capture", "--from-recording", str(recording), "--out",
+                                      str(tmp_path / "f.npz")])
+    assert result.exit_code == 2
+    assert "pip install 'geosuction[realsense]'" in result.stderr

@@ -133,7 +133,7 @@ def capture(out, n_frames, record, seconds, from_recording, config, serial, widt
             target = write_frame(_numbered(out_path, k, len(frames)), frame)
             valid = float(frame.valid.mean())
             click.echo(f"{target}\t{frame.shape[1]}x{frame.shape[0]}\tvalid depth {valid:.1%}")
-    except (ValueError, RuntimeError) as exc:  # RealSenseError is a RuntimeError
+    except (ValueError, RuntimeError, ImportError) as exc:  # RealSenseError is a RuntimeError
         _fail("capture", exc)
 
 
@@ -360,7 +360,9 @@ def run(host, camera, prompt, prompt_file, detector, segmenter, config, method, 
                                log=lambda m: click.echo(m, err=True))
     except ur.RobotError as exc:
         _fail("run", exc, code=1)
-    except (realsense.RealSenseError, ValueError, RuntimeError, TimeoutError) as exc:
+    except ImportError as exc:  # a detector or segmenter extra
+        _fail("run", exc)
+    except (ValueError, RuntimeError, TimeoutError) as exc:  # camera, detector service
         _fail("run", exc, code=1)
     for outcome in outcomes:
         _report(outcome, as_json)
