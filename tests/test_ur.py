@@ -664,3 +664,21 @@ def test_run_cell_picks_each_object_and_rescans_on_change():
     # cycle 2: nothing left
     assert [o.status for o in outcomes] == ["picked", "picked"]
     assert len(scored) == 3
+
+
+def test_lost_connection_at_vacuum_off_is_reported():
+    robot = FakeRobot(seals=[False])
+    control, receive, _ = interfaces(robot)
+
+    class DroppingIO(FakeIO):
+        def setStandardDigitalOut(self, output_id, signal_level):
+            if not signal_level:  # the link drops just as the vacuum should go off
+                self.r.connected = False
+            return super().setStandardDigitalOut(output_id, signal_level)
+
+    with pytest.raises(ur.RobotError, match="lost connection switching the vacuum off.*"
+                                            "vacuum off FAILED"):
+        ur.pick_object(make_object([[0, 0, 0.5]]), control, receive, DroppingIO(robot),
+                       base_config(), cam2base=CAM2BASE, sleep=lambda s: None)
+    assert robot.moves()[-1][2][0] == list(
+        ur.plan_pick(make_grasp([0, 0, 0.5]), base_config(), cam2base=CAM2BASE).step("contact").pose)

@@ -578,7 +578,7 @@ def _abort(control: Any, io: Any, config: CellConfig, what: str) -> RobotError:
 
 
 def _move(control: Any, receive: Any, io: Any, config: CellConfig, step: Step, where: str) -> None:
-    problem = robot_state_problem(control, receive, io)
+    problem = _safe_problem(control, receive, io)
     if problem is not None:
         raise _abort(control, io, config, f"{problem} before {step.name} ({where})")
     try:
@@ -688,15 +688,25 @@ def execute_plan(
                 raise _abort(control, io, config, f"lost connection reading the vacuum sensor "
                              f"({exc}), {where}") from None
             if sealed is False:
-                _set_vacuum(io, config, False)
+                _vacuum_off_or_abort(control, io, config, where)
                 _move(control, receive, io, config, plan.step("pregrasp"), where)
                 return Attempt(plan.candidate, "no_seal", "no vacuum seal after the dwell")
     return Attempt(plan.candidate, "picked")
 
 
+def _vacuum_off_or_abort(control: Any, io: Any, config: CellConfig, where: str) -> None:
+    try:
+        ok = _set_vacuum(io, config, False)
+    except RuntimeError as exc:
+        raise _abort(control, io, config, f"lost connection switching the vacuum off ({exc}), "
+                     f"{where}") from None
+    if not ok:
+        raise _abort(control, io, config, f"controller refused vacuum off ({where})")
+
+
 def _move_home_after_loss(control: Any, receive: Any, io: Any, config: CellConfig, plan: PickPlan,
                           where: str) -> None:
-    _set_vacuum(io, config, False)
+    _vacuum_off_or_abort(control, io, config, where)
     for step in plan.steps:
         if step.name == "capture":
             _move(control, receive, io, config, step, where)
