@@ -35,7 +35,10 @@ class ScoringParams:
         beta, half-width of the linear transition band around theta_max.
     sigma_tol : float
         Mean per-channel standard deviation of unit normals (dimensionless)
-        at which a window counts as unsealable (KNN, Sobel).
+        at which a window counts as unsealable, for KNN normals.
+    sigma_tol_sobel : float
+        The same for Sobel normals, whose one-pixel derivatives carry a higher
+        noise floor (see docs/methods.md for the measured floors).
     flatness_norm : str
         ``"absolute"`` (default, the paper) or ``"object_max"`` (ARC convention).
     window_scale : float
@@ -91,6 +94,7 @@ class ScoringParams:
     max_tilt_rad: float = math.radians(20.0)
     tilt_band_rad: float = math.radians(10.0)
     sigma_tol: float = 0.35
+    sigma_tol_sobel: float = 0.6
     flatness_norm: str = "absolute"
     window_scale: float = 1.0
     seal_tol_m: float = 0.002
@@ -111,7 +115,7 @@ class ScoringParams:
 
     def __post_init__(self) -> None:
         positive = (
-            "cup_diameter_m", "tilt_band_rad", "sigma_tol", "window_scale",
+            "cup_diameter_m", "tilt_band_rad", "sigma_tol", "sigma_tol_sobel", "window_scale",
             "seal_tol_m", "inlier_tol_m", "step_tol_m",
         )
         for name in positive:

@@ -82,9 +82,10 @@ class ObjectContext:
 Method = Callable[..., SurfaceEstimate]
 
 
-def _window_flatness(normals, ok, ctx: ObjectContext, params: ScoringParams) -> np.ndarray:
+def _window_flatness(normals, ok, ctx: ObjectContext, params: ScoringParams,
+                     sigma_tol: float) -> np.ndarray:
     sigma = normal_window_sigma(normals, ok, ctx.window_px)
-    return flatness_from_sigma(sigma, params.sigma_tol, norm=params.flatness_norm, valid=ok)
+    return flatness_from_sigma(sigma, sigma_tol, norm=params.flatness_norm, valid=ok)
 
 
 def _ms_since(t: float) -> float:
@@ -98,7 +99,7 @@ def surface_knn(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng
                               search=params.knn_search,
                               window_radius_px=params.knn_window_radius_px)
     t_n, t = _ms_since(t), time.perf_counter()
-    f = _window_flatness(normals, ok, ctx, params)
+    f = _window_flatness(normals, ok, ctx, params, params.sigma_tol)
     return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
 
 
@@ -107,7 +108,7 @@ def surface_sobel(points, valid, *, ctx: ObjectContext, params: ScoringParams, r
     t = time.perf_counter()
     normals, ok = normals_sobel(points, valid)
     t_n, t = _ms_since(t), time.perf_counter()
-    f = _window_flatness(normals, ok, ctx, params)
+    f = _window_flatness(normals, ok, ctx, params, params.sigma_tol_sobel)
     return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
 
 
