@@ -63,6 +63,8 @@ D455_MODES = ((848, 480, 30), (1280, 720, 30), (640, 480, 30), (848, 480, 15), (
 USB2_MODES = ((640, 480, 15), (640, 480, 6), (424, 240, 30), (480, 270, 30))
 
 RECORDING_SUFFIXES = (".db3", ".bag")
+#: Seconds a playback closed early keeps reading to its end before it is stopped.
+DRAIN_S = 10.0
 
 
 class RealSenseError(RuntimeError):
@@ -559,11 +561,12 @@ def iter_recording(
 
     librealsense 2.59's playback occasionally starts late and loses the
     opening frames (a race inside the library, seen here in about 1 start in
-    30). Two short probe playbacks find the recording's first pair; a pass
-    that starts later is restarted (up to ``max_retries`` times) before it
-    yields anything. For ``.db3`` files the recorded frame count is read from
-    the file's index, and frames that still could not be played are reported
-    with a logged warning.
+    30). A probe pass (no conversion; repeated until it delivers as many
+    pairs as the ``.db3`` index records) finds the recording's first pair; a
+    pass that starts later is restarted (up to ``max_retries`` times) before
+    it yields anything. Frames that still could not be played are reported
+    with a logged warning. A playback closed early keeps reading to the end
+    of the file (at most ``DRAIN_S`` seconds) before it is stopped.
 
     Parameters
     ----------
@@ -590,11 +593,10 @@ def iter_recording(
         raise ValueError("the temporal filter needs a live stream; in playback use averaging")
     expected = _recorded_pairs(path)
     # librealsense 2.59 sometimes starts a playback late (the first frames never
-    # arrive). A late start only ever skips frames, so the earliest first pair
-    # over two short probes is the recording's first pair; a pass that starts
+    # arrive). A late start only ever skips frames, so a probe pass that delivers
+    # every recorded pair knows the recording's first pair; a pass that starts
     # later than that is restarted before it yields anything.
-    probes = [_first_pair(path, timeout_ms) for _ in range(2)]
-    first = min((p for p in probes if p is not None), default=None)
+    first = _first_pair(path, timeout_ms, expected, max_retries)
     n = 0
     for attempt in range(max_retries + 1):
         started = False
@@ -617,12 +619,22 @@ def iter_recording(
                        expected - n, expected)
 
 
-def _first_pair(path: Path, timeout_ms: int) -> tuple[float, float] | None:
-    """Timestamps (ms) of the first depth/colour pair one playback delivers."""
-    with contextlib.closing(_play_once(path, None, None, timeout_ms, convert=False)) as pairs:
-        for depth_ts, colour_ts in pairs:
-            return depth_ts, colour_ts
-    return None
+def _first_pair(path: Path, timeout_ms: int, expected: int | None,
+                retries: int) -> tuple[float, float] | None:
+    """Timestamps (ms) of the recording's first depth/colour pair, from probe passes.
+
+    Each probe plays the whole file without converting frames; a probe that
+    delivers all ``expected`` pairs (or any probe, when the count is unknown)
+    is trusted, else the earliest first pair seen is used.
+    """
+    seen = []
+    for _ in range(retries + 1):
+        pairs = list(_play_once(path, None, None, timeout_ms, convert=False))
+        if pairs:
+            seen.append(pairs[0])
+            if expected is None or len(pairs) >= expected:
+                return pairs[0]
+    return min(seen, default=None)
 
 
 def _recorded_pairs(path: Path) -> int | None:
@@ -662,6 +674,19 @@ def _play_once(
         profile = pipeline.start(config)
     except RuntimeError as exc:
         raise RealSenseError(f"cannot play {path.name}: {exc}") from None
+    playback = profile.get_device().as_playback()
+
+    def next_frameset() -> Any:
+        waited = 0
+        while waited < timeout_ms:
+            ok, frameset = pipeline.try_wait_for_frames(100)
+            if ok:
+                return frameset
+            if playback.current_status() == rs.playback_status.stopped:
+                return None  # end of the file
+            waited += 100
+        return None
+
     try:
         streams = {s.stream_type(): s for s in profile.get_streams()}
         missing = [n for n, s in (("depth", rs.stream.depth), ("colour", rs.stream.color))
@@ -672,8 +697,8 @@ def _play_once(
         scale = _depth_scale(pipeline)
         last = (-math.inf, -math.inf)
         while True:
-            ok, frameset = pipeline.try_wait_for_frames(timeout_ms)
-            if not ok:
+            frameset = next_frameset()
+            if frameset is None:
                 break
             d, c = frameset.get_depth_frame(), frameset.get_color_frame()
             if not d or not c:
@@ -695,6 +720,11 @@ def _play_once(
             del frameset
             yield t_d, t_c, frame
     finally:
+        # Play to the end before stopping (for at most DRAIN_S): stopping a
+        # playback mid-file crashed librealsense 2.59 here once, under load.
+        deadline = time.monotonic() + DRAIN_S
+        while time.monotonic() < deadline and next_frameset() is not None:
+            pass
         pipeline.stop()
 
 
