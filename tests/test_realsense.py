@@ -257,6 +257,9 @@ def test_write_recording_rejects_bad_input(tmp_path):
         R.write_recording(tmp_path / "x.db3", [])
     with pytest.raises(ValueError, match="does not fit uint16"):
         R.write_recording(tmp_path / "x.db3", [f], depth_scale_m=1e-5)
+    stamped = f.replace(timestamp_s=5.0)
+    with pytest.raises(ValueError, match="frame 1: timestamp_s 5.0 is not after"):
+        R.write_recording(tmp_path / "x.db3", [stamped, stamped])
     assert not (tmp_path / "x.db3").exists()
 
 

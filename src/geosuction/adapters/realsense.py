@@ -741,7 +741,8 @@ def write_recording(
     Depth is quantised to ``depth_scale_m`` units (uint16, so at most
     65535 units: 65.5 m at 1 mm); invalid depth becomes 0. Colour and depth
     share the frame's grid and intrinsics (identity extrinsics). Timestamps
-    come from ``frame.timestamp_s`` or, when absent, from ``fps``.
+    come from ``frame.timestamp_s`` (strictly increasing, else ``ValueError``)
+    or, when absent, from ``fps``.
     Written atomically; returns the path.
     """
     rs = _rs()
@@ -789,6 +790,7 @@ def write_recording(
         csensor.open(cprof)
         dsensor.start(lambda f: None)
         csensor.start(lambda f: None)
+        last_ms = -math.inf
         try:
             for k, frame in enumerate(_chain(first, frames)):
                 if frame.shape != (h, w) or frame.intrinsics != K:
@@ -803,6 +805,12 @@ def write_recording(
                     )
                 stamp_ms = (frame.timestamp_s * 1000.0 if frame.timestamp_s is not None
                             else k * 1000.0 / fps)
+                if stamp_ms <= last_ms:
+                    raise ValueError(
+                        f"frame {k}: timestamp_s {stamp_ms / 1000.0} is not after the previous "
+                        "frame's; playback pairs frames by time (clear timestamp_s to use fps)"
+                    )
+                last_ms = stamp_ms
                 for sensor, prof, pixels, bpp in (
                     (dsensor, dprof, np.ascontiguousarray(units.astype(np.uint16)), 2),
                     (csensor, cprof, np.ascontiguousarray(frame.rgb), 3),
