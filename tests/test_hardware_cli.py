@@ -167,11 +167,14 @@ def test_pick_reports_a_protective_stop(scene_file, monkeypatch):
 
 # ----------------------------------------------------------------------------- capture
 
-rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 not installed (extra 'realsense')")
+@pytest.fixture
+def rs():
+    return pytest.importorskip("pyrealsense2",
+                               reason="pyrealsense2 not installed (extra 'realsense')")
 
 
 @pytest.fixture
-def recording(tmp_path):
+def recording(tmp_path, rs):
     from geosuction.adapters.realsense import write_recording
 
     frames = [scene(with_masks=False, timestamp_s=50.0 + k / 30).replace(
@@ -216,7 +219,7 @@ def test_capture_errors(tmp_path):
     assert result.exit_code == 2 and "--record needs --seconds" in result.stderr
 
 
-def test_capture_live_without_a_camera_says_so(tmp_path):
+def test_capture_live_without_a_camera_says_so(tmp_path, rs):
     if len(rs.context().query_devices()):
         pytest.skip("a RealSense camera is connected here")
     result = CliRunner().invoke(cli, ["capture", "--out", str(tmp_path / "f.npz")])
@@ -250,7 +253,7 @@ def test_run_closed_loop_on_a_replayed_camera(recording, monkeypatch):
     assert math.isfinite(moves[1][2][0][2])
 
 
-def test_missing_extras_name_the_install(scene_file, recording, tmp_path, monkeypatch):
+def test_missing_ur_extra_names_the_install(scene_file, monkeypatch):
     import sys
 
     for name in ("rtde_control", "rtde_receive", "rtde_io"):
@@ -259,6 +262,11 @@ def test_missing_extras_name_the_install(scene_file, recording, tmp_path, monkey
                                       "--config", str(EXAMPLE_CELL)])
     assert result.exit_code == 2
     assert "pip install 'geosuction[ur]'" in result.stderr
+
+
+def test_missing_realsense_extra_names_the_install(recording, tmp_path, monkeypatch):
+    import sys
+
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)
     result = CliRunner().invoke(cli, ["capture", "--from-recording", str(recording), "--out",
                                       str(tmp_path / "f.npz")])
