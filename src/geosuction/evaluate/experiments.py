@@ -397,7 +397,10 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
             clean = render_clean(scene)
             caster = MeshRaycaster(scene.meshes())
             obj = scene.objects[0]
-            for mi, m in enumerate(methods):
+            for m in methods:
+                # Keyed by the method's name, not its place in ``methods``: a run of
+                # one method sees the same noisy frames as that method in a full run.
+                mi = METHODS_ALL.index(m)
                 frng = _rng(seed, 21, lv, pose, mi)
                 frame, truth = noisy_frame(scene, clean, carton_masks=False, rng=frng)
                 dets = [d for d in detect(frame, truth, detection, rng=frng)[0] if d[1] == 0]
