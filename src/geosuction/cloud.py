@@ -6,7 +6,13 @@ import numpy as np
 
 from .frame import Intrinsics
 
-__all__ = ["depth_to_points", "radius_to_pixels", "valid_depth"]
+__all__ = [
+    "depth_to_points",
+    "gather_relative",
+    "padded_channels",
+    "radius_to_pixels",
+    "valid_depth",
+]
 
 
 def valid_depth(depth_m: np.ndarray) -> np.ndarray:
@@ -66,3 +72,44 @@ def radius_to_pixels(radius_m: float, depth_m: float, f_px: float) -> float:
     if not (np.isfinite(depth_m) and depth_m > 0):
         raise ValueError(f"depth_m must be positive, got {depth_m}")
     return float(radius_m) * float(f_px) / float(depth_m)
+
+
+def padded_channels(
+    points: np.ndarray, valid: np.ndarray, pad: int, fill: float
+) -> tuple[list[np.ndarray], int]:
+    """The x, y, z channels of ``points`` padded by ``pad`` pixels, flattened.
+
+    Pixels outside ``valid`` and the padding hold ``fill`` (a coordinate far
+    from every real point, so they fall outside any neighbourhood sphere).
+    Returns the three flat float32 channels and their row stride ``W + 2 pad``;
+    pixel ``(r, c)`` of ``points`` is at flat index ``(r + pad) * stride + c + pad``.
+    """
+    h, w = valid.shape
+    stride = w + 2 * pad
+    channels = []
+    for ch in range(3):
+        plane = np.full((h + 2 * pad, stride), fill, dtype=np.float32)
+        np.copyto(plane[pad : pad + h, pad : pad + w], points[..., ch], where=valid)
+        channels.append(plane.ravel())
+    return channels, stride
+
+
+def gather_relative(
+    channels: list[np.ndarray], centre: np.ndarray, offsets: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Neighbour coordinates relative to each centre, and their squared distances.
+
+    ``channels`` from :func:`padded_channels`; ``centre`` (n,) flat indices;
+    ``offsets`` (M,) flat offsets. Returns ``[dx, dy, dz]``, each (n, M)
+    float32, and ``d2`` (n, M) float32.
+    """
+    idx = centre[:, None] + offsets[None, :]
+    rel = []
+    for plane in channels:
+        v = np.take(plane, idx)
+        v -= np.take(plane, centre)[:, None]
+        rel.append(v)
+    d2 = rel[0] * rel[0]
+    d2 += rel[1] * rel[1]
+    d2 += rel[2] * rel[2]
+    return rel, d2

@@ -19,6 +19,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .cloud import gather_relative, padded_channels
+
 __all__ = [
     "KNN_SEARCHES",
     "normals_knn",
@@ -370,14 +372,8 @@ def _window_moments(points, valid, rows, cols, radius_px, k, chunk, mom, count) 
     of the k-th selected neighbour (n,) float32, inf where there was none.
     """
     offsets, _ = window_offsets(radius_px)
-    h, w = valid.shape
     R = int(np.abs(offsets).max())
-    wp = w + 2 * R
-    planes = []
-    for ch in range(3):
-        plane = np.full((h + 2 * R, wp), _FAR, dtype=np.float32)
-        np.copyto(plane[R : R + h, R : R + w], points[..., ch], where=valid)
-        planes.append(plane.ravel())
+    planes, wp = padded_channels(points, valid, R, _FAR)
     off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
     centre = (rows + R).astype(np.intp) * wp + (cols + R)
     n = rows.size
@@ -385,16 +381,7 @@ def _window_moments(points, valid, rows, cols, radius_px, k, chunk, mom, count) 
     kk = min(k, off.size)
     for start in range(0, n, chunk):
         sl = slice(start, start + chunk)
-        c = centre[sl]
-        cand = c[:, None] + off[None, :]
-        rel = []
-        for plane in planes:
-            v = np.take(plane, cand)
-            v -= np.take(plane, c)[:, None]
-            rel.append(v)
-        d2 = rel[0] * rel[0]
-        d2 += rel[1] * rel[1]
-        d2 += rel[2] * rel[2]
+        rel, d2 = gather_relative(planes, centre[sl], off)
         sel, cnt, kth = _select_k(d2, kk)
         _moments(rel[0], rel[1], rel[2], sel, mom[:, sl])
         count[sl] = cnt

@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from .cloud import gather_relative, padded_channels
+
 __all__ = ["Plane", "fit_plane_lstsq", "fit_support_plane", "local_ransac", "sphere_offsets"]
 
 
@@ -212,13 +214,8 @@ def local_ransac(
     ok = np.zeros((h, w), dtype=bool)
     offsets = sphere_offsets(window_radius_px)
     R = int(np.ceil(window_radius_px))
-    wp = w + 2 * R
-    far = np.float32(1.0e4)  # pixels outside ``valid`` sit far outside every sphere
-    planes = []
-    for ch in range(3):
-        plane = np.full((h + 2 * R, wp), far, dtype=np.float32)
-        np.copyto(plane[R : R + h, R : R + w], points[..., ch], where=valid)
-        planes.append(plane.ravel())
+    # pixels outside ``valid`` sit far outside every sphere
+    planes, wp = padded_channels(points, valid, R, 1.0e4)
     off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
     query = valid
     if stride > 1:
@@ -241,15 +238,7 @@ def local_ransac(
         sl = slice(start, start + chunk)
         cidx = centre_flat[sl]
         n = cidx.size
-        nidx = cidx[:, None] + off[None, :]  # (n, M)
-        rel = []
-        for plane in planes:
-            v = np.take(plane, nidx)
-            v -= np.take(plane, cidx)[:, None]
-            rel.append(v)
-        d2 = rel[0] * rel[0]
-        d2 += rel[1] * rel[1]
-        d2 += rel[2] * rel[2]
+        rel, d2 = gather_relative(planes, cidx, off)  # each (n, M)
         inside = d2 <= r2  # (n, M); the centre itself is always inside
         count = np.count_nonzero(inside, axis=1)
         # Uniform samples (with replacement) from each pixel's in-sphere list.
