@@ -140,5 +140,17 @@ def test_param_overrides_reach_the_scorer():
     assert r.exit_code == 0, r.output
     meta = json.loads(r.stdout)["meta"]
     assert meta["scoring_overrides"] == {"sigma_tol": 0.3, "cup_diameter_m": pytest.approx(0.02)}
+    # The judge seals and holds with the same 20 mm cup the scorer was given.
+    assert meta["seal_params"]["cup_radius_m"] == pytest.approx(0.01)
+    assert meta["vacuum_params"]["cup_diameter_m"] == pytest.approx(0.02)
     assert _invoke("experiment", "grasp", "--param", "sigma_tol").exit_code == 2
     assert _invoke("experiment", "grasp", "--param", "bogus=1").exit_code == 2
+
+
+def test_judge_constants_of_another_cup_are_refused():
+    from geosuction import ScoringParams
+    from geosuction.evaluate.seal import SealParams
+
+    with pytest.raises(ValueError, match="seal.cup_radius_m=0.0075 disagrees with the scoring cup"):
+        ex.run_grasp(scale=0.01, methods=("sobel",), params=ScoringParams(cup_diameter_m=0.03),
+                     seal=SealParams())

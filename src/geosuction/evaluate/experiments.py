@@ -257,6 +257,31 @@ def _score(frame, masks: list[np.ndarray], method: str, params, rng) -> Any:
 # ---------------------------------------------------------------------------- Experiment 1
 
 
+def _judge_cup(params, seal: SealParams | None, vacuum: VacuumParams | None
+               ) -> tuple[SealParams, VacuumParams]:
+    """The judge's seal and vacuum constants for the cup the scorer was told about.
+
+    The scoring parameters and the judge describe one physical cup: the judge
+    takes its size from ``params.cup_diameter_m``; explicit seal/vacuum
+    constants of another size are an error, not silently overridden.
+    """
+    from dataclasses import replace
+
+    from ..params import ScoringParams
+
+    diameter = (params if params is not None else ScoringParams()).cup_diameter_m
+    for name, given, key, value in (
+        ("seal", seal, "cup_radius_m", 0.5 * diameter),
+        ("vacuum", vacuum, "cup_diameter_m", diameter),
+    ):
+        if given is not None and not math.isclose(getattr(given, key), value):
+            raise ValueError(f"{name}.{key}={getattr(given, key)} disagrees with the scoring "
+                             f"cup (cup_diameter_m={diameter}): they describe one cup")
+    seal = replace(seal or SealParams(), cup_radius_m=0.5 * diameter)
+    vacuum = replace(vacuum or VacuumParams(), cup_diameter_m=diameter)
+    return seal, vacuum
+
+
 def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt", frames: int = 15,
                     seed: int = 0, params=None, resolution: tuple[int, int] = (848, 480),
                     progress: Progress | None = None) -> ExperimentResult:
@@ -384,6 +409,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
     from ..synth.raycast import MeshRaycaster
 
     methods = _check_common(scale, methods, detection)
+    seal, vacuum = _judge_cup(params, seal, vacuum)
     K = _intrinsics(resolution)
     t_start = time.perf_counter()
     n_poses = {lv: _scaled(PAPER_TABLE_II[lv]["knn"][1], scale) for lv in (1, 2, 3)}
@@ -435,7 +461,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
         rows.append(row)
     meta = {"experiment": "grasp", "scale": scale, "methods": list(methods), "detection": detection,
             "seed": seed, "poses_per_level": n_poses, "resolution": list(resolution), **_params_meta(params), "runtime_s": round(time.perf_counter() - t_start, 2),
-            "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
+            "seal_params": seal.__dict__, "vacuum_params": vacuum.__dict__,
             "notes": ["each method gets its own noisy capture of the same pose",
                       "a detection miss counts as a failed attempt"]}
     return ExperimentResult("grasp", rows, records, meta)
@@ -463,6 +489,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
     from ..synth.raycast import MeshRaycaster
 
     _check_common(scale, (method,), detection)
+    seal, vacuum = _judge_cup(params, seal, vacuum)
     K = _intrinsics(resolution)
     t_start = time.perf_counter()
     plan = _clutter_plan(scale)
@@ -523,7 +550,7 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
             fails[r["failure"]] = fails.get(r["failure"], 0) + 1
     meta = {"experiment": "clutter", "scale": scale, "method": method, "detection": detection, "seed": seed,
             "resolution": list(resolution), **_params_meta(params),
-            "seal_params": (seal or SealParams()).__dict__, "vacuum_params": (vacuum or VacuumParams()).__dict__,
+            "seal_params": seal.__dict__, "vacuum_params": vacuum.__dict__,
             "scenes": scene_info, "failures": dict(sorted(fails.items())),
             "runtime_s": round(time.perf_counter() - t_start, 2),
             "notes": ["one detection-scoring cycle per scene, then sequential picks without re-planning",
