@@ -1,5 +1,6 @@
 """`import geosuction` stays light: no optional package, no adapter, no work at import."""
 
+import json
 import subprocess
 import sys
 
@@ -10,22 +11,19 @@ HEAVY = ["open3d", "torch", "transformers", "google.genai", "pyrealsense2", "rtd
          "geosuction.evaluate", "geosuction.detection", "geosuction.cli"]
 
 
-def test_import_geosuction_imports_no_optional_package():
-    code = (
-        "import sys, geosuction, json; "
-        f"print(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
-    )
+def _loaded_after(statement: str, modules: list[str]) -> list[str]:
+    """Which of ``modules`` a fresh interpreter has loaded after ``statement``."""
+    code = f"import sys, json; {statement}; print(json.dumps([m for m in {modules!r} if m in sys.modules]))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    return json.loads(out.stdout)
+
+
+def test_import_geosuction_imports_no_optional_package():
+    assert _loaded_after("import geosuction", HEAVY) == []
 
 
 def test_cli_score_imports_no_optional_package():
-    code = (
-        "import sys, json; from geosuction.cli import score; "
-        f"print(json.dumps([m for m in {HEAVY[:-1]!r} if m in sys.modules]))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _loaded_after("from geosuction.cli import score", HEAVY[:-1]) == []
 
 
 def test_public_api_is_curated():
