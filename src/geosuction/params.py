@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-__all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS"]
+__all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS", "PRESETS", "preset"]
 
 #: Flatness normalisations for the normal-window methods: the paper's absolute
 #: rule ``clip(1 - sigma / sigma_tol, 0, 1)``, or the ARC / SuctionNet rule
@@ -156,6 +156,11 @@ class ScoringParams:
         """Half the cup diameter, metres."""
         return 0.5 * self.cup_diameter_m
 
+    @classmethod
+    def paper(cls) -> ScoringParams:
+        """The paper's rules (for side-by-side tables); see ``docs/methods.md``."""
+        return cls()
+
     def replace(self, **changes: Any) -> ScoringParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -211,3 +216,16 @@ def params_from_mapping(
             converted = float(converted)
         changes[field] = converted
     return base.replace(**changes)
+
+
+#: Named parameter sets: ``"default"`` (the robust defaults) and ``"paper"``.
+PRESETS = ("default", "paper")
+
+
+def preset(name: str) -> ScoringParams:
+    """The named parameter set (``"default"`` or ``"paper"``)."""
+    if name == "default":
+        return ScoringParams()
+    if name == "paper":
+        return ScoringParams.paper()
+    raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
