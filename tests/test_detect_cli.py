@@ -244,3 +244,12 @@ def test_score_with_prompt_grasps_exactly_the_boxes_sent(scene, gemini_env):
     assert x0 <= u < x1 and y0 <= v < y1
     assert {"detect.detector", "detect.segmentation"} <= set(record["timings_ms"])
     assert len(gemini_env.requests) == 1
+
+
+def test_help_says_where_the_api_key_comes_from():
+    res = run(["detect", "--help"])
+    assert res.exit_code == 0
+    text = " ".join(res.stdout.split())
+    assert "GEMINI_API_KEY, else GOOGLE_API_KEY" in text
+    assert "GOOGLE_GEMINI_BASE_URL" in text and "need no key" in text
+    assert "Exit codes: 0 objects found, 1 none found" in text

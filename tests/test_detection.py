@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from geosuction.detection import BoxDetections, Detection, detect_frame, draw_detections
+from geosuction.perception import BoxDetections, Detection, detect_frame, draw_detections
 
 from .test_grabcut import iou, make_scene
 
@@ -120,7 +120,7 @@ def test_gemini_nothing_found_gives_zero_masks(gemini):
 
 
 def test_gemini_errors_propagate_as_detection_errors(gemini):
-    from geosuction.detection import DetectionError
+    from geosuction.perception import DetectionError
 
     from .test_vlm import error
 
@@ -148,7 +148,7 @@ def test_missing_extras_name_their_pip_commands():
     code = (
         "import sys\n"
         "sys.modules['torch'] = None; sys.modules['google.genai'] = None\n"
-        "from geosuction.detection import detect_frame\n"
+        "from geosuction.perception import detect_frame\n"
         "from geosuction.analytic import make_frame, Plane\n"
         "from geosuction import Intrinsics\n"
         "K = Intrinsics(100., 100., 31.5, 23.5, 64, 48)\n"
@@ -164,9 +164,33 @@ def test_missing_extras_name_their_pip_commands():
         assert f"pip install 'geosuction[{extra}]'" in out.stdout, out.stdout + out.stderr
 
 
+def test_old_import_path_re_exports_the_perception_objects():
+    import geosuction.detection as old
+    import geosuction.perception as new
+
+    for name in old.__all__:
+        assert getattr(old, name) is getattr(new, name), name
+
+
+def test_mask_boxes_against_hand_built_masks():
+    from geosuction.perception import mask_boxes
+
+    masks = np.zeros((3, 6, 8), bool)
+    masks[0, 2, 3] = True  # one pixel at row 2, column 3
+    masks[1, 1:5, 0:8] = True  # full width
+    masks[2, 5, 7] = masks[2, 0, 0] = True  # two opposite corners
+    np.testing.assert_array_equal(
+        mask_boxes(masks), [[3, 2, 4, 3], [0, 1, 8, 5], [0, 0, 8, 6]]
+    )
+    assert mask_boxes(np.zeros((0, 6, 8), bool)).shape == (0, 4)
+    masks[1] = False
+    with pytest.raises(ValueError, match=r"masks\[1\] is empty"):
+        mask_boxes(masks)
+
+
 def test_detection_module_imports_no_optional_package():
     code = (
-        "import sys, geosuction, geosuction.detection, geosuction.grabcut\n"
+        "import sys, geosuction, geosuction.perception, geosuction.detection\n"
         "bad = [m for m in ('torch', 'transformers', 'google.genai', 'geosuction.adapters.vlm',\n"
         "       'geosuction.adapters.sam2', 'geosuction.adapters.local_detector')\n"
         "       if m in sys.modules]\n"

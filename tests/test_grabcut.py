@@ -10,7 +10,7 @@ import pytest
 
 from geosuction.cloud import depth_to_points
 from geosuction.frame import Frame, Intrinsics
-from geosuction.grabcut import boxes_to_masks, boxes_to_masks_report, check_boxes
+from geosuction.perception import boxes_to_masks, boxes_to_masks_report, check_boxes
 from geosuction.planes import fit_support_plane
 
 

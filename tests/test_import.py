@@ -8,7 +8,8 @@ HEAVY = ["open3d", "torch", "transformers", "google.genai", "pyrealsense2", "rtd
          "rtde_receive", "rtde_io", "matplotlib", "geosuction.adapters.vlm",
          "geosuction.adapters.sam2", "geosuction.adapters.local_detector",
          "geosuction.adapters.realsense", "geosuction.adapters.ur", "geosuction.synth",
-         "geosuction.evaluate", "geosuction.detection", "geosuction.cli"]
+         "geosuction.evaluate", "geosuction.detection", "geosuction.perception",
+         "geosuction.cli"]
 
 
 def _loaded_after(statement: str, modules: list[str]) -> list[str]:

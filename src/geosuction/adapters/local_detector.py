@@ -37,8 +37,8 @@ except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
         "pip install 'geosuction[detect]'"
     ) from _exc
 
-from ..detection import BoxDetections
 from ..frame import check_rgb
+from ..perception.boxes import BoxDetections
 
 __all__ = [
     "DEFAULT_MODEL",

@@ -39,6 +39,7 @@ except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
     ) from _exc
 
 from ..frame import check_rgb
+from ..perception.boxes import check_boxes
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -260,8 +261,6 @@ def boxes_to_masks(
     Sam2Masks
         For each box, the multimask output with the highest predicted IoU.
     """
-    from ..grabcut import check_boxes
-
     t0 = time.perf_counter()
     rgb = check_rgb(rgb)
     h, w = rgb.shape[:2]

@@ -40,8 +40,8 @@ except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
         "geosuction.adapters.vlm needs google-genai: pip install 'geosuction[vlm]'"
     ) from _exc
 
-from ..detection import BoxDetections, DetectionError
 from ..frame import check_rgb
+from ..perception.boxes import BoxDetections, DetectionError
 
 __all__ = [
     "DEFAULT_MODEL",

@@ -1,8 +1,9 @@
 """``geosuction detect FRAME --prompt TEXT --out FRAME_WITH_MASKS.npz``: boxes, then masks.
 
-Exit codes: 0 at least one object detected and written, 1 ran but nothing
-matched (the frame is still written, with zero masks), 2 bad input, a missing
-extra, or a detector service that failed (one line on stderr).
+Parses the options, calls :func:`geosuction.service.detect_files` and formats
+its report. Exit codes: 0 at least one object detected and written, 1 ran but
+nothing matched (the frame is still written, with zero masks), 2 bad input, a
+missing extra, or a detector service that failed (one line on stderr).
 """
 
 from __future__ import annotations
@@ -12,7 +13,33 @@ import sys
 
 import click
 
-from ..io import read_frame, write_frame, write_png
+#: Flags that only the Gemini detector reads (flag -> option name of the adapter).
+GEMINI_FLAGS = {
+    "--base-url": "base_url",
+    "--timeout": "timeout_s",
+    "--thinking-level": "thinking_level",
+    "--thinking-budget": "thinking_budget",
+    "--max-side": "max_side_px",
+}
+
+HELP = """Detect the objects a prompt names and write a frame with one mask per object.
+
+\b
+Detectors: gemini (the default with a prompt; extra [vlm], an API key and the
+network), local (OWLv2 / Grounding DINO on local weights; extra [detect]) and
+plane (offline, no prompt, the default without one).
+
+\b
+Gemini API key: read from the environment, GEMINI_API_KEY, else GOOGLE_API_KEY.
+There is no key option (a key on the command line leaks into shell history and
+the process list); the key is never printed, logged or written. The endpoint is
+$GOOGLE_GEMINI_BASE_URL if set, else Google's (--base-url overrides both).
+--detector local and --detector plane need no key.
+
+\b
+Exit codes: 0 objects found, 1 none found (the frame is still written, with
+zero masks), 2 bad input, a missing extra or a failed detector.
+"""
 
 
 def _fail(message: str) -> None:
@@ -20,7 +47,38 @@ def _fail(message: str) -> None:
     sys.exit(2)
 
 
-@click.command()
+def _detector_options(chosen: str, flags: dict, model, device, threshold) -> dict:
+    """The adapter options the flags give; exits 2 naming flags that do not apply."""
+    misplaced = [f for f, v in flags.items() if v is not None and chosen != "gemini"]
+    if threshold is not None and chosen != "local":
+        misplaced.append("--threshold")
+    if model is not None and chosen == "plane":
+        misplaced.append("--model")
+    if misplaced:
+        _fail(f"{', '.join(misplaced)} do(es) not apply to --detector {chosen}")
+    if chosen == "gemini":
+        options = {GEMINI_FLAGS[f]: v for f, v in flags.items()} | {"model": model}
+    elif chosen == "local":
+        options = {"model": model, "device": device, "threshold": threshold}
+    else:
+        options = {}
+    return {k: v for k, v in options.items() if v is not None}
+
+
+def _echo_table(summary: dict, detection, out: str) -> None:
+    t = detection.timings_ms
+    click.echo(f"{'obj':>3} {'label':<28} {'box x0,y0,x1,y1 (px)':<26} {'pixels':>8}")
+    for o in summary["objects"]:
+        box = ",".join(f"{v:.0f}" for v in o["box_xyxy"])
+        click.echo(f"{o['index']:>3} {o['label'][:28]:<28} {box:<26} {o['n_pixels']:>8}")
+    click.echo(
+        f"{summary['n_objects']} object(s) via {detection.detector} + {detection.segmenter}: "
+        f"detector {t['detector']:.0f} ms, segmentation {t['segmentation']:.0f} ms -> {out}",
+        err=True,
+    )
+
+
+@click.command(help=HELP)
 @click.argument("frame_path", metavar="FRAME", type=click.Path(dir_okay=False))
 @click.option("--prompt", help="Free text naming the targets, e.g. 'milk cartons only'.")
 @click.option(
@@ -33,7 +91,8 @@ def _fail(message: str) -> None:
     "--detector",
     type=click.Choice(["gemini", "local", "plane"]),
     default=None,
-    help="Default: gemini with a prompt, else plane (offline, ignores prompts).",
+    help="Default: gemini with a prompt (key from $GEMINI_API_KEY or $GOOGLE_API_KEY), "
+    "else plane (offline, ignores prompts).",
 )
 @click.option(
     "--segmenter",
@@ -56,7 +115,9 @@ def _fail(message: str) -> None:
 @click.option(
     "--base-url", help="Gemini endpoint (default: $GOOGLE_GEMINI_BASE_URL, else Google's)."
 )
-@click.option("--timeout", "timeout_s", type=float, help="Gemini request timeout (s).")
+@click.option(
+    "--timeout", "timeout_s", type=float, help="Gemini timeout per attempt (s; default 60)."
+)
 @click.option(
     "--thinking-level",
     type=click.Choice(["minimal", "low", "medium", "high"]),
@@ -98,88 +159,34 @@ def detect(
     seed,
     as_json,
 ):
-    """Detect the objects a prompt names and write a frame with one mask per object.
+    from ..perception import DetectionError
+    from ..service import detect_files
 
-    Exit codes: 0 objects found, 1 none found, 2 bad input or a failed detector.
-    """
-    from ..detection import DetectionError, detect_frame, draw_detections
-
-    try:
-        frame = read_frame(frame_path)
-    except ValueError as exc:
-        _fail(str(exc))
     chosen = detector or ("gemini" if (prompt or prompt_file) else "plane")
-    gemini_only = {
-        "--base-url": base_url,
-        "--timeout": timeout_s,
-        "--thinking-level": thinking_level,
-        "--thinking-budget": thinking_budget,
-        "--max-side": max_side_px,
-    }
-    misplaced = [flag for flag, v in gemini_only.items() if v is not None and chosen != "gemini"]
-    if threshold is not None and chosen != "local":
-        misplaced.append("--threshold")
-    if model is not None and chosen == "plane":
-        misplaced.append("--model")
-    if misplaced:
-        _fail(f"{', '.join(misplaced)} do(es) not apply to --detector {chosen}")
-    if (sam2_model is not None) and segmenter != "sam2":
+    flags = dict(zip(GEMINI_FLAGS, (base_url, timeout_s, thinking_level, thinking_budget,
+                                    max_side_px)))
+    options = _detector_options(chosen, flags, model, device, threshold)
+    if sam2_model is not None and segmenter != "sam2":
         _fail("--sam2-model needs --segmenter sam2")
-    options: dict = {}
-    if chosen == "gemini":
-        options = {
-            "model": model,
-            "base_url": base_url,
-            "timeout_s": timeout_s,
-            "thinking_level": thinking_level,
-            "thinking_budget": thinking_budget,
-            "max_side_px": max_side_px,
-        }
-    elif chosen == "local":
-        options = {"model": model, "device": device, "threshold": threshold}
-    options = {k: v for k, v in options.items() if v is not None}
     seg_options = {}
     if segmenter == "sam2":
-        seg_options = {
-            k: v for k, v in {"model": sam2_model, "device": device}.items() if v is not None
-        }
+        seg_options = {k: v for k, v in {"model": sam2_model, "device": device}.items() if v}
     try:
-        detection = detect_frame(
-            frame,
-            prompt=prompt,
-            prompt_file=prompt_file,
-            detector=chosen,
-            segmenter=segmenter,
-            detector_options=options,
-            segmenter_options=seg_options,
-            rng=seed,
+        (report,) = detect_files(
+            [frame_path], [out], overlays=[overlay], prompt=prompt, prompt_file=prompt_file,
+            detector=chosen, segmenter=segmenter, detector_options=options,
+            segmenter_options=seg_options, rng=seed,
         )
     except (ValueError, ImportError, DetectionError) as exc:
         _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-    for note in detection.notes:
-        click.echo(f"{frame_path}: {note}", err=True)
-    try:
-        write_frame(out, detection.frame)
-        if overlay:
-            write_png(overlay, draw_detections(detection.frame.rgb, detection))
-    except (ValueError, OSError) as exc:
-        _fail(str(exc))
-    summary = detection.to_dict()
-    summary["frame"] = str(frame_path)
-    summary["out"] = str(out)
-    if overlay:
-        summary["overlay"] = str(overlay)
+    if report.detection is not None:
+        for note in report.detection.notes:
+            click.echo(f"{frame_path}: {note}", err=True)
+    if report.error is not None:
+        _fail(report.error)
+    summary = report.to_dict()
     if as_json:
         click.echo(json.dumps(summary))
     else:
-        t = detection.timings_ms
-        click.echo(f"{'obj':>3} {'label':<28} {'box x0,y0,x1,y1 (px)':<26} {'pixels':>8}")
-        for o in summary["objects"]:
-            box = ",".join(f"{v:.0f}" for v in o["box_xyxy"])
-            click.echo(f"{o['index']:>3} {o['label'][:28]:<28} {box:<26} {o['n_pixels']:>8}")
-        click.echo(
-            f"{summary['n_objects']} object(s) via {detection.detector} + {detection.segmenter}: "
-            f"detector {t['detector']:.0f} ms, segmentation {t['segmentation']:.0f} ms -> {out}",
-            err=True,
-        )
-    sys.exit(0 if summary["n_objects"] > 0 else 1)
+        _echo_table(summary, report.detection, out)
+    sys.exit(0 if report.n_objects > 0 else 1)
