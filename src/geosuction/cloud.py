@@ -1,4 +1,10 @@
-"""Back-projection of depth to the organized point image, and metric radii to pixels."""
+"""Back-projection of depth to the organized point image, and metric radii to pixels.
+
+Everything that turns a metric size into pixels goes through
+:func:`radius_to_pixels` (one helper, used everywhere); every disk of pixel
+offsets comes from :func:`disk_offsets`; every normal is turned to face the
+camera by :func:`orient_to_camera`.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,11 @@ import numpy as np
 from .frame import Intrinsics
 
 __all__ = [
+    "MIN_SIZING_DEPTH_M",
     "depth_to_points",
+    "disk_offsets",
+    "orient_to_camera",
+    "sizing_depth",
     "gather_relative",
     "padded_channels",
     "radius_to_pixels",
@@ -64,14 +74,76 @@ def depth_to_points(
     return points, valid
 
 
-def radius_to_pixels(radius_m: float, depth_m: float, f_px: float) -> float:
+def radius_to_pixels(radius_m: float, depth_m, f_px: float):
     """Image radius in pixels of a metric radius seen fronto-parallel at ``depth_m``.
 
-    ``radius_m * f_px / depth_m``; raises ``ValueError`` for a non-positive depth.
+    ``radius_m * f_px / depth_m``; ``depth_m`` may be a float (returns a
+    float) or an array (returns a float32 array). Raises ``ValueError`` for a
+    non-positive or non-finite scalar depth.
     """
-    if not (np.isfinite(depth_m) and depth_m > 0):
-        raise ValueError(f"depth_m must be positive, got {depth_m}")
-    return float(radius_m) * float(f_px) / float(depth_m)
+    if np.ndim(depth_m) == 0:
+        if not (np.isfinite(depth_m) and depth_m > 0):
+            raise ValueError(f"depth_m must be positive, got {depth_m}")
+        return float(radius_m) * float(f_px) / float(depth_m)
+    z = np.asarray(depth_m, dtype=np.float32)
+    return np.float32(float(radius_m) * float(f_px)) / z
+
+
+#: Valid depth closer than this never sizes a window (no depth sensor used for
+#: suction picking sees closer; a stray near pixel must not blow a window up).
+MIN_SIZING_DEPTH_M = 0.1
+
+
+def sizing_depth(depth_m: np.ndarray, *, min_depth_m: float = MIN_SIZING_DEPTH_M,
+                 percentile: float = 50.0) -> float:
+    """The depth (metres) that sizes an object's pixel windows: a robust percentile.
+
+    ``depth_m`` (N,) are the object's valid depths. The ``percentile`` of the
+    depths at least ``min_depth_m`` is returned, so one stray pixel never
+    sizes a window (a window sized from the minimum depth of an object grows
+    without bound as a single pixel approaches the camera). Raises
+    ``ValueError`` when no depth is at least ``min_depth_m``.
+    """
+    z = np.asarray(depth_m, dtype=np.float64).ravel()
+    z = z[np.isfinite(z) & (z >= min_depth_m)]
+    if z.size == 0:
+        raise ValueError(f"no valid depth of at least {min_depth_m} m to size the windows")
+    return float(np.percentile(z, percentile))
+
+
+def disk_offsets(radius_px: float) -> tuple[np.ndarray, float]:
+    """Pixel offsets of an image disk, nearest first, and the exterior distance.
+
+    Returns ``offsets (M, 2) int (drow, dcol)`` with ``drow**2 + dcol**2 <=
+    radius_px**2`` (the centre always included) sorted by distance (ties
+    row-major), and the smallest pixel distance of any offset *outside* the disk.
+    """
+    r = max(float(radius_px), 0.0)
+    R = int(np.floor(r))
+    yy, xx = np.mgrid[-R - 2 : R + 3, -R - 2 : R + 3]
+    d2 = (yy * yy + xx * xx).ravel()
+    inside = d2 <= r * r + 1e-9
+    order = np.argsort(d2[inside], kind="stable")
+    offsets = np.stack([yy.ravel()[inside], xx.ravel()[inside]], axis=1)[order]
+    return offsets, float(np.sqrt(d2[~inside].min()))
+
+
+def orient_to_camera(normals: np.ndarray, points: np.ndarray, *, out: np.ndarray | None = None
+                     ) -> np.ndarray:
+    """Flip normals so that ``n . p <= 0`` (they face the camera at the origin).
+
+    ``normals`` and ``points`` are (..., 3) arrays of the same shape; returns
+    ``out`` (a new array by default; pass ``out=normals`` to flip in place).
+    """
+    normals = np.asarray(normals)
+    facing = normals[..., 0] * points[..., 0]
+    facing += normals[..., 1] * points[..., 1]
+    facing += normals[..., 2] * points[..., 2]
+    sign = np.where(facing > 0, -1.0, 1.0).astype(normals.dtype)
+    if out is None:
+        return normals * sign[..., None]
+    np.multiply(normals, sign[..., None], out=out)
+    return out
 
 
 def padded_channels(

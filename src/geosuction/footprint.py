@@ -1,23 +1,26 @@
-"""Averaging scores over the suction cup's disk."""
+"""The cup's footprint: averaging over its disk, and whether it rests on the object."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
-__all__ = ["disk_kernel", "footprint_average"]
+from .cloud import disk_offsets
+
+__all__ = ["disk_kernel", "footprint_average", "cup_support", "fill_small_holes",
+           "fraction_support"]
 
 
 def disk_kernel(radius_px: float) -> np.ndarray:
-    """(2R+1, 2R+1) float32 disk of pixels whose centres lie within ``radius_px``.
+    """(2R+1, 2R+1) float32 disk of the pixels whose centres lie within ``radius_px``.
 
-    ``R = ceil(radius_px)``; always contains at least the centre pixel.
+    ``R = floor(radius_px)`` (at least the centre pixel).
     """
-    r = max(float(radius_px), 0.0)
-    R = int(np.ceil(r))
-    yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
-    k = (xx * xx + yy * yy <= r * r + 1e-9).astype(np.float32)
-    k[R, R] = 1.0
+    offsets, _ = disk_offsets(radius_px)
+    R = int(np.abs(offsets).max()) if offsets.size else 0
+    k = np.zeros((2 * R + 1, 2 * R + 1), dtype=np.float32)
+    k[offsets[:, 0] + R, offsets[:, 1] + R] = 1.0
     return k
 
 
@@ -34,19 +37,18 @@ def footprint_average(
     radius_px : float
         Cup radius in pixels.
     support : (H, W) bool, optional
-        Pixels that count as "cup on the object" for the coverage (default ``valid``).
+        Pixels counted by ``coverage`` (default ``valid``).
 
     Returns
     -------
     average : (H, W) float32
         ``sum(disk * score * valid) / sum(disk * valid)``; 0 where no valid pixel.
     coverage : (H, W) float32
-        Fraction of the disk covered by ``support``.
+        Fraction of the disk's pixels in ``support``.
     """
     k = disk_kernel(radius_px)
     m = valid.astype(np.float32)
     sup = m if support is None else support.astype(np.float32)
-    # One 3-channel filter for numerator, denominator and coverage.
     stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
     out = cv2.filter2D(stack, cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
     num, den, cov = out[..., 0], out[..., 1], out[..., 2]
@@ -56,3 +58,62 @@ def footprint_average(
     coverage = cov * np.float32(1.0 / k.sum())
     np.clip(coverage, 0.0, 1.0, out=coverage)
     return avg, coverage
+
+
+def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
+    """``mask`` with its enclosed holes of at most ``max_area_px`` pixels filled."""
+    filled = ndimage.binary_fill_holes(mask)
+    holes = filled & ~mask
+    if not holes.any():
+        return mask.copy()
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=4)
+    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= max_area_px) + 1
+    return mask | np.isin(labels, small)
+
+
+def cup_support(region: np.ndarray, valid: np.ndarray, radius_px: float, *, margin_px: float,
+                min_valid_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels where the whole cup disk rests on the object, with a margin for mask error.
+
+    Parameters
+    ----------
+    region : (H, W) bool
+        The object (its mask, small holes filled); everything else, and the
+        image border, is off the object.
+    valid : (H, W) bool
+        Object pixels with depth.
+    radius_px, margin_px : float
+        Cup radius and the mask error to clear, pixels.
+    min_valid_fraction : float
+        Fraction of the disk that must have depth.
+
+    Returns
+    -------
+    eligible : (H, W) bool
+        Distance to the nearest off-object pixel above ``radius_px + margin_px``
+        and enough depth under the disk.
+    clearance_px : (H, W) float32
+        That distance minus the cup radius (how far the lip stays inside).
+    """
+    padded = np.pad(region.astype(np.uint8), 1)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    clearance = dist - np.float32(radius_px)
+    k = disk_kernel(radius_px)
+    have = cv2.filter2D(valid.astype(np.float32), cv2.CV_32F, k,
+                        borderType=cv2.BORDER_CONSTANT) / np.float32(k.sum())
+    eligible = valid & (clearance > margin_px) & (have >= min_valid_fraction)
+    return eligible, clearance
+
+
+def fraction_support(valid: np.ndarray, depth_m: np.ndarray, radius_px: float, *,
+                     step_tol_m: float, min_fraction: float) -> np.ndarray:
+    """0.1's rule: ``min_fraction`` of the disk is valid object away from depth jumps.
+
+    A 4-neighbour depth jump above ``step_tol_m`` marks both pixels as no support.
+    """
+    from .scene import depth_edges
+
+    support = valid & ~depth_edges(depth_m, valid, jump_m=step_tol_m, jump_rel=0.0)
+    _, coverage = footprint_average(np.zeros(valid.shape, np.float32), valid, radius_px,
+                                    support=support)
+    return valid & (coverage >= min_fraction)

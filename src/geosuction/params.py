@@ -1,24 +1,44 @@
-"""Scoring parameters: one frozen dataclass, SI units in the names.
+"""Scoring parameters: one frozen dataclass of the shared stages, one per method.
 
 The reasoning behind every default is in ``docs/methods.md``. Values in user
 units (millimetres, degrees) are converted only at the boundary:
 :func:`params_from_mapping` accepts ``*_mm`` and ``*_deg`` spellings of any
 ``*_m`` and ``*_rad`` field, which is what the TOML config and the CLI use.
+
+Two named sets (:func:`preset`): ``"default"``, the metric-scale,
+noise-aware scorer, and ``"paper"``, the paper's rules (pixel neighbourhoods,
+the fixed approach, the centroid-nearest rule, 90 % support), so every table
+can show both side by side.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-__all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS", "PRESETS", "preset"]
+import numpy as np
+
+from .methods import METHODS
+from .methods.base import check_fields
+
+__all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS", "PRESETS", "preset",
+           "APPROACH_POLICIES", "SELECTION_RULES", "SUPPORT_RULES"]
 
 #: Flatness normalisations for the normal-window methods: the paper's absolute
-#: rule ``clip(1 - sigma / sigma_tol, 0, 1)``, or the ARC / SuctionNet rule
-#: ``1 - sigma / max(sigma)`` over the object (for comparison only).
+#: rule, or the ARC / SuctionNet rule ``1 - sigma / max(sigma)`` (comparison only).
 FLATNESS_NORMS = ("absolute", "object_max")
+#: How each grasp's approach is chosen (see :mod:`geosuction.approach`).
+APPROACH_POLICIES = ("support", "normal", "cone")
+#: How the grasp is picked among the scored pixels (see :mod:`geosuction.select`).
+SELECTION_RULES = ("centroid", "balanced", "best")
+#: What counts as the cup resting on the object (see :mod:`geosuction.footprint`).
+SUPPORT_RULES = ("cup", "fraction", "none")
+#: Named parameter sets.
+PRESETS = ("default", "paper")
+
+_DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)
@@ -28,166 +48,223 @@ class ScoringParams:
     Attributes
     ----------
     cup_diameter_m : float
-        Suction cup lip diameter (the paper's cup: 15 mm).
+        Suction cup lip diameter (the paper's cup: 15 mm); 2 mm to 200 mm.
     max_tilt_rad : float
         theta_max, the cup's maximum tilt between surface normal and approach.
     tilt_band_rad : float
         beta, half-width of the linear transition band around theta_max.
-    sigma_tol : float
-        Mean per-channel standard deviation of unit normals (dimensionless)
-        at which a window counts as unsealable, for KNN normals.
-    sigma_tol_sobel : float
-        The same for Sobel normals, whose one-pixel derivatives carry a higher
-        noise floor (see docs/methods.md for the measured floors).
-    flatness_norm : str
-        ``"absolute"`` (default, the paper) or ``"object_max"`` (ARC convention).
-    window_scale : float
-        Side of the square normal-consistency window as a multiple of the cup
-        diameter in pixels (KNN, Sobel).
-    seal_tol_m : float
-        tau_seal, inlier RMS deviation at which RANSAC flatness reaches 0.
-    inlier_tol_m : float
-        d_thr, RANSAC point-to-plane inlier distance.
-    ransac_hypotheses : int
-        Plane hypotheses (random point triplets) per point.
-    ransac_eval_points : int
-        Neighbours per point used to count inliers of every hypothesis; 0 uses
-        the whole cup sphere (exact, slower). The winning plane's RMS is always
-        computed on the whole sphere.
-    ransac_stride : int
-        Evaluate local RANSAC on every ``stride``-th pixel and fill the rest from
-        the nearest evaluated pixel (1 = every pixel, exact).
-    edge_penalty : bool
-        Linear penalty for points within one cup radius of the mask boundary
-        (the paper applies it in the RANSAC method).
-    knn_k : int
-        Neighbours for KNN-PCA normals.
-    knn_center : str
-        ``"mean"`` (Hoppe / Open3D: covariance about the neighbourhood mean) or
-        ``"point"`` (the paper's equation: about the query point).
-    knn_search : str
-        ``"exact"`` (default): the k nearest 3-D neighbours (an image-window
-        search whose answer is used only where it is provably exact, a k-d
-        tree elsewhere). ``"window"``: the k nearest among the pixels of an
-        image disk of ``knn_window_radius_px`` around each pixel, an
-        approximation (about 2x faster; see ``docs/performance.md`` for its
-        effect on the selected grasps).
-    knn_window_radius_px : float
-        Radius in pixels of that image disk (both searches; for ``"exact"``
-        it only changes the speed).
+    approach : {"support", "normal", "cone"}
+        ``"support"``: every grasp approaches along the support normal (the
+        paper: the conveyor normal). ``"normal"``: along the surface normal at
+        the cup's scale (SuctionNet, Dex-Net). ``"cone"``: the surface normal
+        limited to a cone of ``cone_rad`` around the support normal.
+    cone_rad : float
+        Half-angle of that cone.
+    selection : {"centroid", "balanced", "best"}
+        ``"centroid"``: the paper's rule (nearest the centroid among points
+        above ``s_min``). ``"balanced"``: nearest the centroid among points
+        within ``balance`` of the object's best score (and above ``s_min``).
+        ``"best"``: the maximum.
+    balance : float
+        For ``"balanced"``: candidates score at least ``balance * max``.
     s_min : float
         Sealing threshold on the footprint-averaged score.
-    min_support_fraction : float
-        Fraction of the cup disk that must be valid pixels of the object, away
-        from depth steps, for a point to be a candidate (0 disables: the
-        paper's behaviour).
-    step_tol_m : float
-        A depth jump between neighbouring pixels above this breaks the seal;
-        pixels beside such a step do not count as cup support.
+    support : {"cup", "fraction", "none"}
+        ``"cup"``: the whole cup disk lies on the mask eroded by
+        ``mask_margin_px`` and at least ``min_valid_fraction`` of it has
+        depth. ``"fraction"``: ``min_support_fraction`` of the disk is valid
+        object away from depth jumps above ``step_tol_m`` (the earlier rule).
+        ``"none"``: the paper.
+    mask_margin_px : float
+        Mask error the cup must clear (box-prompted masks are 1-4 px off).
+    min_valid_fraction : float
+        Fraction of the cup disk that must have valid depth ("cup" support).
+    min_support_fraction, step_tol_m : float
+        The "fraction" support rule.
+    fill_holes : bool
+        Depth holes inside a mask count as object for the support (they are
+        not mask boundary); they never receive a score.
+    noise : {"estimate", "none"}
+        ``"estimate"``: each method's flatness statistic on the flat support
+        surface beside the object (else the object's flattest fifth) is its
+        noise floor; ``"none"``: no floor (the paper).
+    window_scale : float
+        Side of the normal-spread window as a multiple of the cup diameter.
+    flatness_norm : {"absolute", "object_max"}
     n_candidates : int
-        Length of the ranked candidate list per object (with the selected grasp).
+        Ranked candidates per object (the selected grasp first).
     min_object_pixels : int
         Objects with fewer valid masked pixels are reported and skipped.
+    method_params : mapping of method name to its parameter dataclass
+        Per-method parameters; a method not named uses its defaults
+        (:meth:`for_method`).
     """
 
     cup_diameter_m: float = 0.015
-    max_tilt_rad: float = math.radians(20.0)
-    tilt_band_rad: float = math.radians(10.0)
-    sigma_tol: float = 0.35
-    sigma_tol_sobel: float = 0.6
-    flatness_norm: str = "absolute"
-    window_scale: float = 1.0
-    seal_tol_m: float = 0.002
-    inlier_tol_m: float = 0.003
-    ransac_hypotheses: int = 50
-    ransac_eval_points: int = 48
-    ransac_stride: int = 1
-    edge_penalty: bool = True
-    knn_k: int = 30
-    knn_center: str = "mean"
-    knn_search: str = "exact"
-    knn_window_radius_px: float = 4.5
+    max_tilt_rad: float = 20.0 * _DEG
+    tilt_band_rad: float = 10.0 * _DEG
+    approach: str = "cone"
+    cone_rad: float = 30.0 * _DEG
+    selection: str = "balanced"
+    balance: float = 0.9
     s_min: float = 0.5
+    support: str = "cup"
+    mask_margin_px: float = 3.0
+    min_valid_fraction: float = 0.6
     min_support_fraction: float = 0.9
     step_tol_m: float = 0.004
+    fill_holes: bool = True
+    noise: str = "estimate"
+    window_scale: float = 1.0
+    flatness_norm: str = "absolute"
     n_candidates: int = 5
     min_object_pixels: int = 50
+    method_params: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        positive = (
-            "cup_diameter_m", "tilt_band_rad", "sigma_tol", "sigma_tol_sobel", "window_scale",
-            "seal_tol_m", "inlier_tol_m", "step_tol_m",
+        check_fields(
+            self,
+            positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m"),
+            choices={"approach": APPROACH_POLICIES, "selection": SELECTION_RULES,
+                     "support": SUPPORT_RULES, "noise": ("estimate", "none"),
+                     "flatness_norm": FLATNESS_NORMS},
+            ints={"n_candidates": 1, "min_object_pixels": 3},
+            bools=("fill_holes",),
         )
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        if not 0 <= self.max_tilt_rad <= math.pi / 2:
-            raise ValueError(f"max_tilt_rad must be in [0, pi/2], got {self.max_tilt_rad!r}")
-        if not 0 <= self.s_min <= 1:
-            raise ValueError(f"s_min must be in [0, 1], got {self.s_min!r}")
-        if not 0 <= self.min_support_fraction <= 1:
-            raise ValueError(
-                f"min_support_fraction must be in [0, 1], got {self.min_support_fraction!r}"
-            )
-        for name, low in (
-            ("knn_k", 3), ("ransac_hypotheses", 1), ("ransac_eval_points", 0),
-            ("ransac_stride", 1), ("n_candidates", 1), ("min_object_pixels", 3),
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-        if self.flatness_norm not in FLATNESS_NORMS:
-            raise ValueError(
-                f"flatness_norm must be one of {FLATNESS_NORMS}, got {self.flatness_norm!r}"
-            )
-        if self.knn_center not in ("mean", "point"):
-            raise ValueError(f"knn_center must be 'mean' or 'point', got {self.knn_center!r}")
-        if self.knn_search not in ("exact", "window"):
-            raise ValueError(f"knn_search must be 'exact' or 'window', got {self.knn_search!r}")
-        r = self.knn_window_radius_px
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 1.0 <= r <= 50.0:
-            raise ValueError(f"knn_window_radius_px must be a number in [1, 50], got {r!r}")
-        if not isinstance(self.edge_penalty, bool):
-            raise ValueError(f"edge_penalty must be true or false, got {self.edge_penalty!r}")
+        for name in ("max_tilt_rad", "cone_rad", "s_min", "balance", "mask_margin_px",
+                     "min_valid_fraction", "min_support_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                                      np.floating)):
+                raise TypeError(f"ScoringParams.{name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ValueError(f"ScoringParams.{name} must be finite, got {v!r}")
+        bounds = {
+            "cup_diameter_m": (0.002, 0.2, "a suction cup between 2 mm and 200 mm"),
+            "max_tilt_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
+            "tilt_band_rad": (0.0, math.pi / 4, "(0, 45] degrees"),
+            "cone_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
+            "s_min": (0.0, 1.0, "[0, 1]"),
+            "balance": (0.0, 1.0, "[0, 1]"),
+            "mask_margin_px": (0.0, 50.0, "[0, 50] pixels"),
+            "min_valid_fraction": (0.0, 1.0, "[0, 1]"),
+            "min_support_fraction": (0.0, 1.0, "[0, 1]"),
+            "window_scale": (0.1, 10.0, "[0.1, 10]"),
+            "step_tol_m": (0.0, 0.1, "(0, 100] mm"),
+        }
+        for name, (lo, hi, what) in bounds.items():
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ValueError(f"ScoringParams.{name} must be in {what}, got {v!r}")
+        if self.n_candidates > 1000:
+            raise ValueError(f"ScoringParams.n_candidates must be <= 1000, got {self.n_candidates}")
+        if not isinstance(self.method_params, Mapping):
+            raise TypeError("ScoringParams.method_params must be a mapping of method name "
+                            f"to parameters, got {type(self.method_params).__name__}")
+        for name, mp in self.method_params.items():
+            if name not in METHODS:
+                raise ValueError(f"method_params: unknown method {name!r}; "
+                                 f"known: {', '.join(METHODS)}")
+            if not isinstance(mp, METHODS[name].params_type):
+                raise TypeError(f"method_params[{name!r}] must be a "
+                                f"{METHODS[name].params_type.__name__}, got {type(mp).__name__}")
+        object.__setattr__(self, "method_params", dict(self.method_params))
 
     @property
     def cup_radius_m(self) -> float:
         """Half the cup diameter, metres."""
         return 0.5 * self.cup_diameter_m
 
+    def for_method(self, name: str) -> Any:
+        """The parameters of method ``name`` (its defaults unless set)."""
+        if name not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {name!r}")
+        mp = self.method_params.get(name)
+        return METHODS[name].params_type() if mp is None else mp
+
     @classmethod
     def paper(cls) -> ScoringParams:
-        """The paper's rules (for side-by-side tables); see ``docs/methods.md``."""
-        return cls()
+        """The paper's rules, for side-by-side tables (see ``docs/methods.md``).
+
+        Pixel-scale neighbourhoods (k = 30 nearest neighbours, one-pixel Sobel,
+        the tolerances tuned for them), the fixed support-normal approach, the
+        centroid-nearest rule, no noise floor, and 90 % of the cup disk on the
+        object away from 4 mm depth jumps (0.1's support rule beyond the paper;
+        ``support="none"`` is the paper to the letter).
+        """
+        return cls(
+            approach="support", selection="centroid", support="fraction", mask_margin_px=0.0,
+            fill_holes=False, noise="none",
+            method_params={name: m.params_type.paper() if hasattr(m.params_type, "paper")
+                           else m.params_type() for name, m in METHODS.items()},
+        )
 
     def replace(self, **changes: Any) -> ScoringParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict of the fields (SI units), JSON-serialisable."""
-        return dataclasses.asdict(self)
+        """Plain dict of the fields (SI units), JSON-serialisable; every method's parameters."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name != "method_params"}
+        out["methods"] = {name: dataclasses.asdict(self.for_method(name)) for name in METHODS}
+        return out
 
 
-_FIELDS = {f.name: f for f in dataclasses.fields(ScoringParams)}
+def preset(name: str) -> ScoringParams:
+    """The named parameter set: ``"default"`` or ``"paper"``."""
+    if name == "default":
+        return ScoringParams()
+    if name == "paper":
+        return ScoringParams.paper()
+    raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
 
 
-def _canonical(key: str, value: Any) -> tuple[str, Any]:
-    """Map a user-unit key (``*_mm``, ``*_deg``) to its SI field and value."""
-    if key in _FIELDS:
+_FIELDS = {f.name: f for f in dataclasses.fields(ScoringParams) if f.name != "method_params"}
+#: Flat spellings kept from 0.1 for per-method fields.
+_ALIASES = {
+    "sigma_tol": ("knn", "sigma_tol"),
+    "sigma_tol_sobel": ("sobel", "sigma_tol"),
+    "seal_tol_m": ("ransac", "seal_tol_m"),
+    "inlier_tol_m": ("ransac", "inlier_tol_m"),
+    "edge_penalty": ("ransac", "edge_penalty"),
+    "ransac_hypotheses": ("ransac", "hypotheses"),
+}
+
+
+def _to_si(key: str, value: Any, known) -> tuple[str, Any] | None:
+    """``(si_key, value)`` when ``key`` or its ``*_mm``/``*_deg`` spelling is in ``known``."""
+    if key in known:
         return key, value
-    for suffix, si_suffix, scale in (("_mm", "_m", 1e-3), ("_deg", "_rad", math.pi / 180.0)):
-        if key.endswith(suffix):
-            si = key[: -len(suffix)] + si_suffix
-            if si in _FIELDS:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ValueError(f"{key} must be a number, got {value!r}")
-                return si, float(value) * scale
-    raise ValueError(
-        f"unknown scoring parameter {key!r}; known: {', '.join(sorted(_FIELDS))} "
-        "(any *_m may be given as *_mm, any *_rad as *_deg)"
-    )
+    for suffix, si_suffix, scale in (("_mm", "_m", 1e-3), ("_deg", "_rad", _DEG)):
+        if key.endswith(suffix) and key[: -len(suffix)] + si_suffix in known:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(
+                    value, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{key} must be a number, got {value!r}")
+            return key[: -len(suffix)] + si_suffix, float(value) * scale
+    return None
+
+
+def _coerce(ftype: Any, value: Any) -> Any:
+    if ftype in ("int", int) and isinstance(value, (float, np.floating)) and float(value).is_integer():
+        return int(value)
+    if ftype in ("int", int) and isinstance(value, np.integer):
+        return int(value)
+    if ftype in ("float", float) and isinstance(value, (int, np.integer, np.floating)) \
+            and not isinstance(value, (bool, np.bool_)):
+        return float(value)
+    return value
+
+
+def _method_key(key: str) -> tuple[str, str] | None:
+    """``(method, field)`` for ``knn_k``-style keys and the 0.1 aliases."""
+    for alias, target in _ALIASES.items():
+        if _to_si(key, 0.0, {alias}) is not None:
+            return target
+    for name in METHODS:
+        if key.startswith(name + "_"):
+            return name, key[len(name) + 1 :]
+    return None
 
 
 def params_from_mapping(
@@ -195,37 +272,67 @@ def params_from_mapping(
 ) -> ScoringParams:
     """Build parameters from a mapping, e.g. a parsed TOML table.
 
-    Keys are field names, or their ``*_mm`` / ``*_deg`` spellings. An unknown
-    key raises ``ValueError`` naming it; so does a key given twice in two units.
+    Keys are field names, or their ``*_mm`` / ``*_deg`` spellings; per-method
+    fields are ``<method>_<field>`` (``knn_k``, ``ransac_seal_tol_mm``) or a
+    nested table (``{"knn": {"k": 30}}``); ``preset = "paper"`` starts from
+    that preset instead of ``base``. An unknown key raises ``ValueError``
+    naming it; so does a key given twice.
 
     Examples
     --------
     >>> params_from_mapping({"cup_diameter_mm": 30, "max_tilt_deg": 25}).cup_diameter_m
     0.03
+    >>> params_from_mapping({"knn_k": 20, "preset": "paper"}).for_method("knn").k
+    20
     """
+    if not isinstance(values, Mapping):
+        raise TypeError(f"scoring parameters must be a mapping, got {type(values).__name__}")
+    values = dict(values)
+    if "preset" in values:
+        base = preset(str(values.pop("preset")))
     base = ScoringParams() if base is None else base
-    changes: dict[str, Any] = {}
+    shared: dict[str, Any] = {}
+    per_method: dict[str, dict[str, Any]] = {}
+
+    def put(target: dict, name: str, value: Any, key: str) -> None:
+        if name in target:
+            raise ValueError(f"scoring parameter {name!r} given twice (as {key!r})")
+        target[name] = value
+
     for key, value in values.items():
-        field, converted = _canonical(str(key), value)
-        if field in changes:
-            raise ValueError(f"scoring parameter {field!r} given twice (as {key!r})")
-        ftype = _FIELDS[field].type
-        if ftype == "int" and isinstance(converted, float) and converted.is_integer():
-            converted = int(converted)
-        if ftype == "float" and isinstance(converted, int) and not isinstance(converted, bool):
-            converted = float(converted)
-        changes[field] = converted
-    return base.replace(**changes)
+        key = str(key)
+        if key in METHODS and isinstance(value, Mapping):
+            for sub, v in value.items():
+                _put_method(per_method, key, str(sub), v, f"{key}.{sub}", put)
+            continue
+        hit = _to_si(key, value, _FIELDS)
+        if hit is not None:
+            name, v = hit
+            put(shared, name, _coerce(_FIELDS[name].type, v), key)
+            continue
+        mk = _method_key(key)
+        if mk is not None:
+            _put_method(per_method, mk[0], mk[1], value, key, put)
+            continue
+        known = sorted(_FIELDS) + sorted(_ALIASES) + [f"{m}_<field>" for m in METHODS]
+        raise ValueError(
+            f"unknown scoring parameter {key!r}; known: {', '.join(known)} "
+            "(any *_m may be given as *_mm, any *_rad as *_deg)"
+        )
+    if per_method:
+        mps = dict(base.method_params)
+        for name, changes in per_method.items():
+            mps[name] = dataclasses.replace(base.for_method(name), **changes)
+        shared["method_params"] = mps
+    return base.replace(**shared) if shared else base
 
 
-#: Named parameter sets: ``"default"`` (the robust defaults) and ``"paper"``.
-PRESETS = ("default", "paper")
-
-
-def preset(name: str) -> ScoringParams:
-    """The named parameter set (``"default"`` or ``"paper"``)."""
-    if name == "default":
-        return ScoringParams()
-    if name == "paper":
-        return ScoringParams.paper()
-    raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+def _put_method(per_method, method: str, key: str, value: Any, label: str, put) -> None:
+    ptype = METHODS[method].params_type
+    fields = {f.name: f for f in dataclasses.fields(ptype)}
+    hit = _to_si(key, value, fields)
+    if hit is None:
+        raise ValueError(f"unknown parameter {label!r} of method {method!r}; "
+                         f"known: {', '.join(sorted(fields))}")
+    name, v = hit
+    put(per_method.setdefault(method, {}), name, _coerce(fields[name].type, v), label)

@@ -1,4 +1,8 @@
-"""Compose the stages: frame -> masks -> clouds -> surface terms -> footprint -> grasp.
+"""Compose the stages: frame -> masks -> clouds -> method -> tilt -> footprint -> select -> pose.
+
+The pipeline knows no method by name: it looks the method up in
+:data:`geosuction.methods.METHODS` and hands it the object's metric scales,
+already converted to pixels (:class:`~geosuction.methods.base.ObjectContext`).
 
 >>> import geosuction as gs
 >>> result = gs.score_frame(gs.read_frame("frame.npz"), method="ransac")  # doctest: +SKIP
@@ -9,198 +13,102 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Mapping
+from typing import Any
 
 import cv2
 import numpy as np
 
-from .cloud import depth_to_points, valid_depth
-from .footprint import footprint_average
+from .approach import approach_field, check_approach, tilt_angle
+from .cloud import MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth, valid_depth
+from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average, fraction_support
 from .frame import Frame
-from .normals import normals_knn, normals_sobel
+from .methods import METHODS, ObjectContext
+from .methods.ransac import sphere_window_px
+from .moments import local_planes
 from .params import ScoringParams
-from .planes import local_ransac
 from .pose import grasp_pose
 from .result import FrameResult, Grasp, ObjectResult
-from .segment import depth_edges, segment_objects, support_plane_from_points
-from .select import rank_candidates, select_point
-from .terms import (
-    edge_penalty,
-    flatness_from_rms,
-    flatness_from_sigma,
-    normal_window_sigma,
-    tilt_angle,
-    tilt_feasibility,
-)
+from .scene import Plane, estimate_approach, segment_objects
+from .select import rank_candidates, select_by_rule
+from .terms import tilt_feasibility
 
-__all__ = [
-    "METHODS",
-    "SurfaceEstimate",
-    "ObjectContext",
-    "score_frame",
-    "score_object",
-    "estimate_approach",
-    "object_scales",
-]
+__all__ = ["METHODS", "score_frame", "score_object", "object_context", "object_rng",
+           "estimate_approach"]
 
-OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
+#: Background pixels (support surface beside the object) needed to measure a noise floor.
+MIN_FLOOR_PIXELS = 150
+#: At most this many of them are evaluated (the floor is a median).
+FLOOR_SAMPLES = 400
+#: Background within this distance of the support plane counts as flat support.
+FLOOR_PLANE_BAND_M = 0.005
 
 
-@dataclass(frozen=True, eq=False)
-class SurfaceEstimate:
-    """What a method returns for one object crop.
-
-    normals : (h, w, 3) float32 unit, facing the camera
-    flatness : (h, w) float32 in [0, 1], the method's f (edge penalty included)
-    ok : (h, w) bool, where both were estimated
-    timings_ms : dict, optional stage times of the method ("normals", "flatness")
-    """
-
-    normals: np.ndarray
-    flatness: np.ndarray
-    ok: np.ndarray
-    timings_ms: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class ObjectContext:
-    """Per-object scales handed to a method.
-
-    window_px : odd side of the normal-consistency window (pixels)
-    cup_radius_px : cup radius in pixels at the object's median depth
-    sphere_radius_px : image radius containing the cup sphere at the object's nearest point
-    f_px : focal length in pixels
-    """
-
-    window_px: int
-    cup_radius_px: float
-    sphere_radius_px: float
-    f_px: float
-
-
-Method = Callable[..., SurfaceEstimate]
-
-
-def _window_flatness(normals, ok, ctx: ObjectContext, params: ScoringParams,
-                     sigma_tol: float) -> np.ndarray:
-    sigma = normal_window_sigma(normals, ok, ctx.window_px)
-    return flatness_from_sigma(sigma, sigma_tol, norm=params.flatness_norm, valid=ok)
-
-
-def _ms_since(t: float) -> float:
+def _ms(t: float) -> float:
     return (time.perf_counter() - t) * 1e3
 
 
-def surface_knn(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
-    """KNN-PCA normals, window flatness."""
-    t = time.perf_counter()
-    normals, ok = normals_knn(points, valid, k=params.knn_k, center=params.knn_center,
-                              search=params.knn_search,
-                              window_radius_px=params.knn_window_radius_px)
-    t_n, t = _ms_since(t), time.perf_counter()
-    f = _window_flatness(normals, ok, ctx, params, params.sigma_tol)
-    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
+def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
+                   max_offaxis: float = 0.0) -> ObjectContext:
+    """The object's scales in pixels, from its valid depths (metres).
 
-
-def surface_sobel(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
-    """Sobel cross-product normals, window flatness."""
-    t = time.perf_counter()
-    normals, ok = normals_sobel(points, valid)
-    t_n, t = _ms_since(t), time.perf_counter()
-    f = _window_flatness(normals, ok, ctx, params, params.sigma_tol_sobel)
-    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
-
-
-def surface_ransac(points, valid, *, ctx: ObjectContext, params: ScoringParams, rng=None):
-    """Local RANSAC planes on the cup sphere, RMS flatness, edge penalty.
-
-    Timings: "normals" is the local RANSAC (planes and their inlier RMS),
-    "flatness" the RMS-to-f mapping and the edge penalty.
+    The sizing depth is the median of the depths that are at least
+    ``max(MIN_SIZING_DEPTH_M, 2.5 * cup radius)``; the RANSAC sphere window is
+    sized from their 2nd percentile and the off-axis factor, so one stray near
+    pixel never sizes a window. Raises ``ValueError`` when no depth qualifies.
     """
-    t = time.perf_counter()
-    normals, rms, ok = local_ransac(
-        points, valid,
-        radius_m=params.cup_radius_m,
-        window_radius_px=ctx.sphere_radius_px,
-        inlier_tol_m=params.inlier_tol_m,
-        n_hypotheses=params.ransac_hypotheses,
-        eval_points=params.ransac_eval_points,
-        stride=params.ransac_stride,
-        rng=rng,
-    )
-    t_n, t = _ms_since(t), time.perf_counter()
-    f = flatness_from_rms(rms, params.seal_tol_m)
-    if params.edge_penalty:
-        f = f * edge_penalty(valid, points[..., 2], ctx.f_px, params.cup_radius_m)
-    f = np.where(ok, f, 0.0).astype(np.float32)
-    return SurfaceEstimate(normals, f, ok, {"normals": t_n, "flatness": _ms_since(t)})
+    r = params.cup_radius_m
+    floor = max(MIN_SIZING_DEPTH_M, 2.5 * r)
+    z = sizing_depth(depth_m, min_depth_m=floor)
+    z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=2.0)
+    cup_px = max(radius_to_pixels(r, z, f_px), 0.5)
+    window = max(3, int(round(params.window_scale * 2.0 * cup_px)) | 1)
+    sphere = max(sphere_window_px(r, z_near, f_px, max_offaxis), 1.0)
+    return ObjectContext(f_px=float(f_px), depth_m=z, cup_radius_m=r, cup_radius_px=cup_px,
+                         sphere_radius_px=sphere, window_px=window)
 
 
-#: The scoring methods: name -> function(points, valid, *, ctx, params, rng) -> SurfaceEstimate.
-METHODS: Mapping[str, Method] = {
-    "knn": surface_knn,
-    "sobel": surface_sobel,
-    "ransac": surface_ransac,
-}
+def object_rng(base: np.random.SeedSequence, key: tuple[int, ...]) -> np.random.Generator:
+    """An object's own random stream: the frame's seed and a key from the object itself.
 
-
-def object_scales(depth_m: np.ndarray, f_px: float, params: ScoringParams) -> ObjectContext:
-    """Pixel scales of the cup for an object with these valid depths (metres)."""
-    z_med = float(np.median(depth_m))
-    z_min = float(np.min(depth_m))
-    r_px = params.cup_radius_m * f_px / z_med
-    window = max(3, int(round(params.window_scale * 2.0 * r_px)) | 1)
-    sphere = params.cup_radius_m * f_px / max(z_min - params.cup_radius_m, 1e-3)
-    return ObjectContext(window, max(r_px, 0.5), max(sphere, 1.0), f_px)
-
-
-def estimate_approach(
-    frame: Frame, *, exclude: np.ndarray | None = None, rng=None, max_points: int = 20000
-) -> tuple[np.ndarray, str, object]:
-    """Default approach: minus the support-plane normal, else the optical axis.
-
-    Only a regular grid of about ``max_points`` pixels is back-projected and
-    searched for the plane (never the whole frame).
-
-    Parameters
-    ----------
-    frame : Frame
-    exclude : (H, W) or (N, H, W) bool, optional
-        Pixels that are not support (e.g. the instance masks; with N masks
-        their union is taken on the sampled grid only).
-    rng : seed or Generator
-    max_points : int
-        Grid size budget.
-
-    Returns
-    -------
-    ``(approach (3,), source, plane)`` with source ``"support_plane"`` or
-    ``"optical_axis"``.
+    Keyed by the mask's bounding box and pixel count, not by its position in
+    the list, so an object scores the same alone and among others, in any order.
     """
-    h, w = frame.shape
-    step = max(1, int(math.ceil(math.sqrt(h * w / max_points))))
-    k = frame.intrinsics
-    depth = frame.depth_m[::step, ::step]
-    grid_k = type(k)(k.fx / step, k.fy / step, k.cx / step, k.cy / step,
-                     depth.shape[1], depth.shape[0])
-    points, valid = depth_to_points(depth, grid_k)
-    if exclude is not None:
-        ex = np.asarray(exclude, dtype=bool)
-        ex = ex[..., ::step, ::step]
-        exclude = ex.any(axis=0) if ex.ndim == 3 else ex
-    plane = support_plane_from_points(points, valid, exclude=exclude, max_points=max_points,
-                                      rng=rng)
-    if plane is None:
-        return OPTICAL_AXIS.copy(), "optical_axis", None
-    return -plane.normal, "support_plane", plane
+    return np.random.default_rng(np.random.SeedSequence(base.entropy, spawn_key=tuple(key)))
 
 
-def _check_approach(approach) -> np.ndarray:
-    a = np.asarray(approach, dtype=np.float64)
-    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
-        raise ValueError(f"approach must be a finite non-zero 3-vector, got {a.tolist()}")
-    return a / np.linalg.norm(a)
+def _seed_sequence(rng: Any) -> np.random.SeedSequence:
+    if isinstance(rng, np.random.SeedSequence):
+        return rng
+    if isinstance(rng, np.random.Generator):
+        return np.random.SeedSequence(int(rng.integers(0, 2**63)))
+    if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)
+                       and rng >= 0):
+        return np.random.SeedSequence(None if rng is None else int(rng))
+    raise ValueError(f"rng must be None, a non-negative int, a SeedSequence or a Generator, "
+                     f"got {rng!r}")
+
+
+def _noise_floor(method, est, points, valid, background, ctx, mparams, rng, eligible):
+    """The method's statistic on flat support beside the object, else the object's flattest fifth."""
+    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+        inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
+                          iterations=max(1, int(round(ctx.cup_radius_px)))).view(bool)
+        rows, cols = np.nonzero(inner)
+        if rows.size >= 30:
+            pick = rng.choice(rows.size, min(rows.size, FLOOR_SAMPLES), replace=False)
+            query = np.zeros_like(background)
+            query[rows[pick], cols[pick]] = True
+            bg = method.estimate(points, background, ctx=ctx, params=mparams, rng=rng,
+                                 query=query)
+            stat = bg.statistic[bg.ok & query]
+            stat = stat[np.isfinite(stat)]
+            if stat.size >= 20:
+                return float(np.median(stat)), "support"
+    stat = est.statistic[eligible & est.ok]
+    stat = stat[np.isfinite(stat)]
+    if stat.size:
+        return float(np.percentile(stat, 20)), "object"
+    return 0.0, "none"
 
 
 def score_object(
@@ -212,110 +120,189 @@ def score_object(
     *,
     index: int = 0,
     label: str | None = None,
-    rng=None,
+    rng: Any = None,
     score_map: np.ndarray | None = None,
+    others: np.ndarray | None = None,
+    plane: Plane | None = None,
 ) -> ObjectResult:
-    """Score one instance mask of ``frame``; only its bounding box is processed.
+    """Score one instance mask of ``frame``; only its bounding box (plus a margin) is processed.
 
-    ``score_map`` (H, W) float32, when given, receives the footprint-averaged
-    scores of the object's pixels.
+    Parameters
+    ----------
+    frame : Frame
+    mask : (H, W) bool
+    approach : (3,) float
+        The support approach (normalised here if it is not unit).
+    params : ScoringParams
+    method : str
+        A key of :data:`METHODS`.
+    rng : seed, SeedSequence or Generator
+        This object's random stream (see :func:`object_rng`).
+    score_map : (H, W) float32, optional
+        Receives the footprint-averaged scores of the object's pixels.
+    others : (H, W) bool, optional
+        Pixels of any object (the union of the frame's masks): never support.
+    plane : Plane, optional
+        The support plane: background within 5 mm of it gives the noise floor.
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    m = METHODS[method]
+    mparams = params.for_method(method)
+    a_s = check_approach(approach)
+    rng = np.random.default_rng(rng)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     depth = frame.depth_m
     h, w = frame.shape
-    # Only the mask's bounding box is ever looked at: the one full-frame pass
-    # is OpenCV's bounding-rectangle scan of the (uint8 view of the) mask.
+    mask = np.asarray(mask)
+    if mask.shape != (h, w):
+        raise ValueError(f"mask has shape {mask.shape} but the frame is {h}x{w}")
     mask = np.ascontiguousarray(mask, dtype=bool)
     bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
     box_mask = mask[br : br + bh, bc : bc + bw]
     box_valid = box_mask & valid_depth(depth[br : br + bh, bc : bc + bw])
     n_pixels = int(np.count_nonzero(box_mask))
     n_valid = int(np.count_nonzero(box_valid))
+    notes: list[str] = []
+    diagnostics: dict[str, Any] = {}
 
     def done(reason: str | None, grasp=None, candidates=()) -> ObjectResult:
-        timings["total"] = (time.perf_counter() - t0) * 1e3
+        timings["total"] = _ms(t0)
         return ObjectResult(index, label, grasp, reason, tuple(candidates), n_pixels, n_valid,
-                            timings)
+                            timings, diagnostics)
 
     if n_valid < params.min_object_pixels:
         return done(f"only {n_valid} valid depth pixels in the mask "
                     f"(min_object_pixels={params.min_object_pixels})")
+    k = frame.intrinsics
+    corners_u = (np.array([bc, bc + bw]) - k.cx) / k.fx
+    corners_v = (np.array([br, br + bh]) - k.cy) / k.fy
+    offaxis = float(max(np.abs(corners_u).max(), np.abs(corners_v).max()))
+    try:
+        ctx = object_context(depth[br : br + bh, bc : bc + bw][box_valid], k.f_px, params, offaxis)
+    except ValueError as exc:
+        return done(f"cannot size the cup: {exc}")
+    margin = int(math.ceil(max(ctx.window_px / 2, 2 * ctx.cup_radius_px + params.mask_margin_px,
+                               ctx.sphere_radius_px))) + 2
     vc, vr, vw, vh = cv2.boundingRect(box_valid.view(np.uint8))
-    ctx = object_scales(depth[br : br + bh, bc : bc + bw][box_valid], frame.intrinsics.f_px,
-                        params)
-    margin = int(math.ceil(max(ctx.window_px / 2, ctx.cup_radius_px, ctx.sphere_radius_px))) + 2
     r0, r1 = max(br + vr - margin, 0), min(br + vr + vh + margin, h)
     c0, c1 = max(bc + vc - margin, 0), min(bc + vc + vw + margin, w)
-    crop_k = frame.intrinsics.crop(r0, c0, r1 - r0, c1 - c0)
     t = time.perf_counter()
-    points, crop_valid = depth_to_points(depth[r0:r1, c0:c1], crop_k)
-    valid = mask[r0:r1, c0:c1] & crop_valid
-    timings["backproject"] = (time.perf_counter() - t) * 1e3
+    points, crop_valid = depth_to_points(depth[r0:r1, c0:c1], k.crop(r0, c0, r1 - r0, c1 - c0))
+    crop_mask = mask[r0:r1, c0:c1]
+    valid = crop_mask & crop_valid
+    timings["backproject"] = _ms(t)
 
     t = time.perf_counter()
-    est = METHODS[method](points, valid, ctx=ctx, params=params, rng=rng)
-    timings["surface"] = (time.perf_counter() - t) * 1e3
-    timings.update(est.timings_ms)
+    est = m.estimate(points, valid, ctx=ctx, params=mparams, rng=rng)
+    timings["surface"] = _ms(t)
+    timings.update({f"surface_{k_}": v for k_, v in est.timings_ms.items()})
     ok = est.ok & valid
     if not ok.any():
         return done(f"{method}: no surface estimate on the object's {n_valid} valid pixels")
 
+    # Where the cup may rest: the whole disk on the object, clear of the mask error.
     t = time.perf_counter()
-    theta = tilt_angle(est.normals, approach.astype(np.float32))
-    g = tilt_feasibility(theta, params.max_tilt_rad, params.tilt_band_rad)
-    s = np.where(ok, est.flatness * g, 0.0).astype(np.float32)
-    timings["tilt"] = (time.perf_counter() - t) * 1e3
-
-    t = time.perf_counter()
-    # The cup needs object surface under its whole disk: pixels next to a depth
-    # step larger than the cup's compliance do not count as support.
-    support = valid & ~depth_edges(points[..., 2], valid, jump_m=params.step_tol_m, jump_rel=0.0)
-    smooth, coverage = footprint_average(s, ok, ctx.cup_radius_px, support=support)
-    timings["footprint"] = (time.perf_counter() - t) * 1e3
-
-    t = time.perf_counter()
-    eligible = ok & (coverage >= params.min_support_fraction)
-    relaxed = not eligible.any()
-    if relaxed:
+    cup_px = ctx.cup_radius_px
+    if params.support == "cup":
+        region = (fill_small_holes(crop_mask, math.pi * cup_px * cup_px) if params.fill_holes
+                  else valid)
+        eligible, clearance = cup_support(region, valid, cup_px, margin_px=params.mask_margin_px,
+                                          min_valid_fraction=params.min_valid_fraction)
+        eligible &= ok
+        if not eligible.any():
+            near = ok & (clearance >= clearance[ok].max() - 0.5)
+            eligible = near
+            notes.append(f"no pixel has the whole cup on the object {params.mask_margin_px:g} px "
+                         "inside the mask; the most interior pixels are used")
+    elif params.support == "fraction":
+        eligible = ok & fraction_support(valid, points[..., 2], cup_px,
+                                         step_tol_m=params.step_tol_m,
+                                         min_fraction=params.min_support_fraction)
+        if not eligible.any():
+            eligible = ok
+            notes.append(f"no pixel has {params.min_support_fraction:.0%} of the cup disk on the "
+                         "object; support requirement relaxed")
+    else:
         eligible = ok
+    timings["support"] = _ms(t)
+
+    # The noise floor of this method's statistic, then f.
+    t = time.perf_counter()
+    floor, floor_source = 0.0, "none"
+    if params.noise == "estimate":
+        background = None
+        if plane is not None:
+            bg = crop_valid & ~(crop_mask if others is None else (others[r0:r1, c0:c1] | crop_mask))
+            dist = np.abs(plane.distance(points))
+            background = bg & (dist < FLOOR_PLANE_BAND_M)
+        floor, floor_source = _noise_floor(m, est, points, valid, background, ctx, mparams, rng,
+                                           eligible)
+    f = m.flatness(est.statistic, floor, ctx=ctx, params=mparams, norm=params.flatness_norm)
+    if est.penalty is not None:
+        f = f * est.penalty
+    timings["flatness"] = _ms(t)
+
+    # The approach of every candidate, the tilt term, the point score.
+    t = time.perf_counter()
+    cup_normals = None
+    if params.approach != "support":
+        cup_normals, _, _, cup_ok = local_planes(points, valid, disk_kernel(cup_px),
+                                                 where=eligible)
+        eligible &= cup_ok
+        if not eligible.any():
+            return done(f"{method}: no cup-scale plane on the object's {n_valid} valid pixels")
+        a_field = approach_field(cup_normals, a_s, params.approach, cone_rad=params.cone_rad)
+    else:
+        a_field = np.broadcast_to(a_s.astype(np.float32), points.shape)
+    theta = tilt_angle(est.normals, a_field)
+    g = tilt_feasibility(theta, params.max_tilt_rad, params.tilt_band_rad)
+    s = np.where(ok, f * g, 0.0).astype(np.float32)
+    timings["tilt"] = _ms(t)
+
+    t = time.perf_counter()
+    smooth, _ = footprint_average(s, ok, cup_px)
+    timings["footprint"] = _ms(t)
+
+    t = time.perf_counter()
     cand_pts = points[eligible].astype(np.float64)
     cand_score = smooth[eligible]
-    centroid = np.array(cv2.mean(points, mask=valid.view(np.uint8))[:3])  # float64 sums
-    first, fallback = select_point(cand_pts, cand_score, centroid, approach, s_min=params.s_min)
+    centroid = np.array(cv2.mean(points, mask=valid.view(np.uint8))[:3])
+    first, fallback = select_by_rule(cand_pts, cand_score, centroid, a_s, rule=params.selection,
+                                     s_min=params.s_min, balance=params.balance)
     picks = rank_candidates(cand_pts, cand_score, first, radius_m=params.cup_radius_m,
                             n=params.n_candidates)
     er, ec = np.nonzero(eligible)
     grasps = []
-    pose0 = grasp_pose(np.zeros(3), approach)  # the rotation depends on the approach only
     for rank, i in enumerate(picks):
         r, c = int(er[i]), int(ec[i])
-        pose = pose0.copy()
-        pose[:3, 3] = cand_pts[i]
+        a = check_approach(a_field[r, c])
+        pose = grasp_pose(cand_pts[i], a)
+        normal = (est.normals if cup_normals is None else cup_normals)[r, c].astype(np.float64)
         grasps.append(Grasp(
             pixel_uv=(int(c + c0), int(r + r0)),
             point_m=cand_pts[i],
-            normal=est.normals[r, c].astype(np.float64),
-            approach=approach.copy(),
+            normal=normal,
+            approach=a,
             grasp2cam=pose,
             score=float(cand_score[i]),
-            flatness=float(est.flatness[r, c]),
+            flatness=float(f[r, c]),
             tilt_deg=float(np.degrees(theta[r, c])),
             method=method,
             fallback=bool(fallback) if rank == 0 else bool(cand_score[i] < params.s_min),
             grasp2base=None if frame.cam2base is None else frame.cam2base @ pose,
         ))
-    timings["select"] = (time.perf_counter() - t) * 1e3
+    timings["select"] = _ms(t)
     if score_map is not None:
         view = score_map[r0:r1, c0:c1]
         view[ok] = smooth[ok]
-    reason = None
-    if relaxed:
-        reason = (f"no pixel has {params.min_support_fraction:.0%} of the cup disk on the object; "
-                  "support requirement relaxed")
-    elif fallback:
-        reason = f"no point reached s_min={params.s_min}; global maximum used"
-    return done(reason, grasps[0], grasps)
+    if fallback:
+        notes.append(f"no point reached s_min={params.s_min}; global maximum used")
+    diagnostics.update(depth_m=ctx.depth_m, cup_radius_px=ctx.cup_radius_px,
+                       noise_floor=floor, noise_floor_source=floor_source,
+                       best_score=float(cand_score.max()))
+    return done("; ".join(notes) if notes else None, grasps[0], grasps)
 
 
 def score_frame(
@@ -324,7 +311,7 @@ def score_frame(
     *,
     method: str = "sobel",
     approach: np.ndarray | None = None,
-    rng: int | np.random.Generator | None = None,
+    rng: Any = None,
 ) -> FrameResult:
     """Score every object of a frame and pick one suction grasp per object.
 
@@ -332,25 +319,34 @@ def score_frame(
     ----------
     frame : Frame
         Its masks are scored one by one (never merged); a frame without masks
-        is segmented first with :func:`geosuction.segment.segment_objects`.
+        is segmented first with :func:`geosuction.scene.segment_objects`.
     params : ScoringParams, optional
-    method : {"knn", "sobel", "ransac"}
+        Default: ``ScoringParams()`` (``geosuction.params.preset("paper")``
+        for the paper's rules).
+    method : str
+        A key of :data:`METHODS` (``"knn"``, ``"sobel"``, ``"ransac"``).
     approach : (3,) float, optional
-        Unit direction the cup travels, camera frame. Default: minus the normal
-        of the support plane fitted on non-object pixels, else the optical axis.
-    rng : seed or Generator
-        For the RANSAC stages.
+        The support approach (the way the cup travels), camera frame; a
+        non-unit vector is normalised. Default: minus the normal of the
+        support plane fitted on non-object pixels, else the optical axis.
+    rng : None, int, SeedSequence or Generator
+        Seeds every random stage; each object gets its own stream
+        (:func:`object_rng`).
 
     Returns
     -------
     FrameResult
     """
-    if method not in METHODS:
+    if not isinstance(frame, Frame):
+        raise TypeError(f"frame must be a geosuction.Frame, got {type(frame).__name__} "
+                        "(read one with geosuction.read_frame)")
+    if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
     params = ScoringParams() if params is None else params
     if not isinstance(params, ScoringParams):
-        raise ValueError(f"params must be a ScoringParams, got {type(params).__name__}")
-    rng = np.random.default_rng(rng)
+        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
+    seq = _seed_sequence(rng)
+    scene_rng = np.random.default_rng(seq.spawn(1)[0])
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -360,32 +356,37 @@ def score_frame(
     if masks is None:
         t = time.perf_counter()
         points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-        masks, plane = segment_objects(points, valid, rng=rng)
+        masks, plane = segment_objects(points, valid, rng=scene_rng)
         labels = None
         mask_source = "offline"
-        timings["segment"] = (time.perf_counter() - t) * 1e3
+        timings["segment"] = _ms(t)
         notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
     t = time.perf_counter()
+    exclude = masks if masks.shape[0] else None
     if approach is not None:
-        a, source = _check_approach(approach), "given"
+        a, source = check_approach(approach), "given"
+        if plane is None and params.noise == "estimate":
+            _, _, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
     elif plane is not None:
         a, source = -plane.normal, "support_plane"
     else:
-        # The union of the masks is taken on estimate_approach's sampled grid only.
-        exclude = masks if masks.shape[0] else None
-        a, source, plane = estimate_approach(frame, exclude=exclude, rng=rng)
+        a, source, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
         if plane is None:
             notes.append("no support plane found: approach is the camera's optical axis")
-    timings["approach"] = (time.perf_counter() - t) * 1e3
+    timings["approach"] = _ms(t)
+    others = masks.any(axis=0) if masks.shape[0] > 1 else None
     score_map = np.full(frame.shape, np.nan, dtype=np.float32)
     objects = []
     for i in range(masks.shape[0]):
+        bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
+        key = (br, bc, bh, bw, int(np.count_nonzero(masks[i, br : br + bh, bc : bc + bw])))
         objects.append(score_object(
             frame, masks[i], a, params, method, index=i,
-            label=None if labels is None else labels[i], rng=rng, score_map=score_map,
+            label=None if labels is None else labels[i], rng=object_rng(seq, key),
+            score_map=score_map, others=others, plane=plane,
         ))
     timings["objects"] = sum(o.timings_ms.get("total", 0.0) for o in objects)
-    timings["total"] = (time.perf_counter() - t0) * 1e3
+    timings["total"] = _ms(t0)
     return FrameResult(
         method=method,
         objects=tuple(objects),

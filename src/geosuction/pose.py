@@ -4,25 +4,26 @@ from __future__ import annotations
 
 import numpy as np
 
+from .approach import check_approach
+
 __all__ = ["grasp_pose", "approach_frame"]
 
 
 def approach_frame(approach: np.ndarray, x_hint: np.ndarray = (1.0, 0.0, 0.0)) -> np.ndarray:
     """(3, 3) rotation whose columns are the grasp axes in the parent frame.
 
-    z is the unit approach (the way the cup travels); x is ``x_hint`` (default
-    the camera x-axis) made orthogonal to z, or the camera y-axis when the
-    hint is parallel to z; y = z x x, so the frame is right-handed.
+    z is the unit approach (the way the cup travels; a non-unit vector is
+    normalised); x is ``x_hint`` (default the camera x-axis) made orthogonal to
+    z, or the camera y-axis (then x-axis) when the hint is (nearly) parallel to
+    z or zero; y = z x x, so the frame is right-handed.
     """
-    z = np.asarray(approach, dtype=np.float64)
-    nz = np.linalg.norm(z)
-    if not np.isfinite(nz) or nz < 1e-12:
-        raise ValueError(f"approach must be a non-zero finite vector, got {z.tolist()}")
-    z = z / nz
-    for hint in (np.asarray(x_hint, dtype=np.float64), np.array([0.0, 1.0, 0.0])):
+    z = check_approach(approach)
+    # The hint, else the camera y and x axes: one of them is far from parallel to z.
+    for hint in (np.asarray(x_hint, dtype=np.float64), np.array([0.0, 1.0, 0.0]),
+                 np.array([1.0, 0.0, 0.0])):
         x = hint - (hint @ z) * z
         nx = np.linalg.norm(x)
-        if nx > 1e-6:
+        if np.isfinite(nx) and nx > 1e-3 * max(np.linalg.norm(hint), 1e-12):
             break
     x = x / nx
     y = np.cross(z, x)

@@ -81,6 +81,8 @@ class ObjectResult:
     ``grasp`` is None when the object could not be scored; ``reason`` then says
     why (too few valid pixels, no surface estimate, ...). ``candidates`` is the
     ranked list (best first, the selected grasp included) for retries.
+    ``diagnostics`` holds the object's scales and noise floor (``depth_m``,
+    ``cup_radius_px``, ``noise_floor``, ``noise_floor_source``).
     """
 
     index: int
@@ -91,6 +93,7 @@ class ObjectResult:
     n_pixels: int = 0
     n_valid: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -102,6 +105,8 @@ class ObjectResult:
             "n_pixels": self.n_pixels,
             "n_valid": self.n_valid,
             "timings_ms": {k: round(v, 4) for k, v in self.timings_ms.items()},
+            "diagnostics": {k: (round(v, 6) if isinstance(v, float) else v)
+                            for k, v in self.diagnostics.items()},
         }
 
 

@@ -1,10 +1,24 @@
-"""Grasp selection: the centroid-nearest sealable point, and ranked candidates."""
+"""Grasp selection: the rule that picks one point per object, and ranked candidates.
+
+Rules (``ScoringParams.selection``):
+
+* ``"centroid"``: the paper's eq. 8, nearest the centroid (orthogonally to
+  the support approach) among points scoring at least ``s_min``. It keeps the
+  lift torque low, but its pick sits on the rim of the sealable region,
+  where the score has only just cleared ``s_min``.
+* ``"balanced"``: the same nearest-centroid choice among the points within
+  ``balance`` of the object's best score: a pick well inside the sealable
+  region, and still the most central of those.
+* ``"best"``: the maximum score.
+
+Each falls back to the global maximum, flagged, when no point reaches ``s_min``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["orthogonal_offset", "select_point", "rank_candidates"]
+__all__ = ["orthogonal_offset", "select_point", "select_by_rule", "rank_candidates"]
 
 
 def orthogonal_offset(points: np.ndarray, centroid: np.ndarray, approach: np.ndarray) -> np.ndarray:
@@ -55,6 +69,32 @@ def select_point(
         return int(np.argmax(score)), True
     off = orthogonal_offset(points[above], centroid, approach)
     return int(above[np.argmin(off)]), False
+
+
+def select_by_rule(
+    points: np.ndarray, score: np.ndarray, centroid: np.ndarray, axis: np.ndarray, *,
+    rule: str, s_min: float, balance: float = 0.9,
+) -> tuple[int, bool]:
+    """One candidate index by ``rule`` (see the module docstring) and the fallback flag.
+
+    ``points`` (N, 3) metres, ``score`` (N,), ``centroid`` (3,), ``axis`` the
+    unit direction the centroid distance is measured orthogonally to (the
+    support approach: gravity's axis on a conveyor).
+    """
+    score = np.asarray(score)
+    if score.size == 0:
+        raise ValueError("select_by_rule needs at least one candidate point")
+    if rule == "centroid":
+        return select_point(points, score, centroid, axis, s_min=s_min)
+    best = int(np.argmax(score))
+    if score[best] < s_min:
+        return best, True
+    if rule == "best":
+        return best, False
+    if rule != "balanced":
+        raise ValueError(f"rule must be 'centroid', 'balanced' or 'best', got {rule!r}")
+    return select_point(points, score, centroid, axis,
+                        s_min=max(float(s_min), float(balance) * float(score[best])))
 
 
 def rank_candidates(

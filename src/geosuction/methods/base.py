@@ -1,0 +1,195 @@
+"""What every scoring method receives and returns.
+
+A method turns one object's organized point image into per-pixel unit
+normals, a raw flatness *statistic* in the method's own unit (a normal spread,
+an RMS in metres) and a flatness ``f`` in [0, 1] from that statistic. The
+pipeline hands it an :class:`ObjectContext` with the object's metric scales
+already converted to pixels; a method never sizes a window from its own
+reading of the depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+__all__ = ["ObjectContext", "SurfaceEstimate", "Method", "normal_spread", "spread_flatness",
+           "check_fields"]
+
+
+@dataclass(frozen=True)
+class ObjectContext:
+    """One object's scales, in pixels at its sizing depth, and its noise floor.
+
+    Attributes
+    ----------
+    f_px : float
+        Focal length in pixels.
+    depth_m : float
+        The sizing depth (a robust percentile of the object's valid depths).
+    cup_radius_m, cup_radius_px : float
+        The cup radius in metres and in pixels at ``depth_m``.
+    sphere_radius_px : float
+        Image radius that holds the projection of any cup-radius sphere
+        centred on an object point (near depths and off-axis pixels included).
+    window_px : int
+        Odd side of the square window of the normal-spread flatness.
+    """
+
+    f_px: float
+    depth_m: float
+    cup_radius_m: float
+    cup_radius_px: float
+    sphere_radius_px: float
+    window_px: int
+
+    def metric_px(self, radius_m: float, *, min_px: float = 1.0) -> float:
+        """``radius_m`` in pixels at the sizing depth, at least ``min_px``."""
+        from ..cloud import radius_to_pixels
+
+        return max(radius_to_pixels(radius_m, self.depth_m, self.f_px), min_px)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceEstimate:
+    """What a method returns for one object crop.
+
+    normals : (h, w, 3) float32 unit, facing the camera (zeros outside ``ok``)
+    statistic : (h, w) float32, the method's raw flatness statistic (lower is
+        flatter; inf outside ``ok``)
+    ok : (h, w) bool, where both were estimated
+    timings_ms : dict, stage times of the method ("normals", "statistic")
+    penalty : (h, w) float32 in [0, 1], optional: a factor on f (the paper's
+        RANSAC edge penalty)
+    """
+
+    normals: np.ndarray
+    statistic: np.ndarray
+    ok: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
+    penalty: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Method:
+    """A scoring method: its name, its parameter type and its two functions.
+
+    ``estimate(points, valid, *, ctx, params, rng, query=None) -> SurfaceEstimate``
+    (``query``: evaluate only these pixels, neighbours still from ``valid``) and
+    ``flatness(statistic, floor, *, ctx, params) -> f (h, w) float32 in [0, 1]``
+    where ``floor`` is the statistic a flat surface of this sensor shows at
+    this scale (0 when the noise is not estimated).
+    """
+
+    name: str
+    params_type: type
+    estimate: Callable[..., SurfaceEstimate]
+    flatness: Callable[..., np.ndarray]
+    summary: str = ""
+
+
+def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None = None,
+                 ints: dict | None = None, bools: tuple[str, ...] = ()) -> None:
+    """Validate dataclass fields: positive finite numbers, choices, integer floors, bools.
+
+    Raises ``TypeError`` for a wrong type and ``ValueError`` for a wrong value,
+    naming the field. Numpy scalars are accepted.
+    """
+    name = type(obj).__name__
+    for f in positive:
+        v = getattr(obj, f)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                                  np.floating)):
+            raise TypeError(f"{name}.{f} must be a number, got {v!r}")
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}.{f} must be a positive finite number, got {v!r}")
+    for f, allowed in (choices or {}).items():
+        v = getattr(obj, f)
+        if v not in allowed:
+            raise ValueError(f"{name}.{f} must be one of {tuple(allowed)}, got {v!r}")
+    for f, low in (ints or {}).items():
+        v = getattr(obj, f)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"{name}.{f} must be an integer, got {v!r}")
+        if v < low:
+            raise ValueError(f"{name}.{f} must be >= {low}, got {v!r}")
+    for f in bools:
+        v = getattr(obj, f)
+        if not isinstance(v, (bool, np.bool_)):
+            raise TypeError(f"{name}.{f} must be true or false, got {v!r}")
+
+
+def _box(image: np.ndarray, size: int) -> np.ndarray:
+    return cv2.boxFilter(image, cv2.CV_32F, (size, size), normalize=False,
+                         borderType=cv2.BORDER_CONSTANT)
+
+
+def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
+                  min_fraction: float = 0.0) -> np.ndarray:
+    """Mean per-channel standard deviation of unit normals in a square window.
+
+    Masked statistics: only pixels in ``valid`` enter the mean and variance of
+    a window (pixels outside the object never count as zero normals).
+
+    Parameters
+    ----------
+    normals : (H, W, 3) float32, unit
+    valid : (H, W) bool
+    window_px : int
+        Odd window side in pixels.
+    min_fraction : float
+        Windows with fewer valid pixels than this fraction of the window get
+        ``inf`` (a window mostly off the object says nothing about the cup;
+        it must not look flat because its few pixels agree).
+
+    Returns
+    -------
+    sigma : (H, W) float32, dimensionless; ``inf`` outside ``valid``, where
+    the window has fewer than two valid pixels or fewer than ``min_fraction``.
+    """
+    size = int(window_px) | 1
+    m = valid.astype(np.float32)
+    m3 = cv2.merge([m, m, m])
+    nm = np.multiply(normals, m3, dtype=np.float32)
+    count = _box(m, size)
+    s1 = _box(nm, size)
+    s2 = _box(np.multiply(nm, nm, out=nm), size)
+    inv = np.float32(1.0) / np.maximum(count, np.float32(1.0))
+    inv3 = cv2.merge([inv, inv, inv])
+    s1 *= inv3
+    s2 *= inv3
+    s2 -= s1 * s1
+    np.maximum(s2, np.float32(0.0), out=s2)
+    np.sqrt(s2, out=s2)
+    sigma = s2[..., 0] + s2[..., 1]
+    sigma += s2[..., 2]
+    sigma *= np.float32(1.0 / 3.0)
+    enough = count >= max(2.0, min_fraction * size * size - 1e-3)
+    sigma[~(valid & enough)] = np.inf
+    return sigma
+
+
+def spread_flatness(sigma: np.ndarray, floor: float, sigma_tol: float, *,
+                    norm: str = "absolute") -> np.ndarray:
+    """``f = clip(1 - (sigma - floor) / sigma_tol, 0, 1)`` for a normal spread.
+
+    ``floor`` is the spread a flat surface shows with this sensor at this
+    scale (0 reproduces the paper's ``1 - sigma / sigma_tol``).
+    ``norm="object_max"`` gives the ARC / SuctionNet rule ``1 - sigma / max(sigma)``
+    over the finite sigmas (for comparison only).
+    """
+    sigma = np.asarray(sigma, dtype=np.float32)
+    finite = np.isfinite(sigma)
+    if norm == "absolute":
+        excess = sigma - np.float32(floor)
+        f = 1.0 - excess / np.float32(sigma_tol)
+    elif norm == "object_max":
+        scale = np.float32(sigma[finite].max()) if finite.any() else np.float32(1.0)
+        f = 1.0 - sigma / max(scale, np.float32(1e-12))
+    else:
+        raise ValueError(f"norm must be 'absolute' or 'object_max', got {norm!r}")
+    f = np.clip(f, 0.0, 1.0)
+    return np.where(finite, f, np.float32(0.0)).astype(np.float32)

@@ -1,0 +1,193 @@
+"""Local plane statistics from box-filtered moments (integral-image style).
+
+The covariance of the points in an image window around every pixel, computed
+with box (or disk) filters of the coordinate moments: the cost per pixel is
+independent of the window size for square windows (OpenCV's running-sum box
+filter) and the same for every pixel. This is PCL's integral-image normal
+estimation in its covariance mode. Its smallest eigenvector is the window's
+least-squares plane normal, and the square root of its smallest eigenvalue
+the RMS distance of the window's points from that plane.
+
+Only pixels in ``valid`` enter any window; the sums are float64 on
+coordinates centred on the crop's mean, so the variances of millimetre-scale
+neighbourhoods one metre from the camera keep their precision.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["smallest_eigenvectors", "window_moments", "local_planes"]
+
+
+def smallest_eigenvectors(
+    cxx: np.ndarray, cxy: np.ndarray, cxz: np.ndarray,
+    cyy: np.ndarray, cyz: np.ndarray, czz: np.ndarray,
+    *, return_eigenvalue: bool = False,
+):
+    """Unit eigenvectors of the smallest eigenvalue of batched symmetric 3x3 matrices.
+
+    Closed form (no LAPACK call): the smallest eigenvalue from the
+    trigonometric solution of the characteristic cubic, the eigenvector as the
+    longest cross product of two rows of ``C - lambda I``. Where the smallest
+    eigenvalue is (numerically) not simple the direction is arbitrary within
+    its eigenspace, as with :func:`numpy.linalg.eigh`.
+
+    Parameters
+    ----------
+    cxx, cxy, cxz, cyy, cyz, czz : (N,) float
+        The six distinct entries of each matrix (any consistent unit).
+    return_eigenvalue : bool
+        Also return the smallest eigenvalues.
+
+    Returns
+    -------
+    (N, 3) float64 unit vectors (sign arbitrary), and with
+    ``return_eigenvalue`` the (N,) float64 smallest eigenvalues (>= 0 up to
+    rounding, in the unit of the entries).
+    """
+    a, b, c, d, e, f = (np.asarray(v, dtype=np.float64) for v in (cxx, cxy, cxz, cyy, cyz, czz))
+    # Scale each matrix to unit magnitude for a well-conditioned cubic.
+    s = np.abs(a) + np.abs(d) + np.abs(f) + 2.0 * (np.abs(b) + np.abs(c) + np.abs(e))
+    s = np.where(s > 0, s, 1.0)
+    a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+    q = (a + d + f) / 3.0
+    aq, dq, fq = a - q, d - q, f - q
+    p1 = b * b + c * c + e * e
+    p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+    ps = np.where(p > 0, p, 1.0)
+    det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+    r = np.clip(det / (2.0 * ps ** 3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    a0, d0, f0 = a - lam, d - lam, f - lam
+    # Rows (a0, b, c), (b, d0, e), (c, e, f0); their pairwise cross products,
+    # component by component (1-D arrays: no stacking, no broadcasting).
+    be, bb, cc, ee = b * e, b * b, c * c, e * e
+    v1 = (be - c * d0, c * b - a0 * e, a0 * d0 - bb)
+    v2 = (b * f0 - c * e, cc - a0 * f0, a0 * e - b * c)
+    v3 = (d0 * f0 - ee, e * c - b * f0, be - d0 * c)
+    n1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
+    n2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
+    n3 = v3[0] * v3[0] + v3[1] * v3[1] + v3[2] * v3[2]
+    use1 = (n1 >= n2) & (n1 >= n3)
+    use2 = ~use1 & (n2 >= n3)
+    nv = np.sqrt(np.maximum(np.maximum(n1, n2), n3))
+    degenerate = ~(nv > 1e-30)
+    inv = 1.0 / np.where(degenerate, 1.0, nv)
+    v = np.empty((a.shape[0], 3))
+    for i in range(3):
+        v[:, i] = np.where(use1, v1[i], np.where(use2, v2[i], v3[i])) * inv
+    if degenerate.any():
+        # Isotropic or rank <= 1 matrices: every direction (or a plane of them)
+        # is an eigenvector; fall back to LAPACK for those few.
+        cov = np.stack([np.stack([a, b, c], 1), np.stack([b, d, e], 1), np.stack([c, e, f], 1)], 1)
+        w, vec = np.linalg.eigh(cov[degenerate])
+        v[degenerate] = vec[:, :, 0]
+        lam = lam.copy()
+        lam[degenerate] = w[:, 0]
+    if return_eigenvalue:
+        return v, np.maximum(lam, 0.0) * s
+    return v
+
+
+def _filter(image: np.ndarray, kernel: np.ndarray | int) -> np.ndarray:
+    if isinstance(kernel, (int, np.integer)):
+        size = int(kernel)
+        return cv2.boxFilter(image, cv2.CV_64F, (size, size), normalize=False,
+                             borderType=cv2.BORDER_CONSTANT)
+    return cv2.filter2D(image, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
+
+
+def window_moments(
+    points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Count, mean and covariance of the valid points in a window around every pixel.
+
+    Parameters
+    ----------
+    points : (H, W, 3) float, metres
+    valid : (H, W) bool
+        Pixels that enter the windows.
+    kernel : int or (k, k) array
+        An odd side for a square window, or a 0/1 footprint (e.g. a disk from
+        :func:`geosuction.footprint.disk_kernel`).
+
+    Returns
+    -------
+    count : (H, W) float64, the valid pixels in each window
+    mean : (H, W, 3) float64, metres (undefined where count is 0)
+    cov : (6, H, W) float64, m^2: xx, xy, xz, yy, yz, zz of the population
+        covariance (divided by count).
+    """
+    m = valid.astype(np.float64)
+    if not valid.any():
+        z = np.zeros(valid.shape)
+        return z, np.zeros(valid.shape + (3,)), np.zeros((6,) + valid.shape)
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    c = [np.where(valid, points[..., i].astype(np.float64) - origin[i], 0.0) for i in range(3)]
+    layers = [m, c[0], c[1], c[2],
+              c[0] * c[0], c[0] * c[1], c[0] * c[2], c[1] * c[1], c[1] * c[2], c[2] * c[2]]
+    out = []
+    # cv2 filters at most 4 channels per call in some builds: filter in groups.
+    for start in range(0, len(layers), 4):
+        group = layers[start : start + 4]
+        res = _filter(cv2.merge(group), kernel)
+        out.extend(cv2.split(res) if res.ndim == 3 else [res])
+    count = out[0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    mx, my, mz = out[1] * inv, out[2] * inv, out[3] * inv
+    cov = np.empty((6,) + valid.shape)
+    cov[0] = out[4] * inv - mx * mx
+    cov[1] = out[5] * inv - mx * my
+    cov[2] = out[6] * inv - mx * mz
+    cov[3] = out[7] * inv - my * my
+    cov[4] = out[8] * inv - my * mz
+    cov[5] = out[9] * inv - mz * mz
+    mean = np.stack([mx + origin[0], my + origin[1], mz + origin[2]], axis=-1)
+    return count, mean, cov
+
+
+def local_planes(
+    points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int, *,
+    where: np.ndarray | None = None, min_count: int = 6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares plane of the valid points in a window around every pixel.
+
+    Parameters
+    ----------
+    points : (H, W, 3) float32, metres
+    valid : (H, W) bool
+        Pixels that enter the windows.
+    kernel : int or (k, k) array
+        Window: odd side of a square, or a 0/1 footprint.
+    where : (H, W) bool, optional
+        Pixels to solve for (default ``valid``).
+    min_count : int
+        Fewer valid pixels in a window give no plane.
+
+    Returns
+    -------
+    normals : (H, W, 3) float32, unit, facing the camera (zeros where not ok)
+    rms_m : (H, W) float32, RMS point-to-plane distance (inf where not ok)
+    count : (H, W) float32, valid pixels in the window
+    ok : (H, W) bool
+    """
+    from .cloud import orient_to_camera
+
+    h, w = valid.shape
+    where = valid if where is None else where
+    count, mean, cov = window_moments(points, valid, kernel)
+    ok = where & (count >= min_count)
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    rms = np.full((h, w), np.inf, dtype=np.float32)
+    if ok.any():
+        n, lam = smallest_eigenvectors(*(cv[ok] for cv in cov), return_eigenvalue=True)
+        n = orient_to_camera(n, mean[ok])
+        good = np.all(np.isfinite(n), axis=1)
+        rr, cc = np.nonzero(ok)
+        normals[rr[good], cc[good]] = n[good]
+        rms[rr[good], cc[good]] = np.sqrt(lam[good])
+        ok[rr[~good], cc[~good]] = False
+    return normals, rms, count.astype(np.float32), ok
