@@ -8,6 +8,7 @@ import logging
 import subprocess
 import sys
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import cv2
@@ -65,6 +66,7 @@ class GeminiServer:
                             "path": self.path,
                             "headers": dict(self.headers),
                             "json": json.loads(body or b"{}"),
+                            "t": time.monotonic(),
                         }
                     )
                     count = len(server.requests)
@@ -144,8 +146,10 @@ def b64(data: str) -> bytes:
     return base64.urlsafe_b64decode(data + "=" * (-len(data) % 4))
 
 
-def no_sleep(record):
-    return lambda s: record.append(s)
+def gaps(server):
+    """Seconds between consecutive requests the server received."""
+    t = [r["t"] for r in server.requests]
+    return [b - a for a, b in zip(t, t[1:])]
 
 
 def test_boxes_in_pixels_and_request_shape(server, client, rgb):
@@ -240,37 +244,64 @@ def test_429_then_200_retries_with_backoff(server, client, rgb):
         (503, error(503, "UNAVAILABLE"), 0.0),
         (200, reply('[{"label": "c", "box_2d": [0, 0, 100, 100]}]'), 0.0),
     ]
-    waits: list[float] = []
-    det = vlm.detect_boxes(rgb, client=client, retries=3, backoff_s=0.5, sleep=no_sleep(waits))
+    det = vlm.detect_boxes(rgb, client=client, retries=3, backoff_s=0.2, jitter_s=0.0)
     assert len(server.requests) == 3
-    assert waits == [0.5, 1.0]
-    assert det.meta["attempts"] == 3 and det.labels == ("c",)
-    assert any("HTTP 429 on attempt 1" in n for n in det.notes)
+    # google-genai's own backoff: 0.2 s, then 0.4 s (a loaded machine only adds time)
+    g = gaps(server)
+    assert g[0] >= 0.19 and g[1] >= 0.39 and max(g) < 2.0, g
+    assert det.meta["attempts"] == 3 and det.meta["max_attempts"] == 4 and det.labels == ("c",)
+    assert [n for n in det.notes if "attempt" in n] == [
+        "gemini: HTTP 429 on attempt 1; retried by google-genai",
+        "gemini: HTTP 503 on attempt 2; retried by google-genai",
+    ]
 
 
 def test_persistent_500_gives_up_after_retries(server, client, rgb):
     server.script += [(500, error(500, "INTERNAL"), 0.0)] * 5
-    waits: list[float] = []
-    with pytest.raises(vlm.GeminiError, match=r"failed after 3 attempt\(s\): HTTP 500"):
+    with pytest.raises(vlm.GeminiError, match=r"failed after 4 attempt\(s\): HTTP 500"):
         vlm.detect_boxes(
-            rgb, client=client, retries=2, backoff_s=1.0, max_backoff_s=1.5, sleep=no_sleep(waits)
+            rgb, client=client, retries=3, backoff_s=0.3, max_backoff_s=0.35, jitter_s=0.0
         )
-    assert len(server.requests) == 3
-    assert waits == [1.0, 1.5]
+    assert len(server.requests) == 4
+    # 0.3 s, then 0.6 and 1.2 s capped at 0.35 s
+    g = gaps(server)
+    assert g[0] >= 0.29 and min(g[1:]) >= 0.34 and g[2] < 1.0, g
+
+
+def test_no_retries_means_one_attempt(server, client, rgb):
+    server.script += [(503, error(503, "UNAVAILABLE"), 0.0)] * 2
+    with pytest.raises(vlm.GeminiError, match=r"failed after 1 attempt\(s\): HTTP 503"):
+        vlm.detect_boxes(rgb, client=client, retries=0)
+    assert len(server.requests) == 1
 
 
 def test_other_4xx_is_not_retried(server, client, rgb):
     server.script.append((404, error(404, "NOT_FOUND", "model not found"), 0.0))
     with pytest.raises(vlm.GeminiError, match="HTTP 404 NOT_FOUND model not found"):
-        vlm.detect_boxes(rgb, client=client, sleep=no_sleep([]))
+        vlm.detect_boxes(rgb, client=client)
     assert len(server.requests) == 1
 
 
 def test_slow_reply_past_timeout(server, client, rgb):
     server.script.append((200, reply("[]"), 3.0))
-    with pytest.raises(vlm.GeminiTimeoutError, match="within 0.3 s"):
-        vlm.detect_boxes(rgb, client=client, timeout_s=0.3, sleep=no_sleep([]))
+    with pytest.raises(vlm.GeminiTimeoutError, match=r"within 0.3 s$"):
+        vlm.detect_boxes(rgb, client=client, timeout_s=0.3, retries=0)
     assert len(server.requests) == 1
+
+
+def test_timeout_is_per_attempt_and_retried(server, client, rgb):
+    box = '[{"label": "c", "box_2d": [0, 0, 9, 9]}]'
+    server.script += [(200, reply("[]"), 2.0), (200, reply(box), 0.0)]
+    fast = dict(timeout_s=0.3, retries=1, backoff_s=0.0, jitter_s=0.0)
+    det = vlm.detect_boxes(rgb, client=client, **fast)
+    assert len(server.requests) == 2 and det.labels == ("c",)
+    assert det.notes == (
+        "gemini: no response (timeout or connection) on attempt 1; retried by google-genai",
+    )
+    server.script += [(200, reply("[]"), 2.0)] * 2
+    with pytest.raises(vlm.GeminiTimeoutError, match=r"within 0.3 s \(each of 2 attempts\)"):
+        vlm.detect_boxes(rgb, client=client, **fast)
+    assert len(server.requests) == 4
 
 
 @pytest.mark.parametrize("code, status", [(401, "UNAUTHENTICATED"), (403, "PERMISSION_DENIED")])
@@ -280,7 +311,7 @@ def test_auth_error_is_clear_not_retried_and_key_never_logged(
     caplog.set_level(logging.DEBUG)
     server.script.append((code, error(code, status, "API key not valid"), 0.0))
     with pytest.raises(vlm.GeminiAuthError, match=f"HTTP {code}.*GEMINI_API_KEY") as info:
-        vlm.detect_boxes(rgb, client=client, sleep=no_sleep([]))
+        vlm.detect_boxes(rgb, client=client)
     assert len(server.requests) == 1
     assert KEY not in str(info.value)
     assert all(KEY not in r.getMessage() for r in caplog.records)
@@ -356,6 +387,10 @@ def test_bad_arguments(client, rgb):
         vlm.detect_boxes(rgb, client=client, image_format="gif")
     with pytest.raises(ValueError, match="timeout_s"):
         vlm.detect_boxes(rgb, client=client, timeout_s=0)
+    with pytest.raises(ValueError, match="jitter_s must be a non-negative"):
+        vlm.detect_boxes(rgb, client=client, jitter_s=-1)
+    with pytest.raises(ValueError, match="retries must be >= 0"):
+        vlm.detect_boxes(rgb, client=client, retries=-1)
     with pytest.raises(ValueError, match="rgb must have shape"):
         vlm.detect_boxes(rgb[..., 0], client=client)
 
@@ -378,10 +413,10 @@ def test_refused_connection_is_retried_then_reported(rgb, monkeypatch):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     client = vlm.make_client(api_key=KEY, base_url=f"http://127.0.0.1:{port}")
-    waits: list[float] = []
+    t0 = time.monotonic()
     with pytest.raises(vlm.GeminiError, match=r"cannot reach the Gemini endpoint after 3 attempt"):
-        vlm.detect_boxes(rgb, client=client, retries=2, backoff_s=0.25, sleep=no_sleep(waits))
-    assert waits == [0.25, 0.5]
+        vlm.detect_boxes(rgb, client=client, retries=2, backoff_s=0.1, jitter_s=0.0)
+    assert time.monotonic() - t0 >= 0.29  # waited 0.1 s, then 0.2 s
 
 
 def test_any_client_object_with_generate_content(rgb):
@@ -398,6 +433,7 @@ def test_any_client_object_with_generate_content(rgb):
     fake = SimpleNamespace(models=SimpleNamespace(generate_content=generate_content))
     det = vlm.detect_boxes(rgb, client=fake, model="m")
     assert calls == ["m"] and det.labels == ("x",)
+    assert det.meta["attempts"] is None  # only a make_client client counts its requests
     np.testing.assert_allclose(det.boxes_xyxy, [[0, 0, 200, 150]])
 
 

@@ -14,6 +14,14 @@ Configuration:
 - Endpoint: google-genai's own ``GOOGLE_GEMINI_BASE_URL`` environment variable
   is honoured (proxies, local gateways); ``base_url=`` overrides it.
 - Model: :data:`DEFAULT_MODEL` unless ``model=`` says otherwise.
+- Retries: google-genai's own (``types.HttpRetryOptions`` on each request:
+  HTTP 408/429/5xx, timeouts, refused connections; exponential backoff with
+  jitter). geosuction only counts the attempts (see :func:`make_client`).
+
+The call is four steps, each usable alone: :func:`build_request` (encode the
+image, prompt, config), :func:`send_request` (the call, retried by the SDK, its
+errors mapped to :class:`GeminiError`), :func:`parse_boxes` (reply text to
+validated pixel boxes) and :func:`detect_boxes`, which runs them in turn.
 
 Tests pass a real ``google.genai.Client`` pointed at a loopback server; any
 object with ``.models.generate_content(model=, contents=, config=)`` works as
@@ -22,12 +30,15 @@ object with ``.models.generate_content(model=, contents=, config=)`` works as
 
 from __future__ import annotations
 
+import contextvars
 import json
 import logging
 import os
 import re
 import time
-from typing import Any, Callable
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +51,12 @@ except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
         "geosuction.adapters.vlm needs google-genai: pip install 'geosuction[vlm]'"
     ) from _exc
 
+if not hasattr(genai_types, "HttpRetryOptions"):  # pragma: no cover - SDKs before mid-2025
+    raise ImportError(
+        "geosuction.adapters.vlm needs a google-genai with HttpRetryOptions (tested with 3.9): "
+        "pip install -U 'geosuction[vlm]'"
+    )
+
 from ..frame import check_rgb
 from ..perception.boxes import BoxDetections, DetectionError
 
@@ -50,10 +67,14 @@ __all__ = [
     "GeminiError",
     "GeminiAuthError",
     "GeminiTimeoutError",
+    "GeminiRequest",
+    "RETRY_CODES",
     "build_prompt",
+    "build_request",
+    "detect_boxes",
     "make_client",
     "parse_boxes",
-    "detect_boxes",
+    "send_request",
 ]
 
 logger = logging.getLogger(__name__)
@@ -85,8 +106,9 @@ integer coordinates normalised to 0-1000. Return [] when nothing matches."""
 #: Accepted ``thinking_level`` values (case-insensitive).
 THINKING_LEVELS = ("MINIMAL", "LOW", "MEDIUM", "HIGH")
 
-#: HTTP codes that are retried with exponential backoff.
-RETRY_CODES = frozenset({408, 429, 500, 502, 503, 504, 529})
+#: HTTP codes google-genai retries for us (its own default list, stated here so the
+#: policy does not change with an SDK upgrade).
+RETRY_CODES = (408, 429, 500, 502, 503, 504, 529)
 
 
 class GeminiError(DetectionError):
@@ -140,6 +162,25 @@ def _api_key(api_key: str | None) -> str:
     return key
 
 
+#: The HTTP requests (and their status codes) of the current :func:`detect_boxes`
+#: call, filled by the httpx event hooks that :func:`make_client` installs.
+_ATTEMPTS: contextvars.ContextVar[list | None] = contextvars.ContextVar(
+    "geosuction_gemini_attempts", default=None
+)
+
+
+def _on_request(request: Any) -> None:
+    log = _ATTEMPTS.get()
+    if log is not None:
+        log.append(None)  # sent; the status arrives with the response, if any
+
+
+def _on_response(response: Any) -> None:
+    log = _ATTEMPTS.get()
+    if log:
+        log[-1] = int(response.status_code)
+
+
 def make_client(*, api_key: str | None = None, base_url: str | None = None) -> Any:
     """A ``google.genai.Client`` for the Gemini API.
 
@@ -151,9 +192,21 @@ def make_client(*, api_key: str | None = None, base_url: str | None = None) -> A
     base_url : str, optional
         Endpoint override. When None the client uses google-genai's own
         ``GOOGLE_GEMINI_BASE_URL`` if set, else Google's endpoint.
+
+    Notes
+    -----
+    google-genai retries by itself (:func:`detect_boxes` sets its
+    ``HttpRetryOptions``) but reports retries only through its own logger at
+    INFO, which a library must not configure. This client therefore carries two
+    httpx event hooks (public httpx API, passed through google-genai's
+    ``client_args``) that record each request and its status while a
+    :func:`detect_boxes` call runs, so the call can say how many attempts it took
+    and why (``meta["attempts"]``, the notes). A client built otherwise works
+    the same, without those counts.
     """
     key = _api_key(api_key)
-    http_options = genai_types.HttpOptions(base_url=base_url) if base_url else None
+    hooks = {"event_hooks": {"request": [_on_request], "response": [_on_response]}}
+    http_options = genai_types.HttpOptions(base_url=base_url, client_args=hooks)
     return genai.Client(api_key=key, http_options=http_options)
 
 
@@ -213,6 +266,53 @@ def _integer(value: Any) -> float | None:
     return float(value)
 
 
+def _entry_box(entry: Any, shape: tuple[int, int]) -> tuple[list[float] | None, str, set[str]]:
+    """One reply entry as a pixel box ``[x0, y0, x1, y1]``.
+
+    Returns ``(box or None, why it was dropped or "", repairs)`` where the
+    repairs are a subset of ``{"swapped", "clamped", "unlabelled"}``.
+    """
+    h, w = shape
+    box = entry.get("box_2d") if isinstance(entry, dict) else None
+    if not isinstance(box, (list, tuple)) or len(box) != 4:
+        return None, "malformed", set()
+    values = [_integer(v) for v in box]
+    if any(v is None for v in values):
+        return None, "non-integer", set()
+    repairs = set()
+    y0, x0, y1, x1 = values  # type: ignore[misc]
+    if y0 > y1 or x0 > x1:
+        repairs.add("swapped")
+        y0, y1 = min(y0, y1), max(y0, y1)
+        x0, x1 = min(x0, x1), max(x0, x1)
+    raw = (y0, x0, y1, x1)
+    y0, x0, y1, x1 = (min(1000.0, max(0.0, v)) for v in raw)
+    if (y0, x0, y1, x1) != raw:
+        repairs.add("clamped")
+    px = [x0 / 1000.0 * w, y0 / 1000.0 * h, x1 / 1000.0 * w, y1 / 1000.0 * h]
+    if px[2] - px[0] < 1.0 or px[3] - px[1] < 1.0:
+        return None, "empty", repairs
+    label = entry.get("label")
+    if not isinstance(label, str) or not label.strip():
+        repairs.add("unlabelled")
+    return px, "", repairs
+
+
+#: Why an entry was dropped, as the notes say it.
+_DROPPED = {
+    "malformed": "malformed (not an object with a 4-value box_2d)",
+    "non-integer": "non-integer coordinates",
+    "empty": "empty (under one pixel after clamping)",
+}
+
+#: What was repaired in the kept entries, as the notes say it.
+_REPAIRED = {
+    "swapped": "box(es) had min and max swapped; reordered",
+    "clamped": "box(es) reached outside 0-1000; clamped to the image",
+    "unlabelled": "box(es) without a label; labelled 'object'",
+}
+
+
 def parse_boxes(
     text: str | None, shape: tuple[int, int]
 ) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...]]:
@@ -235,68 +335,34 @@ def parse_boxes(
         What was repaired (min/max swapped, values clamped to 0-1000, missing
         labels) and what was dropped, with counts and reasons.
     """
-    h, w = shape
-    notes: list[str] = []
     empty = np.zeros((0, 4), dtype=np.float64)
     if text is None or not text.strip():
         return empty, (), ("gemini: empty reply: no boxes",)
     entries = _extract_list(text)
     if entries is None:
         snippet = " ".join(text.split())[:80]
-        return (
-            empty,
-            (),
-            (f"gemini: reply holds no JSON list: no boxes (reply starts {snippet!r})",),
-        )
+        note = f"gemini: reply holds no JSON list: no boxes (reply starts {snippet!r})"
+        return empty, (), (note,)
     boxes: list[list[float]] = []
     labels: list[str] = []
-    dropped = {"malformed": 0, "non-integer": 0, "empty": 0}
-    swapped = clamped = unlabelled = 0
+    dropped: Counter[str] = Counter()
+    repaired: Counter[str] = Counter()
     for entry in entries:
-        box = entry.get("box_2d") if isinstance(entry, dict) else None
-        if not isinstance(box, (list, tuple)) or len(box) != 4:
-            dropped["malformed"] += 1
+        px, why, repairs = _entry_box(entry, shape)
+        repaired.update(repairs)
+        if px is None:
+            dropped[why] += 1
             continue
-        values = [_integer(v) for v in box]
-        if any(v is None for v in values):
-            dropped["non-integer"] += 1
-            continue
-        y0, x0, y1, x1 = values  # type: ignore[misc]
-        if y0 > y1 or x0 > x1:
-            swapped += 1
-            y0, y1 = min(y0, y1), max(y0, y1)
-            x0, x1 = min(x0, x1), max(x0, x1)
-        raw = (y0, x0, y1, x1)
-        y0, x0, y1, x1 = (min(1000.0, max(0.0, v)) for v in raw)
-        if (y0, x0, y1, x1) != raw:
-            clamped += 1
-        px = [x0 / 1000.0 * w, y0 / 1000.0 * h, x1 / 1000.0 * w, y1 / 1000.0 * h]
-        if px[2] - px[0] < 1.0 or px[3] - px[1] < 1.0:
-            dropped["empty"] += 1
-            continue
-        label = entry.get("label")
-        if not isinstance(label, str) or not label.strip():
-            unlabelled += 1
-            label = "object"
         boxes.append(px)
-        labels.append(" ".join(label.split()))
-    n_dropped = sum(dropped.values())
-    if n_dropped:
-        why = {
-            "malformed": "malformed (not an object with a 4-value box_2d)",
-            "non-integer": "non-integer coordinates",
-            "empty": "empty (under one pixel after clamping)",
-        }
-        parts = [f"{n} {why[k]}" for k, n in dropped.items() if n]
-        notes.append(f"gemini: dropped {n_dropped} of {len(entries)} boxes: " + ", ".join(parts))
-    if swapped:
-        notes.append(f"gemini: {swapped} box(es) had min and max swapped; reordered")
-    if clamped:
-        notes.append(f"gemini: {clamped} box(es) reached outside 0-1000; clamped to the image")
-    if unlabelled:
-        notes.append(f"gemini: {unlabelled} box(es) without a label; labelled 'object'")
-    arr = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    return arr, tuple(labels), tuple(notes)
+        labels.append(" ".join(entry["label"].split()) if "unlabelled" not in repairs else "object")
+    notes = []
+    if dropped:
+        parts = [f"{dropped[k]} {why}" for k, why in _DROPPED.items() if dropped[k]]
+        notes.append(
+            f"gemini: dropped {dropped.total()} of {len(entries)} boxes: " + ", ".join(parts)
+        )
+    notes += [f"gemini: {repaired[k]} {what}" for k, what in _REPAIRED.items() if repaired[k]]
+    return np.asarray(boxes, dtype=np.float64).reshape(-1, 4), tuple(labels), tuple(notes)
 
 
 def _reply_text(response: Any) -> tuple[str | None, str]:
@@ -317,7 +383,20 @@ def _reply_text(response: Any) -> tuple[str | None, str]:
     return ("".join(texts) if texts else None), reason
 
 
+def _parse_reply(
+    response: Any, shape: tuple[int, int]
+) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...], str | None]:
+    """Boxes, labels and notes from a ``generate_content`` response (see :func:`parse_boxes`),
+    and the reply text. A reply without text names the finish or block reason in its note."""
+    text, reason = _reply_text(response)
+    boxes, labels, notes = parse_boxes(text, shape)
+    if text is None and reason:
+        notes = tuple(f"{n} ({reason})" for n in notes)
+    return boxes, labels, notes, text
+
+
 def _is_timeout(exc: BaseException) -> bool:
+    """httpx's or httpx2's timeouts (google-genai uses either), or the builtin one."""
     return isinstance(exc, TimeoutError) or any(
         "Timeout" in cls.__name__ for cls in type(exc).__mro__
     )
@@ -327,6 +406,193 @@ def _is_connect_error(exc: BaseException) -> bool:
     return isinstance(exc, ConnectionError) or any(
         cls.__name__ in ("ConnectError", "RemoteProtocolError") for cls in type(exc).__mro__
     )
+
+
+def _check_options(
+    *,
+    image_format: str,
+    max_side_px: int | None,
+    timeout_s: float,
+    retries: int,
+    backoff_s: float,
+    max_backoff_s: float,
+    jitter_s: float,
+    thinking_level: str | None,
+    thinking_budget: int | None,
+) -> None:
+    """``ValueError`` naming the first bad option of :func:`detect_boxes`."""
+    if image_format not in ("jpeg", "png"):
+        raise ValueError(f"image_format must be 'jpeg' or 'png', got {image_format!r}")
+    if max_side_px is not None and max_side_px < 16:
+        raise ValueError(f"max_side_px must be >= 16 or None, got {max_side_px}")
+    if not (np.isfinite(timeout_s) and timeout_s > 0):
+        raise ValueError(f"timeout_s must be a positive number of seconds, got {timeout_s}")
+    if retries < 0:
+        raise ValueError(f"retries must be >= 0, got {retries}")
+    for name, value in (("backoff_s", backoff_s), ("max_backoff_s", max_backoff_s),
+                        ("jitter_s", jitter_s)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a non-negative number of seconds, got {value}")
+    if thinking_budget is not None and thinking_budget < -1:
+        raise ValueError(f"thinking_budget must be >= -1 or None, got {thinking_budget}")
+    if thinking_level is not None and thinking_budget is not None:
+        raise ValueError("give thinking_level or thinking_budget, not both")
+    if thinking_level is not None and thinking_level.upper() not in THINKING_LEVELS:
+        raise ValueError(
+            f"thinking_level must be one of {sorted(x.lower() for x in THINKING_LEVELS)}, "
+            f"got {thinking_level!r}"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class GeminiRequest:
+    """One ``generate_content`` request, ready to send (see :func:`build_request`).
+
+    Attributes
+    ----------
+    contents : list
+        The image part and the prompt text.
+    config : google.genai.types.GenerateContentConfig
+        Sampling, thinking, the per-attempt timeout and the retry policy.
+    prompt : str
+        The prompt text sent.
+    upload_shape : (H, W)
+        Size of the uploaded (possibly downscaled) image, pixels.
+    upload_bytes : int
+        Size of the encoded image.
+    """
+
+    contents: list
+    config: Any
+    prompt: str
+    upload_shape: tuple[int, int]
+    upload_bytes: int
+
+
+def build_request(
+    rgb: np.ndarray,
+    prompt: str | None = None,
+    *,
+    prompt_template: str | None = None,
+    max_side_px: int | None = 1024,
+    image_format: str = "jpeg",
+    thinking_level: str | None = "low",
+    thinking_budget: int | None = None,
+    temperature: float | None = 0.5,
+    timeout_s: float = 60.0,
+    retries: int = 3,
+    backoff_s: float = 1.0,
+    max_backoff_s: float = 30.0,
+    jitter_s: float = 1.0,
+) -> GeminiRequest:
+    """Encode the image and build the prompt and config of one request.
+
+    The parameters are those of :func:`detect_boxes` (checked there). Retries
+    are google-genai's own: ``HttpRetryOptions(attempts=retries + 1,
+    initial_delay=backoff_s, max_delay=max_backoff_s, exp_base=2,
+    jitter=jitter_s, http_status_codes=RETRY_CODES)`` on this request.
+    """
+    text_prompt = build_prompt(prompt, template=prompt_template)
+    data, mime, up_shape = _encode_image(rgb, max_side_px, image_format)
+    thinking = None
+    if thinking_level is not None or thinking_budget is not None:
+        thinking = genai_types.ThinkingConfig(
+            thinking_level=thinking_level.upper() if thinking_level is not None else None,
+            thinking_budget=thinking_budget,
+        )
+    retry = genai_types.HttpRetryOptions(
+        attempts=retries + 1,
+        initial_delay=backoff_s,
+        max_delay=max_backoff_s,
+        exp_base=2.0,
+        jitter=jitter_s,
+        http_status_codes=list(RETRY_CODES),
+    )
+    config = genai_types.GenerateContentConfig(
+        temperature=temperature,
+        thinking_config=thinking,
+        http_options=genai_types.HttpOptions(
+            timeout=max(1, int(round(timeout_s * 1000))), retry_options=retry
+        ),
+    )
+    return GeminiRequest(
+        contents=[genai_types.Part.from_bytes(data=data, mime_type=mime), text_prompt],
+        config=config,
+        prompt=text_prompt,
+        upload_shape=up_shape,
+        upload_bytes=len(data),
+    )
+
+
+def _gemini_error(
+    exc: Exception, model: str, timeout_s: float, attempts: list
+) -> GeminiError | None:
+    """The :class:`GeminiError` for what the client raised; None when it is none of ours."""
+    after = f" after {len(attempts)} attempt(s)" if attempts else ""
+    if isinstance(exc, genai_errors.APIError):
+        code = int(getattr(exc, "code", 0) or 0)
+        status = getattr(exc, "status", None) or ""
+        message = " ".join(str(getattr(exc, "message", "") or "").split())[:200]
+        if code in (401, 403):
+            return GeminiAuthError(
+                f"Gemini API refused the request (HTTP {code} {status}): check that "
+                f"GEMINI_API_KEY is valid and may use model {model!r}"
+            )
+        if code in RETRY_CODES:
+            return GeminiError(f"Gemini API failed{after}: HTTP {code} {status} {message}".rstrip())
+        return GeminiError(f"Gemini API error: HTTP {code} {status} {message}".rstrip())
+    if _is_timeout(exc):
+        each = f" (each of {len(attempts)} attempts)" if len(attempts) > 1 else ""
+        return GeminiTimeoutError(
+            f"no reply from Gemini model {model!r} within {timeout_s:g} s{each}"
+        )
+    if _is_connect_error(exc):
+        return GeminiError(f"cannot reach the Gemini endpoint{after}: {type(exc).__name__}")
+    return None
+
+
+def _retry_notes(attempts: list) -> tuple[str, ...]:
+    """One note per attempt that google-genai retried (every attempt but the last)."""
+    notes = []
+    for k, status in enumerate(attempts[:-1], start=1):
+        why = f"HTTP {status}" if status is not None else "no response (timeout or connection)"
+        notes.append(f"gemini: {why} on attempt {k}; retried by google-genai")
+    return tuple(notes)
+
+
+def send_request(
+    client: Any, model: str, request: GeminiRequest, *, timeout_s: float
+) -> tuple[Any, list]:
+    """Send one request (google-genai retries it as its config says).
+
+    Returns
+    -------
+    response : google.genai.types.GenerateContentResponse
+    attempts : list of int or None
+        One entry per HTTP request sent: its status, or None when no response
+        came. Empty when ``client`` was not built by :func:`make_client`.
+
+    Raises
+    ------
+    GeminiAuthError, GeminiTimeoutError, GeminiError
+        As :func:`detect_boxes` documents; retry notes go to the log.
+    """
+    attempts: list = []
+    token = _ATTEMPTS.set(attempts)
+    try:
+        response = client.models.generate_content(
+            model=model, contents=request.contents, config=request.config
+        )
+    except Exception as exc:  # the client's API errors and its HTTP library's transport errors
+        error = _gemini_error(exc, model, timeout_s, attempts)
+        if error is None:
+            raise
+        for note in _retry_notes(attempts):
+            logger.warning(note)
+        raise error from None
+    finally:
+        _ATTEMPTS.reset(token)
+    return response, attempts
 
 
 def detect_boxes(
@@ -347,7 +613,7 @@ def detect_boxes(
     retries: int = 3,
     backoff_s: float = 1.0,
     max_backoff_s: float = 30.0,
-    sleep: Callable[[float], None] = time.sleep,
+    jitter_s: float = 1.0,
 ) -> BoxDetections:
     """Ask Gemini Robotics-ER for boxes of the objects a prompt names.
 
@@ -376,13 +642,14 @@ def detect_boxes(
         1.5/1.6). Give at most one of the two; both None keep the model's default.
     temperature : float or None
     timeout_s : float, seconds
-        Per-request timeout; a request that runs past it raises
-        :class:`GeminiTimeoutError` (not retried).
+        Timeout of each attempt; an attempt that runs past it is retried like a
+        5xx, and :class:`GeminiTimeoutError` is raised when the last one does.
     retries : int
-        Extra attempts after HTTP 408/429/5xx or a refused connection, waiting
-        ``backoff_s * 2**k`` seconds (at most ``max_backoff_s``) before retry ``k + 1``.
-    sleep : callable
-        Used for the backoff waits (tests pass a recorder).
+        Extra attempts, made by google-genai itself (``HttpRetryOptions``), after
+        HTTP 408/429/5xx (:data:`RETRY_CODES`), a timeout or a refused
+        connection. Before retry ``k + 1`` it waits ``backoff_s * 2**k`` seconds
+        plus up to ``jitter_s`` at random, at most ``max_backoff_s`` in all.
+        The worst case is ``(retries + 1) * timeout_s`` plus the waits.
 
     Returns
     -------
@@ -390,111 +657,38 @@ def detect_boxes(
         Pixel boxes of the full image, labels, notes (repairs, drops, retries),
         ``timings_ms`` (``encode``, ``request``: all attempts and waits,
         ``parse``, ``total``) and ``meta`` (model, attempts, upload size).
+        ``meta["attempts"]`` is None for a client not built by :func:`make_client`.
 
     Raises
     ------
     GeminiAuthError
-        No key, or HTTP 401/403.
+        No key, or HTTP 401/403 (not retried).
     GeminiTimeoutError
-        No reply within ``timeout_s``.
+        No reply within ``timeout_s`` on the last attempt.
     GeminiError
-        Any other HTTP error, or retries exhausted.
+        Any other HTTP error (other 4xx are not retried), or retries exhausted.
     """
     t_start = time.perf_counter()
     rgb = check_rgb(rgb)
-    if image_format not in ("jpeg", "png"):
-        raise ValueError(f"image_format must be 'jpeg' or 'png', got {image_format!r}")
-    if max_side_px is not None and max_side_px < 16:
-        raise ValueError(f"max_side_px must be >= 16 or None, got {max_side_px}")
-    if not (np.isfinite(timeout_s) and timeout_s > 0):
-        raise ValueError(f"timeout_s must be a positive number of seconds, got {timeout_s}")
-    if retries < 0:
-        raise ValueError(f"retries must be >= 0, got {retries}")
-    if thinking_budget is not None and thinking_budget < -1:
-        raise ValueError(f"thinking_budget must be >= -1 or None, got {thinking_budget}")
-    if thinking_level is not None and thinking_budget is not None:
-        raise ValueError("give thinking_level or thinking_budget, not both")
-    if thinking_level is not None and thinking_level.upper() not in THINKING_LEVELS:
-        raise ValueError(
-            f"thinking_level must be one of {sorted(x.lower() for x in THINKING_LEVELS)}, "
-            f"got {thinking_level!r}"
-        )
-    text_prompt = build_prompt(prompt, template=prompt_template)
+    _check_options(
+        image_format=image_format, max_side_px=max_side_px, timeout_s=timeout_s,
+        retries=retries, backoff_s=backoff_s, max_backoff_s=max_backoff_s, jitter_s=jitter_s,
+        thinking_level=thinking_level, thinking_budget=thinking_budget,
+    )
+    request = build_request(
+        rgb, prompt, prompt_template=prompt_template, max_side_px=max_side_px,
+        image_format=image_format, thinking_level=thinking_level,
+        thinking_budget=thinking_budget, temperature=temperature, timeout_s=timeout_s,
+        retries=retries, backoff_s=backoff_s, max_backoff_s=max_backoff_s, jitter_s=jitter_s,
+    )
     if client is None:
         client = make_client(api_key=api_key, base_url=base_url)
-
-    data, mime, up_shape = _encode_image(rgb, max_side_px, image_format)
     t_encoded = time.perf_counter()
-    config = genai_types.GenerateContentConfig(
-        temperature=temperature,
-        thinking_config=(
-            genai_types.ThinkingConfig(
-                thinking_level=thinking_level.upper() if thinking_level is not None else None,
-                thinking_budget=thinking_budget,
-            )
-            if thinking_level is not None or thinking_budget is not None
-            else None
-        ),
-        http_options=genai_types.HttpOptions(timeout=max(1, int(round(timeout_s * 1000)))),
-    )
-    contents = [genai_types.Part.from_bytes(data=data, mime_type=mime), text_prompt]
-    notes: list[str] = []
-    attempts = 0
-    response = None
-    while True:
-        attempts += 1
-        try:
-            response = client.models.generate_content(model=model, contents=contents, config=config)
-            break
-        except genai_errors.APIError as exc:
-            code = int(getattr(exc, "code", 0) or 0)
-            status = getattr(exc, "status", None) or ""
-            message = " ".join(str(getattr(exc, "message", "") or "").split())[:200]
-            if code in (401, 403):
-                raise GeminiAuthError(
-                    f"Gemini API refused the request (HTTP {code} {status}): check that "
-                    f"GEMINI_API_KEY is valid and may use model {model!r}"
-                ) from None
-            if code in RETRY_CODES and attempts <= retries:
-                wait = min(max_backoff_s, backoff_s * 2 ** (attempts - 1))
-                notes.append(f"gemini: HTTP {code} on attempt {attempts}; retried after {wait:g} s")
-                logger.warning(notes[-1])
-                sleep(wait)
-                continue
-            if code in RETRY_CODES:
-                raise GeminiError(
-                    f"Gemini API failed after {attempts} attempt(s): "
-                    f"HTTP {code} {status} {message}".rstrip()
-                ) from None
-            raise GeminiError(
-                f"Gemini API error: HTTP {code} {status} {message}".rstrip()
-            ) from None
-        except Exception as exc:  # transport errors of the client's HTTP library
-            if _is_timeout(exc):
-                raise GeminiTimeoutError(
-                    f"no reply from Gemini model {model!r} within {timeout_s:g} s"
-                ) from None
-            if _is_connect_error(exc) and attempts <= retries:
-                wait = min(max_backoff_s, backoff_s * 2 ** (attempts - 1))
-                notes.append(
-                    f"gemini: connection failed on attempt {attempts}; retried after {wait:g} s"
-                )
-                logger.warning(notes[-1])
-                sleep(wait)
-                continue
-            if _is_connect_error(exc):
-                raise GeminiError(
-                    f"cannot reach the Gemini endpoint after {attempts} attempt(s): "
-                    f"{type(exc).__name__}"
-                ) from None
-            raise
+    response, attempts = send_request(client, model, request, timeout_s=timeout_s)
     t_replied = time.perf_counter()
-    text, reason = _reply_text(response)
-    boxes, labels, parse_notes = parse_boxes(text, rgb.shape[:2])
-    if text is None and reason:
-        parse_notes = tuple(f"{n} ({reason})" for n in parse_notes)
-    notes.extend(parse_notes)
-    for note in parse_notes:
+    boxes, labels, parse_notes, text = _parse_reply(response, rgb.shape[:2])
+    notes = (*_retry_notes(attempts), *parse_notes)
+    for note in notes:
         logger.warning(note)
     t_end = time.perf_counter()
     timings = {
@@ -504,29 +698,24 @@ def detect_boxes(
         "total": 1000.0 * (t_end - t_start),
     }
     logger.info(
-        "gemini: %s on %dx%d (uploaded %dx%d) -> %d boxes in %.0f ms, %d attempt(s)",
-        model,
-        rgb.shape[1],
-        rgb.shape[0],
-        up_shape[1],
-        up_shape[0],
-        len(labels),
-        timings["total"],
-        attempts,
+        "gemini: %s on %dx%d (uploaded %dx%d) -> %d boxes in %.0f ms, %s attempt(s)",
+        model, rgb.shape[1], rgb.shape[0], request.upload_shape[1], request.upload_shape[0],
+        len(labels), timings["total"], len(attempts) or "?",
     )
     return BoxDetections(
         boxes_xyxy=boxes,
         labels=labels,
         scores=None,
-        notes=tuple(notes),
+        notes=notes,
         timings_ms=timings,
         meta={
             "detector": "gemini",
             "model": model,
-            "attempts": attempts,
-            "upload_size": [int(up_shape[1]), int(up_shape[0])],
-            "upload_bytes": len(data),
-            "prompt": text_prompt,
+            "attempts": len(attempts) or None,
+            "max_attempts": retries + 1,
+            "upload_size": [int(request.upload_shape[1]), int(request.upload_shape[0])],
+            "upload_bytes": request.upload_bytes,
+            "prompt": request.prompt,
             "reply": text,
         },
     )
