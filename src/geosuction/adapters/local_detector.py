@@ -193,6 +193,107 @@ def _query_for_phrase(phrase: str, queries: tuple[str, ...]) -> str:
     return p
 
 
+def _check_queries(queries: Any) -> tuple[str, ...]:
+    if queries is None:
+        queries = DEFAULT_QUERIES
+    if isinstance(queries, str):
+        queries = (queries,)
+    queries = tuple(str(q) for q in queries)
+    if not queries or not all(q.strip() for q in queries):
+        raise ValueError(f"queries must be non-empty strings, got {queries!r}")
+    return queries
+
+
+def _run_model(
+    detector: LocalDetector,
+    kind: str,
+    rgb: np.ndarray,
+    queries: tuple[str, ...],
+    threshold: float,
+    text_threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+    """The model's raw detections above ``threshold``, in pixels of ``rgb``.
+
+    Returns boxes (N, 4) float64 (not yet clipped), scores (N,), labels (N,)
+    object array of str, and the ``preprocess`` / ``model`` / ``postprocess`` times.
+    """
+    from PIL import Image
+
+    t0 = time.perf_counter()
+    h, w = rgb.shape[:2]
+    image = Image.fromarray(rgb)
+    if kind == "owlv2":
+        inputs = detector.processor(text=[list(queries)], images=image, return_tensors="pt")
+    else:
+        inputs = detector.processor(images=image, text=_caption(queries), return_tensors="pt")
+    inputs = {k: (v.to(detector.device) if hasattr(v, "to") else v) for k, v in inputs.items()}
+    t1 = time.perf_counter()
+    with torch.inference_mode():
+        outputs = detector.model(**inputs)
+    t2 = time.perf_counter()
+    if kind == "owlv2":
+        # OWLv2 pads the image to a square at the bottom and right before resizing,
+        # so its normalised boxes are relative to that square.
+        side = max(h, w)
+        result = detector.processor.post_process_grounded_object_detection(
+            outputs, threshold=threshold, target_sizes=[(side, side)], text_labels=[list(queries)]
+        )[0]
+        label_idx = result["labels"].detach().cpu().numpy().astype(int).reshape(-1)
+        labels = np.asarray([queries[i] for i in label_idx], dtype=object)
+    else:
+        result = detector.processor.post_process_grounded_object_detection(
+            outputs,
+            inputs["input_ids"],
+            threshold=threshold,
+            text_threshold=text_threshold,
+            target_sizes=[(h, w)],
+        )[0]
+        labels = np.asarray(
+            [_query_for_phrase(p, queries) for p in result["text_labels"]], dtype=object
+        )
+    boxes = result["boxes"].detach().cpu().numpy().astype(np.float64).reshape(-1, 4)
+    scores = result["scores"].detach().cpu().numpy().astype(np.float64).reshape(-1)
+    t3 = time.perf_counter()
+    times = {
+        "preprocess": 1e3 * (t1 - t0), "model": 1e3 * (t2 - t1), "postprocess": 1e3 * (t3 - t2)
+    }
+    return boxes, scores, labels, times
+
+
+def _select(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    labels: np.ndarray,
+    shape: tuple[int, int],
+    *,
+    min_box_px: float,
+    nms_iou: float,
+    max_boxes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """Clip to the image, drop boxes under ``min_box_px``, NMS, keep the ``max_boxes`` best.
+
+    Returns the kept boxes, scores, labels and notes on what was dropped.
+    """
+    h, w = shape
+    n_raw = boxes.shape[0]
+    boxes = boxes.copy()
+    boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
+    boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
+    ok = ((boxes[:, 2] - boxes[:, 0]) >= min_box_px) & ((boxes[:, 3] - boxes[:, 1]) >= min_box_px)
+    notes: list[str] = []
+    if (~ok).any():
+        notes.append(
+            f"local: dropped {int((~ok).sum())} of {n_raw} boxes above threshold: under "
+            f"{min_box_px:g} px after clipping to the image (e.g. in OWLv2's padding)"
+        )
+    boxes, scores, labels = boxes[ok], scores[ok], labels[ok]
+    keep = nms_xyxy(boxes, scores, nms_iou)
+    if keep.size > max_boxes:
+        notes.append(f"local: kept the {max_boxes} best of {keep.size} boxes after NMS")
+        keep = keep[:max_boxes]
+    return boxes[keep], scores[keep], labels[keep], notes
+
+
 def detect_boxes(
     rgb: np.ndarray,
     queries: Any = None,
@@ -235,13 +336,7 @@ def detect_boxes(
     """
     t0 = time.perf_counter()
     rgb = check_rgb(rgb)
-    if queries is None:
-        queries = DEFAULT_QUERIES
-    if isinstance(queries, str):
-        queries = (queries,)
-    queries = tuple(str(q) for q in queries)
-    if not queries or not all(q.strip() for q in queries):
-        raise ValueError(f"queries must be non-empty strings, got {queries!r}")
+    queries = _check_queries(queries)
     if not (0.0 <= threshold <= 1.0):
         raise ValueError(f"threshold must be in [0, 1], got {threshold}")
     if detector is None:
@@ -249,76 +344,26 @@ def detect_boxes(
     kind = getattr(detector.model.config, "model_type", None)
     if kind not in MODEL_TYPES:
         raise ValueError(f"detector model is a {kind!r}; supported: {', '.join(MODEL_TYPES)}")
-    h, w = rgb.shape[:2]
-    from PIL import Image
-
-    image = Image.fromarray(rgb)
-    if kind == "owlv2":
-        inputs = detector.processor(text=[list(queries)], images=image, return_tensors="pt")
-    else:
-        inputs = detector.processor(images=image, text=_caption(queries), return_tensors="pt")
-    inputs = {k: (v.to(detector.device) if hasattr(v, "to") else v) for k, v in inputs.items()}
-    t1 = time.perf_counter()
-    with torch.inference_mode():
-        outputs = detector.model(**inputs)
-    t2 = time.perf_counter()
-    if kind == "owlv2":
-        # OWLv2 pads the image to a square at the bottom and right before resizing,
-        # so its normalised boxes are relative to that square.
-        side = max(h, w)
-        result = detector.processor.post_process_grounded_object_detection(
-            outputs, threshold=threshold, target_sizes=[(side, side)], text_labels=[list(queries)]
-        )[0]
-        label_idx = result["labels"].detach().cpu().numpy().astype(int).reshape(-1)
-        labels = np.asarray([queries[i] for i in label_idx], dtype=object)
-    else:
-        result = detector.processor.post_process_grounded_object_detection(
-            outputs,
-            inputs["input_ids"],
-            threshold=threshold,
-            text_threshold=text_threshold,
-            target_sizes=[(h, w)],
-        )[0]
-        labels = np.asarray(
-            [_query_for_phrase(p, queries) for p in result["text_labels"]], dtype=object
-        )
-    boxes = result["boxes"].detach().cpu().numpy().astype(np.float64).reshape(-1, 4)
-    scores = result["scores"].detach().cpu().numpy().astype(np.float64).reshape(-1)
-    n_raw = boxes.shape[0]
-    boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
-    boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
-    ok = ((boxes[:, 2] - boxes[:, 0]) >= min_box_px) & ((boxes[:, 3] - boxes[:, 1]) >= min_box_px)
-    notes: list[str] = []
-    if (~ok).any():
-        notes.append(
-            f"local: dropped {int((~ok).sum())} of {n_raw} boxes above threshold: under "
-            f"{min_box_px:g} px after clipping to the image (e.g. in OWLv2's padding)"
-        )
-    boxes, scores, labels = boxes[ok], scores[ok], labels[ok]
-    keep = nms_xyxy(boxes, scores, nms_iou)
-    if keep.size > max_boxes:
-        notes.append(f"local: kept the {max_boxes} best of {keep.size} boxes after NMS")
-        keep = keep[:max_boxes]
-    boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+    raw_boxes, raw_scores, raw_labels, times = _run_model(
+        detector, kind, rgb, queries, threshold, text_threshold
+    )
+    boxes, scores, labels, notes = _select(
+        raw_boxes, raw_scores, raw_labels, rgb.shape[:2],
+        min_box_px=min_box_px, nms_iou=nms_iou, max_boxes=max_boxes,
+    )
     for note in notes:
         logger.warning(note)
-    t3 = time.perf_counter()
     return BoxDetections(
         boxes_xyxy=boxes,
         labels=tuple(str(x) for x in labels),
         scores=scores,
         notes=tuple(notes),
-        timings_ms={
-            "preprocess": 1e3 * (t1 - t0),
-            "model": 1e3 * (t2 - t1),
-            "postprocess": 1e3 * (t3 - t2),
-            "total": 1e3 * (t3 - t0),
-        },
+        timings_ms={**times, "total": 1e3 * (time.perf_counter() - t0)},
         meta={
             "detector": "local",
             "model": detector.name,
             "model_type": kind,
             "queries": list(queries),
-            "n_above_threshold": int(n_raw),
+            "n_above_threshold": int(raw_boxes.shape[0]),
         },
     )
