@@ -39,6 +39,7 @@ import numpy as np
 
 from ..frame import Frame
 from .boxes import BoxDetections, mask_boxes
+from .grabcut import boxes_to_masks_report
 
 __all__ = [
     "Detection",
@@ -187,8 +188,6 @@ def _detect_plane(
 def _segment_grabcut(
     frame: Frame, boxes: np.ndarray, model: Any, options: dict, rng: np.random.Generator
 ) -> tuple[np.ndarray, tuple[str, ...]]:
-    from .grabcut import boxes_to_masks_report
-
     return boxes_to_masks_report(frame, boxes, rng=rng, **options)
 
 
