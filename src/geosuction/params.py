@@ -84,6 +84,12 @@ class ScoringParams:
     fill_holes : bool
         Depth holes inside a mask count as object for the support (they are
         not mask boundary); they never receive a score.
+    plane_tol_m : float
+        Geometric support ("cup" support): the RMS distance of the cup disk's
+        points from their least-squares plane, above the sensor's floor, at
+        which the support term reaches 0 (it multiplies the averaged score).
+        A step, a fold or a rim under the lip raises it whatever the normals
+        say; 2.4 mm RMS is the lip's 2 mm compliance at the 90th percentile.
     noise : {"estimate", "none"}
         ``"estimate"``: each method's flatness statistic on the flat support
         surface beside the object (else the object's flattest fifth) is its
@@ -104,7 +110,7 @@ class ScoringParams:
     max_tilt_rad: float = 20.0 * _DEG
     tilt_band_rad: float = 10.0 * _DEG
     approach: str = "cone"
-    cone_rad: float = 30.0 * _DEG
+    cone_rad: float = 60.0 * _DEG
     selection: str = "balanced"
     balance: float = 0.9
     s_min: float = 0.5
@@ -114,6 +120,7 @@ class ScoringParams:
     min_support_fraction: float = 0.9
     step_tol_m: float = 0.004
     fill_holes: bool = True
+    plane_tol_m: float = 0.0024
     noise: str = "estimate"
     window_scale: float = 1.0
     flatness_norm: str = "absolute"
@@ -124,7 +131,8 @@ class ScoringParams:
     def __post_init__(self) -> None:
         check_fields(
             self,
-            positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m"),
+            positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m",
+                      "plane_tol_m"),
             choices={"approach": APPROACH_POLICIES, "selection": SELECTION_RULES,
                      "support": SUPPORT_RULES, "noise": ("estimate", "none"),
                      "flatness_norm": FLATNESS_NORMS},
@@ -151,6 +159,7 @@ class ScoringParams:
             "min_support_fraction": (0.0, 1.0, "[0, 1]"),
             "window_scale": (0.1, 10.0, "[0.1, 10]"),
             "step_tol_m": (0.0, 0.1, "(0, 100] mm"),
+            "plane_tol_m": (0.0, 0.1, "(0, 100] mm"),
         }
         for name, (lo, hi, what) in bounds.items():
             v = getattr(self, name)

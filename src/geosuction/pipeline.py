@@ -111,6 +111,23 @@ def _noise_floor(method, est, points, valid, background, ctx, mparams, rng, elig
     return 0.0, "none"
 
 
+def _plane_floor(points, background, disk, cup_rms, eligible, rng) -> float:
+    """RMS from its plane of a cup disk on flat support beside the object (metres).
+
+    The median over the background pixels whose whole disk is background; the
+    object's flattest fifth when there is too little background.
+    """
+    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+        _, rms, count, ok = local_planes(points, background, disk)
+        full = ok & (count >= 0.95 * disk.sum())
+        vals = rms[full]
+        if vals.size >= 20:
+            return float(np.median(vals))
+    vals = cup_rms[eligible]
+    vals = vals[np.isfinite(vals)]
+    return float(np.percentile(vals, 20)) if vals.size else 0.0
+
+
 def score_object(
     frame: Frame,
     mask: np.ndarray,
@@ -228,15 +245,14 @@ def score_object(
         eligible = ok
     timings["support"] = _ms(t)
 
-    # The noise floor of this method's statistic, then f.
+    # The noise floors of this method's statistic and of the cup-disk plane.
     t = time.perf_counter()
-    floor, floor_source = 0.0, "none"
+    floor, floor_source, plane_floor = 0.0, "none", 0.0
+    background = None
+    if params.noise == "estimate" and plane is not None:
+        bg = crop_valid & ~(crop_mask if others is None else (others[r0:r1, c0:c1] | crop_mask))
+        background = bg & (np.abs(plane.distance(points)) < FLOOR_PLANE_BAND_M)
     if params.noise == "estimate":
-        background = None
-        if plane is not None:
-            bg = crop_valid & ~(crop_mask if others is None else (others[r0:r1, c0:c1] | crop_mask))
-            dist = np.abs(plane.distance(points))
-            background = bg & (dist < FLOOR_PLANE_BAND_M)
         floor, floor_source = _noise_floor(m, est, points, valid, background, ctx, mparams, rng,
                                            eligible)
     f = m.flatness(est.statistic, floor, ctx=ctx, params=mparams, norm=params.flatness_norm)
@@ -244,15 +260,26 @@ def score_object(
         f = f * est.penalty
     timings["flatness"] = _ms(t)
 
-    # The approach of every candidate, the tilt term, the point score.
+    # The cup disk's own plane: the geometric support and the normal the approach follows.
     t = time.perf_counter()
     cup_normals = None
-    if params.approach != "support":
-        cup_normals, _, _, cup_ok = local_planes(points, valid, disk_kernel(cup_px),
-                                                 where=eligible)
+    plane_term = None
+    if params.support == "cup" or params.approach != "support":
+        disk = disk_kernel(cup_px)
+        cup_normals, cup_rms, _, cup_ok = local_planes(points, valid, disk, where=eligible)
         eligible &= cup_ok
         if not eligible.any():
             return done(f"{method}: no cup-scale plane on the object's {n_valid} valid pixels")
+        if params.support == "cup":
+            if params.noise == "estimate":
+                plane_floor = _plane_floor(points, background, disk, cup_rms, eligible, rng)
+            excess = np.sqrt(np.maximum(cup_rms * cup_rms - np.float32(plane_floor) ** 2, 0.0))
+            plane_term = np.clip(1.0 - excess / np.float32(params.plane_tol_m), 0.0, 1.0)
+    timings["cup_plane"] = _ms(t)
+
+    # The approach of every candidate, the tilt term, the point score.
+    t = time.perf_counter()
+    if params.approach != "support":
         a_field = approach_field(cup_normals, a_s, params.approach, cone_rad=params.cone_rad)
     else:
         a_field = np.broadcast_to(a_s.astype(np.float32), points.shape)
@@ -263,6 +290,8 @@ def score_object(
 
     t = time.perf_counter()
     smooth, _ = footprint_average(s, ok, cup_px)
+    if plane_term is not None:
+        smooth = np.where(eligible, smooth * plane_term, smooth).astype(np.float32)
     timings["footprint"] = _ms(t)
 
     t = time.perf_counter()
@@ -301,6 +330,7 @@ def score_object(
         notes.append(f"no point reached s_min={params.s_min}; global maximum used")
     diagnostics.update(depth_m=ctx.depth_m, cup_radius_px=ctx.cup_radius_px,
                        noise_floor=floor, noise_floor_source=floor_source,
+                       plane_floor_m=plane_floor,
                        best_score=float(cand_score.max()))
     return done("; ".join(notes) if notes else None, grasps[0], grasps)
 

@@ -70,7 +70,7 @@ class KnnParams:
     center: str = "mean"
     search: str = "exact"
     window_radius_px: float = 4.5
-    sigma_tol: float = 0.15
+    sigma_tol: float = 0.25
 
     def __post_init__(self) -> None:
         check_fields(self, positive=("radius_scale", "sigma_tol", "window_radius_px"),

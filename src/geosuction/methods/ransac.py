@@ -56,7 +56,7 @@ class RansacParams:
     eval_points: int = 48
     stride: int = 1
     inlier_tol_m: float = 0.003
-    seal_tol_m: float = 0.002
+    seal_tol_m: float = 0.003
     edge_penalty: bool = False
 
     def __post_init__(self) -> None:
@@ -69,8 +69,8 @@ class RansacParams:
 
     @classmethod
     def paper(cls) -> RansacParams:
-        """The authors' values and the paper's edge penalty."""
-        return cls(edge_penalty=True)
+        """The authors' values, tau_seal 2 mm and the paper's edge penalty."""
+        return cls(seal_tol_m=0.002, edge_penalty=True)
 
 
 def sphere_window_px(radius_m: float, depth_m: float, f_px: float, max_offaxis: float) -> float:

@@ -46,7 +46,7 @@ class SobelParams:
 
     baseline: str = "metric"
     baseline_scale: float = 0.5
-    sigma_tol: float = 0.15
+    sigma_tol: float = 0.25
 
     def __post_init__(self) -> None:
         check_fields(self, positive=("baseline_scale", "sigma_tol"),
