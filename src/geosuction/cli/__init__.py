@@ -26,6 +26,7 @@ COMMANDS = {
     "capture": "hardware:capture",
     "pick": "hardware:pick",
     "run": "hardware:run",
+    "evaluate": "evaluate:evaluate",
 }
 
 HELP = {
@@ -36,6 +37,7 @@ HELP = {
     "capture": "Capture frames or a recording from a RealSense camera.",
     "pick": "Execute a suction pick on a UR robot (or print the plan).",
     "run": "Closed loop: capture, detect, score, pick.",
+    "evaluate": "Judge the picks on real frames with an independent seal check.",
 }
 
 

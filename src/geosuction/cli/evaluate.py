@@ -1,0 +1,131 @@
+"""``geosuction evaluate FRAME...``: the scorer's picks on real frames, judged independently.
+
+Each frame with instance masks is scored with every requested method and
+parameter set; every pick is judged by :mod:`geosuction.evaluate.realframes`
+(a seal check that shares no code with the scorer), beside a grid search for a
+passing point on the object and a random-pixel baseline. Tables on stdout (or
+JSON with ``--json``), progress and notes on stderr.
+
+Exit codes: 0 it ran (whatever the pass rates), 2 bad input (one line on stderr
+naming the file; the other frames are still evaluated).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..io import read_frame, write_json, write_png
+from ..params import PRESETS, ScoringParams, params_from_mapping, preset
+from ..pipeline import METHODS
+
+
+def _config_table(path: str | None) -> dict[str, Any]:
+    """The ``[scoring]`` table (or the top level) of a TOML file; {} without one."""
+    if not path:
+        return {}
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML ({exc})") from None
+    table = data.get("scoring", data)
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: [scoring] must be a table")
+    return table
+
+
+def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
+    table = _config_table(config)
+    names = list(PRESETS) if which == "both" else [which]
+    out = {}
+    for name in names:
+        try:
+            out[name] = params_from_mapping(table, preset(name)) if table else preset(name)
+        except ValueError as exc:
+            raise ValueError(f"{config}: {exc}") from None
+    return out
+
+
+@click.command()
+@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--method", type=click.Choice(sorted(METHODS) + ["all"]), default="all",
+              show_default=True, help="Scoring method; 'all' runs the three.")
+@click.option("--preset", "which", type=click.Choice(list(PRESETS) + ["both"]), default="both",
+              show_default=True, help="Scoring parameter set(s).")
+@click.option("--config", type=click.Path(dir_okay=False),
+              help="TOML file with scoring parameters, applied over each preset.")
+@click.option("--json", "as_json", is_flag=True, help="Print the rows and tables as JSON instead.")
+@click.option("--out", type=click.Path(dir_okay=False),
+              help="Also write rows and tables to this JSON file.")
+@click.option("--overlay-failures", "overlay_dir", type=click.Path(file_okay=False),
+              help="Write one PNG per failed pick into this directory.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the scorer and of the random-pixel baseline.")
+def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed):
+    """Judge every pick on real frames with the independent seal check.
+
+    Exit codes: 0 it ran, 2 bad input.
+    """
+    from ..evaluate.realframes import (Evaluation, SealCheck, evaluate_frames, failure_overlay,
+                                       format_summary, summarise)
+
+    try:
+        param_sets = _param_sets(which, config)
+    except ValueError as exc:
+        click.echo(f"geosuction evaluate: {exc}", err=True)
+        sys.exit(2)
+    if overlay_dir:
+        Path(overlay_dir).mkdir(parents=True, exist_ok=True)
+    methods = sorted(METHODS) if method == "all" else [method]
+    total = Evaluation((), (), ())
+    bad = 0
+    bar = None
+    if sys.stderr.isatty():
+        bar = click.progressbar(length=len(frames), label="evaluating", file=sys.stderr)
+        bar.__enter__()
+    try:
+        for path in frames:
+            try:
+                frame = read_frame(path)
+                ev = evaluate_frames([frame], methods, param_sets, rng=seed)
+            except ValueError as exc:
+                bad += 1
+                click.echo(f"\ngeosuction evaluate: skipped {path}: {exc}" if bar else
+                           f"geosuction evaluate: skipped {path}: {exc}", err=True)
+                ev = None
+            if ev is not None:
+                total = total + ev
+                if overlay_dir:
+                    for row in ev.rows:
+                        if row.pick_passed:
+                            continue
+                        check = SealCheck.for_params(param_sets[row.preset])
+                        name = f"{row.frame}_{row.method}_{row.preset}_obj{row.object}.png"
+                        image = failure_overlay(frame, row, check=check)
+                        write_png(Path(overlay_dir) / name, image)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+    for note in total.notes:
+        click.echo(f"note: {note}", err=True)
+    summary = summarise(total)
+    record = {"summary": summary, **total.to_dict(),
+              "params": {k: p.to_dict() for k, p in param_sets.items()}, "seed": seed}
+    if as_json:
+        click.echo(json.dumps(record))
+    else:
+        click.echo(format_summary(summary))
+        click.echo(f"\n{total.seconds:.1f} s for {summary['counts']['frames_evaluated']} frames")
+    if out:
+        write_json(out, record)
+    sys.exit(2 if bad else 0)
