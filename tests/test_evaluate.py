@@ -39,10 +39,29 @@ def test_wilson_matches_the_papers_intervals(k, n, lo, hi):
     assert low == pytest.approx(lo, abs=6e-4) and high == pytest.approx(hi, abs=6e-4)
 
 
-def test_wilson_closed_forms_and_edge_cases():
+def _wilson_by_roots(k: int, n: int, z: float) -> tuple[float, float]:
+    """The Wilson interval as the two roots p of (k/n - p)^2 = z^2 p (1 - p) / n (numpy.roots)."""
+    ph = k / n
+    # (1 + z^2/n) p^2 - (2 ph + z^2/n) p + ph^2 = 0
+    roots = np.sort(np.real(np.roots([1 + z * z / n, -(2 * ph + z * z / n), ph * ph])))
+    return float(roots[0]), float(roots[1])
+
+
+@pytest.mark.parametrize("k, n", [(1, 10), (5, 10), (9, 10), (26, 30), (127, 175), (3, 1000)])
+def test_wilson_equals_the_roots_of_its_defining_quadratic(k, n):
+    z95, z99 = 1.959963984540054, 2.5758293035489004  # standard normal quantiles (tables)
+    assert wilson_interval(k, n) == pytest.approx(_wilson_by_roots(k, n, z95), abs=1e-12)
+    assert wilson_interval(k, n, confidence=0.99) == pytest.approx(_wilson_by_roots(k, n, z99), abs=1e-12)
+
+
+def test_wilson_hand_computed_values_and_edge_cases():
+    # by hand: k = 0, n = 10: (0, z^2 / (n + z^2)); k = n = 10: (n / (n + z^2), 1); k = 5 of 10: .5 +- ...
     z2 = 1.959963984540054 ** 2
-    assert wilson_interval(0, 10) == pytest.approx((0.0, z2 / (10 + z2)))
-    assert wilson_interval(10, 10)[0] == pytest.approx(10 / (10 + z2))
+    assert wilson_interval(0, 10) == pytest.approx((0.0, z2 / (10 + z2)), abs=1e-12)
+    assert wilson_interval(10, 10) == pytest.approx((10 / (10 + z2), 1.0), abs=1e-12)
+    half = math.sqrt(z2) * math.sqrt(0.25 / 10 + z2 / 400) / (1 + z2 / 10)
+    assert wilson_interval(5, 10) == pytest.approx((0.5 - half, 0.5 + half), abs=1e-12)
+    assert wilson_interval(5, 10) == pytest.approx((0.236593, 0.763407), abs=1e-6)
     lo99, hi99 = wilson_interval(5, 10, confidence=0.99)
     lo95, hi95 = wilson_interval(5, 10)
     assert lo99 < lo95 < 0.5 < hi95 < hi99
@@ -51,6 +70,8 @@ def test_wilson_closed_forms_and_edge_cases():
         wilson_interval(3, 2)
     with pytest.raises(ValueError, match="confidence"):
         wilson_interval(1, 2, confidence=1.5)
+    with pytest.raises(ValueError, match="not bool"):
+        wilson_interval(True, 2)
 
 
 def test_rate_formats_like_the_paper():
@@ -216,6 +237,23 @@ def test_tilt_tolerance(o3d):
         if not ok:
             assert r.reason == "tilt"
         assert r.to_dict()["tilt_deg"] == pytest.approx(angle, abs=0.5)
+
+
+@pytest.mark.parametrize("approach", [[0, 0, -1.0], [1.0, 0, 0], [0.3, -0.2, -0.9], [0.95, 0.1, 0.3]])
+def test_ring_directions_are_an_evenly_spaced_unit_circle_around_the_approach(approach):
+    from geosuction.evaluate.seal import ring_directions
+
+    a = np.asarray(approach) / np.linalg.norm(approach)
+    d = ring_directions(3.0 * np.asarray(approach), 32)  # any length of approach
+    assert d.shape == (32, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(d @ a, 0.0, atol=1e-12)
+    # consecutive samples 360/32 degrees apart, all turning the same way about the approach
+    cos_step = np.einsum("ij,ij->i", d, np.roll(d, -1, axis=0))
+    np.testing.assert_allclose(cos_step, math.cos(2 * math.pi / 32), atol=1e-12)
+    turn = np.cross(d, np.roll(d, -1, axis=0)) @ a
+    assert np.all(turn > 0) or np.all(turn < 0)
+    np.testing.assert_allclose(d.sum(axis=0), 0.0, atol=1e-12)
 
 
 def test_ring_on_another_object_is_not_the_target(o3d):

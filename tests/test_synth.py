@@ -102,6 +102,25 @@ def test_rest_on_conveyor_puts_the_lowest_point_on_the_belt():
     np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
 
 
+@pytest.mark.parametrize("axis, angle, x_to", [
+    ([0, 0, 1.0], np.pi / 2, [0, 1.0, 0]),     # x -> y about z
+    ([0, 0, 5.0], -np.pi / 2, [0, -1.0, 0]),   # the axis is normalised; negative angles turn back
+    ([1.0, 1.0, 1.0], 2 * np.pi / 3, [0, 1.0, 0]),  # 120 deg about the diagonal cycles x -> y -> z
+    ([0, 1.0, 0], np.pi, [-1.0, 0, 0]),
+])
+def test_rotation_about_known_rotations(axis, angle, x_to):
+    R = meshmod.rotation_about(axis, angle)
+    np.testing.assert_allclose(R @ [1.0, 0, 0], x_to, atol=1e-12)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    np.testing.assert_allclose(R @ k, k, atol=1e-12)  # the axis is fixed
+    batch = meshmod.rotation_about(axis, np.array([[0.0, angle], [angle, 0.0]]))
+    assert batch.shape == (2, 2, 3, 3)
+    np.testing.assert_allclose(batch[0, 1], R, atol=1e-12)
+    np.testing.assert_allclose(batch[0, 0], np.eye(3), atol=1e-12)
+
+
 def test_bad_arguments_raise_value_errors():
     with pytest.raises(ValueError, match="level"):
         cartons.make_carton(4)
@@ -121,6 +140,20 @@ def test_d455_intrinsics_follow_the_field_of_view():
     assert 2 * np.degrees(np.arctan(424 / k.fx)) == pytest.approx(87.0)
     assert (k.width, k.height) == (848, 480)
     assert d455_intrinsics(1280, 720).fx == pytest.approx(k.fx * 1280 / 848)
+
+
+def test_d435_intrinsics_and_noise_model():
+    from geosuction.synth.camera import d435_intrinsics
+
+    k = d435_intrinsics()
+    assert (k.width, k.height) == (1280, 720)
+    assert 2 * np.degrees(np.arctan(640 / k.fx)) == pytest.approx(69.4)
+    assert 910 < k.fx < 930  # the real aligned D435 frames have f = 913-921 px
+    m = DepthNoiseModel.d435()
+    assert (m.name, m.baseline_m, m.min_depth_m, m.depth_unit_m) == ("D435", 0.05, 0.28, 0.001)
+    # at 0.45 m the axial noise is below the 1 mm quantisation step
+    assert float(axial_sigma_m(0.45, k.f_px, m)) == pytest.approx(0.45 ** 2 * 0.08 / (k.fx * 0.05))
+    assert float(axial_sigma_m(0.45, k.f_px, m)) < 0.0005
 
 
 def test_axial_noise_matches_the_stereo_formula_and_quantisation():
@@ -291,3 +324,164 @@ def test_example_file_is_small_valid_and_reproducible(o3d):
         assert (data["gt_instance"] != extra["gt_instance"]).sum() <= 20
         assert list(data["gt_levels"][data["gt_mask_object"]]) == [1, 2, 3, 2]
         np.testing.assert_allclose(data["gt_mass_kg"], extra["gt_mass_kg"])
+
+
+# ---------------------------------------------------------------- mask errors (numpy only)
+
+
+def _blob_mask(shape=(60, 80)):
+    m = np.zeros(shape, bool)
+    m[20:40, 25:55] = True
+    m[15:20, 35:45] = True  # a bump, so the mask is not a plain rectangle
+    return m
+
+
+@pytest.mark.parametrize("px", [1, 2, 3, 4])
+def test_dilate_and_erode_move_the_boundary_by_px(px):
+    from scipy.ndimage import distance_transform_edt
+
+    from geosuction.synth.mask_errors import dilate_mask, erode_mask
+
+    truth = _blob_mask()
+    before = truth.copy()
+    out_dist = distance_transform_edt(~truth)  # distance of each outside pixel to the mask
+    in_dist = distance_transform_edt(truth)  # distance of each inside pixel to the outside
+    grown = dilate_mask(truth, px)
+    assert np.all(grown >= truth) and grown.sum() > truth.sum()  # dilated contains the truth
+    np.testing.assert_array_equal(grown, out_dist <= px)  # exactly the pixels within px
+    shrunk = erode_mask(truth, px)
+    assert np.all(shrunk <= truth) and shrunk.sum() < truth.sum()  # eroded inside the truth
+    np.testing.assert_array_equal(shrunk, in_dist > px)  # exactly those farther than px from outside
+    np.testing.assert_array_equal(truth, before)  # the input is not modified
+
+
+@pytest.mark.parametrize("shift", [(3, -2), (-4, 0), (0, 1), (2, 2)])
+def test_jitter_shifts_by_the_stated_pixels(shift):
+    from geosuction.synth.mask_errors import jitter_mask
+
+    truth = _blob_mask()
+    du, dv = shift
+    out = jitter_mask(truth, shift)
+    rows, cols = np.nonzero(truth)
+    expected = np.zeros_like(truth)
+    expected[rows + dv, cols + du] = True  # the blob is well inside the image
+    np.testing.assert_array_equal(out, expected)
+    r2, c2 = np.nonzero(out)
+    assert (c2.mean() - cols.mean(), r2.mean() - rows.mean()) == pytest.approx((du, dv))
+    edge = jitter_mask(truth, (60, 0))  # shifted past the right border: empty
+    assert not edge.any()
+
+
+def test_bleed_adds_only_the_neighbour_near_the_mask():
+    from geosuction.synth.mask_errors import bleed_mask, random_mask_error
+
+    truth = _blob_mask()
+    instance = np.full(truth.shape, -1)
+    instance[truth] = 0
+    instance[20:40, 55:75] = 1  # a neighbour touching the right side
+    instance[45:55, 25:55] = 2  # another 5 px below
+    out = bleed_mask(truth, instance == 1, 6)
+    added = out & ~truth
+    assert np.all(out >= truth) and added.any()
+    assert np.all(instance[added] == 1)
+    cols = np.nonzero(added)[1]
+    assert cols.min() == 55 and cols.max() == 60  # within 6 px of the mask's right edge (col 54)
+    # the drawn error picks the neighbour with the most pixels within reach
+    for seed in range(40):
+        m, info = random_mask_error(truth, instance, 0, kinds=("bleed",), rng=seed)
+        assert info["kind"] == "bleed" and 3 <= info["px"] <= 10 and info["neighbour"] in (1, 2)
+        assert set(np.unique(instance[m & ~truth])) <= {info["neighbour"]}
+        assert info["added_px"] == int((m & ~truth).sum()) and info["removed_px"] == 0
+
+
+def test_random_mask_error_draws_every_kind_with_its_stated_size():
+    from geosuction.synth.mask_errors import MASK_ERRORS, random_mask_error
+
+    truth = _blob_mask()
+    instance = np.where(truth, 0, -1)
+    seen = set()
+    for seed in range(60):
+        m, info = random_mask_error(truth, instance, 0, rng=seed)
+        seen.add(info["kind"])
+        if info["kind"] in ("dilate", "erode", "jitter"):
+            assert 1 <= info["px"] <= 4
+        if info["kind"] == "jitter":
+            du, dv = info["shift_uv_px"]
+            assert abs(np.hypot(du, dv) - info["px"]) <= np.sqrt(0.5) + 1e-9  # rounded to whole pixels
+        if info["kind"] == "none":
+            np.testing.assert_array_equal(m, truth)
+        if info["kind"] == "bleed":  # no neighbour here: nothing bleeds
+            assert info["neighbour"] == -1 and info["added_px"] == 0
+    assert seen == set(MASK_ERRORS)
+    a, _ = random_mask_error(truth, instance, 0, rng=7)
+    b, _ = random_mask_error(truth, instance, 0, rng=7)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="kinds"):
+        random_mask_error(truth, instance, 0, kinds=("blur",))
+    with pytest.raises(ValueError, match="bool"):
+        random_mask_error(truth.astype(np.uint8), instance, 0)
+
+
+# ---------------------------------------------------------------- the field suite's scenes (Open3D)
+
+
+def test_look_at_pose_puts_the_target_on_the_optical_axis():
+    from geosuction.synth import look_at_pose
+
+    target = np.array([0.1, -0.05, 0.04])
+    for tilt_deg, azimuth in ((0.0, 0.0), (35.0, 1.0), (50.0, 4.0)):
+        T = look_at_pose(target, 0.45, np.radians(tilt_deg), azimuth)
+        z = T[:3, 2]
+        assert np.degrees(np.arccos(-z[2])) == pytest.approx(tilt_deg, abs=1e-9)
+        np.testing.assert_allclose(T[:3, 3] + 0.45 * z, target, atol=1e-12)
+        np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+
+
+def test_field_scenes_are_oblique_close_range_views_within_the_stated_ranges(o3d):
+    """Geometry, not meta: the optical axis against the support normal, and a ray cast along it."""
+    from geosuction.synth import MeshRaycaster, field_scene
+    from geosuction.synth.field import DISTANCE_M, TILT_DEG
+
+    tilts, supports, on_target = [], set(), 0
+    n = 24
+    for seed in range(n):
+        scene = field_scene(1 + seed % 3, rng=seed)
+        K = scene.intrinsics
+        assert (K.width, K.height) == (1280, 720) and scene.noise.name == "D435"
+        R, origin = scene.cam2world[:3, :3], scene.cam2world[:3, 3]
+        axis = R[:, 2]
+        tilt = np.degrees(np.arccos(np.clip(-axis[2], -1, 1)))  # support normal is world +z
+        assert TILT_DEG[0] <= tilt <= TILT_DEG[1]
+        tilts.append(tilt)
+        hit = MeshRaycaster(scene.meshes()).cast(origin[None], axis[None])
+        t, index = float(hit["t_hit"][0]), int(hit["index"][0])
+        if index == 1:  # the principal ray meets the target (object 0 is mesh 1)
+            on_target += 1
+            assert DISTANCE_M[0] - 1e-6 <= t <= DISTANCE_M[1] + 1e-6
+        else:  # a neighbour in front of the target: nearer than the target
+            assert t <= DISTANCE_M[1] + 1e-6
+        # every vertex of the target projects inside the image, in front of the camera
+        w2c = np.linalg.inv(scene.cam2world)
+        p = scene.objects[0].mesh.vertices @ w2c[:3, :3].T + w2c[:3, 3]
+        u, v = K.fx * p[:, 0] / p[:, 2] + K.cx, K.fy * p[:, 1] / p[:, 2] + K.cy
+        if scene.meta["in_view"]:
+            assert p[:, 2].min() > 0 and u.min() >= 0 and u.max() <= K.width - 1 and v.max() <= K.height - 1
+        supports.add(scene.meta["support"])
+        assert scene.meta["n_neighbours"] <= 3
+    assert on_target >= 0.75 * n
+    assert min(tilts) < 15 and max(tilts) > 35  # the range is really covered
+    assert supports == {"conveyor", "tabletop"}
+    with pytest.raises(ValueError, match="support"):
+        field_scene(1, support="floor", rng=0)
+
+
+def test_field_frame_is_quantised_d435_depth_with_neighbours(o3d):
+    from geosuction.synth import field_scene, noisy_frame, render_clean
+
+    scene = field_scene(2, support="tabletop", rng=3)
+    frame, truth = noisy_frame(scene, render_clean(scene), carton_masks=False, rng=3)
+    assert frame.shape == (720, 1280) and frame.meta["camera"] == "synthetic D435"
+    d = frame.depth_m[frame.depth_m > 0]
+    np.testing.assert_allclose(d / 0.001, np.round(d / 0.001), atol=1e-3)  # 1 mm steps
+    assert d.min() >= 0.28
+    assert len(scene.objects) >= 2 and truth["visible_px"][0] >= 100

@@ -1,6 +1,7 @@
 """``geosuction experiment consistency|grasp|clutter`` and ``geosuction export``.
 
-Thin commands: parse, call one library function, print. Tables go to stdout
+Thin commands: parse (user units to SI, ``KEY=VALUE`` to a mapping), call one
+library function (:mod:`geosuction.evaluate`), format. Tables go to stdout
 (``--json`` for machine output), the progress bar and diagnostics to stderr.
 Exit codes: 0 done, 1 ran but produced nothing (export: no grasp in any
 frame), 2 bad input or a missing extra (one line on stderr).
@@ -8,13 +9,11 @@ frame), 2 bad input or a missing extra (one line on stderr).
 
 from __future__ import annotations
 
-import csv
-import io
 import json
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import click
 
@@ -26,69 +25,6 @@ _METHODS = ("knn", "sobel", "ransac")
 def _fail(message: str) -> None:
     click.echo(f"error: {message}", err=True)
     sys.exit(2)
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            if set(v) >= {"k", "n", "rate", "ci95"}:
-                out[f"{key}_k"], out[f"{key}_n"], out[f"{key}_rate"] = v["k"], v["n"], v["rate"]
-                ci = v["ci95"] or [None, None]
-                out[f"{key}_ci_low"], out[f"{key}_ci_high"] = ci
-            else:
-                out.update(_flatten(v, f"{key}_"))
-        elif isinstance(v, (list, tuple)):
-            continue  # long arrays stay in the JSON
-        else:
-            out[key] = v
-    return out
-
-
-def _csv_bytes(rows: list[dict]) -> bytes:
-    flat = [_flatten(r) for r in rows]
-    fields: list[str] = []
-    for r in flat:
-        fields += [k for k in r if k not in fields]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(flat)
-    return buf.getvalue().encode()
-
-
-def _write_outputs(result, out: Path, table: str) -> list[Path]:
-    from ..evaluate.plots import plot_result
-    from ..io import write_bytes, write_json
-
-    out.mkdir(parents=True, exist_ok=True)
-    stem = f"{result.name}_{result.meta['detection']}"
-    paths = [
-        write_bytes(out / f"{stem}.csv", _csv_bytes(result.rows)),
-        write_bytes(out / f"{stem}_records.csv", _csv_bytes(result.records)),
-        write_json(out / f"{stem}.json", _json_ready(result.to_dict())),
-        write_bytes(out / f"{stem}.txt", (table + "\n").encode()),
-        plot_result(result, out / f"{stem}.png"),
-    ]
-    return paths
-
-
-def _json_ready(obj: Any) -> Any:
-    """Replace NaN/inf by None and numpy scalars by Python ones, recursively."""
-    import math
-
-    import numpy as np
-
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 class _Bar:
@@ -117,115 +53,113 @@ class _Bar:
 
 
 def _run(name: str, runner: Callable, kwargs: dict, out: Path | None, as_json: bool, progress: bool) -> None:
-    from ..evaluate.experiments import format_table
+    """Run one experiment, print its table (or JSON), write its files; bad input exits 2."""
+    from ..evaluate import format_table, write_outputs
+    from ..evaluate.report import json_ready
 
     bar = _Bar(name, progress)
     try:
         result = runner(**kwargs, progress=bar)
-    except ValueError as exc:
-        bar.close()
-        _fail(str(exc).splitlines()[0])
-    except ImportError as exc:
+    except (ValueError, ImportError) as exc:
         bar.close()
         _fail(str(exc).splitlines()[0])
     finally:
         bar.close()
     table = format_table(result)
     if as_json:
-        click.echo(json.dumps(_json_ready({"name": result.name, "meta": result.meta, "rows": result.rows}),
+        click.echo(json.dumps(json_ready({"name": result.name, "meta": result.meta, "rows": result.rows}),
                               indent=2))
     else:
         click.echo(table)
     click.echo(f"{name}: {result.meta['runtime_s']} s", err=True)
     if out is not None:
-        for p in _write_outputs(result, out, table):
+        for p in write_outputs(result, out, table):
             click.echo(f"wrote {p}", err=True)
 
 
-_common = [
-    click.option("--scale", type=click.FloatRange(min=0.0, min_open=True, max=1.0), default=1.0,
-                 show_default=True, help="Fraction of the paper's size (e.g. 0.05 for a quick run)."),
-    click.option("--detection", type=click.Choice(["gt", "offline"]), default="gt", show_default=True,
-                 help="Ground-truth masks, or the offline depth segmenter."),
-    click.option("--seed", type=int, default=0, show_default=True, help="Everything is a function of it."),
-    click.option("--resolution", type=click.Choice(["848x480", "1280x720"]), default="848x480",
-                 show_default=True, help="Camera resolution (D455 depth modes)."),
-    click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
-                 help="Directory for <name>_<detection>.csv/.json/.txt/.png and _records.csv."),
-    click.option("--param", "param", multiple=True, metavar="KEY=VALUE",
-                 help="Override a scoring parameter (repeatable), e.g. sigma_tol=0.2 or cup_diameter_mm=20."),
-    click.option("--json", "as_json", is_flag=True, help="Print JSON (meta and rows) instead of the table."),
-    click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr."),
-]
-
-
-def _with_common(f):
-    for opt in reversed(_common):
-        f = opt(f)
-    return f
-
-
-_judge = [
-    click.option("--lip-compliance-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
-                 help="Seal model: largest lip deviation from a plane (default 1.0 mm)."),
-    click.option("--cup-tilt-deg", type=click.FloatRange(min=0.0, min_open=True, max=90.0), default=None,
-                 help="Seal model: largest tilt of the surface from the approach (default 25)."),
-    click.option("--vacuum-kpa", type=click.FloatRange(min=0.0, min_open=True, max=101.0), default=None,
-                 help="Wrench model: vacuum at the cup below atmospheric (default 60 kPa)."),
-]
-
-
-def _with_judge(f):
-    for opt in reversed(_judge):
-        f = opt(f)
-    return f
-
-
-def _scoring_params(pairs: tuple[str, ...]):
-    """ScoringParams from KEY=VALUE pairs (None when there are none); bad input exits 2."""
-    if not pairs:
-        return None
-    from ..params import params_from_mapping
-
+def _overrides(pairs: tuple[str, ...]) -> dict:
+    """``KEY=VALUE`` pairs as a mapping (values JSON-decoded where they parse); bad syntax exits 2."""
     values: dict = {}
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep or not key.strip():
             _fail(f"--param must be KEY=VALUE, got {pair!r}")
         try:
-            value = json.loads(raw)
+            values[key.strip()] = json.loads(raw)
         except json.JSONDecodeError:
-            value = raw
-        values[key.strip()] = value
+            values[key.strip()] = raw
+    return values
+
+
+def _scoring(preset: str, pairs: tuple[str, ...]) -> dict:
+    """``{preset: ScoringParams}`` from ``--preset`` and ``--param``; an unknown key exits 2."""
+    from ..evaluate import preset_params
+
     try:
-        return params_from_mapping(values)
+        return preset_params(preset, _overrides(pairs))
     except ValueError as exc:
         _fail(str(exc).splitlines()[0])
 
 
-def _res(text: str) -> tuple[int, int]:
-    w, h = text.split("x")
-    return int(w), int(h)
-
-
-def _judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa) -> dict:
+def _judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa) -> dict:
     """SealParams / VacuumParams from the CLI's user units (None keeps the defaults)."""
-    import math
-
-    from ..evaluate.seal import SealParams
-    from ..evaluate.wrench import VacuumParams
+    from ..evaluate import SealParams, VacuumParams
 
     seal: dict = {}
     if lip_compliance_mm is not None:
         seal["max_ring_deviation_m"] = lip_compliance_mm * 1e-3
     if cup_tilt_deg is not None:
         seal["max_tilt_rad"] = math.radians(cup_tilt_deg)
-    out: dict = {}
-    if seal:
-        out["seal"] = SealParams(**seal)
+    out: dict = {"seal": SealParams(**seal)} if seal else {}
     if vacuum_kpa is not None:
         out["vacuum"] = VacuumParams(vacuum_kpa=vacuum_kpa)
     return out
+
+
+def _res(text: str | None) -> tuple[int, int] | None:
+    return None if text is None else tuple(int(x) for x in text.split("x"))
+
+
+def _options(*opts):
+    def apply(f):
+        for opt in reversed(opts):
+            f = opt(f)
+        return f
+    return apply
+
+
+_common = _options(
+    click.option("--scale", type=click.FloatRange(min=0.0, min_open=True, max=1.0), default=1.0,
+                 show_default=True, help="Fraction of the paper's size (e.g. 0.05 for a quick run)."),
+    click.option("--detection", type=click.Choice(["gt", "offline"]), default="gt", show_default=True,
+                 help="Ground-truth masks, or the offline depth segmenter."),
+    click.option("--seed", type=int, default=0, show_default=True, help="Everything is a function of it."),
+    click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
+                 help="Directory for <stem>.csv/.json/.txt/.png and _records.csv."),
+    click.option("--param", "param", multiple=True, metavar="KEY=VALUE",
+                 help="Override a scoring parameter (repeatable), e.g. cup_diameter_mm=20."),
+    click.option("--json", "as_json", is_flag=True, help="Print JSON (meta and rows) instead of the table."),
+    click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr."),
+)
+_resolution = click.option("--resolution", type=click.Choice(["848x480", "1280x720"]), default="848x480",
+                           show_default=True, help="Camera resolution (D455 depth modes).")
+_methods = click.option("--method", "methods", type=click.Choice(_METHODS), multiple=True,
+                        help="Scoring method (repeat; default all three).")
+_judge_options = _options(
+    click.option("--lip-compliance-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
+                 help="Seal model: largest lip deviation from a plane (default 1.0 mm)."),
+    click.option("--cup-tilt-deg", type=click.FloatRange(min=0.0, min_open=True, max=90.0), default=None,
+                 help="Seal model: largest tilt of the surface from the approach (default 25)."),
+    click.option("--vacuum-kpa", type=click.FloatRange(min=0.0, min_open=True, max=101.0), default=None,
+                 help="Wrench model: vacuum at the cup below atmospheric (default 60 kPa)."),
+)
+
+
+def _preset(choices: tuple[str, ...]):
+    return click.option("--preset", type=click.Choice(choices), default="default", show_default=True,
+                        help="Scoring parameter preset (geosuction.params.preset); 'both' puts paper "
+                             "and default side by side in one table." if "both" in choices else
+                             "Scoring parameter preset (geosuction.params.preset).")
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -239,52 +173,62 @@ def experiment() -> None:
 
 
 @experiment.command("consistency")
-@click.option("--method", "methods", type=click.Choice(_METHODS), multiple=True,
-              help="Scoring method (repeat; default all three).")
+@_methods
 @click.option("--frames", type=click.IntRange(min=2), default=15, show_default=True,
               help="Noisy frames per trial.")
-@_with_common
-def consistency_cmd(methods, frames, scale, detection, seed, resolution, out, param, as_json,
+@_preset(("default", "paper"))
+@_resolution
+@_common
+def consistency_cmd(methods, frames, preset, resolution, scale, detection, seed, out, param, as_json,
                     progress) -> None:
     """Table I: spread of the selected point over repeated noisy frames, and scoring time."""
-    from ..evaluate.experiments import run_consistency
+    from ..evaluate import run_consistency
 
     _run("consistency", run_consistency,
          dict(scale=scale, methods=methods or _METHODS, detection=detection, frames=frames, seed=seed,
-              resolution=_res(resolution), params=_scoring_params(param)),
+              resolution=_res(resolution), params=_scoring(preset, param)),
          out, as_json, progress)
 
 
 @experiment.command("grasp")
-@click.option("--method", "methods", type=click.Choice(_METHODS), multiple=True,
-              help="Scoring method (repeat; default all three).")
-@_with_judge
-@_with_common
-def grasp_cmd(methods, scale, detection, seed, resolution, out, param, as_json, progress, lip_compliance_mm,
-              cup_tilt_deg, vacuum_kpa) -> None:
+@_methods
+@click.option("--suite", type=click.Choice(["paper", "field"]), default="paper", show_default=True,
+              help="paper: D455 straight down at a belt, 0.65-0.9 m, 848x480, true masks. field: D435 "
+                   "at 1280x720, 0.3-0.6 m, tilted 0-50 deg, belt or tabletop with neighbours, masks "
+                   "with realistic errors (docs/evaluation.md).")
+@_preset(("default", "paper", "both"))
+@click.option("--resolution", type=click.Choice(["848x480", "1280x720"]), default=None,
+              help="Camera resolution [default: the suite's, 848x480 paper, 1280x720 field].")
+@_judge_options
+@_common
+def grasp_cmd(methods, suite, preset, resolution, lip_compliance_mm, cup_tilt_deg, vacuum_kpa, scale, detection,
+              seed, out, param, as_json, progress) -> None:
     """Table II: single-object grasp success per method and deformation level."""
-    from ..evaluate.experiments import run_grasp
+    from ..evaluate import run_grasp
 
-    kwargs = {"scale": scale, "methods": methods or _METHODS, "detection": detection, "seed": seed,
-              "resolution": _res(resolution), "params": _scoring_params(param),
-              **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
-    _run("grasp", run_grasp, kwargs, out, as_json, progress)
+    _run("grasp", run_grasp,
+         dict(scale=scale, methods=methods or _METHODS, detection=detection, seed=seed, suite=suite,
+              resolution=_res(resolution), params=_scoring(preset, param),
+              **_judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)),
+         out, as_json, progress)
 
 
 @experiment.command("clutter")
 @click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True,
               help="Scoring method (the paper's final system uses Sobel).")
-@_with_judge
-@_with_common
-def clutter_cmd(method, scale, detection, seed, resolution, out, param, as_json, progress, lip_compliance_mm,
-                cup_tilt_deg, vacuum_kpa) -> None:
+@_preset(("default", "paper"))
+@_resolution
+@_judge_options
+@_common
+def clutter_cmd(method, preset, resolution, lip_compliance_mm, cup_tilt_deg, vacuum_kpa, scale, detection, seed,
+                out, param, as_json, progress) -> None:
     """Table III: detection recall, conditional grasp success and retrieval in clutter."""
-    from ..evaluate.experiments import run_clutter
+    from ..evaluate import run_clutter
 
-    kwargs = {"scale": scale, "method": method, "detection": detection, "seed": seed,
-              "resolution": _res(resolution), "params": _scoring_params(param),
-              **_judge_params(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)}
-    _run("clutter", run_clutter, kwargs, out, as_json, progress)
+    _run("clutter", run_clutter,
+         dict(scale=scale, method=method, detection=detection, seed=seed, resolution=_res(resolution),
+              params=_scoring(preset, param), **_judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)),
+         out, as_json, progress)
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -307,21 +251,15 @@ def export(frames, out, method, scene_id, first_view, camera, split, direction, 
     Layout: OUT/SPLIT/scene_%04d/CAMERA/suction/%04d.npz, key arr_0, rows
     [score, direction(3), point(3)] in the camera frame, metres.
     """
-    from ..evaluate.export import suction_array, write_suctionnet_view
-    from ..io import read_frame
-    from ..pipeline import score_frame
+    from ..evaluate import export_suctionnet
 
-    summary = []
+    def report(view: dict) -> None:
+        click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}", err=True)
+
     try:
-        for k, path in enumerate(frames):
-            frame = read_frame(path)
-            result = score_frame(frame, method=method, rng=0)
-            arr = suction_array(result, direction=direction, candidates=not selected_only)
-            view = first_view + k
-            p = write_suctionnet_view(out, scene_id, view, arr, camera=camera, split=split)
-            summary.append({"frame": str(path), "view": view, "rows": int(arr.shape[0]), "path": str(p),
-                            "objects": len(result.objects), "grasps": result.n_grasps})
-            click.echo(f"{path}: {arr.shape[0]} suctions -> {p}", err=True)
+        summary = export_suctionnet(frames, out, method=method, scene_id=scene_id, first_view=first_view,
+                                    camera=camera, split=split, direction=direction,
+                                    candidates=not selected_only, on_view=report)
     except ValueError as exc:
         _fail(str(exc).splitlines()[0])
     if as_json:

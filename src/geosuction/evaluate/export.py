@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DIRECTIONS", "suction_array", "suctionnet_path", "write_suctionnet_view"]
+__all__ = ["DIRECTIONS", "export_suctionnet", "suction_array", "suctionnet_path", "write_suctionnet_view"]
 
 DIRECTIONS = ("outward", "approach")
 
@@ -90,3 +90,40 @@ def write_suctionnet_view(dump_dir: str | os.PathLike, scene_id: int, view_id: i
     buf = io.BytesIO()
     np.savez(buf, arr)
     return write_bytes(path, buf.getvalue())
+
+
+def export_suctionnet(frames, out: str | os.PathLike, *, method: str = "sobel", scene_id: int = 0,
+                      first_view: int = 0, camera: str = "realsense", split: str = "test_seen",
+                      direction: str = "outward", candidates: bool = True, on_view=None) -> list[dict]:
+    """Score saved frames and write them as consecutive views of one SuctionNet scene.
+
+    Parameters
+    ----------
+    frames : sequence of paths
+        ``.npz`` frames (:func:`geosuction.read_frame`); frame ``k`` becomes view ``first_view + k``.
+    out : path
+        The dump directory.
+    method : {"knn", "sobel", "ransac"}
+        Scored with the default parameters and ``rng=0``.
+    direction, candidates : see :func:`suction_array`
+    on_view : callable(dict), optional
+        Called after each view is written (for progress lines).
+
+    Returns
+    -------
+    list of dict, one per view: ``frame``, ``view``, ``rows``, ``path``, ``objects``, ``grasps``.
+    Raises ``ValueError`` (naming the file) on a bad frame, after the views before it were written.
+    """
+    from .. import read_frame, score_frame
+
+    summary = []
+    for k, path in enumerate(frames):
+        result = score_frame(read_frame(path), method=method, rng=0)
+        arr = suction_array(result, direction=direction, candidates=candidates)
+        view = first_view + k
+        p = write_suctionnet_view(out, scene_id, view, arr, camera=camera, split=split)
+        summary.append({"frame": str(path), "view": view, "rows": int(arr.shape[0]), "path": str(p),
+                        "objects": len(result.objects), "grasps": result.n_grasps})
+        if on_view is not None:
+            on_view(summary[-1])
+    return summary

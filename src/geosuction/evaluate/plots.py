@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import ExperimentResult
+from .experiments.common import ExperimentResult
 
 __all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_grasp", "plot_levels", "plot_result", "result_from_json"]
 
@@ -46,26 +46,37 @@ def _interval(d: dict) -> tuple[float, float, float]:
 
 
 def plot_grasp(result: ExperimentResult, path: str | os.PathLike) -> Path:
-    """Success rate per level and method with Wilson 95 % intervals; the paper's as hollow markers."""
+    """Success rate per level, parameter set and method with Wilson 95 % intervals.
+
+    Bars: the simulator, one per (preset, method), presets told apart by
+    hatching; hollow markers: the paper's robot (paper suite only).
+    """
     plt = _pyplot()
-    methods = result.meta["methods"]
+    meta = result.meta
+    methods, labels = meta["methods"], meta["presets"]
     levels = [r["level"] for r in result.rows]
     x = np.arange(len(levels))
-    width = 0.8 / len(methods)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for k, m in enumerate(methods):
-        vals = np.array([_interval(r[m]) for r in result.rows])
-        pap = np.array([_interval(r[f"paper_{m}"]) for r in result.rows])
+    cols = [(label, m) for m in methods for label in labels]
+    width = 0.8 / len(cols)
+    hatches = ["", "//", "..", "xx"]
+    fig, ax = plt.subplots(figsize=(7 + 1.5 * (len(labels) - 1), 4))
+    for k, (label, m) in enumerate(cols):
+        vals = np.array([_interval(r["sim"][label][m]) for r in result.rows])
         xs = x - 0.4 + width * (k + 0.5)
-        ax.bar(xs, vals[:, 0], width * 0.9, color=_COLORS.get(m), alpha=0.75, label=f"{m} (sim)")
+        ax.bar(xs, vals[:, 0], width * 0.9, color=_COLORS.get(m), alpha=0.75,
+               hatch=hatches[labels.index(label) % len(hatches)], edgecolor="k", linewidth=0.3,
+               label=f"{m}, {label} preset")
         ax.errorbar(xs, vals[:, 0], yerr=vals[:, 1:].T, fmt="none", ecolor="k", capsize=3, lw=1)
-        ax.errorbar(xs + width * 0.2, pap[:, 0], yerr=pap[:, 1:].T, fmt="o", mfc="none",
-                    mec=_COLORS.get(m), ecolor=_COLORS.get(m), capsize=2, lw=0.8,
-                    label=f"{m} (paper, robot)")
+        if "robot" in result.rows[0] and label == labels[-1]:
+            pap = np.array([_interval(r["robot"][m]) for r in result.rows])
+            xr = xs + width * 0.35
+            ax.errorbar(xr, pap[:, 0], yerr=pap[:, 1:].T, fmt="o", mfc="none", mec=_COLORS.get(m),
+                        ecolor=_COLORS.get(m), capsize=2, lw=0.8, label=f"{m} (paper, robot)")
     ax.set_xticks(x, [f"Level {lv}" if lv != "all" else "All" for lv in levels])
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("grasp success (Wilson 95% CI)")
-    ax.set_title(f"Single-object grasp success — synthetic, detection={result.meta['detection']}")
+    ax.set_title(f"Single-object grasp success — synthetic, suite={meta.get('suite', 'paper')}, "
+                 f"detection={meta['detection']}")
     ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
@@ -210,7 +221,7 @@ def plot_clutter_example(path: str | os.PathLike, *, n_cartons: int = 7, n_distr
     from ..pipeline import score_frame
     from ..synth import compose_scene, render_scene
     from ..synth.raycast import MeshRaycaster
-    from .experiments import judge_grasp
+    from .experiments.judging import judge_grasp
 
     plt = _pyplot()
     rng = np.random.default_rng(seed)

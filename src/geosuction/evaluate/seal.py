@@ -135,15 +135,20 @@ class SealResult:
 
 
 def ring_directions(approach: np.ndarray, n: int) -> np.ndarray:
-    """(n, 3) unit vectors around the circle perpendicular to ``approach``."""
+    """(n, 3) float64 unit vectors, equally spaced around the circle perpendicular to ``approach``.
+
+    The circle's axes come from :func:`geosuction.pose.approach_frame` (x
+    hint: world x, or world y when the approach is within ~25 deg of x); the
+    samples start on its y axis and turn towards -x (the sample set of the
+    seal model's original hand-built frame, so verdicts did not move).
+    """
+    from ..pose import approach_frame
+
     a = np.asarray(approach, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    hint = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(a, hint)
-    u /= np.linalg.norm(u)
-    v = np.cross(a, u)
+    hint = (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 * np.linalg.norm(a) else (0.0, 1.0, 0.0)
+    frame = approach_frame(a, hint)
     phi = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    return np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
+    return np.cos(phi)[:, None] * frame[:, 1] - np.sin(phi)[:, None] * frame[:, 0]
 
 
 def _fail(reason: str, index: int, ring: np.ndarray, **kw) -> SealResult:

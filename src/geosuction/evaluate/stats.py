@@ -16,7 +16,6 @@ Definitions (the paper, Sec. IV):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +32,10 @@ __all__ = [
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval ``(low, high)`` of a binomial proportion.
+    """Wilson score interval ``(low, high)`` of a binomial proportion (scipy's ``binomtest``).
+
+    A thin wrapper of ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``
+    that validates its input and returns NaNs for ``n == 0``.
 
     Parameters
     ----------
@@ -51,7 +53,7 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     >>> [round(x, 3) for x in wilson_interval(26, 30)]
     [0.703, 0.947]
     """
-    from scipy.stats import norm
+    from scipy.stats import binomtest
 
     if isinstance(successes, bool) or isinstance(n, bool):
         raise ValueError("successes and n must be integers, not bool")
@@ -64,12 +66,8 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     if n == 0:
         return float("nan"), float("nan")
-    z = float(norm.ppf(1 - (1 - confidence) / 2))
-    p = k / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,9 @@
-"""Synthetic deformed cartons on a conveyor, rendered like a RealSense D455 (extra ``sim``).
+"""Synthetic deformed cartons on a conveyor or a table, rendered like a RealSense D455 or D435 (extra ``sim``).
+
+The paper's conditions (:func:`compose_scene`, :func:`single_carton_scene`: a
+D455 looking down at a belt) and the field suite's (:func:`field_scene`:
+oblique, close-range D435 views of tabletops and belts, and
+:mod:`~geosuction.synth.mask_errors` for realistic mask errors).
 
 Rendering and ray casting use Open3D's ``RaycastingScene``; ``open3d`` is
 imported only when something is rendered, and a missing install raises
@@ -9,7 +14,14 @@ imported only when something is rendered, and a missing install raises
 >>> frame, truth = synth.render_scene(scene, rng=7)  # doctest: +SKIP
 """
 
-from .camera import DepthNoiseModel, apply_depth_noise, axial_sigma_m, d455_intrinsics, shade_rgb
+from .camera import (
+    DepthNoiseModel,
+    apply_depth_noise,
+    axial_sigma_m,
+    d435_intrinsics,
+    d455_intrinsics,
+    shade_rgb,
+)
 from .cartons import (
     CARTON_SIZES,
     LEVELS,
@@ -18,6 +30,8 @@ from .cartons import (
     make_distractor,
     rest_on_conveyor,
 )
+from .field import field_scene
+from .mask_errors import MASK_ERRORS, bleed_mask, dilate_mask, erode_mask, jitter_mask, random_mask_error
 from .mesh import Mesh
 from .raycast import MeshRaycaster, require_open3d
 from .scene import (
@@ -26,6 +40,7 @@ from .scene import (
     SceneObject,
     camera_pose,
     compose_scene,
+    look_at_pose,
     noisy_frame,
     render_clean,
     render_scene,
@@ -36,6 +51,7 @@ __all__ = [
     "CARTON_SIZES",
     "LEVELS",
     "CartonSpec",
+    "MASK_ERRORS",
     "CleanRender",
     "DepthNoiseModel",
     "Mesh",
@@ -44,12 +60,20 @@ __all__ = [
     "SceneObject",
     "apply_depth_noise",
     "axial_sigma_m",
+    "bleed_mask",
     "camera_pose",
     "compose_scene",
+    "d435_intrinsics",
     "d455_intrinsics",
+    "dilate_mask",
+    "erode_mask",
+    "field_scene",
+    "jitter_mask",
+    "look_at_pose",
     "make_carton",
     "make_distractor",
     "noisy_frame",
+    "random_mask_error",
     "render_clean",
     "render_scene",
     "require_open3d",

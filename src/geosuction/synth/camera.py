@@ -1,6 +1,6 @@
-"""A RealSense-D455-like camera: intrinsics, a depth noise model and a shaded RGB image.
+"""RealSense-like cameras (D455, and a D435 for the field suite): intrinsics, a depth noise model, RGB.
 
-Constants and their sources:
+Constants and their sources (D455 unless stated):
 
 - Field of view 87 x 58 degrees (depth, Intel RealSense D455 datasheet); the
   focal length follows from the horizontal FOV and the width, so 848x480 gives
@@ -24,6 +24,14 @@ Constants and their sources:
   certainly beyond 85 (assumption in line with D400 behaviour on steep faces).
 - Dark (albedo < 0.08) and specular or transparent (PET, film) surfaces lose
   depth in blobs covering about 35 % of them (assumption).
+
+The D435 of the field suite (:meth:`DepthNoiseModel.d435`,
+:func:`d435_intrinsics`): depth aligned to the colour stream, as real
+recordings usually are (69.4 degree colour HFOV: f ~ 924 px at 1280x720; the
+real D435 frames in ``shared/realdata`` have f = 913-921 px), a 50 mm
+baseline and MinZ 0.28 m at 1280x720 (D435 datasheet), the same subpixel
+figure and 1 mm depth unit. At 0.45 m its axial noise is ~0.35 mm, so the
+1 mm quantisation staircase dominates, as on real close-range D435 frames.
 """
 
 from __future__ import annotations
@@ -35,17 +43,31 @@ import numpy as np
 from ..frame import Intrinsics
 
 __all__ = [
+    "D435_BASELINE_M",
+    "D435_COLOR_HFOV_DEG",
     "D455_BASELINE_M",
     "D455_HFOV_DEG",
     "DepthNoiseModel",
     "apply_depth_noise",
     "axial_sigma_m",
+    "d435_intrinsics",
     "d455_intrinsics",
+    "hfov_intrinsics",
     "shade_rgb",
 ]
 
 D455_HFOV_DEG = 87.0
 D455_BASELINE_M = 0.095
+D435_COLOR_HFOV_DEG = 69.4
+D435_BASELINE_M = 0.050
+
+
+def hfov_intrinsics(width: int, height: int, hfov_deg: float) -> Intrinsics:
+    """Pinhole intrinsics with square pixels, the principal point at the centre, from the horizontal FOV."""
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    f = (width / 2) / np.tan(np.radians(hfov_deg / 2))
+    return Intrinsics(float(f), float(f), (width - 1) / 2, (height - 1) / 2, int(width), int(height))
 
 
 def d455_intrinsics(width: int = 848, height: int = 480) -> Intrinsics:
@@ -54,19 +76,27 @@ def d455_intrinsics(width: int = 848, height: int = 480) -> Intrinsics:
     >>> d455_intrinsics().fx  # doctest: +ELLIPSIS
     446.8...
     """
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
-    f = (width / 2) / np.tan(np.radians(D455_HFOV_DEG / 2))
-    return Intrinsics(float(f), float(f), (width - 1) / 2, (height - 1) / 2, int(width), int(height))
+    return hfov_intrinsics(width, height, D455_HFOV_DEG)
+
+
+def d435_intrinsics(width: int = 1280, height: int = 720) -> Intrinsics:
+    """A D435's depth aligned to its colour stream (69.4 deg HFOV): f ~ 924 px at 1280x720.
+
+    >>> round(d435_intrinsics().fx)
+    924
+    """
+    return hfov_intrinsics(width, height, D435_COLOR_HFOV_DEG)
 
 
 @dataclass(frozen=True)
 class DepthNoiseModel:
     """Parameters of the depth sensor model (see the module docstring for sources).
 
-    ``DepthNoiseModel.clean()`` disables everything (ideal depth).
+    ``DepthNoiseModel.clean()`` disables everything (ideal depth);
+    ``DepthNoiseModel.d435()`` is the field suite's D435.
     """
 
+    name: str = "D455"
     baseline_m: float = D455_BASELINE_M
     subpixel_px: float = 0.08
     correlated_fraction: float = 0.5
@@ -87,7 +117,12 @@ class DepthNoiseModel:
         """No noise, no holes, no quantisation (ideal depth of the visible surface)."""
         return cls(subpixel_px=0.0, depth_unit_m=0.0, flying_prob=0.0, stereo_shadow=False,
                    grazing_start_deg=90.0, grazing_end_deg=90.0, dark_albedo=0.0,
-                   dropout_fraction=0.0)
+                   dropout_fraction=0.0, name="clean")
+
+    @classmethod
+    def d435(cls) -> DepthNoiseModel:
+        """A RealSense D435: 50 mm baseline, MinZ 0.28 m at 1280x720, otherwise as the D455 model."""
+        return cls(name="D435", baseline_m=D435_BASELINE_M, min_depth_m=0.28)
 
 
 def axial_sigma_m(depth_m: np.ndarray, f_px: float, model: DepthNoiseModel) -> np.ndarray:

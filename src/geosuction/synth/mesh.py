@@ -234,9 +234,15 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 def rotation_about(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
-    """Rodrigues rotation matrices about a unit ``axis``; (3, 3) or (..., 3, 3) for array angles."""
-    k = np.asarray(axis, dtype=np.float64)
+    """Rotation matrices about ``axis`` (normalised here) by ``angle_rad`` (right-handed).
+
+    (3, 3) float64 for a scalar angle, (..., 3, 3) for an array of angles;
+    scipy's :class:`~scipy.spatial.transform.Rotation` does the work.
+    """
+    from scipy.spatial.transform import Rotation
+
+    k = np.asarray(axis, dtype=np.float64).reshape(3)
     k = k / np.linalg.norm(k)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    angle = np.asarray(angle_rad, dtype=np.float64)[..., None, None]
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+    angle = np.asarray(angle_rad, dtype=np.float64)
+    mats = Rotation.from_rotvec(angle.reshape(-1, 1) * k).as_matrix()
+    return mats.reshape(angle.shape + (3, 3))

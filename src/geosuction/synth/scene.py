@@ -1,9 +1,10 @@
 """Scenes of cartons and distractors on a conveyor, rendered to project frames with ground truth.
 
-World frame: the conveyor plane is z = 0 (z up, metres). The camera looks
+World frame: the support plane (the conveyor, or a table in the field suite,
+:mod:`geosuction.synth.field`) is z = 0 (z up, metres). The camera looks
 down from ``camera_height_m`` (0.5-1 m, as the paper's wrist-mounted D455 at its
 home pose), optionally tilted by a few degrees. ``Frame.cam2base`` is the
-camera pose in this world frame, so a grasp's ``grasp2base`` is in conveyor
+camera pose in this world frame, so a grasp's ``grasp2base`` is in support
 coordinates.
 
 Objects are placed by rejection sampling of their footprints on a 5 mm grid:
@@ -33,6 +34,7 @@ __all__ = [
     "SceneObject",
     "camera_pose",
     "compose_scene",
+    "look_at_pose",
     "noisy_frame",
     "render_clean",
     "render_scene",
@@ -68,11 +70,24 @@ class SceneObject:
         return self.spec.is_carton
 
 
+def support_square(size_m: float = BELT_SIZE_M, albedo=BELT_ALBEDO) -> Mesh:
+    """A square support plane at z = 0 centred at the origin (two triangles facing up)."""
+    s = size_m / 2
+    v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], dtype=np.float64)
+    t = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
+    c = np.tile(np.array(albedo, dtype=np.float32), (4, 1))
+    return Mesh(v, t, c, closed=False)
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
-    """Objects on a conveyor and the camera looking at them.
+    """Objects on a support plane (conveyor or table) and the camera looking at them.
 
-    ``belt`` is mesh index 0 of the ray-casting scene; ``objects[i]`` is index ``i + 1``.
+    ``belt`` (the support) is mesh index 0 of the ray-casting scene;
+    ``objects[i]`` is index ``i + 1``. ``support`` replaces the default dark
+    conveyor belt; ``noise`` is the scene's depth sensor (default: the D455
+    model), used by :func:`render_clean` and :func:`noisy_frame` when they are
+    given none.
     """
 
     objects: tuple[SceneObject, ...]
@@ -80,14 +95,13 @@ class Scene:
     intrinsics: Intrinsics
     seed: Any = None
     meta: dict = field(default_factory=dict)
+    support: Mesh | None = None
+    noise: DepthNoiseModel | None = None
 
     @property
     def belt(self) -> Mesh:
-        s = BELT_SIZE_M / 2
-        v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], dtype=np.float64)
-        t = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
-        c = np.tile(np.array(BELT_ALBEDO, dtype=np.float32), (4, 1))
-        return Mesh(v, t, c, closed=False)
+        """The support plane's mesh (the conveyor unless ``support`` is given)."""
+        return self.support if self.support is not None else support_square()
 
     def meshes(self, exclude: set[int] | frozenset[int] = frozenset()) -> list[Mesh]:
         """Belt first, then the objects (those in ``exclude`` replaced by an empty mesh)."""
@@ -101,19 +115,29 @@ class Scene:
 
 def camera_pose(height_m: float, tilt_rad: float = 0.0, tilt_azimuth_rad: float = 0.0,
                 target_xy_m: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """(4, 4) cam2world of a camera looking down at ``target_xy_m`` from ``height_m``.
+    """(4, 4) cam2world of a camera ``height_m`` above the belt whose optical axis meets it at ``target_xy_m``.
 
     Camera x is world x and camera y world -y when untilted (OpenCV: z forward = down).
     """
+    target = (float(target_xy_m[0]), float(target_xy_m[1]), 0.0)
+    return look_at_pose(target, height_m / np.cos(tilt_rad), tilt_rad, tilt_azimuth_rad)
+
+
+def look_at_pose(target_m, distance_m: float, tilt_rad: float, azimuth_rad: float = 0.0) -> np.ndarray:
+    """(4, 4) cam2world of a camera whose optical axis passes through ``target_m`` at ``distance_m``.
+
+    The optical axis makes the angle ``tilt_rad`` with straight down (-z, the
+    support normal reversed): the camera is turned by ``tilt_rad`` about the
+    horizontal axis at ``azimuth_rad`` from world x. Untilted, camera x is
+    world x and camera y world -y (OpenCV: z forward).
+    """
     R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
     if tilt_rad:
-        axis = np.array([np.cos(tilt_azimuth_rad), np.sin(tilt_azimuth_rad), 0.0])
+        axis = np.array([np.cos(azimuth_rad), np.sin(azimuth_rad), 0.0])
         R = rotation_about(axis, tilt_rad) @ R
     T = np.eye(4)
     T[:3, :3] = R
-    look = R[:, 2]
-    # place the camera so that the optical axis meets the belt at target_xy
-    T[:3, 3] = np.array([target_xy_m[0], target_xy_m[1], 0.0]) - look * (height_m / -look[2])
+    T[:3, 3] = np.asarray(target_m, dtype=np.float64) - distance_m * R[:, 2]
     return T
 
 
@@ -132,6 +156,65 @@ def _footprint(mesh: Mesh, cell: float, half: float) -> np.ndarray:
     hull = cv2.convexHull(pts)
     cv2.fillConvexPoly(grid, hull, 1)
     return grid.astype(bool)
+
+
+#: The placement grid: 5 mm cells over the 1.6 m support.
+GRID_CELL_M = 0.005
+GRID_N = int(round(BELT_SIZE_M / GRID_CELL_M))
+
+
+def resting_object(what: str, level: int, rng: np.random.Generator) -> tuple[Mesh, CartonSpec]:
+    """A carton of ``level`` or a random distractor, resting on the support at the origin."""
+    if what == "carton":
+        mesh, spec = make_carton(level, rng=rng)
+    else:
+        mesh, spec = make_distractor(rng=rng)
+    mesh, _ = rest_on_conveyor(mesh, spec, rng=rng)
+    return mesh, spec
+
+
+def place_object(mesh: Mesh, spec: CartonSpec, occupied: np.ndarray, sample_xy, *, max_overlap: float,
+                 inside_xy: tuple[float, float, float, float] | None = None, accept=None,
+                 attempts: int = 60) -> SceneObject | None:
+    """Rejection-sample a position of a resting object on the support grid.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Resting at the origin (:func:`rest_on_conveyor`).
+    occupied : (GRID_N, GRID_N) bool
+        Footprints placed so far; updated in place when the object is placed.
+    sample_xy : callable() -> (2,) float, metres
+        Draws a candidate centre.
+    max_overlap : float
+        Largest fraction of the footprint that may overlap ``occupied``.
+    inside_xy : (x0, y0, x1, y1), metres, optional
+        The object must lie inside this rectangle.
+    accept : callable(footprint (G, G) bool) -> bool, optional
+        A further condition on the candidate footprint.
+
+    Returns
+    -------
+    SceneObject, or None when no candidate passed in ``attempts`` draws.
+    """
+    half = BELT_SIZE_M / 2
+    for _attempt in range(attempts):
+        T = np.eye(4)
+        T[:2, 3] = sample_xy()
+        cand = mesh.transformed(T)
+        lo, hi = cand.vertices.min(0), cand.vertices.max(0)
+        if inside_xy is not None and (lo[0] < inside_xy[0] or lo[1] < inside_xy[1]
+                                      or hi[0] > inside_xy[2] or hi[1] > inside_xy[3]):
+            continue
+        fp = _footprint(cand, GRID_CELL_M, half)
+        area = fp.sum()
+        if area == 0 or (fp & occupied).sum() > max_overlap * area:
+            continue
+        if accept is not None and not accept(fp):
+            continue
+        occupied |= fp
+        return _object(cand, spec)
+    return None
 
 
 def _visible_extent(intrinsics: Intrinsics, height_m: float, margin: float = 0.85) -> tuple[float, float]:
@@ -199,37 +282,18 @@ def compose_scene(
         levels = tuple(int(x) for x in rng.integers(1, 4, n_cartons))
     kinds = [("carton", lv) for lv in levels] + [("distractor", 0)] * n_distractors
     order = rng.permutation(len(kinds))
-    cell, half = 0.005, BELT_SIZE_M / 2
-    occupied = np.zeros((int(round(2 * half / cell)),) * 2, bool)
+    occupied = np.zeros((GRID_N,) * 2, bool)
     placed: list[tuple[int, SceneObject]] = []
     skipped = 0
+    inside = (-vx, -vy, vx, vy)
     for idx in order:
-        what, lv = kinds[idx]
-        if what == "carton":
-            mesh, spec = make_carton(lv, rng=rng)
-        else:
-            mesh, spec = make_distractor(rng=rng)
-        mesh, _ = rest_on_conveyor(mesh, spec, rng=rng)
-        ok = False
-        for _attempt in range(60):
-            xy = rng.uniform([-hx, -hy], [hx, hy])
-            T = np.eye(4)
-            T[:2, 3] = xy
-            cand = mesh.transformed(T)
-            lo, hi = cand.vertices.min(0), cand.vertices.max(0)
-            if lo[0] < -vx or hi[0] > vx or lo[1] < -vy or hi[1] > vy:
-                continue
-            fp = _footprint(cand, cell, half)
-            area = fp.sum()
-            if area == 0:
-                continue
-            if (fp & occupied).sum() <= max_overlap * area:
-                occupied |= fp
-                placed.append((int(idx), _object(cand, spec)))
-                ok = True
-                break
-        if not ok:
+        mesh, spec = resting_object(*kinds[idx], rng)
+        obj = place_object(mesh, spec, occupied, lambda: rng.uniform([-hx, -hy], [hx, hy]),
+                           max_overlap=max_overlap, inside_xy=inside)
+        if obj is None:
             skipped += 1
+        else:
+            placed.append((int(idx), obj))
     placed.sort(key=lambda p: p[0])
     objects = tuple(o for _, o in placed)
     meta = {
@@ -283,7 +347,7 @@ def render_clean(scene: Scene, noise: DepthNoiseModel | None = None) -> CleanRen
     """Ray-cast every pixel once with Open3D's ``RaycastingScene``."""
     from .raycast import MeshRaycaster
 
-    noise = noise or DepthNoiseModel()
+    noise = noise or scene.noise or DepthNoiseModel()
     K = scene.intrinsics
     meshes = scene.meshes()
     caster = MeshRaycaster(meshes)
@@ -328,6 +392,7 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     clean : CleanRender
         From :func:`render_clean` (render once, sample many noisy frames).
     noise : DepthNoiseModel, optional
+        Default: the scene's sensor (``scene.noise``), else the D455 model.
     carton_masks : bool
         Put the visible cartons' masks in ``frame.masks`` (labels ``"carton"``),
         as a detector prompted for cartons would; False leaves masks None (the
@@ -348,6 +413,7 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     """
     rng = np.random.default_rng(rng)
     K = scene.intrinsics
+    noise = noise or scene.noise or DepthNoiseModel()
     depth = apply_depth_noise(clean.depth_m, clean.incidence_cos, clean.dropout, K, noise, rng=rng)
     hit = clean.index >= 0
     rgb = shade_rgb(clean.albedo, clean.incidence_cos, clean.specular, hit=hit, rng=rng)
@@ -365,7 +431,7 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
         masks = np.stack([instance == i for i in mask_object]) if mask_object else np.zeros((0,) + depth.shape, bool)
         labels = ("carton",) * len(mask_object)
     meta = {"source": "geosuction.synth", "scene_seed": None if scene.seed is None else int(scene.seed),
-            "camera": "synthetic D455", **scene.meta}
+            "camera": f"synthetic {noise.name}", **scene.meta}
     frame = Frame(rgb=rgb, depth_m=depth, intrinsics=K, masks=masks, labels=labels,
                   cam2base=scene.cam2world, meta=meta)
     truth = {
