@@ -151,6 +151,29 @@ def ring_directions(approach: np.ndarray, n: int) -> np.ndarray:
     return np.cos(phi)[:, None] * frame[:, 1] - np.sin(phi)[:, None] * frame[:, 0]
 
 
+def _lip_plane(ring: np.ndarray, p: np.ndarray, a: np.ndarray) -> tuple:
+    """The lip hits' least-squares plane and what the seal test measures on it.
+
+    Returns ``(centre, normal, max_dev_m, tilt_rad, contact_m, strain)``: the
+    ring's centroid, the plane's unit normal facing against ``a``, the largest
+    distance of a lip hit from the plane, the angle between the normal and
+    ``-a``, where the cup axis through ``p`` meets the plane, and the
+    perimeter strain (3-D lip length over its projection on the plane, minus 1).
+    """
+    centre = ring.mean(axis=0)
+    _, _, vt = np.linalg.svd(ring - centre)
+    normal = vt[2]
+    if normal @ a > 0:
+        normal = -normal
+    dev = (ring - centre) @ normal
+    tilt = float(np.arccos(np.clip(-normal @ a, -1.0, 1.0)))
+    contact = p + ((centre - p) @ normal / (a @ normal)) * a
+    seg3 = np.linalg.norm(np.diff(np.vstack([ring, ring[:1]]), axis=0), axis=1).sum()
+    proj = ring - dev[:, None] * normal
+    seg2 = np.linalg.norm(np.diff(np.vstack([proj, proj[:1]]), axis=0), axis=1).sum()
+    return centre, normal, float(np.abs(dev).max()), tilt, contact, float(seg3 / max(seg2, 1e-12) - 1.0)
+
+
 def _fail(reason: str, index: int, ring: np.ndarray, **kw) -> SealResult:
     nan3 = np.full(3, np.nan)
     return SealResult(False, reason, index, kw.pop("contact", nan3), kw.pop("normal", nan3), ring, **kw)
@@ -208,21 +231,7 @@ def evaluate_seal(caster, point_m: np.ndarray, approach: np.ndarray, params: Sea
     open_mesh = not getattr(caster.meshes[first], "closed", False)
     if open_mesh and not np.all(facing[:nr]):
         return _fail("back_face", first, ring)
-    centre = ring.mean(axis=0)
-    _, _, vt = np.linalg.svd(ring - centre)
-    normal = vt[2]
-    if normal @ a > 0:
-        normal = -normal
-    dev = (ring - centre) @ normal
-    max_dev = float(np.abs(dev).max())
-    tilt = float(np.arccos(np.clip(-normal @ a, -1.0, 1.0)))
-    # the contact: the axis meets the lip plane
-    denom = a @ normal
-    contact = p + ((centre - p) @ normal / denom) * a
-    seg3 = np.linalg.norm(np.diff(np.vstack([ring, ring[:1]]), axis=0), axis=1).sum()
-    proj = ring - dev[:, None] * normal
-    seg2 = np.linalg.norm(np.diff(np.vstack([proj, proj[:1]]), axis=0), axis=1).sum()
-    strain = float(seg3 / max(seg2, 1e-12) - 1.0)
+    centre, normal, max_dev, tilt, contact, strain = _lip_plane(ring, p, a)
     kw = dict(contact=contact, normal=normal, tilt_rad=tilt, max_deviation_m=max_dev, perimeter_strain=strain)
     if max_dev > params.max_ring_deviation_m:
         return _fail("ring_deviation", first, ring, **kw)

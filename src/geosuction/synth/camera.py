@@ -169,64 +169,74 @@ def apply_depth_noise(
     -------
     (H, W) float32, metres; 0 marks invalid pixels (as the RealSense SDK does).
     """
-    import cv2
-
     model = model or DepthNoiseModel()
     rng = np.random.default_rng(rng)
     z = np.asarray(depth_m, dtype=np.float32)
     h, w = z.shape
     hit = np.isfinite(z) & (z > 0)
     zf = np.where(hit, z, np.float32(0)).astype(np.float32)
-    out = zf.copy()
     invalid = ~hit
     f = intrinsics.f_px
-
-    # Stereo occlusion shadow: left-imager pixel u is hidden from the right imager
-    # when a pixel u + k has a disparity larger by at least k.
     if model.stereo_shadow:
-        disp = np.where(hit, f * model.baseline_m / np.maximum(zf, 1e-6), 0.0).astype(np.float32)
-        kmax = int(min(np.ceil(np.nanmax(disp) - np.nanmin(disp[hit]) if hit.any() else 0), 64))
-        shadow = np.zeros_like(hit)
-        for k in range(1, kmax + 1):
-            shadow[:, :-k] |= (disp[:, k:] - disp[:, :-k]) >= k
-        invalid |= shadow & hit
-
-    # Flying pixels on depth edges.
-    if model.flying_prob > 0:
-        kernel = np.ones((3, 3), np.uint8)
-        big = np.where(hit, zf, np.float32(0))
-        zmax = cv2.dilate(big, kernel)
-        zmin = -cv2.dilate(np.where(hit, -zf, np.float32(-1e3)), kernel)
-        edge = hit & ((zmax - zmin) > model.edge_jump_m)
-        fly = edge & (rng.random((h, w)) < model.flying_prob)
-        mix = rng.random((h, w)).astype(np.float32)
-        out = np.where(fly, zmin + mix * (zmax - zmin), out)
-
-    # Axial noise, half correlated.
+        invalid |= _stereo_shadow(zf, hit, f * model.baseline_m) & hit
+    out = _flying_pixels(zf, hit, model, rng) if model.flying_prob > 0 else zf.copy()
     if model.subpixel_px > 0:
-        sigma = axial_sigma_m(out, f, model).astype(np.float32)
-        white = rng.normal(size=(h, w)).astype(np.float32)
-        corr = cv2.GaussianBlur(rng.normal(size=(h, w)).astype(np.float32), (0, 0), model.correlation_px)
-        corr /= max(float(corr.std()), 1e-6)
-        a = np.sqrt(model.correlated_fraction)
-        b = np.sqrt(1 - model.correlated_fraction)
-        out = out + sigma * (a * corr + b * white)
-
+        out = _axial_noise(out, f, model, rng)
     # Holes at grazing incidence.
     if model.grazing_start_deg < 90:
         ang = np.degrees(np.arccos(np.clip(np.abs(incidence_cos), 0, 1)))
         span = max(model.grazing_end_deg - model.grazing_start_deg, 1e-6)
         p = np.clip((ang - model.grazing_start_deg) / span, 0, 1)
         invalid |= rng.random((h, w)) < p
-
     # Holes on dark / specular / transparent surfaces.
     if model.dropout_fraction > 0 and np.any(dropout):
         invalid |= dropout & _blobs((h, w), model.dropout_fraction, 3.0, rng)
-
     if model.depth_unit_m > 0:
         out = np.round(out / model.depth_unit_m) * model.depth_unit_m
     invalid |= (out < model.min_depth_m) | (out > model.max_depth_m)
     return np.where(invalid, np.float32(0), out).astype(np.float32)
+
+
+def _stereo_shadow(zf: np.ndarray, hit: np.ndarray, f_times_b: float) -> np.ndarray:
+    """(H, W) bool: left-imager pixels the right imager cannot see.
+
+    Pixel u is hidden when a pixel u + k has a disparity larger by at least k
+    (D400 depth is referenced to the left imager; disparity ``f b / z``).
+    """
+    disp = np.where(hit, f_times_b / np.maximum(zf, 1e-6), 0.0).astype(np.float32)
+    kmax = int(min(np.ceil(np.nanmax(disp) - np.nanmin(disp[hit]) if hit.any() else 0), 64))
+    shadow = np.zeros_like(hit)
+    for k in range(1, kmax + 1):
+        shadow[:, :-k] |= (disp[:, k:] - disp[:, :-k]) >= k
+    return shadow
+
+
+def _flying_pixels(zf: np.ndarray, hit: np.ndarray, model: DepthNoiseModel, rng) -> np.ndarray:
+    """Depth with edge pixels (jumps > ``edge_jump_m``) mixed between foreground and background."""
+    import cv2
+
+    h, w = zf.shape
+    kernel = np.ones((3, 3), np.uint8)
+    zmax = cv2.dilate(np.where(hit, zf, np.float32(0)), kernel)
+    zmin = -cv2.dilate(np.where(hit, -zf, np.float32(-1e3)), kernel)
+    edge = hit & ((zmax - zmin) > model.edge_jump_m)
+    fly = edge & (rng.random((h, w)) < model.flying_prob)
+    mix = rng.random((h, w)).astype(np.float32)
+    return np.where(fly, zmin + mix * (zmax - zmin), zf)
+
+
+def _axial_noise(depth: np.ndarray, f_px: float, model: DepthNoiseModel, rng) -> np.ndarray:
+    """Depth plus axial noise of RMS :func:`axial_sigma_m`, a ``correlated_fraction`` of it smooth."""
+    import cv2
+
+    h, w = depth.shape
+    sigma = axial_sigma_m(depth, f_px, model).astype(np.float32)
+    white = rng.normal(size=(h, w)).astype(np.float32)
+    corr = cv2.GaussianBlur(rng.normal(size=(h, w)).astype(np.float32), (0, 0), model.correlation_px)
+    corr /= max(float(corr.std()), 1e-6)
+    a = np.sqrt(model.correlated_fraction)
+    b = np.sqrt(1 - model.correlated_fraction)
+    return depth + sigma * (a * corr + b * white)
 
 
 def shade_rgb(
