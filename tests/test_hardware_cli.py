@@ -50,12 +50,22 @@ def scene_file(tmp_path):
     return write_frame(tmp_path / "scene.npz", scene())
 
 
-def test_pick_dry_run_plan_matches_independent_pose_math(scene_file):
+@pytest.fixture
+def trusting_cell(tmp_path):
+    """The example cell, told to plan with each frame's own cam2base."""
+    text = EXAMPLE_CELL.read_text().replace('mount = "eye_in_hand"\n',
+                                            'mount = "eye_in_hand"\ntrust_frame_cam2base = true\n')
+    path = tmp_path / "trusting.toml"
+    path.write_text(text)
+    return path
+
+
+def test_pick_dry_run_plan_matches_independent_pose_math(scene_file, trusting_cell):
     from geosuction.cell import load_cell_config
     from geosuction.pipeline import score_frame
 
     result = CliRunner().invoke(cli, ["pick", str(scene_file), "--dry-run", "--json",
-                                      "--config", str(EXAMPLE_CELL)])
+                                      "--config", str(trusting_cell)])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     np.testing.assert_allclose(data["cam2base"], CAM2BASE)
@@ -91,6 +101,17 @@ def test_pick_dry_run_plan_matches_independent_pose_math(scene_file):
     assert np.array(plans[0]["steps"][1]["pose"])[2] == pytest.approx(0.07 - cell.press_m, abs=1e-5)
 
 
+def test_the_cell_calibration_wins_over_the_frame_cam2base(scene_file):
+    from geosuction.cell import load_cell_config
+
+    result = CliRunner().invoke(cli, ["pick", str(scene_file), "--dry-run", "--json",
+                                      "--config", str(EXAMPLE_CELL)])
+    assert result.exit_code in (0, 1), result.output
+    used = np.array(json.loads(result.stdout)["cam2base"])
+    np.testing.assert_allclose(used, load_cell_config(EXAMPLE_CELL).camera_to_base(), atol=1e-9)
+    assert not np.allclose(used, CAM2BASE)
+
+
 def test_pick_dry_run_text_shows_poses_and_io(scene_file):
     result = CliRunner().invoke(cli, ["pick", str(scene_file), "--dry-run", "--config",
                                       str(EXAMPLE_CELL)])
@@ -104,7 +125,8 @@ def test_pick_dry_run_text_shows_poses_and_io(scene_file):
 
 def test_pick_dry_run_refuses_outside_workspace(scene_file, tmp_path):
     cfg = tmp_path / "small.toml"
-    cfg.write_text("[workspace]\nmin_m = [-0.1, -0.1, 0.3]\nmax_m = [0.1, 0.1, 0.9]\n")
+    cfg.write_text("[camera]\ntrust_frame_cam2base = true\n[io]\nseal_input_kind = \"digital\"\n"
+                   "[workspace]\nmin_m = [-0.1, -0.1, 0.3]\nmax_m = [0.1, 0.1, 0.9]\n")
     result = CliRunner().invoke(cli, ["pick", str(scene_file), "--dry-run", "--config", str(cfg)])
     assert result.exit_code == 1
     assert "refused: pregrasp position" in result.stdout and "outside the workspace box" in result.stdout
@@ -127,7 +149,7 @@ def test_pick_uses_the_cell_camera_pose_when_the_frame_has_none(tmp_path):
     bare = write_frame(tmp_path / "bare.npz", scene(with_pose=False))
     cfg = tmp_path / "fixed.toml"
     rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in CAM2BASE)
-    cfg.write_text(f'[camera]\nmount = "fixed"\ncam2base = [{rows}]\n')
+    cfg.write_text(f'[camera]\nmount = "fixed"\ncam2base = [{rows}]\n[io]\nseal_input_kind = "digital"\n')
     result = CliRunner().invoke(cli, ["pick", str(bare), "--dry-run", "--json", "--config",
                                       str(cfg)])
     assert result.exit_code == 0, result.output
@@ -137,7 +159,7 @@ def test_pick_uses_the_cell_camera_pose_when_the_frame_has_none(tmp_path):
 def _fake_connect(monkeypatch, **robot_kw):
     from geosuction.adapters import ur
 
-    from .test_ur import FakeRobot, interfaces
+    from .fake_rtde import FakeRobot, interfaces
 
     robot = FakeRobot(**robot_kw)
     monkeypatch.setattr(ur, "connect", lambda host: interfaces(robot))
@@ -161,8 +183,8 @@ def test_pick_reports_a_protective_stop(scene_file, monkeypatch):
     result = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
                                       "--config", str(EXAMPLE_CELL)])
     assert result.exit_code == 1
-    assert "protective stop during contact" in result.stderr
-    assert "vacuum off" in result.stderr
+    assert "protective stop while moving to contact" in result.stderr
+    assert "motion stopped, vacuum off" in result.stderr
 
 
 # ----------------------------------------------------------------------------- capture

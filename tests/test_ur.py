@@ -1,9 +1,10 @@
 """UR adapter: pose math against scipy, plans, safety, and execution on in-memory robots.
 
-The fakes below have the method names and signatures of ur_rtde 1.6
-(RTDEControlInterface / RTDEReceiveInterface / RTDEIOInterface), record every
-call, and can simulate a seal, no seal, a seal lost in the lift, a lost
-connection and a protective stop. No robot and no ur_rtde needed.
+The stand-ins in ``fake_rtde`` have the method names and signatures of
+ur_rtde 1.6 (checked here against the installed package when it is there),
+record every call, and simulate a seal, no seal, a seal lost in the lift, a
+contact, a lost connection and a protective stop. No robot and no ur_rtde
+needed. Fault injection at every call index is in ``test_ur_faults.py``.
 """
 
 from __future__ import annotations
@@ -27,152 +28,7 @@ from geosuction.cell import (
 )
 from geosuction.result import FrameResult, Grasp, ObjectResult
 
-# ----------------------------------------------------------------------------- fakes
-
-
-class FakeRobot:
-    """Shared state of a simulated UR controller."""
-
-    def __init__(self, *, seals=(), fail_on=None, failure="protective_stop", drop_on_lift=False,
-                 analog_sealed_v=4.0, analog_open_v=0.5, safety_limits_ok=True):
-        self.calls: list[tuple[str, str, tuple]] = []
-        self.seals = list(seals)  # one bool per vacuum-on; default True when exhausted
-        self.fail_on = fail_on  # (method name, 0-based count of that method)
-        self.failure = failure
-        self.drop_on_lift = drop_on_lift
-        self.connected = True
-        self.pstop = False
-        self.estop = False
-        self.safety_mode = 1
-        self.tcp = [0.0, -0.5, 0.5, math.pi, 0.0, 0.0]
-        self.tcp_offset = [0.0] * 6
-        self.vacuum = False
-        self.sealed = False
-        self.analog = (analog_sealed_v, analog_open_v)
-        self.counts: dict[str, int] = {}
-        self.safety_limits_ok = safety_limits_ok
-
-    def record(self, iface, method, *args):
-        self.calls.append((iface, method, args))
-        n = self.counts.get(method, 0)
-        self.counts[method] = n + 1
-        if self.fail_on == (method, n):
-            if self.failure == "protective_stop":
-                self.pstop = True
-                self.safety_mode = 3
-                return False
-            if self.failure == "disconnect":
-                self.connected = False
-                raise RuntimeError("RTDE control script is not running")
-        return True
-
-    def moves(self):
-        return [c for c in self.calls if c[1] in ("moveL", "moveJ_IK", "moveUntilContact")]
-
-    def names(self):
-        return [c[1] for c in self.calls]
-
-
-class FakeControl:
-    def __init__(self, robot: FakeRobot):
-        self.r = robot
-
-    def moveL(self, pose, speed=0.25, acceleration=1.2, asynchronous=False):
-        ok = self.r.record("control", "moveL", list(pose), speed, acceleration, asynchronous)
-        if ok:
-            self.r.tcp = list(pose)
-            if self.r.drop_on_lift and self.r.vacuum and self.r.counts["moveL"] >= 3:
-                self.r.sealed = False
-        return ok
-
-    def moveJ_IK(self, pose, speed=1.05, acceleration=1.4, asynchronous=False):
-        ok = self.r.record("control", "moveJ_IK", list(pose), speed, acceleration, asynchronous)
-        if ok:
-            self.r.tcp = list(pose)
-        return ok
-
-    def moveUntilContact(self, xd, direction=[0.0] * 6, acceleration=1.2):
-        return self.r.record("control", "moveUntilContact", list(xd), list(direction), acceleration)
-
-    def stopL(self, a=10.0, asynchronous=False):
-        self.r.calls.append(("control", "stopL", (a, asynchronous)))
-        if not self.r.connected:
-            raise RuntimeError("not connected")
-
-    def isConnected(self):
-        return self.r.connected
-
-    def setTcp(self, tcp):
-        self.r.calls.append(("control", "setTcp", (list(tcp),)))
-        self.r.tcp_offset = list(tcp)
-        return True
-
-    def isPoseWithinSafetyLimits(self, pose):
-        return self.r.safety_limits_ok
-
-
-class FakeReceive:
-    def __init__(self, robot: FakeRobot):
-        self.r = robot
-
-    def isConnected(self):
-        return self.r.connected
-
-    def isProtectiveStopped(self):
-        return self.r.pstop
-
-    def isEmergencyStopped(self):
-        return self.r.estop
-
-    def getSafetyMode(self):
-        return self.r.safety_mode
-
-    def getActualTCPPose(self):
-        return list(self.r.tcp)
-
-    def getDigitalInState(self, input_id):
-        self.r.calls.append(("receive", "getDigitalInState", (input_id,)))
-        if not self.r.connected:
-            raise RuntimeError("not connected")
-        return self.r.vacuum and self.r.sealed
-
-    def getStandardAnalogInput0(self):
-        self.r.calls.append(("receive", "getStandardAnalogInput0", ()))
-        return self.r.analog[0] if (self.r.vacuum and self.r.sealed) else self.r.analog[1]
-
-    def getStandardAnalogInput1(self):
-        self.r.calls.append(("receive", "getStandardAnalogInput1", ()))
-        return self.r.analog[0] if (self.r.vacuum and self.r.sealed) else self.r.analog[1]
-
-
-class FakeIO:
-    def __init__(self, robot: FakeRobot):
-        self.r = robot
-
-    def isConnected(self):
-        return self.r.connected
-
-    def _set(self, method, output_id, signal_level):
-        self.r.calls.append(("io", method, (output_id, signal_level)))
-        if not self.r.connected:
-            raise RuntimeError("not connected")
-        if signal_level and not self.r.vacuum:
-            self.r.sealed = self.r.seals.pop(0) if self.r.seals else True
-        self.r.vacuum = bool(signal_level)
-        if not signal_level:
-            self.r.sealed = False
-        return True
-
-    def setStandardDigitalOut(self, output_id, signal_level):
-        return self._set("setStandardDigitalOut", output_id, signal_level)
-
-    def setToolDigitalOut(self, output_id, signal_level):
-        return self._set("setToolDigitalOut", output_id, signal_level)
-
-
-def interfaces(robot):
-    return FakeControl(robot), FakeReceive(robot), FakeIO(robot)
-
+from .fake_rtde import FakeControl, FakeIO, FakeReceive, FakeRobot, interfaces
 
 # ----------------------------------------------------------------------------- fixtures
 
@@ -296,7 +152,7 @@ def test_eye_in_hand_composition_against_independent_chain():
     tcp = np.array([0.0, 0.01, 0.21, 0.0, 0.0, 0.3])
     capture = np.array([0.3, -0.5, 0.6, 3.0, 0.4, -0.2])
     cfg = CellConfig(mount="eye_in_hand", cam2flange=cam2flange, tcp_offset=tcp,
-                     capture_pose=capture)
+                     capture_pose=capture, seal_input_kind="digital")
     C = cfg.camera_to_base()
     # independent: flange pose from the TCP pose and offset by scipy, then chain points
     r_tcp2base = Rotation.from_rotvec(capture[3:])
@@ -363,8 +219,8 @@ def test_refusals_name_the_problem_and_send_nothing():
         "no camera pose": None,
     }
     for why, g in cases.items():
-        if g is None:
-            plan = ur.plan_pick(make_grasp([0, 0, 0.5]), cfg)  # no cam2base anywhere
+        if g is None:  # no cam2base anywhere: not given, not in the grasp, not in the cell
+            plan = ur.plan_pick(make_grasp([0, 0, 0.5]), base_config(cam2base=None))
         else:
             plan = ur.plan_pick(g, cfg, cam2base=CAM2BASE)
         assert not plan.ok and why in plan.reason and plan.steps == ()
@@ -382,13 +238,22 @@ def test_refusals_name_the_problem_and_send_nothing():
     assert not plan.ok and "dropoff position" in plan.reason
 
 
-def test_controller_safety_limits_refuse_before_motion():
-    robot = FakeRobot(safety_limits_ok=False)
+@pytest.mark.parametrize("robot_kw, message", [
+    ({"safety_limits_ok": False}, "outside its safety limits"),
+    ({"ik_ok": False}, "no inverse-kinematics solution within the joint limits"),
+])
+def test_controller_checks_refuse_before_motion(robot_kw, message):
+    robot = FakeRobot(**robot_kw)
     cfg = base_config()
     plan = ur.plan_pick(make_grasp([0, 0, 0.5]), cfg, cam2base=CAM2BASE)
-    with pytest.raises(ValueError, match="outside its safety limits"):
+    with pytest.raises(ValueError, match=message):
         ur.execute_plan(plan, *interfaces(robot), cfg, sleep=lambda s: None)
     assert robot.moves() == [] and robot.calls == []
+    # in a pick the candidate is refused (nothing sent) and the next one tried
+    out = ur.pick_object(make_object([[0, 0, 0.5], [0.03, 0, 0.5]]), *interfaces(robot), cfg,
+                         cam2base=CAM2BASE, sleep=lambda s: None)
+    assert out.status == "failed" and [a.status for a in out.attempts] == ["refused"] * 2
+    assert message in out.attempts[0].reason and robot.calls == []
 
 
 # ----------------------------------------------------------------------------- execution
@@ -471,49 +336,68 @@ def test_seal_lost_in_lift_returns_home_without_retry():
 def test_protective_stop_stops_and_vents(fail_on, where):
     robot = FakeRobot(fail_on=fail_on, failure="protective_stop")
     cfg = base_config()
-    with pytest.raises(ur.RobotError, match=f"protective stop during {where}.*motion stopped, "
-                                            "vacuum off"):
+    with pytest.raises(ur.RobotError, match=f"protective stop while moving to {where}.*motion "
+                                            "stopped, vacuum off") as info:
         ur.pick_object(make_object([[0, 0, 0.5], [0.03, 0, 0.5]]), *interfaces(robot), cfg,
                        cam2base=CAM2BASE, sleep=lambda s: None)
     names = robot.names()
     assert names[-2:] == ["stopL", "setStandardDigitalOut"]
     assert robot.calls[-1][2] == (3, False) and not robot.vacuum
     assert robot.counts["moveL"] == fail_on[1] + 1  # nothing moved after the stop
+    outcome = info.value.outcome
+    assert outcome.status == "aborted" and outcome.reason == str(info.value)
 
 
 def test_disconnect_reports_and_tries_to_vent():
-    robot = FakeRobot(fail_on=("moveL", 2), failure="disconnect")
+    robot = FakeRobot(fail_on=("moveL", 2), failure="disconnect", reconnects=False)
     cfg = base_config()
-    with pytest.raises(ur.RobotError, match="lost connection to the robot.*during lift") as info:
+    with pytest.raises(ur.RobotError, match="lost connection to the robot.*while moving to lift"
+                       ) as info:
         ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), cfg, cam2base=CAM2BASE,
                        sleep=lambda s: None)
-    assert "vacuum off FAILED" in str(info.value)  # the fake cannot vent when disconnected
+    # the link stays down: neither the stop nor the vacuum-off gets through, and it says so
+    assert "stopL FAILED" in str(info.value) and "switch it off by hand" in str(info.value)
     assert robot.names()[-2:] == ["stopL", "setStandardDigitalOut"]
+    assert [m for _, m, _ in robot.log if m == "reconnect"] == ["reconnect"] * 2
+
+
+def test_disconnect_reconnects_once_to_stop_and_vent():
+    robot = FakeRobot(fail_on=("moveL", 2), failure="disconnect", reconnects=True)
+    with pytest.raises(ur.RobotError, match="motion stopped, vacuum off$"):
+        ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), base_config(),
+                       cam2base=CAM2BASE, sleep=lambda s: None)
+    assert not robot.vacuum and not robot.moving and robot.connected
 
 
 def test_stopped_robot_refuses_to_start():
     robot = FakeRobot()
     robot.safety_mode = 5
     cfg = base_config()
-    with pytest.raises(ur.RobotError, match="SAFEGUARD_STOP before pregrasp"):
+    with pytest.raises(ur.RobotError, match="SAFEGUARD_STOP before moving to pregrasp"):
         ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), cfg, cam2base=CAM2BASE,
                        sleep=lambda s: None)
     assert robot.moves() == []
 
 
-def test_tool_output_analog_seal_and_move_until_contact():
-    robot = FakeRobot(seals=[True])
+def test_tool_output_analog_seal_and_bounded_until_contact():
+    # moveUntilContact had no travel bound; the descent is now an asynchronous moveL whose
+    # target is the travel limit (overtravel_m past the scored contact), stopped at contact
+    robot = FakeRobot(seals=[True], contact_after_polls=2)
     cfg = base_config(vacuum_output_kind="tool", vacuum_output=1, seal_input_kind="analog",
                       seal_input=1, seal_threshold_v=2.0, descent="until_contact",
-                      transfer="moveJ_IK")
+                      transfer="moveJ_IK", overtravel_m=0.015)
     out = ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), cfg, cam2base=CAM2BASE,
                          sleep=lambda s: None)
     assert out.status == "picked"
     names = robot.names()
-    assert names[:2] == ["moveJ_IK", "moveUntilContact"]
-    xd, direction, _ = robot.calls[1][2]
-    np.testing.assert_allclose(direction[:3], [0, 0, -1], atol=1e-12)
-    np.testing.assert_allclose(xd, [0, 0, -cfg.approach_speed_mps, 0, 0, 0], atol=1e-12)
+    assert names[:3] == ["moveJ_IK", "moveL", "stopL"]  # the descent stopped at the contact
+    pose, speed, _, asynchronous = robot.calls[1][2]
+    p_base = CAM2BASE[:3, :3] @ [0, 0, 0.5] + CAM2BASE[:3, 3]
+    np.testing.assert_allclose(pose[:3], p_base + [0, 0, -0.015], atol=1e-12)  # the limit
+    assert asynchronous is True and speed == cfg.approach_speed_mps
+    contact_polls = [a for _, m, a in robot.log if m == "toolContact"]
+    assert len(contact_polls) == 2
+    np.testing.assert_allclose(contact_polls[0][0], [0, 0, -1, 0, 0, 0], atol=1e-12)
     assert ("io", "setToolDigitalOut", (1, True)) in robot.calls
     assert "getStandardAnalogInput1" in names
     # an analog reading below the threshold is no seal
@@ -522,6 +406,30 @@ def test_tool_output_analog_seal_and_move_until_contact():
         seal_input_kind="analog", seal_input=0, seal_threshold_v=2.0, max_attempts=1),
         cam2base=CAM2BASE, sleep=lambda s: None)
     assert [a.status for a in out.attempts] == ["no_seal"]
+
+
+def test_until_contact_without_contact_stops_at_the_limit_and_retreats():
+    robot = FakeRobot(contact_after_polls=None, limit_after_polls=3)
+    cfg = base_config(descent="until_contact", max_attempts=1)
+    out = ur.pick_object(make_object([[0, 0, 0.5], [0.03, 0, 0.5]]), *interfaces(robot), cfg,
+                         cam2base=CAM2BASE, sleep=lambda s: None)
+    assert out.status == "failed" and [a.status for a in out.attempts] == ["no_contact"]
+    assert "20 mm past the scored contact" in out.attempts[0].reason
+    plan = ur.plan_pick(make_grasp([0, 0, 0.5]), cfg, cam2base=CAM2BASE)
+    # pregrasp, the bounded descent (never further than its target), back to pregrasp
+    assert [c[2][0] for c in robot.moves()] == [list(plan.step("pregrasp").pose),
+                                                list(plan.step("contact").pose),
+                                                list(plan.step("pregrasp").pose)]
+    assert "setStandardDigitalOut" not in robot.names() and not robot.vacuum
+
+
+def test_until_contact_descent_that_never_ends_is_a_fault():
+    robot = FakeRobot(contact_after_polls=None, limit_after_polls=10 ** 9)
+    cfg = base_config(descent="until_contact")
+    with pytest.raises(ur.RobotError, match="did not end within .* motion stopped, vacuum off"):
+        ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), cfg, cam2base=CAM2BASE,
+                       sleep=lambda s: None)
+    assert not robot.moving and not robot.vacuum
 
 
 def test_prepare_robot_sets_tcp():
@@ -616,12 +524,167 @@ def test_config_rejects_typos_and_bad_values():
         cell_config_from_mapping({"workspace": {"min_m": [0, 0, 1], "max_m": [1, 1, 0.5]}})
     with pytest.raises(ValueError, match="standoff_m"):
         cell_config_from_mapping({"motion": {"standoff_m": 0.001, "press_m": 0.005}})
-    cfg = cell_config_from_mapping({"workspace": {"max_approach_tilt_deg": 20},
+    cfg = cell_config_from_mapping({"workspace": {"max_approach_tilt_deg": 20}, **SENSOR,
                                     "conveyor": {"direction": [1, 1, 0], "speed_mps": 0.2}})
     assert cfg.max_approach_tilt_rad == pytest.approx(math.radians(20))
     np.testing.assert_allclose(cfg.conveyor.direction_base, [2 ** -0.5, 2 ** -0.5, 0])
     assert cell_config_from_mapping({"conveyor": {"enabled": False, "direction": [1, 0, 0],
-                                                  "speed_mps": 0.1}}).conveyor is None
+                                                  "speed_mps": 0.1}, **SENSOR}).conveyor is None
+    # a value of the wrong type is an error, never coerced (true is not 1, 2.7 is not 2)
+    for table, key, value in (("io", "vacuum_output", True), ("motion", "max_attempts", 2.7),
+                              ("motion", "speed_mps", "fast"), ("camera", "trust_frame_cam2base",
+                                                                "yes")):
+        data = {"io": dict(SENSOR["io"])}
+        data.setdefault(table, {})[key] = value
+        with pytest.raises(ValueError, match=f"\\[{table}\\] {key}: expected"):
+            cell_config_from_mapping(data)
+
+
+SENSOR = {"io": {"seal_input_kind": "digital", "seal_input": 0}}
+
+
+def test_a_seal_sensor_is_required_unless_acknowledged():
+    with pytest.raises(ValueError, match="a seal sensor is required"):
+        cell_config_from_mapping({})
+    with pytest.raises(ValueError, match="needs acknowledge_unverified_picks = true"):
+        cell_config_from_mapping({"io": {"seal_check": "none"}})
+    with pytest.raises(ValueError, match="contradicts seal_input_kind = 'digital'"):
+        cell_config_from_mapping({"io": {"seal_check": "none", "seal_input_kind": "digital",
+                                         "acknowledge_unverified_picks": True}})
+    cfg = cell_config_from_mapping({"io": {"seal_check": "none",
+                                           "acknowledge_unverified_picks": True}})
+    assert not cfg.seal_verified
+
+
+def test_unverified_cell_never_reports_picked():
+    robot = FakeRobot()
+    cfg = base_config(seal_input_kind="none", seal_check="none", acknowledge_unverified_picks=True)
+    out = ur.pick_object(make_object([[0, 0, 0.5]]), *interfaces(robot), cfg, cam2base=CAM2BASE,
+                         sleep=lambda s: None)
+    assert out.status == "unverified" and [a.status for a in out.attempts] == ["unverified"]
+    assert "getDigitalInState" not in robot.names() and not robot.vacuum
+    text = ur.format_plans([make_object([[0, 0, 0.5]])],
+                           [[ur.plan_pick(make_grasp([0, 0, 0.5]), cfg, cam2base=CAM2BASE)]], cfg)
+    assert "the pick ends 'unverified'" in text
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"speed_mps": 50.0}, "speed_mps = 50 exceeds the cell's max_speed_mps = 0.5"),
+    ({"accel_mps2": 1000.0}, "accel_mps2 = 1000 exceeds the cell's max_accel_mps2"),
+    ({"max_speed_mps": 3.0}, "max_speed_mps = 3 exceeds the UR10e's published limit 1"),
+    ({"max_joint_speed_rad_s": 3.0}, "exceeds the UR10e's published limit 2.0944"),
+    ({"joint_speed_rad_s": 1.5}, "joint_speed_rad_s = 1.5 exceeds the cell's max_joint_speed"),
+    ({"approach_speed_mps": 0.0}, "approach_speed_mps must be positive"),
+    ({"overtravel_m": 0.5}, "overtravel_m must be at most 0.1 m"),
+    ({"fallback_min_score": 1.5}, "fallback_min_score must lie in \\[0, 1\\]"),
+])
+def test_speeds_and_accelerations_are_bounded(kw, message):
+    with pytest.raises(ValueError, match=message):
+        base_config(**kw)
+
+
+def test_every_command_is_revalidated_right_before_it_is_sent():
+    """A hand-built plan gets no free pass: NaN, outside the box, too fast, too tilted."""
+    cfg = base_config()
+    good = ur.plan_pick(make_grasp([0, 0, 0.5]), cfg, cam2base=CAM2BASE)
+    lift = good.step("lift")
+    tilted = Rotation.from_euler("x", 180 - 50, degrees=True).as_rotvec()  # 50 deg from down
+    bad_steps = {
+        "not six finite numbers": ur.Step("moveL", "lift", (np.nan,) * 6, 0.05, 0.3),
+        "outside the workspace box": ur.Step("moveL", "lift", (0.0, -0.5, 2.0, math.pi, 0, 0),
+                                             0.05, 0.3),
+        "tool speed 50 m/s exceeds": ur.Step("moveL", "lift", lift.pose, 50.0, 0.3),
+        "tool acceleration 1000 m/s\\^2 exceeds": ur.Step("moveL", "lift", lift.pose, 0.05, 1e3),
+        "joint speed 9 rad/s exceeds": ur.Step("moveJ_IK", "lift", lift.pose, 9.0, 1.0),
+        "tilts 50.0 deg": ur.Step("moveL", "lift", (*lift.pose[:3], *tilted), 0.05, 0.3),
+        "unknown action .servoL.": ur.Step("servoL", "lift", lift.pose, 0.05, 0.3),
+    }
+    for why, bad in bad_steps.items():
+        steps = tuple(bad if s.name == "lift" else s for s in good.steps)
+        plan = ur.PickPlan(0, 0, None, good.grasp2base, good.tcp_contact, steps, score=0.9)
+        robot = FakeRobot()
+        with pytest.raises(ValueError, match=why):
+            ur.execute_plan(plan, *interfaces(robot), cfg, sleep=lambda s: None)
+        assert robot.calls == [], why  # refused before the first command
+    # the same check at send time: the controller's answer changes after the plan started
+    robot = FakeRobot()
+    control, receive, io = interfaces(robot)
+    calls = {"n": 0}
+
+    def ik(x, *args):
+        calls["n"] += 1
+        robot.enter("control", "getInverseKinematicsHasSolution", list(x))
+        return calls["n"] <= n_moves + 1  # the precheck passes, the second send does not
+
+    n_moves = sum(st.action in ur.MOTIONS for st in good.steps)
+
+    control.getInverseKinematicsHasSolution = ik
+    with pytest.raises(ur.RobotError, match="refusing to send contact: the controller finds no "
+                                            "inverse-kinematics.*motion stopped, vacuum off"):
+        ur.execute_plan(good, control, receive, io, cfg, sleep=lambda s: None)
+    assert [c[1] for c in robot.moves()] == ["moveL"]  # pregrasp only
+
+
+def test_zero_approach_is_refused_with_a_clear_reason():
+    g = make_grasp([0, 0, 0.5])
+    T = g.grasp2cam.copy()
+    T[:3, 2] = 0.0
+    zero = Grasp(**{**g.__dict__, "grasp2cam": T})
+    plan = ur.plan_pick(zero, base_config(), cam2base=CAM2BASE)
+    assert not plan.ok and "approach (its z-axis) is zero" in plan.reason
+    robot = FakeRobot()
+    obj = ObjectResult(index=0, label=None, grasp=zero, reason=None, candidates=(zero,),
+                       n_pixels=1, n_valid=1)
+    out = ur.pick_object(obj, *interfaces(robot), base_config(), cam2base=CAM2BASE,
+                         sleep=lambda s: None)
+    assert out.status == "failed" and "approach (its z-axis) is zero" in out.reason
+    assert robot.calls == []
+    with pytest.raises(ValueError, match="approach must be a non-zero finite vector"):
+        ur.approach_tilt_rad([0, 0, 0])
+
+
+def test_fallback_grasps_need_a_minimum_score():
+    g = make_grasp([0, 0, 0.5], score=0.04)
+    fallback = Grasp(**{**g.__dict__, "fallback": True})
+    plan = ur.plan_pick(fallback, base_config(), cam2base=CAM2BASE)
+    assert not plan.ok and "fallback grasp (score 0.040" in plan.reason
+    plan = ur.plan_pick(fallback, base_config(fallback_min_score=0.1), cam2base=CAM2BASE)
+    assert not plan.ok and "below the cell's fallback_min_score 0.1" in plan.reason
+    assert ur.plan_pick(fallback, base_config(fallback_min_score=0.03), cam2base=CAM2BASE).ok
+
+
+def test_cell_calibration_wins_over_the_frame_cam2base():
+    other = CAM2BASE.copy()
+    other[:3, 3] += [0.2, 0.0, 0.0]  # a frame that claims the camera sits 20 cm elsewhere
+    g = make_grasp([0, 0, 0.5])
+    g = Grasp(**{**g.__dict__, "grasp2base": other @ g.grasp2cam})
+    cfg = base_config()  # fixed camera, calibrated: cam2base = CAM2BASE
+    plan = ur.plan_pick(g, cfg)
+    np.testing.assert_allclose(plan.grasp2base, CAM2BASE @ g.grasp2cam)
+    np.testing.assert_allclose(cfg.choose_cam2base(other), CAM2BASE)
+    trusting = base_config(trust_frame_cam2base=True)
+    np.testing.assert_allclose(ur.plan_pick(g, trusting).grasp2base, other @ g.grasp2cam)
+    np.testing.assert_allclose(trusting.choose_cam2base(other), other)
+    uncalibrated = base_config(cam2base=None)
+    assert "does not trust" in ur.plan_pick(g, uncalibrated).reason
+    with pytest.raises(ValueError, match="does not trust frames"):
+        uncalibrated.choose_cam2base(other)
+    with pytest.raises(ValueError, match="no camera pose"):
+        uncalibrated.choose_cam2base(None)
+
+
+def test_fakes_have_ur_rtde_method_names():
+    rtde_control = pytest.importorskip("rtde_control", reason="ur_rtde not installed (extra 'ur')")
+    import rtde_io
+    import rtde_receive
+
+    for fake, real in ((FakeControl, rtde_control.RTDEControlInterface),
+                       (FakeReceive, rtde_receive.RTDEReceiveInterface),
+                       (FakeIO, rtde_io.RTDEIOInterface)):
+        public = [n for n in vars(fake) if not n.startswith("_")]
+        assert [n for n in public if not hasattr(real, n)] == []
+    status = rtde_control.AsyncOperationStatus
+    assert hasattr(status, "isAsyncOperationRunning")
 
 
 def test_scene_changed():
@@ -676,8 +739,9 @@ def test_lost_connection_at_vacuum_off_is_reported():
                 self.r.connected = False
             return super().setStandardDigitalOut(output_id, signal_level)
 
-    with pytest.raises(ur.RobotError, match="lost connection switching the vacuum off.*"
-                                            "vacuum off FAILED"):
+    robot.reconnects = False
+    with pytest.raises(ur.RobotError, match="lost connection to the robot.*while switching the "
+                                            "vacuum off.*vacuum off FAILED"):
         ur.pick_object(make_object([[0, 0, 0.5]]), control, receive, DroppingIO(robot),
                        base_config(), cam2base=CAM2BASE, sleep=lambda s: None)
     assert robot.moves()[-1][2][0] == list(
