@@ -125,7 +125,7 @@ def test_unmeasured_when_the_depth_under_the_cup_is_missing():
 def test_a_disk_seen_edge_on_is_unmeasured():
     f = plane_frame()
     r = check_grasp(f, f.masks[0], CENTRE, (1.0, 0.0, 0.05))
-    assert not r.passed and r.reason == "unmeasured"
+    assert not r.passed and r.reason == "unmeasured" and r.view_deg > 80.0
 
 
 def quantised(depth, step):

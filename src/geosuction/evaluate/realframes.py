@@ -178,6 +178,8 @@ class CheckResult:
         Unit normal of the fitted plane, facing the camera; NaN if unfitted.
     n_footprint : int
         Footprint pixels.
+    view_deg : float
+        Angle between the approach and the line of sight to the contact.
     spread_m : float, metres
         Diagnostic, not a criterion: 95th minus 5th percentile of the signed
         residuals, i.e. how far the lip must deform from its first contact to
@@ -195,6 +197,7 @@ class CheckResult:
     normal: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     n_footprint: int = 0
     spread_m: float = math.nan
+    view_deg: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -208,6 +211,7 @@ class CheckResult:
             "sigma_noise_mm": _num(1e3 * self.sigma_noise_m, 4),
             "n_footprint": int(self.n_footprint),
             "spread_mm": _num(1e3 * self.spread_m, 4),
+            "view_deg": _num(self.view_deg, 3),
         }
 
 
@@ -516,6 +520,7 @@ def _result(out: dict[str, np.ndarray], i: int, passed: bool, reason: str | None
         tol_m=float(out["tol"][i]), tilt_deg=float(out["tilt"][i]),
         sigma_noise_m=float(out["sigma"][i]), normal=out["normal"][i].copy(),
         n_footprint=int(out["n_fp"][i]), spread_m=float(out["spread"][i]),
+        view_deg=float(out["view_deg"][i]),
     )
 
 
@@ -1078,7 +1083,8 @@ def summarise(evaluation: Evaluation | Sequence[EvalRow]) -> dict[str, Any]:
         for key in ((preset_name, r.sensor), (preset_name, "all")):
             random[key][0] += r.random_passed
             random[key][1] += r.random_n
-    out["random"] = [{"key": list(k), **_rate(*v)} for k, v in random.items()]
+    order = sorted(random, key=lambda k: (k[0], k[1] == "all", k[1]))
+    out["random"] = [{"key": list(k), **_rate(*random[k])} for k in order]
     out["noise"] = [{"frame": f["frame"], "sensor": f["sensor"], **f["noise"]}
                     for f in frames if "noise" in f]
     n_frames = sum("noise" in f for f in frames)
@@ -1208,8 +1214,8 @@ def failure_overlay(frame: Frame, row: EvalRow, *, check: SealCheck | None = Non
     text = [f"{row.frame} obj{row.object} {row.method}/{row.preset}: {row.pick_reason}"]
     if p is not None:
         text.append(f"cover {p.coverage:.2f} valid {p.valid_fraction:.2f} "
-                    f"p90 {1e3 * p.p90_m:.2f}/{1e3 * p.tol_m:.2f} mm tilt {p.tilt_deg:.1f} deg"
-                    + (" fallback" if row.fallback else ""))
+                    f"p90 {1e3 * p.p90_m:.2f}/{1e3 * p.tol_m:.2f} mm tilt {p.tilt_deg:.1f} deg "
+                    f"view {p.view_deg:.0f} deg" + (" fallback" if row.fallback else ""))
     elif row.scorer_reason:
         text.append(f"scorer: {row.scorer_reason}"[:90])
     text.append("green: best passing search point" if best_uv is not None
