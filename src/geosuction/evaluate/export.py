@@ -114,7 +114,8 @@ def export_suctionnet(frames, out: str | os.PathLike, *, method: str = "sobel", 
     list of dict, one per view: ``frame``, ``view``, ``rows``, ``path``, ``objects``, ``grasps``.
     Raises ``ValueError`` (naming the file) on a bad frame, after the views before it were written.
     """
-    from .. import read_frame, score_frame
+    from ..io import read_frame
+    from ..pipeline import score_frame
 
     summary = []
     for k, path in enumerate(frames):

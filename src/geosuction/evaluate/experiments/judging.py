@@ -80,7 +80,7 @@ def judge_cup(params, seal: SealParams | None, vacuum: VacuumParams | None
 
 def score_masks(frame, masks: list[np.ndarray], method: str, params, rng) -> Any:
     """:func:`geosuction.score_frame` on ``frame`` with ``masks`` (labelled ``"carton"``)."""
-    from ... import score_frame
+    from ...pipeline import score_frame
 
     stack = np.stack(masks) if masks else np.zeros((0,) + frame.shape, bool)
     return score_frame(frame.with_masks(stack, ("carton",) * len(masks)), params, method=method, rng=rng)
