@@ -115,15 +115,20 @@ def _command_problem(link: Link, step: Step) -> str | None:
 
 
 def _move(link: Link, step: Step, *, asynchronous: bool = False) -> None:
-    """Check the robot and the command, then send it; a refusal or failure raises."""
+    """Check the command, then the robot's state, then send it; a refusal or failure raises.
+
+    The state check comes last so that nothing but the send itself lies
+    between it and the command (a protective stop in that instant makes the
+    controller refuse the command, which is caught as ``False``).
+    """
     link.doing = f"moving to {step.name} ({link.where})"
-    problem = robot_state_problem(link.control, link.receive, link.io)
-    if problem is not None:
-        raise RobotError(f"{problem} before {link.doing}")
     why = _command_problem(link, step)
     if why is not None:
         error = PlanRefused if link.plan_sent == 0 else RobotError
         raise error(f"refusing to send {step.name}: {why} ({link.where})")
+    problem = robot_state_problem(link.control, link.receive, link.io)  # last, right before
+    if problem is not None:
+        raise RobotError(f"{problem} before {link.doing}")
     pose = [float(v) for v in step.pose]
     link.stop = "stopJ" if step.action == "moveJ_IK" else "stopL"
     link.plan_sent += 1
