@@ -220,3 +220,21 @@ def test_consistency_with_the_paper_preset_is_labelled():
     assert r.exit_code == 0, r.output
     meta = json.loads(r.stdout)["meta"]
     assert meta["presets"] == ["paper"] and meta["scoring_overrides"] == {}
+
+
+def test_grasp_json_from_before_the_presets_still_plots(tmp_path):
+    """Figures are re-plotted from stored JSON; the shipped ones predate the sim/robot rows."""
+    from geosuction.evaluate.plots import plot_result, result_from_json
+
+    r = {"k": 1, "n": 2, "rate": 0.5, "ci95": [0.09, 0.91]}
+    old = {"name": "grasp", "meta": {"methods": ["knn"], "detection": "gt", "scale": 1.0, "seed": 0},
+           "rows": [{"level": lv, "knn": r, "paper_knn": r, "failures_knn": {"seal:tilt": 1}}
+                    for lv in ("1", "2", "3", "all")],
+           "records": [{"level": lv, "method": "knn", "fallback": lv == 2} for lv in (1, 1, 2, 3)]}
+    path = tmp_path / "grasp_gt.json"
+    path.write_text(json.dumps(old))
+    res = result_from_json(path)
+    assert res.rows[0]["level"] == 1 and res.rows[0]["sim"] == {"default": {"knn": r}}
+    assert res.rows[-1]["robot"] == {"knn": r} and res.rows[-1]["fallbacks"] == {"default": {"knn": 1}}
+    assert "1/2 (.50)" in ex.format_table(res)
+    assert plot_result(res, tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"

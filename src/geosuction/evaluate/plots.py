@@ -166,7 +166,23 @@ def result_from_json(path: str | os.PathLike) -> ExperimentResult:
     for row in data["rows"]:
         if isinstance(row.get("level"), str) and row["level"].isdigit():
             row["level"] = int(row["level"])
+    if data["name"] == "grasp" and data["rows"] and "sim" not in data["rows"][0]:
+        _upgrade_grasp(data)
     return ExperimentResult(data["name"], data["rows"], data["records"], data["meta"])
+
+
+def _upgrade_grasp(data: dict) -> None:
+    """Grasp JSON written before the presets (rows ``<method>``, ``paper_<method>``) in today's shape."""
+    methods = data["meta"]["methods"]
+    data["meta"].setdefault("presets", ["default"])
+    data["meta"].setdefault("suite", "paper")
+    for row in data["rows"]:
+        row["sim"] = {"default": {m: row.pop(m) for m in methods}}
+        row["robot"] = {m: row.pop(f"paper_{m}") for m in methods}
+        row["failures"] = {"default": {m: row.pop(f"failures_{m}", {}) for m in methods}}
+        recs = [r for r in data["records"] if row["level"] == "all" or r["level"] == row["level"]]
+        row["fallbacks"] = {"default": {m: sum(bool(r.get("fallback")) for r in recs if r["method"] == m)
+                                        for m in methods}}
 
 
 def plot_result(result: ExperimentResult, path: str | os.PathLike) -> Path:
