@@ -303,7 +303,10 @@ def test_evaluate_frames_rows_notes_and_summary():
     tiny[10:15, 10:15] = True
     f3 = f.with_masks(np.concatenate([f.masks, tiny[None]]))
     no_masks = f.replace(masks=None)
-    ev = evaluate_frames([f3, no_masks], ["sobel"], {"default": ScoringParams()}, rng=0)
+    calls = []
+    ev = evaluate_frames([f3, no_masks], ["sobel"], {"default": ScoringParams()}, rng=0,
+                         progress=lambda done, total, name: calls.append((done, total)))
+    assert calls == [(1, 2), (2, 2)]
     assert any("no instance masks" in n for n in ev.notes)
     small = "1 object(s) skipped with fewer than 200 valid pixels (indices 2)"
     assert any(small in n for n in ev.notes)
