@@ -89,6 +89,8 @@ class FakeRobot:
             if self.failure == "disconnect":
                 self.connected = False
                 raise RuntimeError("RTDE control script is not running")
+            if self.failure == "interrupt":
+                raise KeyboardInterrupt
         return False
 
     def _protective_stop(self):

@@ -187,6 +187,35 @@ def test_pick_reports_a_protective_stop(scene_file, monkeypatch):
     assert "motion stopped, vacuum off" in result.stderr
 
 
+def test_pick_interrupted_stops_the_arm_and_vents(scene_file, monkeypatch):
+    robot = _fake_connect(monkeypatch, fail_on=("moveL", 1), failure="interrupt")
+    result = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
+                                      "--config", str(EXAMPLE_CELL)])
+    assert result.exit_code == 1
+    assert "interrupted: interrupted (KeyboardInterrupt) while moving to contact" in result.stderr
+    assert result.stderr.strip().endswith("motion stopped, vacuum off")
+    assert robot.names()[-2:] == ["stopL", "setStandardDigitalOut"] and not robot.vacuum
+
+
+def test_pick_without_a_seal_sensor_reports_unverified(scene_file, tmp_path, monkeypatch):
+    text = EXAMPLE_CELL.read_text().replace(
+        'seal_input_kind = "digital"', 'seal_check = "none"\nacknowledge_unverified_picks = true')
+    cfg = tmp_path / "nosensor.toml"
+    cfg.write_text(text)
+    robot = _fake_connect(monkeypatch)
+    result = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
+                                      "--config", str(cfg), "--json"])
+    assert result.exit_code == 0, result.output
+    outcome = json.loads(result.stdout.strip().splitlines()[-1])
+    assert outcome["status"] == "unverified"
+    assert "getDigitalInState" not in robot.names()
+    # without the acknowledgement the cell file is refused before anything connects
+    cfg.write_text(text.replace("acknowledge_unverified_picks = true\n", ""))
+    result = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
+                                      "--config", str(cfg)])
+    assert result.exit_code == 2 and "needs acknowledge_unverified_picks = true" in result.stderr
+
+
 # ----------------------------------------------------------------------------- capture
 
 @pytest.fixture

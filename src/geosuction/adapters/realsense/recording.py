@@ -96,6 +96,35 @@ def _push(rs: Any, sensor: Any, prof: Any, pixels: np.ndarray, bpp: int, stamp_m
     sensor.on_video_frame(vf)
 
 
+def _open_software_device(rs: Any, tmp: Path, K: Any, h: int, w: int, fps: int,
+                          depth_scale_m: float, serial: str) -> tuple[Any, ...]:
+    """A started depth + colour software device recorded to ``tmp``.
+
+    Returns ``(depth sensor, colour sensor, depth profile, colour profile,
+    recorder)``; colour and depth share the grid and ``K`` (identity extrinsics).
+    """
+    device = rs.software_device()
+    device.register_info(rs.camera_info.name, "geosuction software device")
+    device.register_info(rs.camera_info.serial_number, serial)
+    dsensor = device.add_sensor("Depth")
+    csensor = device.add_sensor("Color")
+    dprof = dsensor.add_video_stream(
+        _software_stream(rs, rs.stream.depth, 0, rs.format.z16, 2, K, h, w, fps), True)
+    cprof = csensor.add_video_stream(
+        _software_stream(rs, rs.stream.color, 1, rs.format.rgb8, 3, K, h, w, fps), True)
+    dsensor.add_read_only_option(rs.option.depth_units, float(depth_scale_m))
+    ext = rs.extrinsics()
+    ext.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    ext.translation = [0.0, 0.0, 0.0]
+    dprof.register_extrinsics_to(cprof, ext)
+    recorder = rs.recorder(str(tmp), device)
+    dsensor.open(dprof)
+    csensor.open(cprof)
+    dsensor.start(lambda f: None)
+    csensor.start(lambda f: None)
+    return dsensor, csensor, dprof, cprof, recorder
+
+
 def write_recording(
     path: str | Path,
     frames: Iterable[Frame],
@@ -128,25 +157,8 @@ def write_recording(
     h, w = first.shape
     with atomic_path(path, suffix=".db3") as tmp:
         tmp.unlink()
-        device = rs.software_device()
-        device.register_info(rs.camera_info.name, "geosuction software device")
-        device.register_info(rs.camera_info.serial_number, serial)
-        dsensor = device.add_sensor("Depth")
-        csensor = device.add_sensor("Color")
-        dprof = dsensor.add_video_stream(
-            _software_stream(rs, rs.stream.depth, 0, rs.format.z16, 2, K, h, w, fps), True)
-        cprof = csensor.add_video_stream(
-            _software_stream(rs, rs.stream.color, 1, rs.format.rgb8, 3, K, h, w, fps), True)
-        dsensor.add_read_only_option(rs.option.depth_units, float(depth_scale_m))
-        ext = rs.extrinsics()
-        ext.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-        ext.translation = [0.0, 0.0, 0.0]
-        dprof.register_extrinsics_to(cprof, ext)
-        recorder = rs.recorder(str(tmp), device)
-        dsensor.open(dprof)
-        csensor.open(cprof)
-        dsensor.start(lambda f: None)
-        csensor.start(lambda f: None)
+        dsensor, csensor, dprof, cprof, recorder = _open_software_device(
+            rs, tmp, K, h, w, fps, depth_scale_m, serial)
         last_ms = -math.inf
         try:
             for k, frame in enumerate(_chain(first, frames)):

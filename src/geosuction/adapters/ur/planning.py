@@ -221,6 +221,45 @@ def _belt_shifts(config: CellConfig, timestamp_s: float | None, now_s: float | N
     return shift, pre_shift, contact_time
 
 
+def _tcp_targets(G: np.ndarray, config: CellConfig, x_reference: Any, timestamp_s: float | None,
+                 now_s: float | None, belt_speed_mps: float | None) -> tuple | str:
+    """The TCP poses of a pick, ``(poses, contact (4, 4), belt shift, contact time)``, or why not.
+
+    ``poses`` maps step names to UR poses: ``pregrasp``, ``contact``, ``lift``,
+    ``travel_limit`` (until-contact descent only), ``dropoff`` and ``capture``
+    (when configured). In conveyor mode the contact and travel limit move
+    with the belt to the contact time, the pre-grasp to the descent's start.
+    """
+    if x_reference is None:
+        x_reference = (pose_to_matrix(config.capture_pose)[:3, 0] if config.capture_pose is not None
+                       else (1.0, 0.0, 0.0))
+
+    def tcp(offset_m: float) -> np.ndarray:
+        return grasp_to_tcp(G, approach_base=config.approach_base, x_reference=x_reference,
+                            offset_m=offset_m)
+
+    contact, pre, limit = tcp(config.press_m), tcp(-config.standoff_m), tcp(config.overtravel_m)
+    shift, contact_time = np.zeros(3), None
+    if config.conveyor is not None:
+        belt = _belt_shifts(config, timestamp_s, now_s, belt_speed_mps)
+        if isinstance(belt, str):
+            return belt
+        shift, pre_shift, contact_time = belt
+        contact[:3, 3] += shift
+        limit[:3, 3] += shift
+        pre[:3, 3] += pre_shift
+    lift = contact.copy()
+    lift[:3, 3] += np.array([0.0, 0.0, config.lift_m])
+    poses = {"pregrasp": matrix_to_pose(pre), "contact": matrix_to_pose(contact),
+             "lift": matrix_to_pose(lift)}
+    if config.descent == "until_contact":
+        poses["travel_limit"] = matrix_to_pose(limit)
+    for name, pose in (("dropoff", config.dropoff_pose), ("capture", config.capture_pose)):
+        if pose is not None:
+            poses[name] = pose
+    return poses, contact, shift, contact_time
+
+
 def _steps(config: CellConfig, poses: dict[str, np.ndarray], approach: np.ndarray) -> list[Step]:
     v, a = config.speed_mps, config.accel_mps2
     va, aa = config.approach_speed_mps, config.approach_accel_mps2
@@ -312,33 +351,10 @@ def plan_pick(
     if tilt > config.max_approach_tilt_rad + 1e-9:
         return refuse(f"approach tilts {math.degrees(tilt):.1f} deg from vertical, more than the "
                       f"{math.degrees(config.max_approach_tilt_rad):.1f} deg allowed", G)
-    if x_reference is None:
-        x_reference = (pose_to_matrix(config.capture_pose)[:3, 0] if config.capture_pose is not None
-                       else (1.0, 0.0, 0.0))
-
-    def tcp(offset_m: float) -> np.ndarray:
-        return grasp_to_tcp(G, approach_base=config.approach_base, x_reference=x_reference,
-                            offset_m=offset_m)
-
-    contact, pre, limit = tcp(config.press_m), tcp(-config.standoff_m), tcp(config.overtravel_m)
-    shift, contact_time = np.zeros(3), None
-    if config.conveyor is not None:
-        belt = _belt_shifts(config, timestamp_s, now_s, belt_speed_mps)
-        if isinstance(belt, str):
-            return refuse(belt, G)
-        shift, pre_shift, contact_time = belt
-        contact[:3, 3] += shift
-        limit[:3, 3] += shift
-        pre[:3, 3] += pre_shift
-    lift = contact.copy()
-    lift[:3, 3] += np.array([0.0, 0.0, config.lift_m])
-    poses = {"pregrasp": matrix_to_pose(pre), "contact": matrix_to_pose(contact),
-             "lift": matrix_to_pose(lift)}
-    if config.descent == "until_contact":
-        poses["travel_limit"] = matrix_to_pose(limit)
-    for name, pose in (("dropoff", config.dropoff_pose), ("capture", config.capture_pose)):
-        if pose is not None:
-            poses[name] = pose
+    targets = _tcp_targets(G, config, x_reference, timestamp_s, now_s, belt_speed_mps)
+    if isinstance(targets, str):
+        return refuse(targets, G)
+    poses, contact, shift, contact_time = targets
     why = check_motion_poses(poses, config)
     if why is not None:
         if config.conveyor is not None and not why.startswith(("dropoff", "capture")):

@@ -128,6 +128,26 @@ def pick(
     return PickReport(frame, cam2base, result, outcomes=outcomes)
 
 
+def _camera(camera: str, settings: Any) -> Callable[[np.ndarray], Frame]:
+    """``capture(cam2base) -> Frame`` for a camera serial or a replayed recording."""
+    from .. import realsense
+
+    if Path(camera).suffix.lower() not in RECORDING_SUFFIXES:
+        settings = replace(settings, serial=camera)
+        return lambda cam2base: realsense.capture_frame(settings, cam2base=cam2base)
+    settings = replace(settings, serial=None)
+    replay = realsense.iter_recording(camera, settings=settings)
+
+    def next_frame(cam2base: np.ndarray) -> Frame:
+        try:
+            frame = next(replay)
+        except StopIteration:
+            raise realsense.RealSenseError("the recording has no more frames") from None
+        return frame.replace(cam2base=cam2base, timestamp_s=time.time())
+
+    return next_frame
+
+
 def run(
     host: str,
     camera: str,
@@ -153,15 +173,9 @@ def run(
     robot. ``settings``: a :class:`~geosuction.adapters.realsense.CaptureSettings`
     (its serial is taken from ``camera``).
     """
-    from .. import realsense
     from ...perception import detect_frame
 
-    replay = None
-    if Path(camera).suffix.lower() in RECORDING_SUFFIXES:
-        settings = replace(settings, serial=None)
-        replay = realsense.iter_recording(camera, settings=settings)
-    else:
-        settings = replace(settings, serial=camera)
+    capture_frame = _camera(camera, settings)
     control, receive, io = _ur().connect(host)
     prepare_robot(control, cell)
 
@@ -169,14 +183,7 @@ def run(
         if cell.capture_pose is not None:
             move_to(control, receive, io, cell, cell.capture_pose, "capture")
         tcp = receive.getActualTCPPose() if cell.mount == "eye_in_hand" else None
-        cam2base = cell.camera_to_base(tcp)
-        if replay is None:
-            return realsense.capture_frame(settings, cam2base=cam2base)
-        try:
-            frame = next(replay)
-        except StopIteration:
-            raise realsense.RealSenseError("the recording has no more frames") from None
-        return frame.replace(cam2base=cam2base, timestamp_s=time.time())
+        return capture_frame(cell.camera_to_base(tcp))
 
     def detect(frame: Frame) -> Frame:
         detection = detect_frame(frame, prompt=prompt, prompt_file=prompt_file, detector=detector,
