@@ -238,3 +238,10 @@ def test_grasp_json_from_before_the_presets_still_plots(tmp_path):
     assert res.rows[-1]["robot"] == {"knn": r} and res.rows[-1]["fallbacks"] == {"default": {"knn": 1}}
     assert "1/2 (.50)" in ex.format_table(res)
     assert plot_result(res, tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_field_example_figure(tmp_path):
+    from geosuction.evaluate.plots import plot_field_examples
+
+    out = plot_field_examples(tmp_path / "field.png", n=1, seed=3)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000

@@ -10,7 +10,8 @@ import numpy as np
 
 from .experiments.common import ExperimentResult
 
-__all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_grasp", "plot_levels", "plot_result", "result_from_json"]
+__all__ = ["plot_clutter", "plot_clutter_example", "plot_consistency", "plot_field_examples", "plot_grasp",
+           "plot_levels", "plot_result", "result_from_json"]
 
 _COLORS = {"knn": "#1f77b4", "sobel": "#ff7f0e", "ransac": "#2ca02c"}
 
@@ -272,5 +273,65 @@ def plot_clutter_example(path: str | os.PathLike, *, n_cartons: int = 7, n_distr
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_field_examples(path: str | os.PathLike, *, n: int = 4, method: str = "sobel", seed: int = 0,
+                        level: int = 1) -> Path:
+    """Field-suite frames: the erroneous mask, each preset's score map and pick, and the judge's verdict.
+
+    Row 1: RGB around the target with its true mask (white) and the mask the
+    scorer got (yellow), and the picks of the ``paper`` (circle) and
+    ``default`` (square) presets, green when the judge says sealed and held,
+    red otherwise. Rows 2-3: each preset's footprint-averaged score map.
+    """
+    import cv2
+
+    from ..params import preset
+    from ..pipeline import score_frame
+    from ..synth import field_scene, noisy_frame, random_mask_error, render_clean
+    from ..synth.raycast import MeshRaycaster
+    from .experiments.judging import judge_grasp
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 8.4), squeeze=False)
+    for k in range(n):
+        rng = np.random.default_rng([seed, level, k])
+        scene = field_scene(level, rng=rng)
+        frame, truth = noisy_frame(scene, render_clean(scene), carton_masks=False, rng=rng)
+        mask, info = random_mask_error(truth["instance"] == 0, truth["instance"], 0, rng=rng)
+        caster = MeshRaycaster(scene.meshes())
+        ys, xs = np.nonzero(truth["instance"] == 0)
+        r0, r1 = max(ys.min() - 30, 0), min(ys.max() + 30, frame.shape[0])
+        c0, c1 = max(xs.min() - 30, 0), min(xs.max() + 30, frame.shape[1])
+        rgb = frame.rgb.copy()
+        for m, colour in ((truth["instance"] == 0, (255, 255, 255)), (mask, (255, 220, 0))):
+            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            cv2.drawContours(rgb, contours, -1, colour, 2)
+        axes[0, k].imshow(rgb[r0:r1, c0:c1])
+        for row, (label, marker) in enumerate((("paper", "o"), ("default", "s")), start=1):
+            res = score_frame(frame.with_masks(mask[None], ("carton",)), preset(label), method=method, rng=0)
+            g = res.objects[0].grasp
+            axes[row, k].imshow(res.score_map[r0:r1, c0:c1], cmap="turbo", vmin=0, vmax=1)
+            if g is None:
+                continue
+            verdict = judge_grasp(scene, caster, g, 0)
+            u, v = g.pixel_uv
+            colour = "lime" if verdict["success"] else "red"
+            for ax in (axes[0, k], axes[row, k]):
+                ax.plot(u - c0, v - r0, marker, ms=9, mfc=colour, mec="k")
+            fb = ", fallback" if g.fallback else ""
+            axes[row, k].set_title(f"{label}: score {g.score:.2f}{fb}\n{verdict['failure'] or 'sealed, held'}",
+                                   fontsize=8)
+        m = scene.meta
+        err = info["kind"] + (f" {info['px']} px" if info["px"] else "")
+        axes[0, k].set_title(f"{m['support']}, tilt {m['camera_tilt_deg']:.0f} deg, "
+                             f"{m['camera_distance_m']:.2f} m\nmask: {err} (IoU {info['iou']:.2f})", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"Field suite, level {level}, {method}: true mask white, scored mask yellow; "
+                 "o = paper preset, square = default preset (green: seals and holds)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
