@@ -1,6 +1,7 @@
 """The speed options against the exact mode, on the real frames.
 
-* ``knn_search="exact"`` (default) must give the k-d tree's neighbourhoods:
+* ``knn_search="exact"`` (default of the k-neighbour search, the paper preset's
+  KNN) must give the k-d tree's neighbourhoods:
   its normals equal brute-force cKDTree + eigh normals (up to ties).
 * ``knn_search="window"`` (approximation): every selected grasp within 5 mm of
   the exact mode's (measured on the 54 masked objects of ../shared/realdata:
@@ -20,7 +21,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 import geosuction as gs
-from geosuction.normals import normals_knn
+from geosuction.methods.knn import normals_knn
+from geosuction.params import params_from_mapping, preset
 
 from .conftest import REALDATA_REASON, SUMMARY, realdata_files
 
@@ -78,8 +80,8 @@ def test_exact_knn_equals_kdtree_on_real_objects():
 
 @skip_no_data
 def test_knn_window_search_stays_within_5mm():
-    exact = gs.ScoringParams()
-    window = exact.replace(knn_search="window")
+    exact = preset("paper")  # the k-nearest-neighbour search is the paper preset's
+    window = params_from_mapping({"knn_search": "window"}, exact)
     d = []
     for _, frame in _frames():
         d += _distances_mm(gs.score_frame(frame, exact, method="knn", rng=0),
@@ -94,7 +96,7 @@ def test_knn_window_search_stays_within_5mm():
 @skip_no_data
 def test_ransac_stride2_within_the_exact_modes_own_spread():
     exact = gs.ScoringParams()
-    strided = exact.replace(ransac_stride=2)
+    strided = params_from_mapping({"ransac_stride": 2}, exact)
     approx, spread = [], []
     for _, frame in _frames():
         ref = gs.score_frame(frame, exact, method="ransac", rng=0)

@@ -11,7 +11,7 @@ import pytest
 from geosuction.cloud import depth_to_points
 from geosuction.frame import Frame, Intrinsics
 from geosuction.perception import boxes_to_masks, boxes_to_masks_report, check_boxes
-from geosuction.planes import fit_support_plane
+from geosuction.scene import fit_support_plane
 
 
 def make_scene(h=240, w=320, seed=0, tilt_deg=8.0, colours=((200, 40, 40), (40, 60, 200))):

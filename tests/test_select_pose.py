@@ -65,5 +65,5 @@ def test_grasp_pose_x_axis_follows_camera_x():
     np.testing.assert_allclose(T[:3, 3], [0.1, 0.2, 0.7])
     T = grasp_pose(np.zeros(3), np.array([1.0, 0.0, 0.0]))  # x hint parallel: use camera y
     np.testing.assert_allclose(T[:3, 0], [0, 1, 0])
-    with pytest.raises(ValueError, match="approach must be a non-zero"):
+    with pytest.raises(ValueError, match="approach must be a finite non-zero"):
         grasp_pose(np.zeros(3), np.zeros(3))

@@ -8,8 +8,7 @@ from scipy import ndimage
 
 from .cloud import disk_offsets
 
-__all__ = ["disk_kernel", "footprint_average", "cup_support", "fill_small_holes",
-           "fraction_support"]
+__all__ = ["disk_kernel", "footprint_average", "cup_support", "fill_small_holes"]
 
 
 def disk_kernel(radius_px: float) -> np.ndarray:
@@ -103,17 +102,3 @@ def cup_support(region: np.ndarray, valid: np.ndarray, radius_px: float, *, marg
                         borderType=cv2.BORDER_CONSTANT) / np.float32(k.sum())
     eligible = valid & (clearance > margin_px) & (have >= min_valid_fraction)
     return eligible, clearance
-
-
-def fraction_support(valid: np.ndarray, depth_m: np.ndarray, radius_px: float, *,
-                     step_tol_m: float, min_fraction: float) -> np.ndarray:
-    """0.1's rule: ``min_fraction`` of the disk is valid object away from depth jumps.
-
-    A 4-neighbour depth jump above ``step_tol_m`` marks both pixels as no support.
-    """
-    from .scene import depth_edges
-
-    support = valid & ~depth_edges(depth_m, valid, jump_m=step_tol_m, jump_rel=0.0)
-    _, coverage = footprint_average(np.zeros(valid.shape, np.float32), valid, radius_px,
-                                    support=support)
-    return valid & (coverage >= min_fraction)

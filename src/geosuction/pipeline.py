@@ -20,7 +20,7 @@ import numpy as np
 
 from .approach import approach_field, check_approach, tilt_angle
 from .cloud import MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth, valid_depth
-from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average, fraction_support
+from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
 from .frame import Frame
 from .methods import METHODS, ObjectContext
 from .methods.ransac import sphere_window_px
@@ -28,7 +28,7 @@ from .moments import local_planes
 from .params import ScoringParams
 from .pose import grasp_pose
 from .result import FrameResult, Grasp, ObjectResult
-from .scene import Plane, estimate_approach, segment_objects
+from .scene import Plane, estimate_approach, fraction_support, segment_objects
 from .select import rank_candidates, select_by_rule
 from .terms import tilt_feasibility
 

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .cloud import depth_to_points
+from .footprint import footprint_average
 from .frame import Frame
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "depth_edges",
     "estimate_approach",
     "fit_support_plane",
+    "fraction_support",
     "segment_objects",
     "support_plane_from_points",
 ]
@@ -295,3 +297,15 @@ def estimate_approach(
     if plane is None:
         return OPTICAL_AXIS.copy(), "optical_axis", None
     return -plane.normal, "support_plane", plane
+
+
+def fraction_support(valid: np.ndarray, depth_m: np.ndarray, radius_px: float, *,
+                     step_tol_m: float, min_fraction: float) -> np.ndarray:
+    """0.1's rule: ``min_fraction`` of the disk is valid object away from depth jumps.
+
+    A 4-neighbour depth jump above ``step_tol_m`` marks both pixels as no support.
+    """
+    support = valid & ~depth_edges(depth_m, valid, jump_m=step_tol_m, jump_rel=0.0)
+    _, coverage = footprint_average(np.zeros(valid.shape, np.float32), valid, radius_px,
+                                    support=support)
+    return valid & (coverage >= min_fraction)

@@ -163,7 +163,7 @@ def _detect_plane(
     rng: np.random.Generator,
 ) -> BoxDetections:
     from ..cloud import depth_to_points
-    from ..segment import segment_objects
+    from ..scene import segment_objects
 
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)

@@ -4,7 +4,7 @@ Boxes from any detector (a VLM, an open-vocabulary detector, a person) become
 ``(N, H, W)`` instance masks without torch. Each box seeds ``cv2.grabCut`` on
 the RGB image: outside the box is background, inside is "probably
 foreground". When the frame has usable depth, the support plane (the conveyor
-or table, fitted by :func:`geosuction.planes.fit_support_plane` on the pixels
+or table, fitted by :func:`geosuction.scene.fit_support_plane` on the pixels
 outside every box unless one is given) then removes from each mask the pixels
 less than ``min_height_m`` above the plane; pixels without depth stay where
 colour says foreground.
@@ -27,7 +27,7 @@ import numpy as np
 
 from ..cloud import depth_to_points
 from ..frame import Frame
-from ..planes import Plane, fit_support_plane
+from ..scene import Plane, fit_support_plane
 from .boxes import check_boxes
 
 __all__ = ["boxes_to_masks", "boxes_to_masks_report"]
@@ -271,7 +271,7 @@ def boxes_to_masks(
     boxes_xyxy : (N, 4) float, pixels
         ``[x0, y0, x1, y1]`` with ``x`` along columns; each must overlap the image.
     plane : Plane, optional
-        The support plane (``geosuction.planes.Plane``). When None and the
+        The support plane (``geosuction.scene.Plane``). When None and the
         frame has depth, it is fitted on the valid pixels outside every box.
     use_depth : bool
         False segments from colour alone.
