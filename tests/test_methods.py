@@ -1,15 +1,26 @@
-"""Normals on analytic planes: exact up to sign, facing the camera, mask-restricted."""
+"""The methods' normals on analytic planes (exact up to sign, facing the camera,
+mask-restricted), the box-moment planes against brute force, and the registry."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from geosuction import depth_to_points
+from geosuction import Intrinsics, depth_to_points
 from geosuction.analytic import Plane, render, rotation_matrix
-from geosuction.normals import normals_knn, normals_sobel, orient_to_camera
+from geosuction.cloud import orient_to_camera
+from geosuction.methods.knn import normals_knn, normals_pca_window
+from geosuction.methods.sobel import normals_sobel, normals_sobel_pixel
+from geosuction.moments import local_planes, window_moments
 
-METHODS = {"knn": lambda p, v: normals_knn(p, v, k=30), "sobel": normals_sobel}
+METHODS = {
+    "knn": lambda p, v: normals_knn(p, v, k=30),
+    "knn_metric": lambda p, v: normals_pca_window(p, v, 3),
+    "sobel": normals_sobel_pixel,
+    "sobel_metric": lambda p, v: normals_sobel(p, v, 2),
+}
+#: Pixels from the border that a method's neighbourhood needs.
+REACH = {"knn": 2, "knn_metric": 3, "sobel": 2, "sobel_metric": 5}
 
 
 def tilted_plane(intrinsics, tilt_deg, azimuth_deg=0.0, z=0.5):
@@ -25,7 +36,8 @@ def tilted_plane(intrinsics, tilt_deg, azimuth_deg=0.0, z=0.5):
 def test_plane_normals_are_exact_up_to_sign(intrinsics, method, tilt):
     points, valid, n_true = tilted_plane(intrinsics, tilt, azimuth_deg=30.0)
     normals, ok = METHODS[method](points, valid)
-    assert ok[2:-2, 2:-2].all()
+    r = REACH[method]
+    assert ok[r:-r, r:-r].all()
     dots = np.abs(normals[ok] @ n_true)
     assert dots.min() > 1 - 1e-4
 
@@ -42,7 +54,7 @@ def test_sobel_filters_each_channel_separately(intrinsics):
     # A plane tilted about x: mixing channels (e.g. a 3-D smoothing filter)
     # would bias the normal; the analytic normal must come out.
     points, valid, n_true = tilted_plane(intrinsics, 50.0, azimuth_deg=0.0)
-    normals, ok = normals_sobel(points, valid)
+    normals, ok = normals_sobel_pixel(points, valid)
     np.testing.assert_allclose(np.abs(normals[ok] @ n_true), 1.0, atol=1e-5)
 
 
@@ -64,8 +76,6 @@ def test_pixels_outside_valid_never_contribute(intrinsics, method):
 @settings(max_examples=15, deadline=None)
 @given(st.floats(0, 70), st.floats(0, 360), st.sampled_from(sorted(METHODS)))
 def test_rigid_rotation_rotates_normals(tilt, azimuth, method):
-    from geosuction import Intrinsics
-
     K = Intrinsics(150.0, 150.0, 31.5, 23.5, 64, 48)
     points, valid, n_true = tilted_plane(K, tilt, azimuth)
     normals, ok = METHODS[method](points, valid)
@@ -90,5 +100,85 @@ def test_tiny_clouds_give_no_normals(intrinsics):
     few[5, 5:7] = True
     n, ok = normals_knn(points, few)
     assert not ok.any()
-    n, ok = normals_sobel(points, few)
-    assert not ok.any()
+    for method in ("knn_metric", "sobel", "sobel_metric"):
+        n, ok = METHODS[method](points, few)
+        assert not ok.any()
+
+
+def test_box_moment_planes_equal_a_brute_force_fit():
+    rng = np.random.default_rng(3)
+    K = Intrinsics(300.0, 300.0, 15.5, 11.5, 32, 24)
+    depth = (0.5 + 0.02 * rng.random((24, 32))).astype(np.float32)  # rough: no plane
+    points, valid = depth_to_points(depth, K)
+    valid[5:9, 5:9] = False
+    normals, rms, count, ok = local_planes(points, valid, 5, min_count=3)
+    for r, c in [(10, 10), (12, 20), (3, 3), (7, 10)]:
+        win = valid[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3]
+        p = points[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3][win].astype(np.float64)
+        assert count[r, c] == p.shape[0]
+        if not valid[r, c]:
+            assert not ok[r, c]
+            continue
+        _, sv, vt = np.linalg.svd(p - p.mean(axis=0), full_matrices=False)
+        assert abs(normals[r, c] @ vt[2]) == pytest.approx(1.0, abs=1e-5)
+        assert rms[r, c] == pytest.approx(sv[2] / np.sqrt(p.shape[0]), rel=1e-3)
+        assert normals[r, c] @ p.mean(axis=0) < 0  # faces the camera
+    cnt, mean, cov = window_moments(points, valid, np.ones((3, 3), np.float32))
+    p = points[9:12, 9:12].reshape(-1, 3).astype(np.float64)
+    np.testing.assert_allclose(mean[10, 10], p.mean(axis=0), atol=1e-7)
+    np.testing.assert_allclose(cov[0, 10, 10], p[:, 0].var(), rtol=1e-5, atol=1e-12)
+
+
+def test_metric_neighbourhoods_see_the_surface_not_the_quantisation():
+    """A D435 at 0.5 m (f = 921 px) sees a 40 degree face in 1 mm depth steps: one-pixel
+    neighbourhoods see the staircase, a 3.75 mm neighbourhood sees the plane."""
+    K = Intrinsics(921.0, 921.0, 79.5, 59.5, 160, 120)
+    n = rotation_matrix((1, 0, 0), np.radians(40)) @ np.array([0.0, 0.0, -1.0])
+    depth, _ = render([Plane(tuple(n), 0.5)], K)
+    depth = (np.round(depth * 1000.0) / 1000.0).astype(np.float32)
+    points, valid = depth_to_points(depth, K)
+    half = 0.00375 * 921.0 / 0.5  # about 7 px
+    errors = {}
+    for name, (normals, ok) in {
+        "pixel": normals_sobel_pixel(points, valid),
+        "knn30": normals_knn(points, valid, k=30),
+        "sobel_metric": normals_sobel(points, valid, int(round(half))),
+        "knn_metric": normals_pca_window(points, valid, half),
+    }.items():
+        inner = ok.copy()
+        inner[:20], inner[-20:], inner[:, :20], inner[:, -20:] = False, False, False, False
+        errors[name] = np.degrees(np.arccos(np.clip(np.abs(normals[inner] @ n), 0, 1)))
+    assert np.percentile(errors["pixel"], 90) > 10
+    assert np.percentile(errors["knn30"], 90) > 4
+    assert np.percentile(errors["sobel_metric"], 90) < 3
+    assert np.percentile(errors["knn_metric"], 90) < 3
+
+
+def test_a_fourth_method_is_one_definition_and_one_registration(plane_frame):
+    """The example of docs/methods.md: a method scoring every pixel flat, along the optical axis."""
+    from dataclasses import dataclass
+
+    import geosuction as gs
+    from geosuction.methods import METHODS, Method, SurfaceEstimate, register
+
+    @dataclass(frozen=True)
+    class FlatParams:
+        pass
+
+    def estimate(points, valid, *, ctx, params, rng=None, query=None):
+        normals = np.zeros(points.shape, np.float32)
+        normals[..., 2] = -1.0
+        return SurfaceEstimate(normals, np.zeros(valid.shape, np.float32), valid.copy())
+
+    def flatness(statistic, floor, *, ctx, params, norm="absolute"):
+        return np.ones(statistic.shape, np.float32)
+
+    register(Method("flat", FlatParams, estimate, flatness))
+    try:
+        result = gs.score_frame(plane_frame, method="flat", rng=0)
+        g = result.objects[0].grasp
+        assert g is not None and g.score == pytest.approx(1.0) and g.method == "flat"
+        with pytest.raises(ValueError, match="already registered"):
+            register(Method("flat", FlatParams, estimate, flatness))
+    finally:
+        del METHODS["flat"]

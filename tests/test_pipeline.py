@@ -35,9 +35,8 @@ def test_flat_top_scores_one_and_is_picked_at_the_centre(method):
 @pytest.mark.parametrize("method", ALL)
 @pytest.mark.parametrize("tilt, expected_g", [(5.0, 1.0), (18.0, 0.6), (25.0, 0.25), (35.0, 0.0)])
 def test_tilted_top_follows_the_tilt_band(method, tilt, expected_g):
-    # RANSAC keeps the paper's edge penalty: without it, planes fitted across the
-    # slab's edge mix in the side faces and the global maximum lands there.
-    params = ScoringParams()
+    # The paper's policy: every grasp approaches along the support normal.
+    params = ScoringParams(approach="support")
     res = score_frame(slab_scene(tilt), params, method=method, approach=DOWN, rng=0)
     g = res.grasps[0]
     assert g.fallback == (expected_g < params.s_min)
@@ -181,7 +180,10 @@ def test_cam2base_gives_the_pose_in_the_base_frame():
     T[:3, 3] = [0.4, 0.1, 1.2]
     frame = slab_scene().replace(cam2base=T)
     g = score_frame(frame, approach=DOWN).grasps[0]
-    np.testing.assert_allclose(g.grasp2base, T @ g.grasp2cam)
+    # By hand: a half turn about x maps (x, y, z) to (x, -y, -z), then the offset.
+    x, y, z = g.point_m
+    np.testing.assert_allclose(g.grasp2base[:3, 3], [0.4 + x, 0.1 - y, 1.2 - z], atol=1e-9)
+    np.testing.assert_allclose(g.grasp2base[:3, 2], [0.0, 0.0, -1.0], atol=1e-9)  # cup goes down
     np.testing.assert_allclose(g.grasp2cam[:3, 2], DOWN)
 
 
@@ -207,12 +209,21 @@ def test_bad_arguments():
         score_frame(frame, method="pca")
     with pytest.raises(ValueError, match="approach must be a finite non-zero 3-vector"):
         score_frame(frame, approach=[0, 0, 0])
-    with pytest.raises(ValueError, match="params must be a ScoringParams"):
+    with pytest.raises(TypeError, match="params must be a ScoringParams"):
         score_frame(frame, {"s_min": 0.3})
+    with pytest.raises(TypeError, match="frame must be a geosuction.Frame"):
+        score_frame(None)
+    with pytest.raises(TypeError, match="frame must be a geosuction.Frame"):
+        score_frame("frame.npz")
 
 
-def test_arc_normalisation_is_an_explicit_option():
+def test_arc_normalisation_changes_the_flatness_of_a_noisy_top():
+    # object_max rescales by the object's own worst spread: the same pixel gets a
+    # different flatness than under the absolute rule (a check that can fail).
     frame = slab_scene(noise=0.001)
-    p = ScoringParams(flatness_norm="object_max")
-    res = score_frame(frame, p, method="sobel", approach=DOWN, rng=0)
-    assert res.params["flatness_norm"] == "object_max" and res.grasps[0] is not None
+    absolute = score_frame(frame, ScoringParams(approach="support"), method="sobel",
+                           approach=DOWN, rng=0)
+    relative = score_frame(frame, ScoringParams(approach="support", flatness_norm="object_max"),
+                           method="sobel", approach=DOWN, rng=0)
+    assert relative.params["flatness_norm"] == "object_max"
+    assert not np.allclose(np.nan_to_num(absolute.score_map), np.nan_to_num(relative.score_map))

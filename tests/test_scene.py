@@ -1,24 +1,14 @@
-"""Support plane, local RANSAC and the offline segmenter on analytic scenes."""
+"""Scene geometry (support plane, offline segmenter) and local RANSAC on analytic scenes."""
 
 import numpy as np
 import pytest
 
 from geosuction import Intrinsics, depth_to_points
 from geosuction.analytic import Box, Plane, Sphere, make_frame, render, rotation_matrix
-from geosuction.planes import fit_plane_lstsq, fit_support_plane, local_ransac
-from geosuction.segment import depth_edges, segment_objects
+from geosuction.methods.ransac import local_ransac
+from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
-
-
-def test_lstsq_plane_recovers_plane():
-    rng = np.random.default_rng(1)
-    n = np.array([0.2, -0.3, -0.93])
-    n /= np.linalg.norm(n)
-    xy = rng.uniform(-1, 1, (200, 2))
-    z = (-0.8 - n[0] * xy[:, 0] - n[1] * xy[:, 1]) / n[2]
-    normal, d = fit_plane_lstsq(np.c_[xy, z])
-    assert abs(normal @ n) == pytest.approx(1.0, abs=1e-9)
 
 
 def test_support_plane_ignores_objects_and_is_seeded():
@@ -64,12 +54,24 @@ def test_local_ransac_rms_grows_with_noise():
     assert rms_by_noise[0] < 0.5e-3 < rms_by_noise[1]
 
 
-def test_strided_ransac_fills_every_valid_pixel():
-    depth, _ = render([Plane((0, 0, -1.0), 0.5)], K)
+@pytest.mark.parametrize("stride", [2, 3])
+def test_strided_ransac_fills_every_valid_pixel_with_the_planes_values(stride):
+    n = rotation_matrix((1, 1, 0), np.radians(35)) @ np.array([0, 0, -1.0])
+    depth, _ = render([Plane(tuple(n), 0.5)], K)
+    rng = np.random.default_rng(4)
+    depth = depth + rng.normal(0, 0.0004, depth.shape).astype(np.float32)
     points, valid = depth_to_points(depth, K)
-    _, _, ok = local_ransac(points, valid, radius_m=0.0075, window_radius_px=6,
-                            inlier_tol_m=0.001, stride=3, rng=0)
+    normals, rms, ok = local_ransac(points, valid, radius_m=0.0075, window_radius_px=6,
+                                    inlier_tol_m=0.002, stride=stride, rng=0)
     assert ok[valid].all()
+    # The filled values are the plane's: normals (each from one noisy triplet) a few
+    # degrees off, facing the camera, and an RMS of the order of the noise.
+    inner = np.zeros_like(ok)
+    inner[10:-10, 10:-10] = True
+    err = np.degrees(np.arccos(np.clip(np.abs(normals[inner] @ n), 0, 1)))
+    assert np.median(err) < 5 and np.percentile(err, 95) < 12
+    assert (np.einsum("ij,ij->i", normals[ok], points[ok]) < 0).all()
+    assert 0.0001 < np.median(rms[inner]) < 0.0006
 
 
 def test_depth_edges_mark_steps():
