@@ -729,6 +729,41 @@ def test_run_cell_picks_each_object_and_rescans_on_change():
     assert len(scored) == 3
 
 
+def test_ctrl_c_in_a_pick_inside_the_loop_is_made_safe_once():
+    from geosuction.frame import Frame, Intrinsics
+
+    K = Intrinsics(100, 100, 20, 20, 40, 40)
+    frame = Frame(rgb=np.zeros((40, 40, 3), np.uint8), depth_m=np.full((40, 40), 0.6, np.float32),
+                  intrinsics=K, cam2base=CAM2BASE, masks=np.zeros((1, 40, 40), bool))
+
+    def score(f):
+        return FrameResult(method="sobel", objects=(make_object([[0, 0, 0.5]]),),
+                           approach=np.array([0, 0, 1.0]), approach_source="test", params={})
+
+    robot = FakeRobot(fail_on=("moveL", 1), failure="interrupt")
+    with pytest.raises(KeyboardInterrupt) as info:
+        ur.run_cell(lambda: frame, lambda f: f, score, *interfaces(robot), base_config(),
+                    sleep=lambda s: None, log=lambda m: None)
+    assert len(info.value.__notes__) == 1 and "motion stopped, vacuum off" in info.value.__notes__[0]
+    assert robot.names().count("stopL") == 1 and not robot.vacuum
+
+
+def test_an_old_ur_rtde_without_the_ik_check_refuses_to_move():
+    robot = FakeRobot()
+    control, receive, io = interfaces(robot)
+
+    class OldControl:  # an ur_rtde from before the IK check
+        def __getattr__(self, name):
+            if name == "getInverseKinematicsHasSolution":
+                raise AttributeError(name)
+            return getattr(control, name)
+
+    old = OldControl()
+    out = ur.pick_object(make_object([[0, 0, 0.5]]), old, receive, io, base_config(),
+                         cam2base=CAM2BASE, sleep=lambda s: None)
+    assert out.status == "failed" and "upgrade ur-rtde" in out.reason and robot.calls == []
+
+
 def test_lost_connection_at_vacuum_off_is_reported():
     robot = FakeRobot(seals=[False])
     control, receive, _ = interfaces(robot)

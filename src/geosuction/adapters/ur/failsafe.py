@@ -144,8 +144,8 @@ def abort(link: Link, exc: BaseException, *, outcome: Callable[[str], Any] | Non
     ----------
     link : Link
     exc : BaseException
-        What interrupted the work. A :class:`RobotError` that was already
-        made safe is re-raised untouched.
+        What interrupted the work. An exception already made safe by an
+        inner handler (``made_safe`` set) is re-raised untouched.
     outcome : callable, optional
         ``outcome(report)`` builds the value stored in ``RobotError.outcome``.
     convert : bool
@@ -154,7 +154,7 @@ def abort(link: Link, exc: BaseException, *, outcome: Callable[[str], Any] | Non
         camera and detector errors itself). ``KeyboardInterrupt`` and other
         non-``Exception`` signals are always re-raised as they are, noted.
     """
-    if isinstance(exc, RobotError) and exc.made_safe:
+    if getattr(exc, "made_safe", False):  # an inner handler already stopped and reported
         raise exc
     cause = _describe(link, exc)
     report = f"{cause}; {make_safe(link)}"
@@ -163,4 +163,5 @@ def abort(link: Link, exc: BaseException, *, outcome: Callable[[str], Any] | Non
         raise RobotError(report, outcome=None if outcome is None else outcome(report),
                          made_safe=True) from exc
     exc.add_note(report)
+    exc.made_safe = True  # so an outer handler (run_cell around a pick) does not repeat it
     raise exc

@@ -124,6 +124,9 @@ def controller_problem(control: Any, name: str, pose: Any) -> str | None:
     ur_rtde issue #65). ur_rtde errors propagate (the caller stops the robot).
     """
     p = [float(v) for v in pose]
+    if not hasattr(control, "getInverseKinematicsHasSolution"):
+        return ("this ur_rtde has no getInverseKinematicsHasSolution, so reachability cannot be "
+                "checked: upgrade ur-rtde (1.6 has it)")
     if not control.isPoseWithinSafetyLimits(p):
         return f"the controller reports the {name} pose outside its safety limits"
     if not control.getInverseKinematicsHasSolution(p):
