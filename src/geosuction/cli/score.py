@@ -18,7 +18,7 @@ import numpy as np
 
 from ..frame import Frame
 from ..io import read_frame, write_json, write_png
-from ..params import ScoringParams, params_from_mapping
+from ..params import PRESETS, ScoringParams, params_from_mapping, preset
 from ..pipeline import METHODS, score_frame
 from ..result import FrameResult
 
@@ -46,10 +46,23 @@ OVERRIDES = {
 }
 
 
-def load_params(config: str | None, overrides: dict[str, Any]) -> ScoringParams:
-    """Parameters from an optional TOML file (table ``[scoring]`` or top level),
-    then command-line overrides in user units."""
-    params = ScoringParams()
+def _parse_param(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with VALUE read as TOML (numbers, true/false, "strings"; bare words too)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"--param must be KEY=VALUE, got {text!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key.strip(), parsed
+
+
+def load_params(config: str | None, overrides: dict[str, Any], preset_name: str = "default",
+                params_kv: tuple[str, ...] = ()) -> ScoringParams:
+    """Parameters: the preset, then an optional TOML file (table ``[scoring]`` or top
+    level), then ``--param KEY=VALUE`` and the named overrides, in user units."""
+    params = preset(preset_name)
     if config:
         try:
             with open(config, "rb") as fh:
@@ -65,7 +78,8 @@ def load_params(config: str | None, overrides: dict[str, Any]) -> ScoringParams:
             params = params_from_mapping(table, params)
         except ValueError as exc:
             raise ValueError(f"{config}: {exc}") from None
-    given = {k: v for k, v in overrides.items() if v is not None}
+    given = dict(_parse_param(t) for t in params_kv)
+    given.update({k: v for k, v in overrides.items() if v is not None})
     return params_from_mapping(given, params) if given else params
 
 
@@ -137,7 +151,13 @@ def _add_override_options(func):
 @click.option("--overlay", type=click.Path(dir_okay=False),
               help="Heatmap PNG (several frames/methods: suffixed _<frame>_<method>).")
 @click.option("--config", type=click.Path(dir_okay=False), help="TOML file with scoring parameters.")
-@click.option("--approach", help="Approach direction x,y,z in the camera frame (default: support plane).")
+@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="default",
+              show_default=True, help="Parameter set: the robust defaults or the paper's rules.")
+@click.option("--param", "params_kv", multiple=True, metavar="KEY=VALUE",
+              help="A scoring parameter (docs/methods.md), e.g. approach=normal, knn_k=20; "
+                   "repeatable.")
+@click.option("--approach", help="Support approach x,y,z in the camera frame (default: minus "
+                                 "the support-plane normal).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for the RANSAC stages.")
 @click.option("--profile", is_flag=True, help="Print per-stage times (ms) on stderr.")
 @click.option("--prompt", help="Detect objects from this text first (see 'geosuction detect').")
@@ -147,14 +167,14 @@ def _add_override_options(func):
 @click.option("--segmenter", type=click.Choice(["sam2", "grabcut"]), default=None,
               help="Box-to-mask segmenter for detected boxes (default grabcut).")
 @_add_override_options
-def score(frames, method, as_json, out, overlay, config, approach, seed, profile, prompt,
-          prompt_file, detector, segmenter, **overrides):
+def score(frames, method, as_json, out, overlay, config, preset_name, params_kv, approach, seed,
+          profile, prompt, prompt_file, detector, segmenter, **overrides):
     """Score saved frames (.npz, or .db3/.bag recordings): one grasp per object.
 
     Exit codes: 0 a grasp for at least one object, 1 no grasp, 2 bad input.
     """
     try:
-        params = load_params(config, overrides)
+        params = load_params(config, overrides, preset_name, params_kv)
         approach_vec = _parse_vector(approach)
     except ValueError as exc:
         click.echo(f"geosuction score: {exc}", err=True)
