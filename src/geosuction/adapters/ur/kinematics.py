@@ -35,15 +35,11 @@ def tool_orientation(approach_base: Any, x_reference: Any = (1.0, 0.0, 0.0)) -> 
     A round cup is symmetric about its axis, so the rotation about z is free:
     tool x is ``x_reference`` (typically the capture pose's tool x-axis)
     projected onto the plane normal to the approach, which keeps the wrist
-    from spinning. When the reference is (nearly) parallel to the approach,
-    base x is used, or base y when the approach is along base x.
-    ``ValueError`` for a zero or non-finite approach.
+    from spinning. This is :func:`geosuction.pose.approach_frame` in the base
+    frame (base y, then base x, when the reference is parallel to the
+    approach). ``ValueError`` for a zero or non-finite approach.
     """
-    z = _unit(approach_base, "approach")
-    hint = np.asarray(x_reference, dtype=np.float64).reshape(3)
-    if not np.all(np.isfinite(hint)) or np.linalg.norm(hint - (hint @ z) * z) < 1e-6:
-        hint = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    return approach_frame(z, hint)
+    return approach_frame(_unit(approach_base, "approach"), x_reference)
 
 
 def approach_tilt_rad(approach_base: Any) -> float:
