@@ -19,13 +19,12 @@ import numpy as np
 from ...cell import CellConfig
 from ...frame import Frame
 from ...result import FrameResult, ObjectResult
+from ..realsense.common import RECORDING_SUFFIXES
 from .execution import PickOutcome, move_to, pick_object, prepare_robot
 from .loop import run_cell
 from .planning import PickPlan, plan_object
 
 __all__ = ["DRY_RUN_DEFAULTS", "PickReport", "pick", "read_any_frame", "run", "score_for_cell"]
-
-RECORDING_SUFFIXES = (".db3", ".bag")
 
 #: The cell a dry run without ``--config`` plans with: the built-in defaults, no seal
 #: sensor (acknowledged: nothing moves), and the frame's own cam2base (there is no other).
