@@ -9,7 +9,7 @@ HEAVY = ["open3d", "torch", "transformers", "google.genai", "pyrealsense2", "rtd
          "geosuction.adapters.sam2", "geosuction.adapters.local_detector",
          "geosuction.adapters.realsense", "geosuction.adapters.ur", "geosuction.synth",
          "geosuction.evaluate", "geosuction.detection", "geosuction.perception",
-         "geosuction.cli"]
+         "geosuction.cell", "geosuction.cli"]
 
 
 def _loaded_after(statement: str, modules: list[str]) -> list[str]:
