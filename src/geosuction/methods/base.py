@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 __all__ = ["ObjectContext", "SurfaceEstimate", "Method", "normal_spread", "spread_flatness",
-           "check_fields"]
+           "spread_estimate", "check_fields"]
 
 
 @dataclass(frozen=True)
@@ -193,3 +193,22 @@ def spread_flatness(sigma: np.ndarray, floor: float, sigma_tol: float, *,
         raise ValueError(f"norm must be 'absolute' or 'object_max', got {norm!r}")
     f = np.clip(f, 0.0, 1.0)
     return np.where(finite, f, np.float32(0.0)).astype(np.float32)
+
+
+def spread_estimate(normals: np.ndarray, ok: np.ndarray, ctx: ObjectContext,
+                    query: np.ndarray | None, normals_ms: float) -> SurfaceEstimate:
+    """The estimate of a normal-spread method (KNN, Sobel) from its normals.
+
+    The statistic is :func:`normal_spread` over the cup window; with
+    ``query`` only those pixels are kept (the filters are dense: every pixel
+    costs the same, so nothing is saved by evaluating fewer).
+    """
+    import time
+
+    t = time.perf_counter()
+    sigma = normal_spread(normals, ok, ctx.window_px)
+    if query is not None:
+        ok = ok & query
+        sigma = np.where(ok, sigma, np.float32(np.inf))
+    return SurfaceEstimate(normals, sigma, ok, {"normals": normals_ms,
+                                                "statistic": (time.perf_counter() - t) * 1e3})

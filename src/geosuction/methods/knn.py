@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from ..moments import local_planes, smallest_eigenvectors
-from .base import Method, ObjectContext, SurfaceEstimate, check_fields, normal_spread, spread_flatness
+from .base import Method, ObjectContext, SurfaceEstimate, check_fields, spread_estimate, spread_flatness
 
 __all__ = ["KnnParams", "METHOD", "normals_knn", "normals_pca_window", "KNN_SEARCHES"]
 
@@ -113,13 +113,7 @@ def estimate(points, valid, *, ctx: ObjectContext, params: KnnParams, rng=None,
     else:
         normals, ok = normals_knn(points, valid, k=params.k, center=params.center,
                                   search=params.search, window_radius_px=params.window_radius_px)
-    t_n, t = (time.perf_counter() - t) * 1e3, time.perf_counter()
-    sigma = normal_spread(normals, ok, ctx.window_px)
-    if query is not None:  # dense filters: every pixel costs the same; keep the asked ones
-        ok = ok & query
-        sigma = np.where(ok, sigma, np.float32(np.inf))
-    return SurfaceEstimate(normals, sigma, ok, {"normals": t_n,
-                                                "statistic": (time.perf_counter() - t) * 1e3})
+    return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
 
 
 def flatness(statistic, floor: float, *, ctx: ObjectContext, params: KnnParams,

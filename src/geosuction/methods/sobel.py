@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from ..cloud import orient_to_camera
-from .base import Method, ObjectContext, SurfaceEstimate, check_fields, normal_spread, spread_flatness
+from .base import Method, ObjectContext, SurfaceEstimate, check_fields, spread_estimate, spread_flatness
 
 __all__ = ["SobelParams", "METHOD", "normals_sobel", "normals_sobel_pixel"]
 
@@ -120,13 +120,7 @@ def estimate(points, valid, *, ctx: ObjectContext, params: SobelParams, rng=None
         normals, ok = normals_sobel(points, valid, b)
     else:
         normals, ok = normals_sobel_pixel(points, valid)
-    t_n, t = (time.perf_counter() - t) * 1e3, time.perf_counter()
-    sigma = normal_spread(normals, ok, ctx.window_px)
-    if query is not None:  # dense filters: every pixel costs the same; keep the asked ones
-        ok = ok & query
-        sigma = np.where(ok, sigma, np.float32(np.inf))
-    return SurfaceEstimate(normals, sigma, ok, {"normals": t_n,
-                                                "statistic": (time.perf_counter() - t) * 1e3})
+    return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
 
 
 def flatness(statistic, floor: float, *, ctx: ObjectContext, params: SobelParams,
