@@ -117,8 +117,14 @@ def _disk(radius_px):
 
 
 def score_object_paper_style(frame, mask, method, params, approach, rng=0):
-    """Score one mask the paper-style way; returns ``(pixel_uv, point_m)``."""
+    """Score one mask the paper-style way; returns ``(pixel_uv, point_m)``.
+
+    ``params`` should be ``geosuction.params.preset("paper")``: the method
+    constants (k, sigma_tol, hypotheses, tolerances) come from its
+    ``for_method(method)``.
+    """
     rng = np.random.default_rng(rng)
+    mp = params.for_method(method)
     K = frame.intrinsics
     P = _backproject(frame.depth_m, K)
     mask = mask & (frame.depth_m > 0)
@@ -126,14 +132,14 @@ def score_object_paper_style(frame, mask, method, params, approach, rng=0):
     r_px = params.cup_radius_m * K.f_px / z_med
     window = max(3, int(round(2 * r_px)) | 1)
     if method == "knn":
-        N = _knn_normals(P, mask, params.knn_k)
-        F = _window_flatness(N, window, params.sigma_tol)
+        N = _knn_normals(P, mask, mp.k)
+        F = _window_flatness(N, window, mp.sigma_tol)
     elif method == "sobel":
         N = _sobel_normals(P, mask)
-        F = _window_flatness(N, window, params.sigma_tol)
+        F = _window_flatness(N, window, mp.sigma_tol)
     elif method == "ransac":
-        N, F = _ransac(P, mask, params.cup_radius_m, params.inlier_tol_m, params.seal_tol_m,
-                       params.ransac_hypotheses, rng)
+        N, F = _ransac(P, mask, params.cup_radius_m, mp.inlier_tol_m, mp.seal_tol_m,
+                       mp.hypotheses, rng)
         dist_px = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
         F = F * np.clip(dist_px * P[..., 2] / K.f_px / params.cup_radius_m, 0, 1)
     else:

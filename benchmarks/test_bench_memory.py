@@ -19,6 +19,7 @@ import tracemalloc
 
 import pytest
 from _registry import record
+from conftest import TARGETS
 from _scenes import REALDATA_REASON, REFERENCE_FRAME, box_scene, realdata_dir
 
 import geosuction as gs
@@ -88,4 +89,4 @@ def test_peak_memory(tmp_path, which, method):
     record(f"memory/{method}/{which}", None, rss_peak_mb=child["rss_peak_mb"],
            tracemalloc_peak_mb=peak / 2**20, child_baseline_mb=child["baseline_mb"],
            how=child["how"])
-    assert child["rss_peak_mb"] >= 0
+    assert 0 <= child["rss_peak_mb"] <= TARGETS["peak_memory_mb"], child

@@ -27,7 +27,8 @@ from paper_style import score_object_paper_style
 
 import geosuction as gs
 from geosuction.analytic import rotation_matrix
-from geosuction.pipeline import estimate_approach
+from geosuction.params import params_from_mapping, preset
+from geosuction.scene import estimate_approach
 
 METHODS = ["sobel", "knn", "ransac"]
 ROUNDS = {"sobel": 25, "knn": 9, "ransac": 5}
@@ -133,9 +134,24 @@ def reference():
     return frame, mask, a
 
 
-IMPLS = [("sobel", "ours"), ("sobel", "paper_style"), ("knn", "ours"), ("knn", "ours_window"),
-         ("knn", "paper_style"), ("ransac", "ours"), ("ransac", "ours_stride2"),
-         ("ransac", "paper_style")]
+IMPLS = [("sobel", "ours"), ("sobel", "paper_style"), ("knn", "ours"), ("knn", "ours_k_exact"),
+         ("knn", "ours_window"), ("knn", "paper_style"), ("ransac", "ours"),
+         ("ransac", "ours_stride2"), ("ransac", "paper_style")]
+
+
+def _impl_params(impl):
+    """``ours``: the defaults. The k-neighbour KNN cases (``ours_k_exact``, ``ours_window``)
+    run the paper preset (neighbourhood "k", k = 30) with the exact or the window search;
+    ``paper_style`` takes its constants from the paper preset too."""
+    if impl == "ours_k_exact":
+        return params_from_mapping({"knn_search": "exact"}, preset("paper"))
+    if impl == "ours_window":
+        return params_from_mapping({"knn_search": "window"}, preset("paper"))
+    if impl == "ours_stride2":
+        return params_from_mapping({"ransac_stride": 2}, gs.ScoringParams())
+    if impl == "paper_style":
+        return preset("paper")
+    return gs.ScoringParams()
 
 
 @pytest.mark.parametrize("method, impl", IMPLS, ids=[f"{m}-{i}" for m, i in IMPLS])
@@ -143,11 +159,7 @@ def test_reference_object(benchmark, reference, method, impl):
     """The issue's comparison: one object, full scoring, geosuction vs the paper-style scorer."""
     frame, mask, a = reference
     one = frame.with_masks(mask[None])
-    params = gs.ScoringParams()
-    if impl == "ours_window":
-        params = params.replace(knn_search="window")
-    if impl == "ours_stride2":
-        params = params.replace(ransac_stride=2)
+    params = _impl_params(impl)
     if impl == "paper_style":
         rounds = {"sobel": 7, "knn": 5, "ransac": 3}[method]
         (uv, point), _ = run_rounds(

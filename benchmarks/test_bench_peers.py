@@ -11,8 +11,9 @@ from _registry import record
 from _scenes import REALDATA_REASON, REFERENCE_FRAME, REFERENCE_OBJECT, box_scene, real_frame
 
 import geosuction as gs
-from geosuction.normals import normals_knn
-from geosuction.pipeline import estimate_approach
+from geosuction.methods.knn import normals_knn
+from geosuction.params import preset
+from geosuction.scene import estimate_approach
 
 o3d = pytest.importorskip("open3d", reason="open3d missing: pip install 'geosuction[bench]'")
 
@@ -49,7 +50,13 @@ def _get_cloud(kind):
 @pytest.mark.parametrize("impl", ["ours", "ours_window", "open3d"])
 @pytest.mark.parametrize("kind", _clouds())
 def test_knn_normals(benchmark, kind, impl):
-    """k=30 KNN normals of the same points; Open3D's time excludes building its PointCloud."""
+    """k=30 KNN normals of the same points; Open3D's time excludes building its PointCloud.
+
+    geosuction runs the paper preset's KNN (neighbourhood "k", k = 30), the one
+    that matches Open3D's ``KDTreeSearchParamKNN(30)``.
+    """
+    kp = preset("paper").for_method("knn")
+    assert kp.neighbourhood == "k" and kp.k == 30
     points, valid = _get_cloud(kind)
     xyz = points[valid].astype(np.float64)
     if impl == "open3d":
@@ -65,14 +72,16 @@ def test_knn_normals(benchmark, kind, impl):
         benchmark.pedantic(run, setup=setup, rounds=ROUNDS, warmup_rounds=1)
         pc = run(setup()[0][0])
         n = np.asarray(pc.normals)
-        ours, _ = normals_knn(points, valid, k=30)
+        ours, _ = normals_knn(points, valid, k=kp.k, center=kp.center)
         agree = float(np.median(np.abs(np.einsum("ij,ij->i", n, ours[valid]))))
         record(f"peer/knn_normals/{kind}/{impl}", benchmark, n_points=int(len(xyz)),
                median_abs_dot_with_geosuction=agree)
         assert agree > 0.999
         return
     search = "window" if impl == "ours_window" else "exact"
-    benchmark.pedantic(normals_knn, args=(points, valid), kwargs=dict(k=30, search=search),
+    benchmark.pedantic(normals_knn, args=(points, valid),
+                       kwargs=dict(k=kp.k, center=kp.center, search=search,
+                                   window_radius_px=kp.window_radius_px),
                        rounds=ROUNDS, warmup_rounds=1)
     record(f"peer/knn_normals/{kind}/{impl}", benchmark, n_points=int(len(xyz)))
 
