@@ -4,7 +4,8 @@
 scipy (the seal model ray-casts through a caster object you pass in); the
 experiments (:mod:`.experiments`, one module per experiment) render scenes
 with :mod:`geosuction.synth` (extra ``sim``, Open3D) and ``plots`` uses
-matplotlib. Nothing heavy is imported here.
+matplotlib; :mod:`.realframes` is the independent seal check on real frames
+(``geosuction evaluate``). Nothing heavy is imported here.
 """
 
 from .experiments import (

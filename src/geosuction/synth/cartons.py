@@ -345,6 +345,8 @@ def _stable_rotation(mesh: Mesh, rng: np.random.Generator) -> np.ndarray:
     """
     from scipy.spatial import ConvexHull
 
+    from ..pose import approach_frame
+
     v = mesh.vertices
     _, com = mesh.volume_and_centroid()
     hull = ConvexHull(v)
@@ -367,9 +369,7 @@ def _stable_rotation(mesh: Mesh, rng: np.random.Generator) -> np.ndarray:
         n = normals[j]
         idx = np.unique(hull.simplices[group == g])
         # 2-D basis of the facet plane; is the projected centre of mass inside?
-        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
+        e1, e2 = approach_frame(n)[:, :2].T
         pts = np.stack([v[idx] @ e1, v[idx] @ e2], axis=1)
         q = np.array([com @ e1, com @ e2])
         inside = False
