@@ -47,16 +47,21 @@ from .paper import PAPER_TABLE_II
 __all__ = ["BREAKDOWN", "SUITES", "run_grasp"]
 
 SUITES = ("paper", "field")
-#: The field suite's breakdown: condition -> (record key, [(label, test)]).
+#: The field suite's breakdown: condition -> (record key, bins); a bin is a
+#: category, or ``(label, low, high)`` for ``low <= value < high``.
 BREAKDOWN = {
-    "camera tilt": ("camera_tilt_deg", [("0-15 deg", lambda x: x < 15), ("15-30 deg", lambda x: 15 <= x < 30),
-                                        ("30-50 deg", lambda x: x >= 30)]),
-    "distance": ("camera_distance_m", [("0.30-0.40 m", lambda x: x < 0.4), ("0.40-0.50 m", lambda x: 0.4 <= x < 0.5),
-                                       ("0.50-0.60 m", lambda x: x >= 0.5)]),
-    "support": ("support", [("conveyor", lambda x: x == "conveyor"), ("tabletop", lambda x: x == "tabletop")]),
-    "mask error": ("mask_error", [(k, (lambda k: lambda x: x == k)(k))
-                                  for k in ("none", "dilate", "erode", "jitter", "bleed")]),
+    "camera tilt": ("camera_tilt_deg", [("0-15 deg", 0, 15), ("15-30 deg", 15, 30), ("30-50 deg", 30, 90)]),
+    "distance": ("camera_distance_m", [("0.30-0.40 m", 0, 0.4), ("0.40-0.50 m", 0.4, 0.5),
+                                       ("0.50-0.60 m", 0.5, 1.0)]),
+    "support": ("support", ["conveyor", "tabletop"]),
+    "mask error": ("mask_error", ["none", "dilate", "erode", "jitter", "bleed"]),
 }
+
+
+def _in_bin(value, b) -> bool:
+    if isinstance(b, str):
+        return value == b
+    return b[1] <= value < b[2]
 
 
 def _suite_setup(suite: str, resolution):
@@ -159,9 +164,9 @@ def _breakdown(records: list[dict], methods, labels) -> list[dict]:
     """Success per field condition (all levels pooled): one row per condition bin."""
     rows = []
     for condition, (key, bins) in BREAKDOWN.items():
-        for name, test in bins:
-            sel = [r for r in records if r.get(key) is not None and test(r[key])]
-            rows.append({"condition": condition, "bin": name, "sim": {
+        for b in bins:
+            sel = [r for r in records if r.get(key) is not None and _in_bin(r[key], b)]
+            rows.append({"condition": condition, "bin": b if isinstance(b, str) else b[0], "sim": {
                 label: {m: _cell([r for r in sel if r["method"] == m and r["preset"] == label])[0]
                         for m in methods} for label in labels}})
     return rows
