@@ -100,8 +100,16 @@ def _filter(image: np.ndarray, kernel: np.ndarray | int) -> np.ndarray:
     return cv2.filter2D(image, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
 
 
+def _kernel_reach(kernel: np.ndarray | int) -> tuple[int, int]:
+    """Half-extent (rows, cols) of a window: how far a pixel's window reaches."""
+    if isinstance(kernel, (int, np.integer)):
+        return int(kernel) // 2, int(kernel) // 2
+    return kernel.shape[0] // 2, kernel.shape[1] // 2
+
+
 def window_moments(
-    points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int
+    points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int, *,
+    origin: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Count, mean and covariance of the valid points in a window around every pixel.
 
@@ -113,6 +121,9 @@ def window_moments(
     kernel : int or (k, k) array
         An odd side for a square window, or a 0/1 footprint (e.g. a disk from
         :func:`geosuction.footprint.disk_kernel`).
+    origin : (3,) float, optional
+        The point the sums are centred on (default: the mean of the valid
+        points); the covariance does not depend on it, its rounding does.
 
     Returns
     -------
@@ -121,39 +132,52 @@ def window_moments(
     cov : (6, H, W) float64, m^2: xx, xy, xz, yy, yz, zz of the population
         covariance (divided by count).
     """
-    m = valid.astype(np.float64)
+    h, w = valid.shape
     if not valid.any():
         z = np.zeros(valid.shape)
         return z, np.zeros(valid.shape + (3,)), np.zeros((6,) + valid.shape)
-    origin = points[valid].astype(np.float64).mean(axis=0)
-    c = [np.where(valid, points[..., i].astype(np.float64) - origin[i], 0.0) for i in range(3)]
-    layers = [m, c[0], c[1], c[2],
-              c[0] * c[0], c[0] * c[1], c[0] * c[2], c[1] * c[1], c[1] * c[2], c[2] * c[2]]
+    if origin is None:
+        origin = points[valid].astype(np.float64).mean(axis=0)
+    # The ten moment layers, written straight into channel-last groups of
+    # four (cv2 filters at most 4 channels per call in some builds): no
+    # cv2.merge / cv2.split copies.
+    groups = [np.empty((h, w, 4)), np.empty((h, w, 4)), np.empty((h, w, 2))]
+    layer = [g[..., i] for g in groups for i in range(g.shape[2])]
+    np.copyto(layer[0], valid)
+    for i in range(3):
+        np.subtract(points[..., i], origin[i], out=layer[1 + i], dtype=np.float64)
+        layer[1 + i][~valid] = 0.0
+    c0, c1, c2 = layer[1], layer[2], layer[3]
+    for j, (a, b) in enumerate(((c0, c0), (c0, c1), (c0, c2), (c1, c1), (c1, c2), (c2, c2))):
+        np.multiply(a, b, out=layer[4 + j])
     out = []
-    # cv2 filters at most 4 channels per call in some builds: filter in groups.
-    for start in range(0, len(layers), 4):
-        group = layers[start : start + 4]
-        res = _filter(cv2.merge(group), kernel)
-        out.extend(cv2.split(res) if res.ndim == 3 else [res])
+    for g in groups:
+        res = _filter(g, kernel)
+        out.extend(res[..., i] for i in range(res.shape[2]))
     count = out[0]
     inv = 1.0 / np.maximum(count, 1.0)
     mx, my, mz = out[1] * inv, out[2] * inv, out[3] * inv
     cov = np.empty((6,) + valid.shape)
-    cov[0] = out[4] * inv - mx * mx
-    cov[1] = out[5] * inv - mx * my
-    cov[2] = out[6] * inv - mx * mz
-    cov[3] = out[7] * inv - my * my
-    cov[4] = out[8] * inv - my * mz
-    cov[5] = out[9] * inv - mz * mz
-    mean = np.stack([mx + origin[0], my + origin[1], mz + origin[2]], axis=-1)
+    for j, (a, b) in enumerate(((mx, mx), (mx, my), (mx, mz), (my, my), (my, mz), (mz, mz))):
+        np.multiply(out[4 + j], inv, out=cov[j])
+        cov[j] -= a * b
+    mean = np.empty((h, w, 3))
+    np.add(mx, origin[0], out=mean[..., 0])
+    np.add(my, origin[1], out=mean[..., 1])
+    np.add(mz, origin[2], out=mean[..., 2])
     return count, mean, cov
 
 
 def local_planes(
     points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int, *,
-    where: np.ndarray | None = None, min_count: int = 6,
+    where: np.ndarray | None = None, min_count: float = 6,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The least-squares plane of the valid points in a window around every pixel.
+
+    Only the bounding box of ``where``, widened by the window's reach, is
+    filtered (a cup-plane query on an object's interior skips the crop's
+    margin); the sums are centred on the mean of all valid points, as in
+    :func:`window_moments`, so the result does not depend on that box.
 
     Parameters
     ----------
@@ -164,30 +188,45 @@ def local_planes(
         Window: odd side of a square, or a 0/1 footprint.
     where : (H, W) bool, optional
         Pixels to solve for (default ``valid``).
-    min_count : int
+    min_count : float
         Fewer valid pixels in a window give no plane.
 
     Returns
     -------
     normals : (H, W, 3) float32, unit, facing the camera (zeros where not ok)
     rms_m : (H, W) float32, RMS point-to-plane distance (inf where not ok)
-    count : (H, W) float32, valid pixels in the window
+    count : (H, W) float32, valid pixels in the window (0 outside the box
+        filtered: with the default ``where`` that is every pixel whose window
+        holds a valid pixel)
     ok : (H, W) bool
     """
     from .cloud import orient_to_camera
 
     h, w = valid.shape
     where = valid if where is None else where
-    count, mean, cov = window_moments(points, valid, kernel)
-    ok = where & (count >= min_count)
     normals = np.zeros((h, w, 3), dtype=np.float32)
     rms = np.full((h, w), np.inf, dtype=np.float32)
-    if ok.any():
-        n, lam = smallest_eigenvectors(*(cv[ok] for cv in cov), return_eigenvalue=True)
-        n = orient_to_camera(n, mean[ok])
+    count_full = np.zeros((h, w), dtype=np.float32)
+    ok = np.zeros((h, w), dtype=bool)
+    bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(where, dtype=bool).view(np.uint8))
+    if bw == 0 or not valid.any():
+        return normals, rms, count_full, ok
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    ry, rx = _kernel_reach(kernel)
+    r0, r1 = max(br - ry, 0), min(br + bh + ry, h)
+    c0, c1 = max(bc - rx, 0), min(bc + bw + rx, w)
+    box = (slice(r0, r1), slice(c0, c1))
+    count, mean, cov = window_moments(points[box], valid[box], kernel, origin=origin)
+    count_full[box] = count
+    okb = where[box] & (count >= min_count)
+    if okb.any():
+        n, lam = smallest_eigenvectors(*(cv[okb] for cv in cov), return_eigenvalue=True)
+        n = orient_to_camera(n, mean[okb])
         good = np.all(np.isfinite(n), axis=1)
-        rr, cc = np.nonzero(ok)
-        normals[rr[good], cc[good]] = n[good]
-        rms[rr[good], cc[good]] = np.sqrt(lam[good])
-        ok[rr[~good], cc[~good]] = False
-    return normals, rms, count.astype(np.float32), ok
+        rr, cc = np.nonzero(okb)
+        rr, cc = rr[good] + r0, cc[good] + c0
+        normals[rr, cc] = n[good]
+        rms[rr, cc] = np.sqrt(lam[good])
+        ok[rr, cc] = True
+    return normals, rms, count_full, ok
+
