@@ -1,0 +1,168 @@
+"""``geosuction export SOURCE... --out DIR``: SuctionNet-1Billion result files.
+
+SOURCE is a GraspNet scene URI or folder (``graspnet:/data/scenes?scenes=100-129``,
+with ``--scenes``/``--camera``/``--views``), or ``.npz`` frames (files, a
+directory, a glob) that become consecutive views of ``--scene-id``. The
+evaluator's layout, rows and rules: :mod:`geosuction.datasets.suctionnet`.
+
+Output: a line per view on stderr as it is written, a summary on stdout (a
+table, or JSON with ``--json``), then the evaluator's completeness check
+(every scene needs views 0-255) as warnings on stderr. Exit codes: 0 done, 1
+no grasp in any frame, 2 bad input or a frame that could not be read (it is
+skipped and named on stderr; the other frames are still exported).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+import click
+
+__all__ = ["export"]
+
+_METHODS = ("knn", "sobel", "ransac")
+
+
+def _fail(message: str) -> None:
+    click.echo(f"error: {message}", err=True)
+    sys.exit(2)
+
+
+def _params(preset_name: str, config: str | None, cup_diameter_mm: float | None,
+            pairs: tuple[str, ...]):
+    """The export's parameters: the preset with the benchmark's cup and the normal approach
+    (:func:`suctionnet_params`), then the TOML file ([scoring] or top level), then
+    ``--param`` and ``--cup-diameter-mm`` (user units)."""
+    from ..datasets.suctionnet import suctionnet_params
+    from ..params import params_from_mapping, preset
+
+    params = suctionnet_params(preset(preset_name))
+    if config:
+        try:
+            with open(config, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ValueError(f"config file not found: {config}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{config}: invalid TOML ({exc})") from None
+        table = data.get("scoring", data)
+        if not isinstance(table, dict):
+            raise ValueError(f"{config}: [scoring] must be a table")
+        try:
+            params = params_from_mapping(table, params)
+        except ValueError as exc:
+            raise ValueError(f"{config}: {exc}") from None
+    given: dict = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--param must be KEY=VALUE, got {pair!r}")
+        try:
+            given[key.strip()] = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            given[key.strip()] = raw.strip()
+    if cup_diameter_mm is not None:
+        given["cup_diameter_mm"] = cup_diameter_mm
+    return params_from_mapping(given, params) if given else params
+
+
+def _source(args: tuple[str, ...], scenes, camera, views):
+    from ..datasets import npz_source, open_source
+
+    sources = [open_source(a, scenes=scenes, camera=camera, views=views) for a in args]
+    if len(sources) == 1:
+        return sources[0]
+    if any(s.kind != "npz" for s in sources):
+        raise ValueError("give one GraspNet source or recording at a time (or only .npz frames)")
+    return npz_source([fid for s in sources for fid in s.ids])
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("sources", nargs=-1, required=True)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="SuctionNet dump directory (OUT/SPLIT/scene_%04d/CAMERA/suction/%04d.npz).")
+@click.option("--scenes", default=None, help="GraspNet scene ids, e.g. 100-129 or 100,105 "
+                                              "[default: every scene in the folder].")
+@click.option("--camera", type=click.Choice(["kinect", "realsense"]), default=None,
+              help="GraspNet camera folder [default: realsense].")
+@click.option("--views", default=None, help="GraspNet views, e.g. 0-255 [default: those on disk].")
+@click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True)
+@click.option("--cup-diameter-mm", type=click.FloatRange(min=2.0, max=200.0), default=None,
+              help="Suction cup diameter [default: 20, the benchmark's cup].")
+@click.option("--config", type=click.Path(dir_okay=False), default=None,
+              help="TOML file with scoring parameters ([scoring] table or top level).")
+@click.option("--preset", "preset_name", type=click.Choice(["default", "paper"]), default="default",
+              show_default=True, help="Scoring preset under the export's cup and approach.")
+@click.option("--param", "pairs", multiple=True, metavar="KEY=VALUE",
+              help="Override a scoring parameter (repeatable), e.g. approach=cone.")
+@click.option("--scene-id", type=click.IntRange(0, 189), default=None,
+              help=".npz frames: the scene they are views of (required for them).")
+@click.option("--first-view", type=click.IntRange(0, 255), default=0, show_default=True,
+              help=".npz frames: the view number of the first frame.")
+@click.option("--split", type=click.Choice(["train", "test_seen", "test_similar", "test_novel"]),
+              default=None, help="Must agree with the scene id [default: the scene's split].")
+@click.option("--direction", type=click.Choice(["outward", "approach"]), default="outward",
+              show_default=True, help="outward = -approach, out of the surface (the evaluator's).")
+@click.option("--selected-only", is_flag=True, help="Only each object's selected grasp.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds every frame on its own.")
+@click.option("--check/--no-check", default=True, show_default=True,
+              help="After exporting, check every exported scene as the evaluator reads it.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
+def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config, preset_name, pairs,
+           scene_id, first_view, split, direction, selected_only, seed, check, as_json) -> None:
+    """Score SOURCES and write SuctionNet-1Billion result files (N x 7 per view).
+
+    \b
+    geosuction export graspnet:/data/graspnet/scenes --scenes 100-129 --camera realsense --out dump/
+    geosuction export frames/*.npz --scene-id 100 --out dump/
+    """
+    from ..datasets.suctionnet import check_dump, export_suctionnet
+
+    def report(view: dict) -> None:
+        if "error" in view:
+            click.echo(f"error: {view['frame']}: {view['error']} (skipped)", err=True)
+        else:
+            extra = " (placeholder: no grasp)" if view["placeholder"] else ""
+            click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}", err=True)
+
+    try:
+        params = _params(preset_name, config, cup_diameter_mm, pairs)
+        source = _source(sources, scenes, camera, views)
+        summary = export_suctionnet(source, out, params=params, method=method, scene_id=scene_id,
+                                    first_view=first_view, camera=camera, split=split,
+                                    direction=direction, candidates=not selected_only, rng=seed,
+                                    on_view=report)
+    except ValueError as exc:
+        _fail(str(exc).splitlines()[0])
+    done = [s for s in summary if "error" not in s]
+    problems = []
+    if check:
+        touched: dict[str, set] = {}
+        for s in done:
+            touched.setdefault(s["camera"], set()).add(s["scene"])
+        for cam, scene_ids in touched.items():
+            problems += check_dump(out, scene_ids, cam)
+    if as_json:
+        click.echo(json.dumps({"out": str(out), "params": params.to_dict(), "views": summary,
+                               "check": problems}, indent=2))
+    else:
+        for s in summary:
+            if "error" in s:
+                click.echo(f"{s['frame']}  skipped: {s['error']}")
+            else:
+                click.echo(f"{s['split']}/scene_{s['scene']:04d}/{s['camera']} view {s['view']:04d}  "
+                           f"{s['rows']:4d} rows  {s['grasps']}/{s['objects']} objects"
+                           f"{'  placeholder' if s['placeholder'] else ''}")
+    for p in problems:
+        click.echo(f"warning: the evaluator will fail: {p}", err=True)
+    click.echo(f"exported {len(done)} of {len(summary)} frames to {out} "
+               f"(cup {params.cup_diameter_m * 1e3:g} mm, approach {params.approach}, {method})",
+               err=True)
+    if len(done) < len(summary):
+        sys.exit(2)
+    if not any(s["grasps"] for s in done):
+        click.echo("no grasp in any frame", err=True)
+        sys.exit(1)
