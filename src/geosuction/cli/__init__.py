@@ -22,7 +22,7 @@ COMMANDS = {
     "score": "score:score",
     "detect": "detect:detect",
     "experiment": "experiment:experiment",
-    "export": "experiment:export",
+    "export": "export:export",
     "capture": "hardware:capture",
     "pick": "hardware:pick",
     "run": "hardware:run",
