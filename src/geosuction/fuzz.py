@@ -28,10 +28,13 @@ frame index, the method and what broke).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import re
+import signal
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -385,6 +388,31 @@ def check_result(frame: Frame, result: Any) -> list[str]:
 # ---------------------------------------------------------------- the run
 
 
+class _RunTimeout(BaseException):
+    """Raised by SIGALRM in a run that exceeds ``slow_s`` (not an Exception: never refused)."""
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float):
+    """Interrupt the block after ``seconds`` (POSIX main thread only; else no limit).
+
+    The alarm fires between bytecodes, so a single long C call finishes first."""
+    if not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def fire(signum, frame):
+        raise _RunTimeout()
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
 def _signature(text: str) -> str:
     """A failure's kind: numbers, arrays and the object/candidate index blanked out."""
     text = re.sub(r"^object \d+ candidate \d+: |^object \d+: ", "", text)
@@ -427,11 +455,15 @@ def run(frames: int, methods: list[str], *, seed: int = 0, start: int = 0,
             report.runs += 1
             t = time.perf_counter()
             try:
-                with warnings.catch_warnings():
+                with warnings.catch_warnings(), _deadline(slow_s):
                     warnings.simplefilter("error")  # as under pytest: a warning is a failure
                     res = _score(case, method, seed)
             except REFUSALS:
                 report.refused += 1
+                continue
+            except _RunTimeout:
+                _fail(report, f"frame {i} {method}: interrupted after {slow_s} s tags={case.tags}",
+                      f"{method}: slower than {slow_s} s", max_failures)
                 continue
             except Exception as exc:  # a crash: exactly what the fuzz looks for
                 tb = traceback.extract_tb(exc.__traceback__)
