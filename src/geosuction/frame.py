@@ -758,6 +758,7 @@ class Frame:
         rgbd_or_pcd: Any,
         intrinsic: Any,
         *,
+        depth_scale: float | None = None,
         masks: Any = None,
         labels: Sequence[str] | None = None,
         cam2base: Any = None,
@@ -783,6 +784,9 @@ class Frame:
             Any form :meth:`from_arrays` takes for ``K``; for a point cloud it
             must carry the image size (``PinholeCameraIntrinsic`` or
             :class:`Intrinsics`).
+        depth_scale : float, optional
+            Metres per depth unit, for a tensor ``open3d.t.geometry.RGBDImage``
+            (it keeps the raw uint16 depth; Open3D's own default is 1/1000).
         masks, labels, cam2base, timestamp_s, meta
             As for :meth:`from_arrays`.
         """
@@ -793,7 +797,8 @@ class Frame:
             depth = _open3d_array(obj.depth)
             color = _open3d_array(obj.color)
             rgb = color if color.size else None
-            return cls.from_arrays(rgb, depth, intrinsic, **extra)  # type: ignore[arg-type]
+            return cls.from_arrays(rgb, depth, intrinsic, depth_scale=depth_scale,
+                                   **extra)  # type: ignore[arg-type]
         if hasattr(obj, "points"):
             if isinstance(intrinsic, Intrinsics):
                 K = intrinsic
