@@ -12,7 +12,9 @@ already converted to pixels (:class:`~geosuction.methods.base.ObjectContext`).
 from __future__ import annotations
 
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import cv2
@@ -118,9 +120,9 @@ def _plane_floor(points, background, disk, cup_rms, eligible, rng) -> float:
     object's flattest fifth when there is too little background.
     """
     if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
-        _, rms, count, ok = local_planes(points, background, disk)
-        full = ok & (count >= 0.95 * disk.sum())
-        vals = rms[full]
+        # Only the disks that are 95 % background are solved (min_count).
+        _, rms, _, ok = local_planes(points, background, disk, min_count=0.95 * disk.sum())
+        vals = rms[ok]
         if vals.size >= 20:
             return float(np.median(vals))
     vals = cup_rms[eligible]
@@ -141,6 +143,7 @@ def score_object(
     score_map: np.ndarray | None = None,
     others: np.ndarray | None = None,
     plane: Plane | None = None,
+    _patches: list | None = None,
 ) -> ObjectResult:
     """Score one instance mask of ``frame``; only its bounding box (plus a margin) is processed.
 
@@ -161,6 +164,10 @@ def score_object(
         Pixels of any object (the union of the frame's masks): never support.
     plane : Plane, optional
         The support plane: background within 5 mm of it gives the noise floor.
+    _patches : list, optional
+        Internal (parallel :func:`score_frame`): receives the score-map patch
+        ``(r0, c0, ok, scores)`` instead of writing ``score_map``, so that the
+        patches are written in object order.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
@@ -323,7 +330,9 @@ def score_object(
             grasp2base=None if frame.cam2base is None else frame.cam2base @ pose,
         ))
     timings["select"] = _ms(t)
-    if score_map is not None:
+    if _patches is not None:
+        _patches.append((r0, c0, ok, smooth))
+    elif score_map is not None:
         view = score_map[r0:r1, c0:c1]
         view[ok] = smooth[ok]
     if fallback:
@@ -342,6 +351,7 @@ def score_frame(
     method: str = "sobel",
     approach: np.ndarray | None = None,
     rng: Any = None,
+    workers: int | None = None,
 ) -> FrameResult:
     """Score every object of a frame and pick one suction grasp per object.
 
@@ -362,6 +372,12 @@ def score_frame(
     rng : None, int, SeedSequence or Generator
         Seeds every random stage; each object gets its own stream
         (:func:`object_rng`).
+    workers : int, optional
+        Threads scoring the objects in parallel (numpy and OpenCV release the
+        GIL in their kernels). Default: every core this process may use;
+        ``1`` scores them one after the other. The result does not depend on
+        it: each object has its own random stream and the score map is
+        written in object order.
 
     Returns
     -------
@@ -404,17 +420,40 @@ def score_frame(
         if plane is None:
             notes.append("no support plane found: approach is the camera's optical axis")
     timings["approach"] = _ms(t)
-    others = masks.any(axis=0) if masks.shape[0] > 1 else None
+    n_obj = masks.shape[0]
+    if workers is None:
+        try:
+            workers = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):  # not Linux
+            workers = os.cpu_count() or 1
+    elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be None or a positive integer, got {workers!r}")
+    workers = max(1, min(int(workers), n_obj))
+    others = masks.any(axis=0) if n_obj > 1 else None
     score_map = np.full(frame.shape, np.nan, dtype=np.float32)
-    objects = []
-    for i in range(masks.shape[0]):
+
+    def one(i: int, patches: list | None) -> ObjectResult:
         bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
         key = (br, bc, bh, bw, int(np.count_nonzero(masks[i, br : br + bh, bc : bc + bw])))
-        objects.append(score_object(
+        return score_object(
             frame, masks[i], a, params, method, index=i,
             label=None if labels is None else labels[i], rng=object_rng(seq, key),
-            score_map=score_map, others=others, plane=plane,
-        ))
+            score_map=score_map, others=others, plane=plane, _patches=patches,
+        )
+
+    if workers <= 1:
+        objects = [one(i, None) for i in range(n_obj)]
+    else:
+        patches: list[list] = [[] for _ in range(n_obj)]
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            # Largest objects first, so no thread is left with a big one at the end.
+            order = sorted(range(n_obj), key=lambda i: -int(np.count_nonzero(masks[i])))
+            futures = {i: pool.submit(one, i, patches[i]) for i in order}
+            objects = [futures[i].result() for i in range(n_obj)]
+        for patch in patches:  # in object order, as the serial loop writes them
+            for r0, c0, ok, smooth in patch:
+                view = score_map[r0 : r0 + ok.shape[0], c0 : c0 + ok.shape[1]]
+                view[ok] = smooth[ok]
     timings["objects"] = sum(o.timings_ms.get("total", 0.0) for o in objects)
     timings["total"] = _ms(t0)
     return FrameResult(
