@@ -18,11 +18,14 @@ import numpy as np
 import scipy.io
 
 from geosuction import Intrinsics
-from geosuction.analytic import Box, Plane, make_frame
+from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
 
 K = Intrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
-#: Boxes in the table frame: (label value, centre, size); top faces at z = 0.06 and 0.04 m.
-BOXES = ((5, (0.05, 0.0, 0.03), (0.10, 0.08, 0.06)), (12, (-0.08, 0.03, 0.02), (0.05, 0.05, 0.04)))
+#: Boxes in the table frame: (label value, centre, size, box2table rotation). The first stands
+#: on the table (top face at z = 0.06 m); the second is tilted 25 degrees about the table's y
+#: axis, so its top face has another normal.
+BOXES = ((5, (0.05, 0.0, 0.03), (0.10, 0.08, 0.06), np.eye(3)),
+         (12, (-0.08, 0.03, 0.03), (0.06, 0.06, 0.04), rotation_matrix((0, 1, 0), np.radians(25))))
 
 
 def cam2table(view: int) -> np.ndarray:
@@ -44,7 +47,7 @@ def render_view(view: int, *, empty: bool = False):
     n = R @ np.array([0.0, 0.0, 1.0])
     prims = [Plane(tuple(n), float(-n @ t))]
     if not empty:
-        prims += [Box(tuple(R @ np.array(c) + t), s, R) for _, c, s in BOXES]
+        prims += [Box(tuple(R @ np.array(c) + t), s, R @ Rb) for _, c, s, Rb in BOXES]
     frame = make_frame(prims, K)
     from geosuction.analytic import render
 
@@ -65,7 +68,7 @@ def write_scene(root: Path, scene_id: int, *, camera: str = "realsense", views=(
         raw = np.round(frame.depth_m.astype(np.float64) * factor_depth).astype(np.uint16)
         assert cv2.imwrite(str(cam_dir / "depth" / f"{name}.png"), raw)
         label = np.zeros(ids.shape, np.uint8)
-        for k, (value, _, _) in enumerate(BOXES):
+        for k, (value, *_rest) in enumerate(BOXES):
             label[ids == k + 1] = value
         assert cv2.imwrite(str(cam_dir / "label" / f"{name}.png"), label)
         scipy.io.savemat(str(cam_dir / "meta" / f"{name}.mat"), {

@@ -37,7 +37,7 @@ def test_read_graspnet_frame_gives_back_what_was_written(scenes):
     assert np.abs(frame.depth_m[good] - truth.depth_m[good]).max() <= 0.0005 + 1e-6  # 1 mm units
     np.testing.assert_allclose(frame.intrinsics.K, K.K)
     # one mask per label value, labelled with the GraspNet object id (value - 1)
-    assert frame.labels == tuple(f"{v - 1:03d}" for v, _, _ in BOXES)
+    assert frame.labels == tuple(f"{b[0] - 1:03d}" for b in BOXES)
     assert frame.meta["object_ids"] == [4, 11]
     for k in range(len(BOXES)):
         np.testing.assert_array_equal(frame.masks[k], ids == k + 1)
