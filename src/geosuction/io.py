@@ -26,15 +26,20 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
-import tempfile
+import stat
+import struct
+import warnings
 import zipfile
+import zlib
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
-from .frame import Frame, Intrinsics, check_depth
+from .frame import Frame, Intrinsics
 
 __all__ = [
     "read_frame",
@@ -43,8 +48,11 @@ __all__ = [
     "write_png",
     "write_bytes",
     "atomic_path",
+    "check_output_paths",
     "FRAME_KEYS",
     "frame_to_arrays",
+    "DEFAULT_MAX_PIXELS",
+    "DEFAULT_MAX_BYTES",
 ]
 
 FRAME_KEYS = (
@@ -52,26 +60,74 @@ FRAME_KEYS = (
     "timestamp_s", "meta",
 )
 
+#: Largest image grid :func:`read_frame` accepts by default (pixels): a 50 MP
+#: frame is larger than any RGB-D sensor's; a header declaring more is refused
+#: before anything is decompressed.
+DEFAULT_MAX_PIXELS = 50_000_000
+
+#: Largest total of decompressed array bytes :func:`read_frame` reads by default.
+DEFAULT_MAX_BYTES = 2 * 1024**3
+
+_NPY_MAGIC = b"\x93NUMPY"
+_ZIP_LOCAL_HEADER = struct.Struct("<4s2B4HL2L2H")  # zipfile's sizeFileHeader layout
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the OS allows."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)  # elsewhere: the classic read-and-restore
+    os.umask(mask)
+    return mask
+
+
+def _new_file_mode(path: Path) -> int:
+    """The mode a plain ``open(path, "w")`` would leave: an existing file keeps its
+    mode, a new one gets 0666 minus the umask."""
+    with contextlib.suppress(OSError):
+        st = path.stat()
+        if stat.S_ISREG(st.st_mode):
+            return stat.S_IMODE(st.st_mode)
+    return 0o666 & ~_umask()
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it over ``path`` on success.
 
     On any exception the temporary file is removed and ``path`` is untouched, so
-    a reader never sees a half-written output.
+    a reader never sees a half-written output. The file ends with the
+    permissions a normal write would give it (an existing file keeps its mode,
+    a new one gets 0666 minus the umask), and its data is flushed to disk
+    before the rename.
     """
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
         raise ValueError(f"output directory does not exist: {directory}")
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=suffix if suffix is not None else path.suffix,
-        dir=directory,
-    )
+    mode = _new_file_mode(path)
+    sfx = suffix if suffix is not None else path.suffix
+    for attempt in range(100):
+        tmp_path = directory / f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}{sfx}"
+        try:
+            fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 random collisions
+        raise OSError(f"could not create a temporary file in {directory}")
     os.close(fd)
-    tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, mode)
+        with open(tmp_path, "rb+") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp_path, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -105,100 +161,459 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     return write_bytes(path, buf.tobytes())
 
 
-def _scalar(data: Any, key: str, path: Path) -> Any:
-    value = np.asarray(data[key])
-    if value.shape != ():
-        raise ValueError(f"{path.name}: '{key}' must be a scalar, got shape {value.shape}")
-    return value.item()
+def _same_file(a: Path, b: Path) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
-def read_frame(path: str | os.PathLike) -> Frame:
+def check_output_paths(
+    outputs: Mapping[str, str | os.PathLike | None],
+    inputs: Iterable[str | os.PathLike] = (),
+    *,
+    default_names: Mapping[str, str] | None = None,
+    create_dirs: bool = True,
+) -> dict[str, Path]:
+    """Check where outputs will go before any work is done; return the final paths.
+
+    Parameters
+    ----------
+    outputs : mapping of name -> path or None
+        ``{"--out": "results.json", "--overlay": "sub/"}``; the names only
+        label the messages. ``None`` entries are skipped; ``"-"`` means
+        standard output and is returned as ``Path("-")`` (at most one output
+        may use it).
+    inputs : paths
+        Files that are read: no output may be one of them (symlinks and hard
+        links included).
+    default_names : mapping of name -> file name, optional
+        The file written inside an output given as a directory: a path ending
+        in ``/`` (created if missing) or an existing directory.
+    create_dirs : bool
+        Create missing parent directories (default); else refuse them.
+
+    Returns
+    -------
+    dict of name -> Path
+        The path each output will be written to (symlinks resolved, so the
+        atomic rename replaces the file the link points at).
+
+    Raises
+    ------
+    ValueError
+        One line naming the output and the problem: it is an input, two outputs
+        share a path, a directory was given without a default file name, the
+        target is not a regular file, or its directory cannot be created or
+        written.
+    """
+    if not isinstance(outputs, Mapping):
+        raise TypeError(f"outputs must be a mapping of name -> path, got {type(outputs).__name__}")
+    default_names = dict(default_names or {})
+    input_paths = [Path(p) for p in inputs if p is not None and os.fspath(p) != "-"]
+    final: dict[str, Path] = {}
+    stdout_user: str | None = None
+    for name, raw in outputs.items():
+        if raw is None:
+            continue
+        text = os.fspath(raw)
+        if text == "-":
+            if stdout_user is not None:
+                raise ValueError(f"{stdout_user} and {name} both write to standard output ('-')")
+            stdout_user = name
+            final[name] = Path("-")
+            continue
+        if not text:
+            raise ValueError(f"{name}: empty output path")
+        is_dir = text.endswith(("/", os.sep)) or Path(text).is_dir()
+        path = Path(text)
+        if is_dir:
+            if name not in default_names:
+                raise ValueError(f"{name}: {text} is a directory; give a file name")
+            path = path / default_names[name]
+        if path.is_symlink() or path.exists():
+            path = Path(os.path.realpath(path))
+        if path.exists() and not path.is_file():
+            raise ValueError(f"{name}: {path} exists and is not a regular file "
+                             "(use '-' for standard output)")
+        for inp in input_paths:
+            if _same_file(path, inp):
+                raise ValueError(f"{name}: {path} is an input file; refusing to write over it")
+        for other, other_path in final.items():
+            if other_path != Path("-") and _same_file(path, other_path):
+                raise ValueError(f"{name} and {other} are the same file ({path}); give two paths")
+        final[name] = path
+    for name, path in final.items():
+        if path == Path("-"):
+            continue
+        directory = path.parent if str(path.parent) else Path(".")
+        if not directory.is_dir():
+            if not create_dirs:
+                raise ValueError(f"{name}: output directory does not exist: {directory}")
+            try:
+                directory.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ValueError(f"{name}: cannot create directory {directory} "
+                                 f"({exc.strerror or exc})") from None
+        if not os.access(directory, os.W_OK | os.X_OK):
+            raise ValueError(f"{name}: cannot write in {directory} (permission denied)")
+    return final
+
+
+# ---------------------------------------------------------------- reading
+
+
+@dataclass
+class _Member:
+    """One ``.npy`` member of the archive, its header parsed, its data not read."""
+
+    key: str
+    info: zipfile.ZipInfo
+    shape: tuple[int, ...]
+    dtype: np.dtype
+    fortran: bool
+    data_offset: int  # bytes of .npy header before the data
+
+    @property
+    def nbytes(self) -> int:
+        return math.prod(self.shape) * self.dtype.itemsize
+
+
+def _sniff(head: bytes) -> str:
+    """Why a file that is not a zip archive cannot be a frame (one phrase)."""
+    if not head:
+        return "empty file, not an .npz archive"
+    if head.startswith(_NPY_MAGIC):
+        return "a single .npy array, not an .npz archive"
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is not None and all(c.isprintable() or c in "\r\n\t" for c in text[:256]):
+        first = text.strip().splitlines()[0][:40] if text.strip() else ""
+        return f"a text file, not an .npz archive (it starts {first!r})"
+    return "not an .npz archive (no zip signature)"
+
+
+def _header(fp: Any, key: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    try:
+        version = np.lib.format.read_magic(fp)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a Python 2 header: parsed all the same
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+            elif version == (2, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
+            else:
+                raise ValueError(f".npy format version {version} is not supported")
+    except (ValueError, EOFError, OSError, zipfile.BadZipFile, zlib.error) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"member '{key}' is not a valid .npy array ({first})") from None
+    if dtype.hasobject:
+        raise ValueError(f"'{key}' holds Python objects (dtype {dtype}): "
+                         "stored with pickle, which is refused")
+    if any(int(n) < 0 for n in shape):
+        raise ValueError(f"'{key}' declares a negative shape {shape}")
+    return tuple(int(n) for n in shape), bool(fortran), dtype
+
+
+def _members(zf: zipfile.ZipFile) -> tuple[dict[str, _Member], list[str]]:
+    """Headers of the schema members (no array data read) and the other keys."""
+    seen: set[str] = set()
+    members: dict[str, _Member] = {}
+    others: list[str] = []
+    for info in zf.infolist():
+        name = info.filename
+        key = name[:-4] if name.endswith(".npy") else name
+        if key in seen:
+            raise ValueError(f"member '{key}' appears twice in the archive")
+        seen.add(key)
+        if key not in FRAME_KEYS:
+            others.append(key)
+            continue
+        if info.flag_bits & 0x1:
+            raise ValueError(f"member '{key}' is encrypted")
+        with zf.open(info) as fp:
+            shape, fortran, dtype = _header(fp, key)
+            offset = fp.tell()
+        members[key] = _Member(key, info, shape, dtype, fortran, offset)
+    return members, others
+
+
+def _grid(m: _Member, what: str, max_pixels: int) -> tuple[int, int]:
+    h, w = m.shape[-2:] if what == "masks" else m.shape[:2]
+    if h * w > max_pixels:
+        raise ValueError(f"'{m.key}' declares a {h}x{w} image ({h * w / 1e6:.1f} MP), above the "
+                         f"{max_pixels / 1e6:g} MP limit (read_frame(max_pixels=...))")
+    return h, w
+
+
+def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int) -> None:
+    """Every shape and dtype check that needs no array data, before any is read."""
+    for key in ("rgb", "K"):
+        if key not in members:
+            raise ValueError(f"missing key '{key}'")
+    if "depth" in members and "depth_raw" in members:
+        raise ValueError("both 'depth' and 'depth_raw' given: keep one")
+    if "depth" not in members and "depth_raw" not in members:
+        raise ValueError("missing key 'depth' (or 'depth_raw' with 'depth_scale')")
+    rgb = members["rgb"]
+    if len(rgb.shape) != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be uint8, got {rgb.dtype}")
+    _grid(rgb, "rgb", max_pixels)
+    if "depth" in members:
+        d = members["depth"]
+        if len(d.shape) != 2:
+            raise ValueError(f"depth must have shape (H, W), got {d.shape}")
+        if d.dtype.kind != "f":
+            raise ValueError(f"depth must be float metres, got {d.dtype} "
+                             "(store integer depth as depth_raw with depth_scale)")
+    else:
+        d = members["depth_raw"]
+        if len(d.shape) != 2:
+            raise ValueError(f"depth_raw must have shape (H, W), got {d.shape}")
+        if d.dtype != np.uint16:
+            raise ValueError(f"depth_raw must be uint16, got {d.dtype}")
+        if "depth_scale" not in members:
+            raise ValueError("depth_raw needs 'depth_scale' (metres per unit)")
+    h, w = _grid(d, d.key, max_pixels)
+    if h == 0 or w == 0:
+        raise ValueError(f"{d.key} is empty: shape {d.shape}")
+    if rgb.shape[:2] != (h, w):
+        raise ValueError(f"rgb is {rgb.shape[0]}x{rgb.shape[1]} but depth is {h}x{w}")
+    fixed = {"K": ((3, 3), "fi"), "cam2base": ((4, 4), "fi"), "depth_scale": ((), "fiu"),
+             "timestamp_s": ((), "fiu"), "meta": ((), "USfiub")}
+    for key, (shape, kinds) in fixed.items():
+        m = members.get(key)
+        if m is None:
+            continue
+        if m.shape != shape:
+            what = "a scalar" if shape == () else f"shape {shape}"
+            raise ValueError(f"{key} must have {what}, got shape {m.shape}")
+        if m.dtype.kind not in kinds:
+            raise ValueError(f"{key} must be {'a scalar' if key == 'meta' else 'numeric'}, "
+                             f"got {m.dtype}")
+    if "masks" in members:
+        m = members["masks"]
+        if len(m.shape) != 3:
+            raise ValueError(f"masks must have shape (N, H, W), got {m.shape}")
+        if m.shape[1:] != (h, w):
+            raise ValueError(f"masks have size {m.shape[1]}x{m.shape[2]} but the depth is {h}x{w}")
+        if m.dtype.kind not in "biu":
+            raise ValueError(f"masks must be bool (or 0/1 integers), got {m.dtype}")
+    if "labels" in members:
+        m = members["labels"]
+        if len(m.shape) != 1 or m.dtype.kind not in "US":
+            raise ValueError(f"labels must be a 1-D array of str, got {m.shape} {m.dtype}")
+    total = sum(m.nbytes for m in members.values())
+    if total > max_bytes:
+        biggest = max(members.values(), key=lambda m: m.nbytes)
+        raise ValueError(f"the arrays declare {total / 2**20:.0f} MiB ('{biggest.key}' "
+                         f"{biggest.shape} {biggest.dtype}: {biggest.nbytes / 2**20:.0f} MiB), "
+                         f"above the {max_bytes / 2**20:.0f} MiB limit (read_frame(max_bytes=...))")
+    for m in members.values():
+        if m.info.file_size != m.data_offset + m.nbytes:
+            raise ValueError(f"member '{m.key}' holds {m.info.file_size - m.data_offset} bytes "
+                             f"but its header declares {m.nbytes} ({m.shape} {m.dtype})")
+
+
+def _stored_data_start(fh: Any, info: zipfile.ZipInfo) -> int:
+    fh.seek(info.header_offset)
+    raw = fh.read(_ZIP_LOCAL_HEADER.size)
+    if len(raw) != _ZIP_LOCAL_HEADER.size or raw[:4] != b"PK\x03\x04":
+        raise zipfile.BadZipFile("bad local file header")
+    fields = _ZIP_LOCAL_HEADER.unpack(raw)
+    return info.header_offset + _ZIP_LOCAL_HEADER.size + fields[10] + fields[11]
+
+
+def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
+    """The member's array, read once into its final buffer, never past its declared size.
+
+    Stored (uncompressed) members are read straight from the file into the
+    array (or, with ``mapped``, are a copy-on-write view of the mapped file:
+    no copy, no CRC). Deflated members are inflated in one call with an output
+    limit of their declared size, so a stream that holds more is refused
+    without inflating the rest. The zip CRC is checked on everything read.
+    """
+    n = m.nbytes
+    order = "F" if m.fortran else "C"
+    start = _stored_data_start(fh, m.info)
+    if m.info.compress_type == zipfile.ZIP_STORED:
+        if mapped is not None:
+            if start + m.data_offset + n > len(mapped):
+                raise ValueError(f"member '{m.key}' is truncated")
+            flat = np.frombuffer(mapped, dtype=m.dtype, count=math.prod(m.shape),
+                                 offset=start + m.data_offset)
+            return flat.reshape(m.shape, order=order)
+        arr = np.empty(m.shape, dtype=m.dtype, order=order)
+        fh.seek(start)
+        header = fh.read(m.data_offset)
+        buf = memoryview(arr.reshape(-1, order="A").view(np.uint8))
+        got = fh.readinto(buf) if n else 0
+        if got != n:
+            raise ValueError(f"member '{m.key}' is truncated ({got} of {n} bytes)")
+        if zlib.crc32(buf, zlib.crc32(header)) != m.info.CRC:
+            raise ValueError(f"member '{m.key}' is corrupt (CRC mismatch)")
+        return arr
+    if m.info.compress_type != zipfile.ZIP_DEFLATED:
+        raise ValueError(f"member '{m.key}' uses zip compression {m.info.compress_type} "
+                         "(only stored and deflated are read)")
+    fh.seek(start)
+    raw = fh.read(m.info.compress_size)
+    if len(raw) != m.info.compress_size:
+        raise ValueError(f"member '{m.key}' is truncated")
+    inflater = zlib.decompressobj(-zlib.MAX_WBITS)
+    try:
+        data = inflater.decompress(raw, m.data_offset + n)
+    except zlib.error as exc:
+        raise ValueError(f"member '{m.key}' is corrupt ({exc})") from None
+    del raw
+    if len(data) != m.data_offset + n:
+        raise ValueError(f"member '{m.key}' is truncated ({len(data) - m.data_offset} of {n} bytes)")
+    if inflater.unconsumed_tail or not inflater.eof:
+        raise ValueError(f"member '{m.key}' holds more data than its header declares")
+    if zlib.crc32(data) != m.info.CRC:
+        raise ValueError(f"member '{m.key}' is corrupt (CRC mismatch)")
+    flat = np.frombuffer(data, dtype=m.dtype, count=math.prod(m.shape), offset=m.data_offset)
+    # bytes are immutable: one copy makes the array writable, as np.load's are
+    return flat.reshape(m.shape, order=order).copy(order="K")
+
+
+def read_frame(
+    path: str | os.PathLike,
+    *,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    mmap: bool = False,
+) -> Frame:
     """Read a frame ``.npz`` (see the module docstring for the schema).
 
-    Raises ``ValueError`` with a one-line message naming the file and key for a
-    missing file or key, a wrong shape or dtype, mismatched sizes, a bad ``K``
-    or a depth that looks like millimetres stored as metres.
+    Every member's ``.npy`` header (shape, dtype) is checked before any array
+    data is decompressed: an image above ``max_pixels`` pixels, arrays above
+    ``max_bytes`` bytes in total, a member whose stream does not match its
+    header, a wrong shape or dtype, mismatched sizes are refused without
+    inflating anything large (a deflate bomb costs its header, not its
+    payload). Members that are not part of the schema are never read.
+
+    Parameters
+    ----------
+    path : path-like
+    max_pixels : int
+        Largest image grid (H * W) accepted; default 50 MP.
+    max_bytes : int
+        Largest total of array bytes read; default 2 GiB.
+    mmap : bool
+        Map the file and return its stored (uncompressed, see
+        ``write_frame(compress=False)``) arrays as copy-on-write views of it:
+        no copy and no CRC check, so reading costs only the validation pass
+        over the depth. The file must not be truncated in place while the
+        frame is used (files written by :func:`write_frame` are replaced
+        atomically, never truncated). Deflated members are read as usual.
+
+    Returns
+    -------
+    Frame
+
+    Raises
+    ------
+    ValueError
+        One line starting with the file name: a missing file or key, not an
+        ``.npz`` (a text file, a bare ``.npy``), a truncated or corrupt member,
+        a limit exceeded, a wrong shape or dtype, mismatched sizes, a bad
+        ``K``, a depth with no valid pixel (all NaN, zero or negative) or that
+        looks like millimetres stored as metres.
     """
+    for name, value in (("max_pixels", max_pixels), ("max_bytes", max_bytes)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise TypeError(f"{name} must be an int, got {value!r}")
+        if value <= 0:
+            raise ValueError(f"{name} must be positive, got {value}")
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"no such frame file: {path}")
-    with open(path, "rb") as fh:  # we own the handle: closed on every error path
-        try:
-            npz = np.load(fh, allow_pickle=False)
-        except (zipfile.BadZipFile, OSError, EOFError) as exc:
-            raise ValueError(f"{path.name}: not a readable .npz file ({exc})") from None
-        except ValueError as exc:
-            raise ValueError(f"{path.name}: cannot load ({exc})") from None
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ValueError(f"{path.name}: a single .npy array, not an .npz archive")
-        with npz as data:
-            try:
-                return _frame_from_npz(data, path)
-            except ValueError as exc:
-                msg = str(exc)
-                raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
-            except (zipfile.BadZipFile, OSError, EOFError) as exc:
-                raise ValueError(f"{path.name}: corrupt .npz member ({exc})") from None
+        raise ValueError(f"no such frame file: {path}" if not path.exists()
+                         else f"{path.name}: not a regular file")
+    try:
+        with open(path, "rb") as fh:  # we own the handle: closed on every error path
+            if not zipfile.is_zipfile(fh):
+                fh.seek(0)
+                raise ValueError(_sniff(fh.read(512)))
+            fh.seek(0)
+            with zipfile.ZipFile(fh) as zf:
+                members, others = _members(zf)
+                _check_headers(members, int(max_pixels), int(max_bytes))
+                mapped = None
+                if mmap and any(m.info.compress_type == zipfile.ZIP_STORED and m.nbytes
+                                for m in members.values()):
+                    import mmap as _mmap
+
+                    mapped = _mmap.mmap(fh.fileno(), 0, access=_mmap.ACCESS_COPY)
+                arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()}
+        return _frame_from_arrays(arrays, others, path)
+    except ValueError as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else "invalid frame"
+        raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, EOFError,
+            zlib.error, OSError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"{path.name}: not a readable .npz file ({first})") from None
 
 
-def _frame_from_npz(data: Any, path: Path) -> Frame:
-    keys = set(data.files)
-    if "rgb" not in keys:
-        raise ValueError("missing key 'rgb'")
-    if "K" not in keys:
-        raise ValueError("missing key 'K'")
-    rgb = data["rgb"]
-    if "depth" in keys:
-        if "depth_raw" in keys:
-            raise ValueError("both 'depth' and 'depth_raw' given: keep one")
-        depth = check_depth(data["depth"], "depth")
-    elif "depth_raw" in keys:
-        raw = np.asarray(data["depth_raw"])
-        if raw.dtype != np.uint16:
-            raise ValueError(f"depth_raw must be uint16, got {raw.dtype}")
-        if "depth_scale" not in keys:
-            raise ValueError("depth_raw needs 'depth_scale' (metres per unit)")
-        scale = float(_scalar(data, "depth_scale", path))
+def _no_valid_depth(depth: np.ndarray, name: str) -> str:
+    n = depth.size
+    nan = int(np.count_nonzero(np.isnan(depth)))
+    inf = int(np.count_nonzero(np.isinf(depth)))
+    zero = int(np.count_nonzero(depth == 0))
+    neg = int(np.count_nonzero(depth < 0))
+    for count, what in ((nan, "NaN"), (zero, "zero"), (neg, "negative"), (inf, "infinite")):
+        if count == n:
+            return f"{name} has no valid pixel: all {n} are {what}"
+    return (f"{name} has no valid pixel (of {n}: {nan} NaN, {inf} infinite, {zero} zero, "
+            f"{neg} negative)")
+
+
+def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: Path) -> Frame:
+    """Build the Frame from member arrays whose headers :func:`_check_headers` passed."""
+    if "depth" in arrays:
+        depth, name = arrays["depth"], "depth"
+        if depth.dtype != np.float32:
+            depth = depth.astype(np.float32)
+    else:
+        scale = float(arrays["depth_scale"].item())
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"depth_scale must be a positive number of metres, got {scale}")
-        depth = check_depth(raw.astype(np.float32) * np.float32(scale), "depth_raw*depth_scale")
-    else:
-        raise ValueError("missing key 'depth' (or 'depth_raw' with 'depth_scale')")
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
-    if depth.ndim == 2 and rgb.shape[:2] != depth.shape:
-        raise ValueError(
-            f"rgb is {rgb.shape[0]}x{rgb.shape[1]} but depth is {depth.shape[0]}x{depth.shape[1]}"
-        )
-    intrinsics = Intrinsics.from_K(data["K"], width=depth.shape[1], height=depth.shape[0])
-    masks = data["masks"] if "masks" in keys else None
+        depth, name = arrays["depth_raw"].astype(np.float32), "depth_raw*depth_scale"
+        depth *= np.float32(scale)
+    if not np.count_nonzero((depth > 0) & (depth < np.inf)):
+        raise ValueError(_no_valid_depth(depth, name))
+    h, w = depth.shape
+    intrinsics = Intrinsics.from_K(arrays["K"], width=w, height=h)
     labels = None
-    if "labels" in keys:
-        raw_labels = np.asarray(data["labels"])
-        if raw_labels.ndim != 1 or raw_labels.dtype.kind not in "US":
-            raise ValueError(f"labels must be a 1-D array of str, got {raw_labels.shape} {raw_labels.dtype}")
-        labels = tuple(str(x) for x in raw_labels)
-    cam2base = data["cam2base"] if "cam2base" in keys else None
-    timestamp = float(_scalar(data, "timestamp_s", path)) if "timestamp_s" in keys else None
+    if "labels" in arrays:
+        labels = tuple(str(x) for x in arrays["labels"])
+    timestamp = float(arrays["timestamp_s"].item()) if "timestamp_s" in arrays else None
     meta: dict[str, Any] = {"source": str(path)}
-    if "meta" in keys:
-        raw_meta = _scalar(data, "meta", path)
+    if "meta" in arrays:
+        raw_meta = str(arrays["meta"].item())
         try:
-            parsed = json.loads(str(raw_meta))
+            parsed = json.loads(raw_meta)
         except json.JSONDecodeError:
-            parsed = {"text": str(raw_meta)}
+            parsed = {"text": raw_meta}
         meta["file_meta"] = parsed if isinstance(parsed, dict) else {"value": parsed}
-    ignored = sorted(keys - set(FRAME_KEYS))
-    if ignored:
-        meta["ignored_keys"] = ignored
+    if others:
+        meta["ignored_keys"] = sorted(others)
     return Frame(
-        rgb=rgb,
+        rgb=arrays["rgb"],
         depth_m=depth,
         intrinsics=intrinsics,
-        masks=masks,
+        masks=arrays.get("masks"),
         labels=labels,
-        cam2base=cam2base,
+        cam2base=arrays.get("cam2base"),
         timestamp_s=timestamp,
         meta=meta,
     )
@@ -226,9 +641,14 @@ def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray]:
 
 
 def write_frame(
-    path: str | os.PathLike, frame: Frame, extra: dict[str, np.ndarray] | None = None
+    path: str | os.PathLike, frame: Frame, extra: dict[str, np.ndarray] | None = None,
+    *, compress: bool = True,
 ) -> Path:
-    """Write ``frame`` to a compressed ``.npz`` atomically; returns the path.
+    """Write ``frame`` to an ``.npz`` atomically; returns the path.
+
+    ``compress=False`` stores the arrays uncompressed: a larger file that
+    :func:`read_frame` reads several times faster (with ``mmap=True``, without
+    copying).
 
     ``extra`` arrays (ground truth, say) are stored beside the schema keys;
     :func:`read_frame` ignores them and names them in ``meta["ignored_keys"]``.
@@ -242,5 +662,5 @@ def write_frame(
         if value.dtype == object:
             raise ValueError(f"array {key!r} has dtype object: not storable without pickle")
     with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
+        (np.savez_compressed if compress else np.savez)(tmp, **arrays)
     return Path(path)
