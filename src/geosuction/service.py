@@ -23,21 +23,46 @@ Conventions every service here follows:
   file alone).
 - No printing, no exit codes: those belong to the CLI.
 
-Services: :func:`detect_files` (``geosuction detect``).
+Services: :func:`score_files` (``geosuction score``) and :func:`detect_files`
+(``geosuction detect``).
+
+Output safety (:func:`score_files`): before any frame is read, every output
+path is checked: it may not be an input file, two outputs may not share a path,
+a path ending in ``/`` (or naming an existing directory) is a directory, and
+missing parent directories are created; a path that cannot be used raises
+``ValueError`` then, never after the scoring. Files are written atomically
+(a temporary file beside the target, renamed over it) with the permissions a
+new file gets under the umask (0644 typically), not ``mkstemp``'s 0600.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import logging
 import os
+import secrets
+import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
 from .io import read_frame, write_frame, write_png
 
-__all__ = ["DetectReport", "detect_files"]
+__all__ = ["DetectReport", "ScoreReport", "detect_files", "expand_inputs", "score_files",
+           "STREAM_SUFFIXES", "DEFAULT_RESULTS_NAME"]
+
+logger = logging.getLogger(__name__)
+
+#: ``--out`` suffixes written as JSON lines, one per frame and method, as frames finish.
+STREAM_SUFFIXES = (".jsonl", ".ndjson")
+#: The results file written into an ``out`` that is a directory.
+DEFAULT_RESULTS_NAME = "results.jsonl"
+#: The frame id of a frame read from standard input.
+STDIN_ID = "-"
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,3 +225,443 @@ client, segmenter_model
             continue
         reports.append(DetectReport(path, out, overlay, detection))
     return reports
+
+
+# --------------------------------------------------------------------------- score_files
+
+
+@dataclass(frozen=True, eq=False)
+class ScoreReport:
+    """What :func:`score_files` did with one frame.
+
+    Attributes
+    ----------
+    frame_id : str
+        The frame's id (:mod:`geosuction.batch`): its path, ``<recording>#<k>``, or ``-``.
+    records : tuple of dict
+        The JSON records, one per method (``FrameResult.to_dict()`` plus ``frame``
+        and ``frame_id``), as written to ``out``; for a resumed frame, as read back.
+    results : tuple of FrameResult
+        The results themselves (no full-frame maps); empty for a resumed frame.
+    overlays : tuple of Path
+        The overlay PNGs written for this frame.
+    notes : tuple of str
+        Frame-level notes (ignored keys, detection notes); already logged.
+    error : str or None
+        One line saying what went wrong with this frame.
+    resumed : bool
+        The frame was already in the results file (``resume=True``) and was not scored again.
+    """
+
+    frame_id: str
+    records: tuple[dict, ...] = ()
+    results: tuple[Any, ...] = ()
+    overlays: tuple[Path, ...] = ()
+    notes: tuple[str, ...] = ()
+    error: str | None = None
+    resumed: bool = False
+
+    @property
+    def name(self) -> str:
+        """The display name (file stem, ``run#3`` for a recording frame)."""
+        from .batch import frame_name
+
+        return frame_name(self.frame_id)
+
+    @property
+    def n_grasps(self) -> int:
+        """Grasps over every method's record (fallbacks included)."""
+        return sum(int(r.get("n_grasps", 0)) for r in self.records)
+
+    @property
+    def n_confident(self) -> int:
+        """Grasps that cleared the sealing threshold (not fallbacks), over every method."""
+        return sum(1 for r in self.records for o in r.get("objects", ())
+                   if o.get("grasp") is not None and not o["grasp"].get("fallback", False))
+
+
+@dataclass(frozen=True)
+class _Detect:
+    """The detection step run on each frame before scoring (picklable: it runs in the workers)."""
+
+    prompt: str | None = None
+    prompt_file: str | None = None
+    detector: str | None = None
+    segmenter: str | None = None
+    rng: int | None = 0
+
+    def __call__(self, frame):
+        from .perception import DetectionError, detect_frame
+
+        try:
+            detection = detect_frame(frame, prompt=self.prompt, prompt_file=self.prompt_file,
+                                     detector=self.detector, segmenter=self.segmenter,
+                                     rng=self.rng)
+        except (ValueError, ImportError, RuntimeError, TimeoutError, DetectionError) as exc:
+            raise ValueError(f"detection failed: {_one_line(exc)}") from None
+        timings = {f"detect.{k}": v for k, v in detection.timings_ms.items()}
+        return detection.frame, tuple(detection.notes), timings
+
+
+def _read_stdin_frame(stream=None):
+    """A frame ``.npz`` from standard input (spooled to a temporary file, then read_frame)."""
+    stream = sys.stdin.buffer if stream is None else stream
+    data = stream.read()
+    if not data:
+        return ValueError("no frame on standard input (expected .npz bytes)")
+    with tempfile.TemporaryDirectory(prefix="geosuction-stdin-") as tmp:
+        path = Path(tmp) / "stdin.npz"
+        path.write_bytes(data)
+        try:
+            frame = read_frame(path)
+        except ValueError as exc:
+            return ValueError(str(exc).replace("stdin.npz", "standard input", 1))
+    return frame.replace(meta={**frame.meta, "source": STDIN_ID})
+
+
+def expand_inputs(sources: Any, *, stdin=None) -> list[tuple[str, Any]]:
+    """The ``(frame_id, item)`` pairs of CLI-style inputs: paths, directories, globs,
+    recordings, ``(id, frame)`` pairs, and ``-`` (one frame read from standard input)."""
+    from .batch import expand_sources
+
+    if isinstance(sources, (str, os.PathLike)):
+        sources = [sources]
+    pairs: list[tuple[str, Any]] = []
+    for s in sources:
+        if isinstance(s, str) and s == STDIN_ID:
+            pairs.append((STDIN_ID, _read_stdin_frame(stdin)))
+        elif isinstance(s, str) and s.startswith("graspnet:"):
+            from .datasets import open_source  # a dataset URI; raises ValueError up front
+
+            pairs.extend(expand_sources([open_source(s)]))
+        else:
+            pairs.extend(expand_sources([s]))
+    return pairs
+
+
+def _is_dir_target(text: str | os.PathLike) -> bool:
+    s = os.fspath(text)
+    return s.endswith(("/", os.sep)) or Path(s).is_dir()
+
+
+def _key(path: Path) -> Path:
+    return Path(os.path.realpath(path))
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if _key(a) == _key(b):
+        return True
+    with contextlib.suppress(OSError):
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    return False
+
+
+def _ensure_dir(directory: Path, what: str) -> None:
+    directory = directory if str(directory) else Path(".")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ValueError(f"cannot create the {what} directory {directory}: "
+                         "a file of that name exists") from None
+    except OSError as exc:
+        raise ValueError(f"cannot create the {what} directory {directory}: "
+                         f"{exc.strerror or exc}") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"the {what} directory {directory} is not writable")
+
+
+class _OverlayPlan:
+    """Where each (frame, method) overlay goes: one file, a directory, or suffixed names."""
+
+    def __init__(self, overlay: str | os.PathLike, single: bool):
+        self.directory = Path(overlay) if _is_dir_target(overlay) else None
+        self.base = None if self.directory is not None else Path(overlay)
+        self.single = single and self.base is not None
+
+    def target(self, name: str, method: str) -> Path:
+        if self.directory is not None:
+            return self.directory / f"{name}_{method}.png"
+        p = self.base
+        if self.single:
+            return p
+        return p.with_name(f"{p.stem}_{name}_{method}{p.suffix or '.png'}")
+
+    @property
+    def parent(self) -> Path:
+        return self.directory if self.directory is not None else self.base.parent
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file renamed over it.
+
+    Unlike :func:`geosuction.io.write_bytes` (``mkstemp``: 0600), the file is
+    created with mode 0666 minus the umask, as any new file is.
+    """
+    directory = path.parent if str(path.parent) else Path(".")
+    while True:
+        tmp = directory / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def _read_results(path: Path) -> tuple[dict[str, dict[str, dict]], int]:
+    """Records already in a JSONL results file: ``{frame_id: {method: record}}``, and the
+    byte length up to the last complete line (a line cut by a kill is dropped)."""
+    done: dict[str, dict[str, dict]] = {}
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return done, 0
+    good = data.rfind(b"\n") + 1
+    bad_lines = 0
+    for line in data[:good].splitlines():
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            bad_lines += 1
+            continue
+        if isinstance(rec, dict) and "error" not in rec and {"frame_id", "method"} <= rec.keys():
+            done.setdefault(str(rec["frame_id"]), {})[str(rec["method"])] = rec
+    if bad_lines:
+        logger.warning("%s: %d unreadable line(s) ignored", path, bad_lines)
+    return done, good
+
+
+def score_files(
+    sources: Any,
+    params: Any = None,
+    *,
+    methods: Sequence[str] = ("sobel",),
+    approach: np.ndarray | None = None,
+    rng: int | None = 0,
+    detect: dict | None = None,
+    jobs: int | None = None,
+    executor: Any = None,
+    frame_workers: int | None = None,
+    out: str | os.PathLike | None = None,
+    overlay: str | os.PathLike | None = None,
+    resume: bool = False,
+    ordered: bool = True,
+) -> Iterator[ScoreReport]:
+    """Score frame files, write the results as they come, and yield one report per frame.
+
+    Parameters
+    ----------
+    sources : paths, ``-``, or ``(frame_id, frame | path)`` pairs
+        Frame files, directories, globs, recordings (:mod:`geosuction.batch`), or
+        the pairs :func:`expand_inputs` returns.
+    params : ScoringParams, optional
+    methods : sequence of str
+        Keys of :data:`geosuction.METHODS`; each frame is read once for all of them.
+    approach : (3,) float, optional
+        A fixed support approach for every frame.
+    rng : int or None
+        Seeds each frame from ``rng`` and its file name (:func:`geosuction.batch.frame_seed`).
+    detect : dict, optional
+        Detect and segment each frame first: keys ``prompt``, ``prompt_file``,
+        ``detector``, ``segmenter`` (as for :func:`geosuction.perception.detect_frame`).
+    jobs : int, optional
+        Local worker processes (default: every core; 1 or a single frame file: in
+        this process).
+    executor : concurrent.futures.Executor, optional
+        Run on it instead (a Dask cluster: ``Client(...).get_executor()``).
+    frame_workers : int, optional
+        ``score_frame(..., workers=)`` within each frame, when the pipeline has it.
+    out : path, optional
+        ``*.jsonl`` / ``*.ndjson`` (or a directory: ``<dir>/results.jsonl``): one JSON
+        line per frame and method, appended and flushed as each frame finishes, so
+        an interrupted run keeps every finished frame. Any other name: one JSON
+        document ``{"frames": [...]}`` written atomically at the end (also when
+        the run is interrupted by an exception or Ctrl-C).
+    overlay : path, optional
+        Heatmap PNGs: the path itself for one frame file and one method, else
+        ``<stem>_<frame>_<method>.png`` beside it; a directory (trailing ``/``)
+        gets ``<frame>_<method>.png``.
+    resume : bool
+        Keep ``out`` (a JSONL file) and skip every frame whose methods are all in it.
+    ordered : bool
+        Reports in input order (default) or as frames finish.
+
+    Returns
+    -------
+    iterator of ScoreReport
+        One per frame, resumed frames included. Writing happens as it is consumed.
+
+    Raises
+    ------
+    ValueError
+        Before any frame is scored: an output over an input file, two outputs on
+        one path, an output directory that cannot be created, ``resume`` without a
+        JSONL ``out``, an unknown method, bad ``jobs``.
+    """
+    from .batch import RECORDING_SUFFIXES, _check_methods
+
+    methods = _check_methods(tuple(methods))
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"jobs must be a positive int, got {jobs!r}")
+    pairs = expand_inputs(sources)
+    inputs = [p for _, p in pairs if isinstance(p, Path)]
+    file_names = [(fid, p) for fid, p in pairs
+                  if isinstance(p, Path) and p.suffix.lower() not in RECORDING_SUFFIXES]
+    single = (len(pairs) == 1 and len(methods) == 1
+              and not (isinstance(pairs[0][1], Path) and pairs[0][1].suffix.lower()
+                       in RECORDING_SUFFIXES))
+
+    out_path, stream = None, False
+    if out is not None:
+        if _is_dir_target(out):
+            out_path, stream = Path(out) / DEFAULT_RESULTS_NAME, True
+        else:
+            out_path = Path(out)
+            stream = out_path.suffix.lower() in STREAM_SUFFIXES
+    if resume and not stream:
+        raise ValueError("resume needs a JSON-lines results file (--out results.jsonl)")
+    plan = None if overlay is None else _OverlayPlan(overlay, single)
+
+    from .batch import frame_name
+
+    targets: dict[Path, str] = {}
+    if out_path is not None:
+        targets[_key(out_path)] = f"the results file {out_path}"
+    if plan is not None:
+        named = [(frame_name(fid), m) for fid, _ in file_names for m in methods] if not single \
+            else [(frame_name(pairs[0][0]), methods[0])]
+        for name, m in named:
+            t = plan.target(name, m)
+            what = f"the overlay {t}"
+            if _key(t) in targets:
+                other = targets[_key(t)]
+                raise ValueError(f"{other} and {what} are the same file: give different paths")
+            targets[_key(t)] = what
+    for p in inputs:
+        for t, what in targets.items():
+            if _same_file(t, p):
+                raise ValueError(f"refusing to write {what} over the input frame {p}")
+    if out_path is not None:
+        _ensure_dir(out_path.parent, "results")
+        if out_path.is_dir():
+            raise ValueError(f"the results file {out_path} is a directory")
+    if plan is not None:
+        _ensure_dir(plan.parent, "overlay")
+
+    done: dict[str, dict[str, dict]] = {}
+    if resume:
+        done, good = _read_results(out_path)
+        if out_path.exists() and out_path.stat().st_size > good:
+            with open(out_path, "r+b") as fh:
+                fh.truncate(good)
+            logger.warning("%s: dropped an incomplete last line (an interrupted write)", out_path)
+    prepare = None
+    if detect:
+        from .perception import read_prompt_file
+
+        if detect.get("prompt_file") is not None:
+            read_prompt_file(detect["prompt_file"])
+        prepare = _Detect(**detect)
+    input_keys = {_key(p) for p in inputs}
+    return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
+                      frame_workers, out_path, stream, plan, done, resume, ordered, input_keys)
+
+
+def _open_stream(path: Path, *, append: bool):
+    """The JSONL results file: created 0666 minus the umask; appended to, or truncated."""
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if append else os.O_TRUNC)
+    return os.fdopen(os.open(path, flags, 0o666), "w", encoding="utf-8")
+
+
+def _finish(rep, plan, input_keys) -> ScoreReport:
+    """Records, overlays and logged notes of one batch report."""
+    records = []
+    for res in rep.results:
+        record = res.to_dict()
+        record["frame"] = rep.name
+        record["frame_id"] = rep.frame_id
+        records.append(record)
+    for note in rep.notes:
+        level = logging.INFO if note.startswith("ignored keys") else logging.WARNING
+        logger.log(level, "%s: %s", rep.name, note)
+    seen: set[str] = set()
+    for res in rep.results:
+        for note in res.notes:
+            if note not in seen:
+                seen.add(note)
+                logger.warning("%s: %s", rep.name, note)
+    overlays: list[Path] = []
+    error = rep.error
+    if plan is not None:
+        for res, png in zip(rep.results, rep.overlay_png):
+            target = plan.target(rep.name, res.method)
+            try:
+                if _key(target) in input_keys:
+                    raise ValueError(f"refusing to write the overlay {target} over an input")
+                _write_atomic(target, png)
+            except (OSError, ValueError) as exc:
+                error = error or f"cannot write overlay {target}: {_one_line(exc)}"
+                continue
+            overlays.append(target)
+    return ScoreReport(rep.frame_id, tuple(records), rep.results, tuple(overlays), rep.notes,
+                       error)
+
+
+def _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor, frame_workers,
+               out_path, stream, plan, done, resume, ordered, input_keys) -> Iterator[ScoreReport]:
+    from .batch import count_frames, default_workers, iter_sources, score_frames
+
+    resumed: list[ScoreReport] = []
+
+    def todo():
+        for fid, item in iter_sources(pairs):
+            have = done.get(fid)
+            if have is not None and all(m in have for m in methods):
+                resumed.append(ScoreReport(fid, tuple(have[m] for m in methods), resumed=True))
+                continue
+            yield fid, item
+
+    n_frames = count_frames(pairs)
+    workers = jobs
+    if executor is None and n_frames is not None:  # no more processes than frames
+        workers = max(1, min(workers or default_workers(), n_frames))
+    fh = None
+    collected: list[dict] = []
+    if stream:
+        fh = _open_stream(out_path, append=resume)
+    try:
+        reports = score_frames(todo(), params, method=methods, workers=workers, executor=executor,
+                               ordered=ordered, rng=rng, approach=approach,
+                               overlay=plan is not None, prepare=prepare,
+                               frame_workers=frame_workers)
+        for rep in reports:
+            while resumed:
+                yield resumed.pop(0)
+            report = _finish(rep, plan, input_keys)
+            lines = list(report.records)
+            if report.error is not None:
+                lines.append({"frame_id": report.frame_id, "frame": report.name,
+                              "error": report.error})
+            if fh is not None:
+                fh.write("".join(json.dumps(r, allow_nan=False) + "\n" for r in lines))
+                fh.flush()
+            elif out_path is not None:
+                collected.extend(report.records)
+            yield report
+        while resumed:
+            yield resumed.pop(0)
+    finally:
+        if fh is not None:
+            fh.close()
+        elif out_path is not None:
+            _write_atomic(out_path, (json.dumps({"frames": collected}, indent=2, allow_nan=False)
+                                     + "\n").encode())

@@ -1,28 +1,30 @@
 """``geosuction score FRAME...``: one suction grasp per object, as a table or JSON.
 
-Exit codes: 0 at least one grasp, 1 no grasp on any frame, 2 bad input (one
-line on stderr per bad file; the other files are still scored).
+Parses the options, calls :func:`geosuction.service.score_files` (which reads,
+scores on a local pool or a Dask cluster, and writes) and formats its reports.
+Exit codes (``geosuction.cli`` documents them for every command): 0 a
+confident grasp for at least one object, 1 no grasp, 2 bad input (one line on
+stderr per bad file; the other files are still scored), 3 only fallback
+grasps, 130 interrupted.
 """
 
 from __future__ import annotations
 
-import contextlib
+import inspect
 import json
+import logging
 import sys
 import tomllib
-from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import click
 import numpy as np
 
-from ..frame import Frame
-from ..io import read_frame, write_json, write_png
+from ..batch import count_frames
 from ..params import PRESETS, ScoringParams, params_from_mapping, preset
 from ..pipeline import METHODS, score_frame
 from ..result import FrameResult
-
-RECORDING_SUFFIXES = (".db3", ".bag")
+from . import EXIT, Progress, verbosity_options
 
 #: CLI option -> parameter key in user units (converted by params_from_mapping)
 OVERRIDES = {
@@ -83,17 +85,6 @@ def load_params(config: str | None, overrides: dict[str, Any], preset_name: str 
     return params_from_mapping(given, params) if given else params
 
 
-def iter_frames(path: str) -> Iterator[Frame]:
-    """One frame for a ``.npz``; every frame of a RealSense recording."""
-    p = Path(path)
-    if p.suffix.lower() in RECORDING_SUFFIXES:
-        from ..adapters import realsense  # needs the realsense extra
-
-        yield from realsense.iter_recording(p)
-        return
-    yield read_frame(p)
-
-
 def _parse_vector(text: str | None) -> np.ndarray | None:
     if text is None:
         return None
@@ -129,27 +120,91 @@ HEADER = (f"{'frame':<24} {'obj':>3} {'label':<12} {'method':<6} {'pixel u,v':>1
           f"{'point x,y,z (mm)':>22} {'score':>5} {'flat':>5} {'tilt':>5}  note")
 
 
-def _overlay_path(base: str, frame_name: str, method: str, single: bool) -> Path:
-    p = Path(base)
-    if single:
-        return p
-    return p.with_name(f"{p.stem}_{frame_name}_{method}{p.suffix or '.png'}")
-
-
 def _add_override_options(func):
     for key, (flag, typ, help_text) in reversed(list(OVERRIDES.items())):
         func = click.option(flag, key, type=typ, default=None, help=help_text)(func)
     return func
 
 
-@click.command()
-@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+def _workers_supported() -> bool:
+    """True when the pipeline can score the objects of one frame in parallel."""
+    return "workers" in inspect.signature(score_frame).parameters
+
+
+def _maybe_workers_option(func):
+    if _workers_supported():
+        return click.option("--workers", "frame_workers", type=click.IntRange(min=1),
+                            default=None,
+                            help="Objects scored in parallel within each frame "
+                                 "(threads; see --jobs for frames).")(func)
+    return click.option("--workers", "frame_workers", hidden=True, default=None,
+                        expose_value=True, type=click.IntRange(min=1))(func)
+
+
+def _fail(message: str) -> None:
+    click.echo(f"geosuction score: {message}", err=True)
+    sys.exit(EXIT["bad_input"])
+
+
+def _dask_executor(address: str):
+    """A Dask client on ``address`` and its concurrent.futures executor."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ImportError("--scheduler needs Dask: pip install 'geosuction[dask]'") from None
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ValueError(f"cannot reach the Dask scheduler at {address}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    return client, client.get_executor(pure=False)
+
+
+HELP = """Score saved frames: one suction grasp per object, as a table or JSON lines.
+
+\b
+FRAMES are .npz frame files, directories (their .npz, .db3 and .bag files),
+globs ('frames/**/*.npz', quoted), RealSense recordings (.db3/.bag: every
+frame; extra [realsense]) or - (one .npz read from standard input).
+Frames are scored on --jobs local processes, or on a Dask cluster with
+--scheduler (extra [dask]; each worker reads its frames from shared storage).
+
+\b
+--out results.jsonl (or a directory, or - for stdout) streams one JSON line
+per frame and method as frames finish; --resume skips the frames already in
+it. Any other --out name gets one JSON document, written at the end.
+Outputs never overwrite an input, never share a path, and their directories
+are created before scoring starts.
+
+\b
+Credentials: --prompt with the Gemini detector reads the API key from the
+environment (GEMINI_API_KEY, else GOOGLE_API_KEY); nothing else needs one.
+A TLS --scheduler takes its certificates from Dask's configuration.
+
+\b
+Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
+2 bad input (one line on stderr per bad file; the others are still scored),
+3 grasps, but only below-threshold fallbacks, 130 interrupted.
+"""
+
+
+@click.command(help=HELP)
+@click.argument("frames", nargs=-1, required=True)
 @click.option("--method", type=click.Choice(sorted(METHODS) + ["all"]), default="sobel",
               show_default=True, help="Flatness method; 'all' runs the three.")
 @click.option("--json", "as_json", is_flag=True, help="JSON lines on stdout, one per frame and method.")
-@click.option("--out", type=click.Path(dir_okay=False), help="Also write all results to this JSON file.")
-@click.option("--overlay", type=click.Path(dir_okay=False),
-              help="Heatmap PNG (several frames/methods: suffixed _<frame>_<method>).")
+@click.option("--out", help="Also write the results here: .jsonl streams (a directory gets "
+                            "results.jsonl; - is stdout), any other name one JSON document.")
+@click.option("--resume", is_flag=True, help="Skip frames already in the --out .jsonl file.")
+@click.option("--overlay",
+              help="Heatmap PNG (several frames/methods: suffixed _<frame>_<method>; a "
+                   "directory with a trailing /: <frame>_<method>.png inside).")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
+              help="Frames scored in parallel, local processes [default: all cores].")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Run on a Dask cluster, e.g. tcp://HOST:8786 (extra [dask]).")
+@click.option("--no-progress", is_flag=True, help="No progress bar (it is off when stderr "
+                                                   "is not a terminal).")
 @click.option("--config", type=click.Path(dir_okay=False), help="TOML file with scoring parameters.")
 @click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="default",
               show_default=True, help="Parameter set: the robust defaults or the paper's rules.")
@@ -158,108 +213,103 @@ def _add_override_options(func):
                    "repeatable.")
 @click.option("--approach", help="Support approach x,y,z in the camera frame (default: minus "
                                  "the support-plane normal).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed for the RANSAC stages.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed for the RANSAC stages (each frame: this and its file name).")
 @click.option("--profile", is_flag=True, help="Print per-stage times (ms) on stderr.")
-@click.option("--prompt", help="Detect objects from this text first (see 'geosuction detect').")
+@click.option("--prompt", help="Detect objects from this text first (see 'geosuction detect'; "
+                               "Gemini key from $GEMINI_API_KEY or $GOOGLE_API_KEY).")
 @click.option("--prompt-file", type=click.Path(dir_okay=False), help="A full custom detection prompt.")
 @click.option("--detector", type=click.Choice(["gemini", "local", "plane"]), default=None,
               help="Detector: gemini (default with a prompt), local, or plane (offline).")
 @click.option("--segmenter", type=click.Choice(["sam2", "grabcut"]), default=None,
               help="Box-to-mask segmenter for detected boxes (default grabcut).")
+@_maybe_workers_option
+@verbosity_options
 @_add_override_options
-def score(frames, method, as_json, out, overlay, config, preset_name, params_kv, approach, seed,
-          profile, prompt, prompt_file, detector, segmenter, **overrides):
-    """Score saved frames (.npz, or .db3/.bag recordings): one grasp per object.
+def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_progress, config,
+          preset_name, params_kv, approach, seed, profile, prompt, prompt_file, detector,
+          segmenter, frame_workers, **overrides):
+    from ..service import expand_inputs, score_files
 
-    Exit codes: 0 a grasp for at least one object, 1 no grasp, 2 bad input.
-    """
     try:
         params = load_params(config, overrides, preset_name, params_kv)
         approach_vec = _parse_vector(approach)
     except ValueError as exc:
-        click.echo(f"geosuction score: {exc}", err=True)
-        sys.exit(2)
+        _fail(str(exc))
     methods = sorted(METHODS) if method == "all" else [method]
-    detect = prompt is not None or prompt_file is not None or detector is not None
-    results: list[dict] = []
-    bad = 0
-    n_grasps = 0
+    if out == "-":
+        if resume:
+            _fail("--resume needs --out FILE.jsonl, not -")
+        as_json, out = True, None
+    detect = None
+    if prompt is not None or prompt_file is not None or detector is not None:
+        detect = {"prompt": prompt, "prompt_file": prompt_file, "detector": detector,
+                  "segmenter": segmenter, "rng": seed}
+    client = executor = None
+    try:
+        pairs = expand_inputs(list(frames))
+        if scheduler is not None:
+            client, executor = _dask_executor(scheduler)
+        reports = score_files(pairs, params, methods=methods, approach=approach_vec, rng=seed,
+                              detect=detect, jobs=jobs, executor=executor,
+                              frame_workers=frame_workers, out=out, overlay=overlay,
+                              resume=resume)
+    except (ValueError, ImportError) as exc:
+        if client is not None:
+            client.close()
+        _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    total = count_frames(pairs)
+    quiet = logging.getLogger("geosuction").getEffectiveLevel() >= logging.ERROR
+    progress = Progress(total, enabled=(not no_progress and not quiet and total != 1
+                                        and _isatty(sys.stderr)))
+    tally = {"bad": 0, "confident": 0, "grasps": 0, "scored": 0}
+    try:
+        _report_all(reports, progress, tally, as_json=as_json, profile=profile)
+    except KeyboardInterrupt:
+        progress.close()
+        kept = f"; the finished ones are in {out}" if out else ""
+        click.echo(f"geosuction score: interrupted after {tally['scored']} frame(s){kept}", err=True)
+        sys.exit(EXIT["interrupted"])
+    finally:
+        progress.close()
+        if client is not None:
+            client.close()
+    if tally["bad"]:
+        sys.exit(EXIT["bad_input"])
+    if tally["confident"]:
+        sys.exit(EXIT["ok"])
+    sys.exit(EXIT["fallback_only"] if tally["grasps"] else EXIT["nothing"])
+
+
+def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, profile: bool) -> None:
+    """Format each report as it arrives: table rows or JSON lines, errors, profiles."""
     printed_header = False
-    outputs = len(frames) * len(methods)
-
-    def jobs():
-        for path in frames:
-            try:
-                for k, frame in enumerate(iter_frames(path)):
-                    name = Path(path).stem + (f"#{k}" if Path(path).suffix.lower() in RECORDING_SUFFIXES else "")
-                    yield path, name, frame, None
-            except (ValueError, ImportError, RuntimeError) as exc:
-                yield path, Path(path).stem, None, exc
-
-    show_bar = outputs > 1 or any(Path(p).suffix.lower() in RECORDING_SUFFIXES for p in frames)
-    with contextlib.ExitStack() as stack:
-        bar = jobs()
-        if show_bar:
-            bar = stack.enter_context(
-                click.progressbar(bar, label="scoring", file=sys.stderr, length=len(frames)))
-        for path, name, frame, error in bar:
-            if error is not None:
-                bad += 1
-                click.echo(f"\ngeosuction score: skipped {path}: {error}", err=True)
-                continue
-            extra_timings: dict[str, float] = {}
-            if frame.meta.get("ignored_keys"):
-                click.echo(f"\n{name}: ignored keys {', '.join(frame.meta['ignored_keys'])}", err=True)
-            if detect:
-                try:
-                    from ..detection import detect_frame
-
-                    detection = detect_frame(frame, prompt=prompt, prompt_file=prompt_file,
-                                             detector=detector, segmenter=segmenter, rng=seed)
-                except (ValueError, ImportError, RuntimeError, TimeoutError) as exc:
-                    bad += 1
-                    click.echo(f"\ngeosuction score: detection failed on {path}: {exc}", err=True)
-                    continue
-                for note in detection.notes:
-                    click.echo(f"\n{name}: {note}", err=True)
-                frame = detection.frame
-                extra_timings = {f"detect.{k}": v for k, v in detection.timings_ms.items()}
-            for m in methods:
-                try:
-                    res = score_frame(frame, params, method=m, approach=approach_vec, rng=seed)
-                except ValueError as exc:
-                    bad += 1
-                    click.echo(f"\ngeosuction score: {path}: {exc}", err=True)
-                    break
-                res.timings_ms.update(extra_timings)
-                n_grasps += res.n_grasps
-                record = res.to_dict()
-                record["frame"] = name
-                results.append(record)
-                for note in res.notes:
-                    click.echo(f"\n{name}: {note}", err=True)
-                if profile:
-                    stages = _stage_summary(res)
-                    click.echo(f"\n{name} [{m}] " + "  ".join(f"{k}={v:.2f}ms" for k, v in stages.items()),
-                               err=True)
-                if overlay:
-                    from ..overlay import draw_overlay
-
-                    target = _overlay_path(overlay, name, m, outputs == 1 and not show_bar)
-                    write_png(target, draw_overlay(frame, res))
-                if as_json:
-                    click.echo(json.dumps(record))
-                else:
-                    if not printed_header:
-                        click.echo(HEADER)
-                        printed_header = True
-                    for row in _table_rows(name, res):
-                        click.echo(row)
-    if out:
-        write_json(out, {"frames": results})
-    if bad:
-        sys.exit(2)
-    sys.exit(0 if n_grasps > 0 else 1)
+    for rep in reports:
+        progress.advance(scored=not rep.resumed)
+        tally["confident"] += rep.n_confident
+        tally["grasps"] += rep.n_grasps
+        if rep.resumed:
+            continue
+        tally["scored"] += 1
+        if rep.error is not None:
+            tally["bad"] += 1
+            progress.clear()
+            what = "skipped " if not rep.results else ""
+            click.echo(f"geosuction score: {what}{rep.frame_id}: {rep.error}", err=True)
+        for res, record in zip(rep.results, rep.records):
+            progress.clear()
+            if profile:
+                stages = _stage_summary(res)
+                click.echo(f"{rep.name} [{res.method}] "
+                           + "  ".join(f"{k}={v:.2f}ms" for k, v in stages.items()), err=True)
+            if as_json:
+                click.echo(json.dumps(record))
+            else:
+                if not printed_header:
+                    click.echo(HEADER)
+                    printed_header = True
+                for row in _table_rows(rep.name, res):
+                    click.echo(row)
 
 
 def _stage_summary(res: FrameResult) -> dict[str, float]:
@@ -273,3 +323,10 @@ def _stage_summary(res: FrameResult) -> dict[str, float]:
             if k != "total":
                 stages[f"obj.{k}"] = stages.get(f"obj.{k}", 0.0) + v
     return stages
+
+
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
