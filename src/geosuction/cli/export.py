@@ -107,7 +107,8 @@ def _source(args: tuple[str, ...], scenes, camera, views):
 @click.option("--direction", type=click.Choice(["outward", "approach"]), default="outward",
               show_default=True, help="outward = -approach, out of the surface (the evaluator's).")
 @click.option("--selected-only", is_flag=True, help="Only each object's selected grasp.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds every frame on its own.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seeds every frame on its own.")
 @click.option("--check/--no-check", default=True, show_default=True,
               help="After exporting, check every exported scene as the evaluator reads it.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
@@ -126,7 +127,8 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
             click.echo(f"error: {view['frame']}: {view['error']} (skipped)", err=True)
         else:
             extra = " (placeholder: no grasp)" if view["placeholder"] else ""
-            click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}", err=True)
+            click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}",
+                       err=True)
 
     try:
         params = _params(preset_name, config, cup_diameter_mm, pairs)
@@ -153,7 +155,8 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
             if "error" in s:
                 click.echo(f"{s['frame']}  skipped: {s['error']}")
             else:
-                click.echo(f"{s['split']}/scene_{s['scene']:04d}/{s['camera']} view {s['view']:04d}  "
+                click.echo(f"{s['split']}/scene_{s['scene']:04d}/{s['camera']} "
+                           f"view {s['view']:04d}  "
                            f"{s['rows']:4d} rows  {s['grasps']}/{s['objects']} objects"
                            f"{'  placeholder' if s['placeholder'] else ''}")
     for p in problems:

@@ -4,7 +4,8 @@ recordings) and the SuctionNet-1Billion export. See ``docs/datasets.md``.
 Every source is a lazy :class:`Source` of ``(frame_id, Frame)`` pairs:
 
 >>> from geosuction.datasets import open_source  # doctest: +SKIP
->>> src = open_source("graspnet:/data/graspnet/scenes?scenes=100-129&camera=realsense")  # doctest: +SKIP
+>>> uri = "graspnet:/data/graspnet/scenes?scenes=100-129&camera=realsense"
+>>> src = open_source(uri)  # doctest: +SKIP
 >>> for frame_id, frame in src:  # doctest: +SKIP
 ...     print(frame_id, frame.n_objects, frame.labels)
 

@@ -101,7 +101,8 @@ def _meta(path: Path, cam_dir: Path) -> tuple[np.ndarray, float]:
         raise ValueError(f"{path}: no 'factor_depth' (raw depth units per metre)")
     factor = np.asarray(meta["factor_depth"], dtype=np.float64).reshape(-1)
     if factor.size != 1 or not np.isfinite(factor[0]) or factor[0] <= 0:
-        raise ValueError(f"{path}: 'factor_depth' must be one positive number, got {factor.tolist()}")
+        raise ValueError(f"{path}: 'factor_depth' must be one positive number, "
+                         f"got {factor.tolist()}")
     if "intrinsic_matrix" in meta:
         K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
     else:
@@ -218,7 +219,8 @@ def _views_on_disk(cam_dir: Path) -> list[int]:
     depth_dir = cam_dir / "depth"
     if depth_dir.is_dir():
         for p in depth_dir.iterdir():
-            if p.suffix == ".png" and p.stem.isdigit() and len(p.stem) == 4 and int(p.stem) < N_VIEWS:
+            if (p.suffix == ".png" and p.stem.isdigit() and len(p.stem) == 4
+                    and int(p.stem) < N_VIEWS):
                 out.append(int(p.stem))
     return sorted(out)
 
@@ -257,7 +259,8 @@ def graspnet_source(path: str | Path, *, scenes=None, camera: str = "realsense",
         scene_ids = parse_ids(scenes, "scenes", lo=0, hi=N_SCENES - 1)
         missing = sorted(set(scene_ids) - set(on_disk))
         if missing:
-            raise ValueError(f"{root}: scenes {format_ids(missing)} have no scene_NNNN/{camera} folder")
+            raise ValueError(f"{root}: scenes {format_ids(missing)} have no "
+                             f"scene_NNNN/{camera} folder")
     view_ids = None if views is None else parse_ids(views, "views", lo=0, hi=N_VIEWS - 1)
     ids = []
     for s in scene_ids:

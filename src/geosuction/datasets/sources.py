@@ -36,7 +36,8 @@ def _graspnet(uri: str, given: dict) -> Source:
         if value is None:
             continue
         if key in opts and str(opts[key]) != str(value):
-            raise ValueError(f"{uri!r}: {key} given twice ({opts[key]!r} in the URI, {value!r} as an option)")
+            raise ValueError(f"{uri!r}: {key} given twice ({opts[key]!r} in the URI, "
+                             f"{value!r} as an option)")
         opts.setdefault(key, value)
     p = Path(path)
     if p.name.startswith("scene_") and p.name[6:].isdigit() and "scenes" not in opts:

@@ -136,7 +136,7 @@ def _directions(vectors: np.ndarray) -> np.ndarray:
 
 
 def _nms_order(points: np.ndarray, order: np.ndarray, distance_m: float) -> np.ndarray:
-    """Indices of ``order`` kept by a greedy NMS: none within ``distance_m`` of an earlier kept one."""
+    """Indices of ``order`` kept by a greedy NMS (none within ``distance_m`` of an earlier one)."""
     pts = points[order].astype(np.float64)
     alive = np.ones(len(order), dtype=bool)
     keep = []
@@ -290,7 +290,7 @@ def _frames(src):
 
 
 def _where(frame: Frame, k: int, scene_id, first_view, camera) -> tuple[int, str, int]:
-    """(scene, camera, view) of a frame: GraspNet's own, or the given scene and consecutive views."""
+    """(scene, camera, view): a GraspNet frame's own, else the given scene, consecutive views."""
     meta = frame.meta
     if meta.get("dataset") == "graspnet":
         s, c, v = int(meta["scene_id"]), str(meta["camera"]), int(meta["view"])
