@@ -136,3 +136,184 @@ def test_readme_example_scores_every_carton():
     assert r.exit_code == 0, r.output
     rec = json.loads(r.stdout)
     assert rec["n_objects"] >= 3 and rec["n_grasps"] == rec["n_objects"]
+
+
+# --------------------------------------------------------------------------- batches, resume
+
+
+def _records(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def _comparable(rec):
+    rec = {k: v for k, v in rec.items() if k != "timings_ms"}
+    rec["objects"] = [{k: v for k, v in o.items() if k != "timings_ms"} for o in rec["objects"]]
+    return rec
+
+
+@pytest.fixture
+def five_frames(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    for k in range(5):
+        f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0.005 * k, 0, 0.57), (0.05, 0.04, 0.06))],
+                       K, noise_m=0.0005, rng=k)
+        write_frame(d / f"f{k}.npz", f)
+    return d
+
+
+def test_directories_globs_and_jobs_give_the_serial_results(five_frames, tmp_path):
+    serial, pooled = tmp_path / "serial.jsonl", tmp_path / "pooled.jsonl"
+    r = run("score", five_frames, "--jobs", 1, "--method", "ransac", "--out", serial)
+    assert r.exit_code == 0, r.output
+    r = run("score", str(five_frames / "f*.npz"), "--jobs", 2, "--method", "ransac",
+            "--out", pooled)
+    assert r.exit_code == 0, r.output
+    a, b = _records(serial), _records(pooled)
+    assert [x["frame"] for x in a] == [f"f{k}" for k in range(5)]
+    assert [_comparable(x) for x in a] == [_comparable(x) for x in b]
+
+
+def test_an_interrupted_run_resumes_without_redoing_or_losing_frames(five_frames, tmp_path,
+                                                                     monkeypatch):
+    import geosuction.batch as batch
+    from geosuction.service import score_files
+
+    full = tmp_path / "full.jsonl"
+    assert run("score", five_frames, "--jobs", 1, "--out", full).exit_code == 0
+    out = tmp_path / "part.jsonl"
+    real, calls = batch.score_frame, []
+
+    def crash_on_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C in the middle of the third frame
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(batch, "score_frame", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        for _ in score_files([five_frames], jobs=1, out=out):
+            pass
+    assert [x["frame"] for x in _records(out)] == ["f0", "f1"]  # both finished frames kept
+    monkeypatch.setattr(batch, "score_frame", real)
+    with open(out, "a") as fh:
+        fh.write('{"frame_id": "cut mid-li')  # and a line cut by a kill
+    r = run("score", five_frames, "--jobs", 1, "--out", out, "--resume", "--json")
+    assert r.exit_code == 0, r.output
+    assert [json.loads(x)["frame"] for x in r.stdout.splitlines()] == ["f2", "f3", "f4"]
+    resumed = _records(out)  # the cut line is gone, nothing twice, nothing missing
+    assert sorted(x["frame"] for x in resumed) == [f"f{k}" for k in range(5)]
+    by_frame = {x["frame"]: _comparable(x) for x in resumed}
+    assert by_frame == {x["frame"]: _comparable(x) for x in _records(full)}
+    # a second resume scores nothing and keeps the exit code of the results
+    r = run("score", five_frames, "--out", out, "--resume", "--json")
+    assert r.exit_code == 0 and r.stdout == "" and len(_records(out)) == 5
+
+
+def test_a_killed_process_keeps_every_finished_frame(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    d = tmp_path / "cartons"
+    d.mkdir()
+    for k in range(5):
+        (d / f"c{k}.npz").write_bytes(CARTONS.read_bytes())
+    out = tmp_path / "r.jsonl"
+    cmd = [sys.executable, "-m", "geosuction", "score", str(d), "--method", "ransac",
+           "--jobs", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if out.exists() and out.read_text().count("\n") >= 1:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    kept = [json.loads(x)["frame"] for x in out.read_text().splitlines()]
+    assert 1 <= len(kept) < 5
+    done = subprocess.run(cmd + ["--resume", "--json"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    again = [json.loads(x)["frame"] for x in done.stdout.splitlines()]
+    assert sorted(kept + again) == [f"c{k}" for k in range(5)]
+    assert sorted(json.loads(x)["frame"] for x in out.read_text().splitlines()) == sorted(
+        kept + again)
+
+
+def test_only_fallback_grasps_exit_three(tmp_path):
+    f = make_frame([Plane((0, 0, -1.0), 0.6), Sphere((0, 0, 0.57), 0.025)], K)
+    p = write_frame(tmp_path / "sphere.npz", f)
+    r = run("score", p, "--s-min", "0.99", "--json")
+    assert r.exit_code == 3, r.output
+    grasp = json.loads(r.stdout)["objects"][0]["grasp"]
+    assert grasp is not None and grasp["fallback"] is True
+    assert "fallback" in run("score", p, "--s-min", "0.99").stdout
+
+
+# --------------------------------------------------------------------------- output safety
+
+
+def test_outputs_never_overwrite_an_input(frame_path):
+    before = frame_path.read_bytes()
+    for args in (("--out", frame_path), ("--overlay", frame_path)):
+        r = run("score", frame_path, *args)
+        assert r.exit_code == 2
+        assert r.stderr.strip().splitlines() == [
+            f"geosuction score: refusing to write the {'results file' if args[0] == '--out' else 'overlay'} "
+            f"{frame_path} over the input frame {frame_path}"]
+    assert frame_path.read_bytes() == before
+
+
+def test_two_outputs_on_one_path_are_refused(frame_path, tmp_path):
+    same = tmp_path / "x.png"
+    r = run("score", frame_path, "--out", same, "--overlay", same)
+    assert r.exit_code == 2 and "are the same file" in r.stderr and not same.exists()
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_trailing_slash_is_a_directory_and_parents_are_created(frame_path, tmp_path):
+    r = run("score", frame_path, "--out", f"{tmp_path}/new/deeper/", "--overlay",
+            f"{tmp_path}/pngs/")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "new" / "deeper" / "results.jsonl").is_file()
+    assert (tmp_path / "pngs" / "box_sobel.png").read_bytes()[:4] == b"\x89PNG"
+    r = run("score", frame_path, "--out", tmp_path / "made" / "r.json")
+    assert r.exit_code == 0 and json.loads((tmp_path / "made" / "r.json").read_text())["frames"]
+
+
+def test_an_unusable_output_fails_before_scoring(frame_path, tmp_path, monkeypatch):
+    import geosuction.batch as batch
+
+    monkeypatch.setattr(batch, "score_frame", lambda *a, **k: pytest.fail("scored anyway"))
+    (tmp_path / "file").write_text("not a directory")
+    r = run("score", frame_path, "--out", tmp_path / "file" / "r.jsonl")
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert r.stderr.strip().splitlines() == [
+        f"geosuction score: cannot create the results directory {tmp_path / 'file'}: "
+        "a file of that name exists"]
+    r = run("score", frame_path, "--overlay", tmp_path / "file" / "o.png")
+    assert r.exit_code == 2 and "overlay directory" in r.stderr
+    r = run("score", frame_path, "--resume", "--out", tmp_path / "r.json")
+    assert r.exit_code == 2 and "resume needs a JSON-lines results file" in r.stderr
+
+
+def test_outputs_get_the_umask_permissions(frame_path, tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        stale = tmp_path / "o.png"
+        stale.write_bytes(b"old")
+        os.chmod(stale, 0o644)
+        for out in ("r.jsonl", "r.json"):
+            r = run("score", frame_path, "--out", tmp_path / out, "--overlay", stale)
+            assert r.exit_code == 0, r.output
+            for p in (tmp_path / out, stale):
+                assert stat.S_IMODE(p.stat().st_mode) == 0o644, p
+        assert stale.read_bytes()[:4] == b"\x89PNG"
+    finally:
+        os.umask(old)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
