@@ -106,6 +106,10 @@ def _numeric_array(value: Any, name: str) -> npt.NDArray[Any]:
 class Intrinsics:
     """Pinhole intrinsics of one image grid.
 
+    Python and numpy numbers are accepted and stored as ``float`` / ``int``;
+    a wrong type raises ``TypeError``, a non-finite, non-positive or
+    fractional size raises ``ValueError``, each naming the field.
+
     Parameters
     ----------
     fx, fy : float
@@ -114,10 +118,6 @@ class Intrinsics:
         Principal point in pixels (column, row).
     width, height : int
         Image size in pixels, > 0; never guessed from the principal point.
-
-    Python and numpy numbers are accepted and stored as ``float`` / ``int``;
-    a wrong type raises ``TypeError``, a non-finite, non-positive or
-    fractional size raises ``ValueError``, each naming the field.
 
     Examples
     --------
@@ -259,7 +259,8 @@ def check_rgb(rgb: Any, name: str = "rgb") -> UInt8Array:
         raise ValueError(f"{name} must be uint8, got {rgb.dtype}")
     if rgb.shape[0] == 0 or rgb.shape[1] == 0:
         raise ValueError(f"{name} is empty: shape {rgb.shape}")
-    return rgb
+    out: UInt8Array = rgb
+    return out
 
 
 def check_depth(depth: Any, name: str = "depth") -> Float32Array:
@@ -308,9 +309,11 @@ def check_masks(masks: Any, shape: tuple[int, int], name: str = "masks") -> Bool
             f"{shape[0]}x{shape[1]}"
         )
     if masks.dtype == np.bool_:
-        return masks
+        same: BoolArray = masks
+        return same
     if masks.size == 0:
-        return masks.astype(bool)
+        empty: BoolArray = masks.astype(bool)
+        return empty
     lo, hi = masks.min(), masks.max()
     integer = np.issubdtype(masks.dtype, np.integer)
     if lo >= 0 and hi <= 1 and (integer or bool(np.all((masks == 0) | (masks == 1)))):
@@ -573,6 +576,11 @@ def _open3d_array(image: Any) -> npt.NDArray[Any]:
 class Frame:
     """One registered RGB-D frame.
 
+    A wrong type raises ``TypeError`` naming the argument; a wrong shape,
+    dtype or value ``ValueError``. :meth:`from_arrays`, :meth:`from_open3d`
+    and :func:`geosuction.interop.ros.frame_from_ros` build frames from
+    other layouts.
+
     Parameters
     ----------
     rgb : (H, W, 3) uint8, RGB order, or None
@@ -595,9 +603,6 @@ class Frame:
         Capture time in seconds (any epoch; used by conveyor tracking).
     meta : dict
         Free-form provenance (source, ignored file keys, ...); copied.
-
-    A wrong type raises ``TypeError`` naming the argument; a wrong shape,
-    dtype or value ``ValueError``.
     """
 
     rgb: UInt8Array
@@ -797,8 +802,7 @@ class Frame:
             depth = _open3d_array(obj.depth)
             color = _open3d_array(obj.color)
             rgb = color if color.size else None
-            return cls.from_arrays(rgb, depth, intrinsic, depth_scale=depth_scale,
-                                   **extra)  # type: ignore[arg-type]
+            return cls.from_arrays(rgb, depth, intrinsic, depth_scale=depth_scale, **extra)
         if hasattr(obj, "points"):
             if isinstance(intrinsic, Intrinsics):
                 K = intrinsic
@@ -814,7 +818,7 @@ class Frame:
             has_colors = bool(obj.has_colors()) if hasattr(obj, "has_colors") else False
             colors = np.asarray(obj.colors, dtype=np.float64).reshape(-1, 3) if has_colors else None
             depth, rgb8 = _organise_cloud(points, colors, K)
-            return cls.from_arrays(rgb8, depth, K, **extra)  # type: ignore[arg-type]
+            return cls.from_arrays(rgb8, depth, K, **extra)
         raise TypeError(
             "rgbd_or_pcd must be an open3d.geometry.RGBDImage or PointCloud, got "
             f"{type(rgbd_or_pcd).__name__}"
