@@ -90,6 +90,12 @@ class ScoringParams:
         which the support term reaches 0 (it multiplies the averaged score).
         A step, a fold or a rim under the lip raises it whatever the normals
         say; 2.4 mm RMS is the lip's 2 mm compliance at the 90th percentile.
+    max_view_rad : float
+        ("cup" support or a per-grasp approach) Candidates whose cup-disk
+        plane is seen more obliquely than this (angle between its normal and
+        the line of sight) are not eligible: no depth sensor measures a
+        surface seen nearly edge-on, and the cup's footprint there is a
+        sliver of pixels.
     noise : {"estimate", "none"}
         ``"estimate"``: each method's flatness statistic on the flat support
         surface beside the object (else the object's flattest fifth) is its
@@ -121,6 +127,7 @@ class ScoringParams:
     step_tol_m: float = 0.004
     fill_holes: bool = True
     plane_tol_m: float = 0.0024
+    max_view_rad: float = 75.0 * _DEG
     noise: str = "estimate"
     window_scale: float = 1.0
     flatness_norm: str = "absolute"
@@ -139,7 +146,8 @@ class ScoringParams:
             ints={"n_candidates": 1, "min_object_pixels": 3},
             bools=("fill_holes",),
         )
-        for name in ("max_tilt_rad", "cone_rad", "s_min", "balance", "mask_margin_px",
+        for name in ("max_tilt_rad", "cone_rad", "max_view_rad", "s_min", "balance",
+                     "mask_margin_px",
                      "min_valid_fraction", "min_support_fraction"):
             v = getattr(self, name)
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
@@ -152,6 +160,7 @@ class ScoringParams:
             "max_tilt_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
             "tilt_band_rad": (0.0, math.pi / 4, "(0, 45] degrees"),
             "cone_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
+            "max_view_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
             "s_min": (0.0, 1.0, "[0, 1]"),
             "balance": (0.0, 1.0, "[0, 1]"),
             "mask_margin_px": (0.0, 50.0, "[0, 50] pixels"),

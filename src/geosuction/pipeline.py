@@ -274,6 +274,11 @@ def score_object(
     if params.support == "cup" or params.approach != "support":
         disk = disk_kernel(cup_px)
         cup_normals, cup_rms, _, cup_ok = local_planes(points, valid, disk, where=eligible)
+        # A surface seen nearly edge-on is not measured by any depth sensor (its
+        # footprint is a sliver of pixels, its depth the flank of a stereo match).
+        ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-9)
+        cos_view = np.abs(np.einsum("...i,...i->...", cup_normals, ray))
+        cup_ok &= cos_view >= np.float32(np.cos(params.max_view_rad))
         eligible &= cup_ok
         if not eligible.any():
             return done(f"{method}: no cup-scale plane on the object's {n_valid} valid pixels")
@@ -290,7 +295,14 @@ def score_object(
         a_field = approach_field(cup_normals, a_s, params.approach, cone_rad=params.cone_rad)
     else:
         a_field = np.broadcast_to(a_s.astype(np.float32), points.shape)
-    theta = tilt_angle(est.normals, a_field)
+    # The cup meets the surface at its own scale: with a per-grasp approach the
+    # tilt is that of the cup disk's plane (0 inside the cone, the excess
+    # beyond it); with the fixed support approach it is the method's normal's
+    # (the paper).
+    tilt_normals = est.normals
+    if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
+        tilt_normals = np.where(eligible[..., None], cup_normals, est.normals)
+    theta = tilt_angle(tilt_normals, a_field)
     g = tilt_feasibility(theta, params.max_tilt_rad, params.tilt_band_rad)
     s = np.where(ok, f * g, 0.0).astype(np.float32)
     timings["tilt"] = _ms(t)
@@ -298,7 +310,10 @@ def score_object(
     t = time.perf_counter()
     smooth, _ = footprint_average(s, ok, cup_px)
     if plane_term is not None:
-        smooth = np.where(eligible, smooth * plane_term, smooth).astype(np.float32)
+        # The support term caps the score rather than multiplying it: it measures
+        # the flatness f already carries, at the cup's scale instead of the
+        # method's (a product would count a gentle curvature twice).
+        smooth = np.where(eligible, np.minimum(smooth, plane_term), smooth).astype(np.float32)
     timings["footprint"] = _ms(t)
 
     t = time.perf_counter()
