@@ -9,9 +9,14 @@ missing extra, or a detector service that failed (one line on stderr).
 from __future__ import annotations
 
 import json
+import logging
 import sys
 
 import click
+
+from . import verbosity_options
+
+logger = logging.getLogger(__name__)
 
 #: Flags that only the Gemini detector reads (flag -> option name of the adapter).
 GEMINI_FLAGS = {
@@ -38,7 +43,8 @@ $GOOGLE_GEMINI_BASE_URL if set, else Google's (--base-url overrides both).
 
 \b
 Exit codes: 0 objects found, 1 none found (the frame is still written, with
-zero masks), 2 bad input, a missing extra or a failed detector.
+zero masks), 2 bad input, a missing extra or a failed detector; the same
+meanings for every command ('geosuction --help').
 """
 
 
@@ -139,6 +145,7 @@ def _echo_table(summary: dict, detection, out: str) -> None:
     "--seed", type=int, default=0, show_default=True, help="Seed for plane fits and GrabCut."
 )
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@verbosity_options
 def detect(
     frame_path,
     prompt,
@@ -181,7 +188,7 @@ def detect(
         _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     if report.detection is not None:
         for note in report.detection.notes:
-            click.echo(f"{frame_path}: {note}", err=True)
+            logger.warning("%s: %s", frame_path, note)
     if report.error is not None:
         _fail(report.error)
     summary = report.to_dict()
