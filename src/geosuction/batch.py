@@ -332,6 +332,13 @@ def _encode_overlay(frame: Frame, result: FrameResult) -> bytes:
     return buf.tobytes()
 
 
+def _pipeline_has_workers() -> bool:
+    """True when ``score_frame`` takes ``workers=`` (objects of a frame in parallel threads)."""
+    import inspect
+
+    return "workers" in inspect.signature(score_frame).parameters
+
+
 def _init_worker() -> None:
     """Local pool workers: Ctrl-C is the parent's to handle; one OpenCV thread per process."""
     import signal
@@ -419,7 +426,9 @@ def score_frames(
         A picklable ``frame -> (frame, notes, timings_ms)`` run before scoring (the
         service's detection step); a ``ValueError`` from it is the frame's error.
     frame_workers : int, optional
-        Passed to ``score_frame(..., workers=)`` (objects within a frame) when given.
+        Passed to ``score_frame(..., workers=)`` (objects within a frame) when given;
+        on a local pool of several processes it defaults to 1 (the processes
+        already fill the cores).
     max_pending : int, optional
         Frames submitted but not yet yielded (default: 2 per worker, or 128 on
         an executor given here).
@@ -470,6 +479,9 @@ def _run(pairs, task, workers, executor, ordered, max_pending) -> Iterator[Frame
         for frame_id, item in items:
             yield task(frame_id, item)
         return
+    if task.keywords["frame_workers"] is None and _pipeline_has_workers():
+        # n processes already fill the cores: one thread per frame, no oversubscription
+        task = functools.partial(task, frame_workers=1)
     pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=_mp_context(),
                                   initializer=_init_worker)
     try:
