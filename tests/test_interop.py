@@ -192,7 +192,12 @@ def test_ros_image_size_and_encoding_checks():
 
 # --- Open3D ---------------------------------------------------------------------------------
 
-o3d = pytest.importorskip("open3d", reason="Open3D is in the 'sim' extra")
+try:
+    import open3d as o3d
+except ImportError:  # the ROS tests above still run without the 'sim' extra
+    o3d = None
+
+needs_open3d = pytest.mark.skipif(o3d is None, reason="Open3D is in the 'sim' extra")
 
 
 def _o3d_intrinsic(intr: Intrinsics):
@@ -205,6 +210,7 @@ def _rgbd(scene, **kwargs):
         o3d.geometry.Image(np.ascontiguousarray(scene.rgb)), o3d.geometry.Image(mm), **kwargs)
 
 
+@needs_open3d
 def test_pinhole_camera_intrinsic_is_accepted_by_from_arrays(scene):
     f = Frame.from_arrays(scene.rgb, scene.depth_m, _o3d_intrinsic(K))
     assert f.intrinsics == K
@@ -213,6 +219,7 @@ def test_pinhole_camera_intrinsic_is_accepted_by_from_arrays(scene):
                           o3d.camera.PinholeCameraIntrinsic(320, 240, 200, 200, 159.5, 119.5))
 
 
+@needs_open3d
 def test_rgbd_image_with_colour(scene, reference):
     f = Frame.from_open3d(_rgbd(scene, convert_rgb_to_intensity=False), _o3d_intrinsic(K),
                           masks=scene.masks)
@@ -221,6 +228,7 @@ def test_rgbd_image_with_colour(scene, reference):
     _close_grasp(gs.score_frame(f, method="sobel", rng=0), reference)
 
 
+@needs_open3d
 def test_rgbd_image_with_the_default_intensity(scene, reference):
     rgbd = _rgbd(scene)  # convert_rgb_to_intensity=True: a float32 grey image in [0, 1]
     assert np.asarray(rgbd.color).dtype == np.float32
@@ -230,6 +238,7 @@ def test_rgbd_image_with_the_default_intensity(scene, reference):
     _close_grasp(gs.score_frame(f, method="sobel", rng=0), reference)
 
 
+@needs_open3d
 def test_rgbd_depth_trunc_marks_far_pixels_invalid(scene):
     f = Frame.from_open3d(_rgbd(scene, depth_trunc=0.59), _o3d_intrinsic(K))
     assert f.valid.sum() == (scene.depth_m <= 0.59).sum()
@@ -237,6 +246,7 @@ def test_rgbd_depth_trunc_marks_far_pixels_invalid(scene):
 
 
 @pytest.mark.parametrize("valid_only", [True, False])
+@needs_open3d
 def test_point_cloud_from_rgbd_is_organised_back(scene, reference, valid_only):
     rgbd = _rgbd(scene, convert_rgb_to_intensity=False)
     pcd = o3d.geometry.PointCloud.create_from_rgbd_image(
@@ -247,6 +257,7 @@ def test_point_cloud_from_rgbd_is_organised_back(scene, reference, valid_only):
     _close_grasp(gs.score_frame(f, method="sobel", rng=0), reference)
 
 
+@needs_open3d
 def test_point_cloud_with_holes_and_no_colours(scene):
     depth = scene.depth_m.copy()
     depth[:10] = 0  # holes: Open3D drops these points
@@ -258,6 +269,7 @@ def test_point_cloud_with_holes_and_no_colours(scene):
     np.testing.assert_allclose(f.depth_m[10:], depth[10:], rtol=1e-6)
 
 
+@needs_open3d
 def test_point_clouds_that_cannot_be_organised_are_refused(scene):
     pcd = o3d.geometry.PointCloud.create_from_rgbd_image(_rgbd(scene), _o3d_intrinsic(K))
     flipped = o3d.geometry.PointCloud(pcd)
@@ -271,6 +283,7 @@ def test_point_clouds_that_cannot_be_organised_are_refused(scene):
         Frame.from_open3d(o3d.geometry.PointCloud(), K)
 
 
+@needs_open3d
 def test_from_open3d_type_errors(scene):
     pcd = o3d.geometry.PointCloud.create_from_rgbd_image(_rgbd(scene), _o3d_intrinsic(K))
     with pytest.raises(TypeError, match="intrinsic must carry the image size"):
@@ -279,6 +292,7 @@ def test_from_open3d_type_errors(scene):
         Frame.from_open3d(np.zeros((3, 3)), K)
 
 
+@needs_open3d
 def test_tensor_rgbd_image(scene):
     mm = np.rint(scene.depth_m * 1000).astype(np.uint16)
     rgbd = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(scene.rgb)),
@@ -290,6 +304,7 @@ def test_tensor_rgbd_image(scene):
     np.testing.assert_allclose(f.depth_m, mm * 1e-3, rtol=1e-6)
 
 
+@needs_open3d
 def test_to_open3d_cloud_coloured_by_score_and_a_cup_at_each_grasp(scene, reference):
     from geosuction.interop.open3d import cup_mesh, frame_from_open3d, score_cloud, to_open3d
 

@@ -24,7 +24,7 @@ def test_version_agrees_everywhere():
     version = PYPROJECT["project"]["version"]
     assert geosuction.__version__ == version
     cff = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
-    assert re.search(rf"^version: {re.escape(version)}$", cff, re.M)
+    assert re.search(rf"^version: {re.escape(version)}$", cff, re.MULTILINE)
 
 
 def test_licence_file_matches_the_declared_licence():
@@ -42,9 +42,9 @@ def test_py_typed_is_shipped_as_package_data():
 
 def test_citation_cites_the_software_and_the_paper():
     cff = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
-    assert re.search(r"^cff-version: 1\.2\.0$", cff, re.M)
-    assert re.search(r"^type: software$", cff, re.M)
-    assert re.search(r"^license: BSD-3-Clause$", cff, re.M)
+    assert re.search(r"^cff-version: 1\.2\.0$", cff, re.MULTILINE)
+    assert re.search(r"^type: software$", cff, re.MULTILINE)
+    assert re.search(r"^license: BSD-3-Clause$", cff, re.MULTILINE)
     pref = cff[cff.index("preferred-citation:"):]
     assert "type: conference-paper" in pref
     assert "Training-free Suction Grasp Detection for Deformed Aseptic Cartons" in pref
@@ -57,11 +57,11 @@ def test_citation_cites_the_software_and_the_paper():
 
 def test_changelog_follows_keep_a_changelog():
     text = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
-    heads = re.findall(r"^## \[([^\]]+)\]", text, re.M)
+    heads = re.findall(r"^## \[([^\]]+)\]", text, re.MULTILINE)
     assert heads[:2] == ["Unreleased", PYPROJECT["project"]["version"]]
     assert "keepachangelog.com" in text
     for name in heads:
-        assert re.search(rf"^\[{re.escape(name)}\]: \S+", text, re.M), f"no link for [{name}]"
+        assert re.search(rf"^\[{re.escape(name)}\]: \S+", text, re.MULTILINE), f"no link for [{name}]"
 
 
 @pytest.mark.slow
@@ -76,7 +76,7 @@ def test_the_wheel_carries_py_typed_licence_and_every_subpackage(tmp_path):
     dist = tmp_path / "dist"
     out = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(tree)],
-        capture_output=True, text=True,
+        capture_output=True, text=True, check=False,
     )
     if out.returncode != 0 and "Could not find a version" in out.stderr:
         pytest.skip("no build backend reachable for pip's isolated build")

@@ -25,16 +25,16 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
-    "Intrinsics",
-    "Frame",
-    "check_depth",
-    "check_rgb",
-    "check_masks",
-    "check_transform",
-    "shade_depth",
     "IMAGE_ENCODINGS",
     "MAX_LABELS",
     "MAX_PLAUSIBLE_DEPTH_M",
+    "Frame",
+    "Intrinsics",
+    "check_depth",
+    "check_masks",
+    "check_rgb",
+    "check_transform",
+    "shade_depth",
 ]
 
 #: A median valid depth above this many metres is taken as millimetres stored as metres.

@@ -29,7 +29,7 @@ except ImportError as exc:  # pragma: no cover - exercised without the extra
         "geosuction.interop.open3d needs Open3D: pip install 'geosuction[sim]'"
     ) from exc
 
-__all__ = ["to_open3d", "score_cloud", "cup_mesh", "frame_from_open3d"]
+__all__ = ["cup_mesh", "frame_from_open3d", "score_cloud", "to_open3d"]
 
 #: :meth:`geosuction.Frame.from_open3d` under a functional name.
 frame_from_open3d = Frame.from_open3d

@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from ..frame import Frame
 
-__all__ = ["frame_from_ros", "image_from_ros", "DEPTH_ENCODINGS", "COLOR_ENCODINGS"]
+__all__ = ["COLOR_ENCODINGS", "DEPTH_ENCODINGS", "frame_from_ros", "image_from_ros"]
 
 logger = logging.getLogger(__name__)
 
