@@ -19,9 +19,13 @@ import numpy as np
 from geosuction import Frame, Intrinsics, read_frame
 from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
 
-#: (width, height) -> focal length in pixels (D455-like, ~87 deg horizontal FOV).
-FOCAL_PX = {(1280, 720): 645.0, (848, 480): 427.3}
+#: (width, height) -> focal length in pixels (D455-like, ~87 deg horizontal FOV; the
+#: 12 MP camera has the same field of view, so the same scene is ~10x the pixels).
+FOCAL_PX = {(1280, 720): 645.0, (848, 480): 427.3, (4000, 3000): 645.0 * 4000 / 1280}
 RESOLUTIONS = [(848, 480), (1280, 720)]
+#: The end-to-end sizes of issue 11.
+E2E_RESOLUTIONS = [(848, 480), (1280, 720), (4000, 3000)]
+E2E_OBJECTS = [1, 8, 32]
 TABLE_Z_M = 0.70
 NOISE_M = 0.0005
 
@@ -65,6 +69,71 @@ def box_scene(width: int, height: int, n_objects: int, target_px: int, seed: int
             (1, 0, 0), math.radians(rng.uniform(0, 12)))
         prims.append(Box(centre, (sx, sy, height_m), R))
     return make_frame(prims, K, noise_m=NOISE_M, rng=seed)
+
+
+def scene_object_px(width: int, height: int, n_objects: int, base_px: int = 14000) -> int:
+    """Mask pixels per box: a box of ~``base_px`` pixels at 1280x720 seen by the same-FOV
+    camera at this resolution, shrunk so that ``n_objects`` boxes stay apart."""
+    scale = (FOCAL_PX[(width, height)] / FOCAL_PX[(1280, 720)]) ** 2
+    cell = 0.64 * width * height / n_objects
+    return int(min(base_px * scale, 0.35 * cell))
+
+
+@functools.lru_cache(maxsize=16)
+def box_scene_fast(width: int, height: int, n_objects: int, target_px: int,
+                   seed: int = 0) -> Frame:
+    """:func:`box_scene`, ray-cast only inside each box's projected bounding box.
+
+    The same primitives and the same per-ray intersections as ``box_scene``
+    (``analytic.Box.intersect`` on the rays of the box's image rectangle), so
+    12 MP scenes render in seconds instead of a minute.
+    """
+    from geosuction.analytic import rays
+
+    rng = np.random.default_rng(seed)
+    K = camera(width, height)
+    f = K.fx
+    cols = int(math.ceil(math.sqrt(n_objects * width / height)))
+    rows = int(math.ceil(n_objects / cols))
+    d = rays(K)
+    table = _table()
+    depth = table.intersect(d)
+    ids = np.where(np.isfinite(depth), 0, -1).astype(np.int32)
+    for i in range(n_objects):
+        height_m = rng.uniform(0.02, 0.06)
+        z_top = TABLE_Z_M - height_m
+        aspect = rng.uniform(1.0, 1.6)
+        sx = math.sqrt(target_px * aspect) * z_top / f
+        sy = sx / aspect
+        r, c = divmod(i, cols)
+        u = (c + 0.5) / cols * width * 0.8 + 0.1 * width
+        v = (r + 0.5) / rows * height * 0.8 + 0.1 * height
+        zc = TABLE_Z_M - height_m / 2
+        centre = ((u - K.cx) / f * zc, (v - K.cy) / f * zc, zc)
+        R = rotation_matrix((0, 0, 1), rng.uniform(0, math.pi / 2)) @ rotation_matrix(
+            (1, 0, 0), math.radians(rng.uniform(0, 12)))
+        box = Box(centre, (sx, sy, height_m), R)
+        corners = np.array([[a, b, e] for a in (-0.5, 0.5) for b in (-0.5, 0.5)
+                            for e in (-0.5, 0.5)]) * np.array(box.size) @ R.T + np.array(centre)
+        uu = corners[:, 0] / corners[:, 2] * f + K.cx
+        vv = corners[:, 1] / corners[:, 2] * f + K.cy
+        c0, c1 = max(int(uu.min()) - 2, 0), min(int(uu.max()) + 3, width)
+        r0, r1 = max(int(vv.min()) - 2, 0), min(int(vv.max()) + 3, height)
+        t = box.intersect(d[r0:r1, c0:c1])
+        sub_d, sub_i = depth[r0:r1, c0:c1], ids[r0:r1, c0:c1]
+        closer = t < sub_d
+        sub_d[closer] = t[closer]
+        sub_i[closer] = i + 1
+    del d
+    hit = np.isfinite(depth)
+    depth = np.where(hit, depth, 0.0).astype(np.float32)
+    noise = rng.normal(0.0, NOISE_M, depth.shape).astype(np.float32)
+    depth += np.where(hit, noise, np.float32(0.0))
+    del noise
+    masks = np.stack([ids == i + 1 for i in range(n_objects)])
+    grey = (np.clip(1.2 - (depth - 0.6) * 2.0, 0.2, 1.0) * 200).astype(np.uint8)
+    rgb = np.repeat(grey[..., None], 3, axis=2)
+    return Frame(rgb, depth, K, masks=masks)
 
 
 def realdata_dir() -> Path | None:

@@ -1,4 +1,5 @@
-"""Peak additional memory of one score_frame call on a 720p frame, per method.
+"""Peak additional memory of one score_frame call, per method, on two 720p frames and a
+12 MP frame with 8 boxes (the budget: 400 MB, asserted).
 
 Two measures:
 
@@ -20,7 +21,8 @@ import tracemalloc
 import pytest
 from _registry import record
 from conftest import TARGETS
-from _scenes import REALDATA_REASON, REFERENCE_FRAME, box_scene, realdata_dir
+from _scenes import (REALDATA_REASON, REFERENCE_FRAME, box_scene, box_scene_fast, realdata_dir,
+                     scene_object_px)
 
 import geosuction as gs
 
@@ -60,7 +62,8 @@ print(json.dumps({"rss_peak_mb": peak - base, "baseline_mb": base, "how": how}))
 
 def _frames():
     return [pytest.param("synthetic_8obj", id="synthetic_8obj"),
-            pytest.param("m2t2_real_00", id="m2t2_real_00")]
+            pytest.param("m2t2_real_00", id="m2t2_real_00"),
+            pytest.param("12mp_8obj", id="12mp_8obj")]
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -70,6 +73,10 @@ def test_peak_memory(tmp_path, which, method):
         frame = box_scene(1280, 720, 8, 14000)
         path = tmp_path / "frame.npz"
         gs.write_frame(path, frame)
+    elif which == "12mp_8obj":
+        frame = box_scene_fast(4000, 3000, 8, scene_object_px(4000, 3000, 8))
+        path = tmp_path / "frame.npz"
+        gs.write_frame(path, frame)
     else:
         d = realdata_dir()
         if d is None or not (d / REFERENCE_FRAME).is_file():
@@ -77,15 +84,17 @@ def test_peak_memory(tmp_path, which, method):
         path = d / REFERENCE_FRAME
         frame = gs.read_frame(path)
     out = subprocess.run([sys.executable, "-c", _CHILD, str(path), method], check=True,
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=900)
     child = json.loads(out.stdout.strip().splitlines()[-1])
-    gs.score_frame(frame, method=method, rng=0)  # warm-up in this process
-    tracemalloc.start()
-    try:
-        gs.score_frame(frame, method=method, rng=0)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    peak = float("nan")
+    if which != "12mp_8obj":  # tracemalloc slows a 12 MP frame to minutes
+        gs.score_frame(frame, method=method, rng=0)  # warm-up in this process
+        tracemalloc.start()
+        try:
+            gs.score_frame(frame, method=method, rng=0)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
     record(f"memory/{method}/{which}", None, rss_peak_mb=child["rss_peak_mb"],
            tracemalloc_peak_mb=peak / 2**20, child_baseline_mb=child["baseline_mb"],
            how=child["how"])

@@ -148,3 +148,48 @@ def test_support_plane(benchmark, kind, impl):
     if kind == "real":
         record(f"peer/support_plane/{impl}", benchmark)
     assert angle < 2.0
+
+
+@pytest.mark.parametrize("impl", ["ours_metric", "open3d_radius"])
+def test_default_knn_normals(benchmark, impl):
+    """The default KNN normals (a metric square window: half-side radius_scale x cup
+    radius, box-filtered moments) against Open3D ``estimate_normals`` with the same
+    metric neighbourhood (a ball of that radius) on the reference object's points."""
+    from geosuction.methods.knn import normals_pca_window
+    from geosuction.pipeline import object_context
+
+    try:
+        frame = real_frame(REFERENCE_FRAME)
+    except FileNotFoundError:
+        pytest.skip(REALDATA_REASON)
+    params = gs.ScoringParams()
+    kp = params.for_method("knn")
+    assert kp.neighbourhood == "metric"
+    points, valid = object_cloud(frame, frame.masks[REFERENCE_OBJECT])
+    ctx = object_context(points[..., 2][valid], frame.intrinsics.f_px, params)
+    radius_m = kp.radius_scale * ctx.cup_radius_m
+    half = ctx.metric_px(radius_m, min_px=1.0)
+    if impl == "ours_metric":
+        benchmark.pedantic(normals_pca_window, args=(points, valid, half), rounds=ROUNDS * 3,
+                           warmup_rounds=1)
+        record("peer/knn_default/real/ours_metric", benchmark, half_side_px=float(half),
+               radius_m=float(radius_m), n_points=int(valid.sum()))
+        return
+    xyz = points[valid].astype(np.float64)
+
+    def setup():
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(xyz)
+        return (pc,), {}
+
+    def run(pc):
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(radius_m))
+        return pc
+
+    benchmark.pedantic(run, setup=setup, rounds=ROUNDS, warmup_rounds=1)
+    n = np.asarray(run(setup()[0][0]).normals)
+    ours, ok = normals_pca_window(points, valid, half)
+    agree = float(np.median(np.abs(np.einsum("ij,ij->i", n, ours[valid]))))
+    record("peer/knn_default/real/open3d_radius", benchmark, radius_m=float(radius_m),
+           n_points=int(len(xyz)), median_abs_dot_with_geosuction=agree)
+    assert agree > 0.99
