@@ -214,6 +214,9 @@ def _rgbd(scene, **kwargs):
 def test_pinhole_camera_intrinsic_is_accepted_by_from_arrays(scene):
     f = Frame.from_arrays(scene.rgb, scene.depth_m, _o3d_intrinsic(K))
     assert f.intrinsics == K
+    # the plain constructor says where the Open3D intrinsic goes instead of failing on 'cx' later
+    with pytest.raises(TypeError, match="got PinholeCameraIntrinsic .*Frame.from_arrays"):
+        Frame(scene.rgb, scene.depth_m, _o3d_intrinsic(K))
     with pytest.raises(ValueError, match="PinholeCameraIntrinsic\\) is for 320x240"):
         Frame.from_arrays(scene.rgb, scene.depth_m,
                           o3d.camera.PinholeCameraIntrinsic(320, 240, 200, 200, 159.5, 119.5))
