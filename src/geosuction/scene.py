@@ -111,11 +111,21 @@ def fit_support_plane(
     offsets = -np.einsum("hi,hi->h", normals, tri[good, 0])
     # (hypotheses, points) float32 distances, counted along rows. einsum, not
     # BLAS: a K=3 product is memory-bound and BLAS threads only add latency.
-    dist = np.einsum("hk,kn->hn", normals.astype(np.float32),
-                     np.ascontiguousarray(score_set.T, dtype=np.float32))
-    dist += offsets.astype(np.float32)[:, None]
-    np.abs(dist, out=dist)
-    counts = np.count_nonzero(dist < np.float32(inlier_tol_m), axis=1)
+    # Blocks of hypotheses whose distances stay in cache (same values).
+    nf, of = normals.astype(np.float32), offsets.astype(np.float32)
+    st = np.ascontiguousarray(score_set.T, dtype=np.float32)
+    block = max(1, 32768 // max(st.shape[1], 1))
+    buf = np.empty((min(block, nf.shape[0]), st.shape[1]), dtype=np.float32)
+    near = np.empty(buf.shape, dtype=bool)
+    tol32 = np.float32(inlier_tol_m)
+    counts = np.empty(nf.shape[0], dtype=np.intp)
+    for s0 in range(0, nf.shape[0], block):
+        s1 = min(s0 + block, nf.shape[0])
+        dist = np.einsum("hk,kn->hn", nf[s0:s1], st, out=buf[: s1 - s0])
+        dist += of[s0:s1, None]
+        np.abs(dist, out=dist)
+        hit = np.less(dist, tol32, out=near[: s1 - s0])
+        counts[s0:s1] = np.count_nonzero(hit, axis=1)
     best = int(np.argmax(counts))
     n, d = normals[best], offsets[best]
     # Refine on the inliers of all points: least squares from weighted moments of
