@@ -1,5 +1,10 @@
-"""Every real frame scores for every method; grasps land in their masks and pass an
-independent sealability check (not the scorer's own terms)."""
+"""Every real frame scores for every method with the grasps in their masks, and the
+picks pass the independent seal check (``geosuction.evaluate.realframes``, which
+shares no code with the scorer) on the real frames of ``../shared/realdata``.
+
+The judged run is a session fixture: each test reads it, none depends on the
+order the others ran in.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import numpy as np
 import pytest
 
 from geosuction import METHODS, depth_to_points, read_frame, score_frame
+from geosuction.params import preset
 
 from .conftest import REALDATA_REASON, SUMMARY, realdata_files
 
@@ -15,60 +21,22 @@ pytestmark = [
     pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON),
 ]
 
-CUP_RADIUS_M = 0.0075
-MIN_DISK_ON_OBJECT = 0.95  # of the cup disk's pixels: valid depth, inside the mask
-MAX_P90_RESIDUAL_M = 0.002  # 90th percentile distance to the disk's least-squares plane
 MIN_VALID_PIXELS = 200
-
-
-def sealable(points, valid, mask, uv, f_px) -> bool:
-    """Independent check: the cup disk at pixel ``uv`` lies on the object and is planar."""
-    u, v = uv
-    z = points[v, u, 2]
-    if not valid[v, u] or z <= 0:
-        return False
-    r_px = CUP_RADIUS_M * f_px / z
-    h, w = mask.shape
-    R = int(np.ceil(r_px))
-    r0, r1, c0, c1 = v - R, v + R + 1, u - R, u + R + 1
-    if r0 < 0 or c0 < 0 or r1 > h or c1 > w:
-        return False
-    yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
-    disk = xx**2 + yy**2 <= r_px**2
-    on = (valid & mask)[r0:r1, c0:c1] & disk
-    if on.sum() < MIN_DISK_ON_OBJECT * disk.sum():
-        return False
-    p = points[r0:r1, c0:c1][on].astype(np.float64)
-    c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    resid = np.abs((p - c) @ vt[2])
-    return bool(np.percentile(resid, 90) <= MAX_P90_RESIDUAL_M)
-
-
-_FRAMES: dict = {}
-
-
-def load(path):
-    if path not in _FRAMES:
-        frame = read_frame(path)
-        points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-        _FRAMES[path] = (frame, points, valid)
-    return _FRAMES[path]
-
-
-_RESULTS: dict[str, list[bool]] = {m: [] for m in METHODS}
+#: Issue 9's target: picks pass on at least this fraction of the objects where
+#: the judge's search finds a passing point.
+TARGET_PASS = 0.95
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
 @pytest.mark.parametrize("path", realdata_files(), ids=lambda p: p.stem)
 def test_real_frame_scores_and_grasps_stay_in_their_masks(path, method):
-    frame, points, valid = load(path)
+    frame = read_frame(path)
+    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
     res = score_frame(frame, method=method, rng=0)
     masks = res.masks
     assert len(res.objects) == masks.shape[0]
     for obj, mask in zip(res.objects, masks):
-        n_valid = int((mask & valid).sum())
-        if n_valid < MIN_VALID_PIXELS:
+        if int((mask & valid).sum()) < MIN_VALID_PIXELS:
             continue
         g = obj.grasp
         assert g is not None, f"object {obj.index}: {obj.reason}"
@@ -76,38 +44,41 @@ def test_real_frame_scores_and_grasps_stay_in_their_masks(path, method):
         assert mask[v, u] and valid[v, u]
         assert 0.0 <= g.score <= 1.0
         np.testing.assert_allclose(g.point_m, points[v, u], atol=1e-6)
-        _RESULTS[method].append(sealable(points, valid, mask, (u, v), frame.intrinsics.f_px))
+        assert g.normal @ g.point_m < 0  # faces the camera
+        assert g.approach @ g.normal < 0  # the cup travels into the surface
 
 
-def test_sealability_check_rejects_most_random_pixels():
-    rng = np.random.default_rng(0)
-    passed = total = 0
-    for path in realdata_files():
-        frame, points, valid = load(path)
-        masks = frame.masks if frame.masks is not None else score_frame(frame, rng=0).masks
-        for mask in masks:
-            rows, cols = np.nonzero(mask & valid)
-            if rows.size < MIN_VALID_PIXELS:
-                continue
-            for i in rng.choice(rows.size, 20):
-                passed += sealable(points, valid, mask, (cols[i], rows[i]), frame.intrinsics.f_px)
-                total += 1
-    rate = passed / total
-    SUMMARY.append(f"random in-mask pixels passing the independent seal check: "
-                   f"{passed}/{total} = {rate:.1%}")
-    assert rate < 0.5
-    _RESULTS["random"] = [rate]
+@pytest.fixture(scope="session")
+def judged():
+    """One judged run of every method, default and paper presets: {(preset, method): rows}."""
+    from geosuction.evaluate.realframes import evaluate_frames
+
+    ev = evaluate_frames(realdata_files(), params={"default": preset("default"),
+                                                   "paper": preset("paper")}, rng=0)
+    out: dict[tuple[str, str], list] = {}
+    for row in ev.rows:
+        out.setdefault((row.preset, row.method), []).append(row)
+    return out
 
 
-def test_report_pass_rates_per_method():
-    """Runs after the scoring tests (file order): selected grasps beat random pixels."""
-    random_rate = _RESULTS.get("random", [None])[0]
-    for method in sorted(METHODS):
-        r = _RESULTS[method]
-        if not r:
-            pytest.skip("scoring tests did not run")
-        rate = float(np.mean(r))
-        SUMMARY.append(f"{method:>6}: grasps passing the independent seal check "
-                       f"{sum(r)}/{len(r)} = {rate:.1%}")
-        if random_rate is not None:
-            assert rate > random_rate, (method, rate, random_rate)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_default_picks_seal_where_a_sealing_point_exists(judged, method):
+    rows = [r for r in judged[("default", method)] if r.search_any_passed]
+    passed = sum(r.pick_passed for r in rows)
+    fallbacks = sum(bool(r.fallback) for r in rows)
+    paper = [r for r in judged[("paper", method)] if r.search_any_passed]
+    SUMMARY.append(f"{method:>6}: picks pass the seal check on {passed}/{len(rows)} reachable "
+                   f"objects (paper preset {sum(r.pick_passed for r in paper)}/{len(paper)}); "
+                   f"fallbacks {fallbacks}")
+    assert len(rows) >= 40
+    assert passed >= TARGET_PASS * len(rows)
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_default_beats_the_paper_preset_and_random_pixels(judged, method):
+    default = judged[("default", method)]
+    paper = judged[("paper", method)]
+    rate = np.mean([r.pick_passed for r in default])
+    assert rate > np.mean([r.pick_passed for r in paper])
+    random_rate = sum(r.random_passed for r in default) / max(sum(r.random_n for r in default), 1)
+    assert random_rate < 0.5 < rate

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from geosuction.pose import approach_frame, grasp_pose
-from geosuction.select import orthogonal_offset, rank_candidates, select_point
+from geosuction.select import orthogonal_offset, rank_candidates, select_by_rule, select_point
 
 
 @settings(max_examples=60, deadline=None)
@@ -25,12 +25,35 @@ def test_selection_equals_brute_force(points, score, approach, s_min):
     if not above:
         assert fallback and score[idx] == score.max()
         return
-    def offset(i):
-        d = points[i] - c
-        return np.linalg.norm(d - (d @ a) * a)
+    def offset(i):  # distance to the line through c along a, as |d x a| (not the code's form)
+        return float(np.linalg.norm(np.cross(points[i] - c, a)))
     best = min(offset(i) for i in above)
     assert not fallback and score[idx] >= s_min
     assert offset(idx) == pytest.approx(best, abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arrays(np.float64, (15, 3), elements=st.floats(-1, 1)),
+    arrays(np.float64, (15,), elements=st.floats(0, 1)),
+    st.floats(0, 1),
+    st.floats(0.5, 1.0),
+)
+def test_balanced_and_best_rules_equal_brute_force(points, score, s_min, balance):
+    a = np.array([0.0, 0.0, 1.0])
+    c = np.zeros(3)
+    best_i, fb = select_by_rule(points, score, c, a, rule="best", s_min=s_min)
+    assert score[best_i] == score.max() and fb == (score.max() < s_min)
+    idx, fb = select_by_rule(points, score, c, a, rule="balanced", s_min=s_min, balance=balance)
+    if score.max() < s_min:
+        assert fb and score[idx] == score.max()
+        return
+    # Brute force: the points within balance of the best (and above s_min), then
+    # the smallest xy distance (the approach is z here).
+    pool = [i for i in range(15) if score[i] >= max(s_min, balance * score.max())]
+    xy = [float(np.hypot(*points[i, :2])) for i in pool]
+    assert not fb and idx in pool
+    assert np.hypot(*points[idx, :2]) == pytest.approx(min(xy), abs=1e-12)
 
 
 def test_offset_ignores_the_approach_component():

@@ -165,7 +165,7 @@ def clutter_rates(present: int, detected: int, grasped: int) -> dict[str, Rate]:
 def plane_noise_rms(frame, *, window_px: int = 11, band_m: float = 0.008, rng=0) -> dict:
     """Local depth noise on a frame's support plane (belt or table), to compare sensors.
 
-    The dominant plane is fitted with :func:`geosuction.planes.fit_support_plane`;
+    The dominant plane is fitted with :func:`geosuction.scene.fit_support_plane`;
     its inlier pixels (within ``band_m``, outside any instance mask) are split
     into ``window_px`` square windows, and the RMS of the point-to-plane
     distance about each full window's mean is taken: the median over windows
@@ -188,7 +188,7 @@ def plane_noise_rms(frame, *, window_px: int = 11, band_m: float = 0.008, rng=0)
     import cv2
 
     from ..cloud import depth_to_points
-    from ..planes import fit_support_plane
+    from ..scene import fit_support_plane
 
     if window_px < 3 or window_px % 2 == 0:
         raise ValueError(f"window_px must be an odd integer >= 3, got {window_px!r}")

@@ -2,7 +2,7 @@
 
 ``"gt"`` gives every carton with at least :data:`MIN_VISIBLE_PX` visible pixels
 its visible ground-truth mask (a perfect detector and segmenter); ``"offline"``
-runs :func:`geosuction.segment.segment_objects` on the noisy depth and counts a
+runs :func:`geosuction.scene.segment_objects` on the noisy depth and counts a
 segment as the detection of the object it overlaps with IoU >= :data:`MATCH_IOU`
 (segments of distractors are ignored, as if a classifier had rejected them).
 """
@@ -86,7 +86,7 @@ def detect(frame, truth: dict, detection: str, *, rng=None) -> tuple[list[tuple[
         dets = [(instance == i, int(i)) for i in np.flatnonzero(is_carton) if visible[i] >= MIN_VISIBLE_PX]
         return dets, {"n_segments": len(dets), "false_positives": 0, "distractor_segments": 0, "merged": 0}
     from ...cloud import depth_to_points
-    from ...segment import segment_objects
+    from ...scene import segment_objects
 
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
     masks, _plane = segment_objects(points, valid, rng=rng)
