@@ -14,36 +14,18 @@ from __future__ import annotations
 
 import json
 import sys
-import tomllib
 from pathlib import Path
-from typing import Any
 
 import click
 
 from ..io import read_frame, write_json, write_png
 from ..params import PRESETS, ScoringParams, params_from_mapping, preset
 from ..pipeline import METHODS
-
-
-def _config_table(path: str | None) -> dict[str, Any]:
-    """The ``[scoring]`` table (or the top level) of a TOML file; {} without one."""
-    if not path:
-        return {}
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ValueError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML ({exc})") from None
-    table = data.get("scoring", data)
-    if not isinstance(table, dict):
-        raise ValueError(f"{path}: [scoring] must be a table")
-    return table
+from ._common import config_table
 
 
 def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
-    table = _config_table(config)
+    table = config_table(config)
     names = list(PRESETS) if which == "both" else [which]
     out = {}
     for name in names:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import sys
-import tomllib
 from pathlib import Path
 
 import click
@@ -37,36 +36,11 @@ def _params(preset_name: str, config: str | None, cup_diameter_mm: float | None,
     (:func:`suctionnet_params`), then the TOML file ([scoring] or top level), then
     ``--param`` and ``--cup-diameter-mm`` (user units)."""
     from ..datasets.suctionnet import suctionnet_params
-    from ..params import params_from_mapping, preset
+    from ..params import preset
+    from ._common import load_params
 
-    params = suctionnet_params(preset(preset_name))
-    if config:
-        try:
-            with open(config, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ValueError(f"config file not found: {config}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{config}: invalid TOML ({exc})") from None
-        table = data.get("scoring", data)
-        if not isinstance(table, dict):
-            raise ValueError(f"{config}: [scoring] must be a table")
-        try:
-            params = params_from_mapping(table, params)
-        except ValueError as exc:
-            raise ValueError(f"{config}: {exc}") from None
-    given: dict = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--param must be KEY=VALUE, got {pair!r}")
-        try:
-            given[key.strip()] = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            given[key.strip()] = raw.strip()
-    if cup_diameter_mm is not None:
-        given["cup_diameter_mm"] = cup_diameter_mm
-    return params_from_mapping(given, params) if given else params
+    return load_params(suctionnet_params(preset(preset_name)), config, pairs,
+                       {"cup_diameter_mm": cup_diameter_mm})
 
 
 def _source(args: tuple[str, ...], scenes, camera, views):

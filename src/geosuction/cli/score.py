@@ -14,17 +14,16 @@ import inspect
 import json
 import logging
 import sys
-import tomllib
 from typing import Any
 
 import click
 import numpy as np
 
 from ..batch import count_frames
-from ..params import PRESETS, ScoringParams, params_from_mapping, preset
+from ..params import PRESETS, ScoringParams, preset
 from ..pipeline import METHODS, score_frame
 from ..result import FrameResult
-from . import EXIT, Progress, verbosity_options
+from . import EXIT, Progress, _common, verbosity_options
 
 #: CLI option -> parameter key in user units (converted by params_from_mapping)
 OVERRIDES = {
@@ -48,41 +47,11 @@ OVERRIDES = {
 }
 
 
-def _parse_param(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` with VALUE read as TOML (numbers, true/false, "strings"; bare words too)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise ValueError(f"--param must be KEY=VALUE, got {text!r}")
-    try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()
-    return key.strip(), parsed
-
-
 def load_params(config: str | None, overrides: dict[str, Any], preset_name: str = "default",
                 params_kv: tuple[str, ...] = ()) -> ScoringParams:
     """Parameters: the preset, then an optional TOML file (table ``[scoring]`` or top
     level), then ``--param KEY=VALUE`` and the named overrides, in user units."""
-    params = preset(preset_name)
-    if config:
-        try:
-            with open(config, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ValueError(f"config file not found: {config}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{config}: invalid TOML ({exc})") from None
-        table = data.get("scoring", data)
-        if not isinstance(table, dict):
-            raise ValueError(f"{config}: [scoring] must be a table")
-        try:
-            params = params_from_mapping(table, params)
-        except ValueError as exc:
-            raise ValueError(f"{config}: {exc}") from None
-    given = dict(_parse_param(t) for t in params_kv)
-    given.update({k: v for k, v in overrides.items() if v is not None})
-    return params_from_mapping(given, params) if given else params
+    return _common.load_params(preset(preset_name), config, params_kv, overrides)
 
 
 def _parse_vector(text: str | None) -> np.ndarray | None:
