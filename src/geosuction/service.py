@@ -179,7 +179,7 @@ client, segmenter_model
     """
     # Imported when a detect job runs, so that ``import geosuction.service`` (which
     # the scoring service shares) does not load the perception edge.
-    from .perception import DETECTORS, SEGMENTERS, DetectionError, detect_frame, draw_detections
+    from .perception import DetectionError, check_names, detect_frame, draw_detections
     from .perception import read_prompt_file
 
     paths = [Path(p) for p in paths]
@@ -191,10 +191,7 @@ client, segmenter_model
         raise ValueError(
             f"{len(paths)} frame(s) but {len(outs)} out path(s) and {len(overlays)} overlay(s)"
         )
-    if detector is not None and detector not in DETECTORS:
-        raise ValueError(f"detector must be one of {sorted(DETECTORS)}, got {detector!r}")
-    if segmenter is not None and segmenter not in SEGMENTERS:
-        raise ValueError(f"segmenter must be one of {sorted(SEGMENTERS)}, got {segmenter!r}")
+    check_names(detector, segmenter)
     if prompt_file is not None:
         read_prompt_file(prompt_file)
     reports = []

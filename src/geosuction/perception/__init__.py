@@ -19,7 +19,14 @@ package never imports an optional extra: only the adapters do, when chosen.
 """
 
 from .boxes import BoxDetections, DetectionError, check_boxes, mask_boxes
-from .compose import DETECTORS, SEGMENTERS, Detection, detect_frame, read_prompt_file
+from .compose import (
+    DETECTORS,
+    SEGMENTERS,
+    Detection,
+    check_names,
+    detect_frame,
+    read_prompt_file,
+)
 from .draw import draw_detections
 from .grabcut import boxes_to_masks, boxes_to_masks_report
 
@@ -32,6 +39,7 @@ __all__ = [
     "boxes_to_masks",
     "boxes_to_masks_report",
     "check_boxes",
+    "check_names",
     "detect_frame",
     "draw_detections",
     "mask_boxes",

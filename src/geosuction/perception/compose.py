@@ -45,6 +45,7 @@ __all__ = [
     "Detection",
     "DETECTORS",
     "SEGMENTERS",
+    "check_names",
     "detect_frame",
     "read_prompt_file",
 ]
@@ -213,6 +214,15 @@ SEGMENTERS: dict[str, Callable[..., tuple[np.ndarray, tuple[str, ...]]]] = {
 }
 
 
+def check_names(detector: str | None, segmenter: str | None) -> None:
+    """``ValueError`` naming the choices for a detector or segmenter name not registered
+    (``None`` means the default and passes)."""
+    if detector is not None and detector not in DETECTORS:
+        raise ValueError(f"detector must be one of {sorted(DETECTORS)}, got {detector!r}")
+    if segmenter is not None and segmenter not in SEGMENTERS:
+        raise ValueError(f"segmenter must be one of {sorted(SEGMENTERS)}, got {segmenter!r}")
+
+
 def _choose(
     prompt: str | None, template: str | None, detector: str | None, segmenter: str | None
 ) -> str:
@@ -220,10 +230,7 @@ def _choose(
     has_prompt = (prompt is not None and prompt.strip() != "") or template is not None
     if detector is None:
         detector = "gemini" if has_prompt else "plane"
-    if detector not in DETECTORS:
-        raise ValueError(f"detector must be one of {sorted(DETECTORS)}, got {detector!r}")
-    if segmenter is not None and segmenter not in SEGMENTERS:
-        raise ValueError(f"segmenter must be one of {sorted(SEGMENTERS)}, got {segmenter!r}")
+    check_names(detector, segmenter)
     return detector
 
 
