@@ -27,15 +27,12 @@ from typing import Any
 
 import numpy as np
 
-try:
+from . import require
+
+with require("geosuction.adapters.local_detector", "torch, transformers and pillow", "detect"):
     import PIL  # noqa: F401  (the PIL image processor backend)
     import torch
     import transformers  # noqa: F401
-except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
-    raise ImportError(
-        "geosuction.adapters.local_detector needs torch, transformers and pillow: "
-        "pip install 'geosuction[detect]'"
-    ) from _exc
 
 from ..frame import check_rgb
 from ..perception.boxes import BoxDetections

@@ -27,16 +27,13 @@ from typing import Any
 
 import numpy as np
 
-try:
+from . import require
+
+with require("geosuction.adapters.sam2", "torch, transformers and pillow", "sam2"):
     import PIL  # noqa: F401
     import torch
     import torch.nn.functional as F
     import transformers  # noqa: F401
-except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
-    raise ImportError(
-        "geosuction.adapters.sam2 needs torch, transformers and pillow: "
-        "pip install 'geosuction[sam2]'"
-    ) from _exc
 
 from ..frame import check_rgb
 from ..perception.boxes import check_boxes

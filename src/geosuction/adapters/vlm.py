@@ -42,14 +42,12 @@ from typing import Any
 
 import numpy as np
 
-try:
+from . import require
+
+with require("geosuction.adapters.vlm", "google-genai", "vlm"):
     from google import genai
     from google.genai import errors as genai_errors
     from google.genai import types as genai_types
-except ImportError as _exc:  # pragma: no cover - exercised in a subprocess test
-    raise ImportError(
-        "geosuction.adapters.vlm needs google-genai: pip install 'geosuction[vlm]'"
-    ) from _exc
 
 if not hasattr(genai_types, "HttpRetryOptions"):  # pragma: no cover - SDKs before mid-2025
     raise ImportError(
@@ -487,11 +485,17 @@ def build_request(
 ) -> GeminiRequest:
     """Encode the image and build the prompt and config of one request.
 
-    The parameters are those of :func:`detect_boxes` (checked there). Retries
-    are google-genai's own: ``HttpRetryOptions(attempts=retries + 1,
-    initial_delay=backoff_s, max_delay=max_backoff_s, exp_base=2,
-    jitter=jitter_s, http_status_codes=RETRY_CODES)`` on this request.
+    The parameters are those of :func:`detect_boxes`, checked here (a
+    ``ValueError`` names the first bad one). Retries are google-genai's own:
+    ``HttpRetryOptions(attempts=retries + 1, initial_delay=backoff_s,
+    max_delay=max_backoff_s, exp_base=2, jitter=jitter_s,
+    http_status_codes=RETRY_CODES)`` on this request.
     """
+    _check_options(
+        image_format=image_format, max_side_px=max_side_px, timeout_s=timeout_s,
+        retries=retries, backoff_s=backoff_s, max_backoff_s=max_backoff_s, jitter_s=jitter_s,
+        thinking_level=thinking_level, thinking_budget=thinking_budget,
+    )
     text_prompt = build_prompt(prompt, template=prompt_template)
     data, mime, up_shape = _encode_image(rgb, max_side_px, image_format)
     thinking = None
@@ -595,6 +599,9 @@ def send_request(
     return response, attempts
 
 
+# The request options below repeat build_request's on purpose: they are this public
+# function's keywords (shown by help(), checked by type checkers, documented here), not
+# an opaque **options; build_request checks them.
 def detect_boxes(
     rgb: np.ndarray,
     prompt: str | None = None,
@@ -670,11 +677,6 @@ def detect_boxes(
     """
     t_start = time.perf_counter()
     rgb = check_rgb(rgb)
-    _check_options(
-        image_format=image_format, max_side_px=max_side_px, timeout_s=timeout_s,
-        retries=retries, backoff_s=backoff_s, max_backoff_s=max_backoff_s, jitter_s=jitter_s,
-        thinking_level=thinking_level, thinking_budget=thinking_budget,
-    )
     request = build_request(
         rgb, prompt, prompt_template=prompt_template, max_side_px=max_side_px,
         image_format=image_format, thinking_level=thinking_level,

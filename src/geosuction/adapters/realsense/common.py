@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ...frame import Frame, Intrinsics
+from .. import require
 
 __all__ = [
     "RECORDING_SUFFIXES",
@@ -29,13 +30,9 @@ class RealSenseError(RuntimeError):
 
 
 def _rs() -> Any:
-    try:
+    with require("geosuction.adapters.realsense", "pyrealsense2", "realsense",
+                 " (Linux also needs libusb-1.0-0)"):
         import pyrealsense2 as rs
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "geosuction.adapters.realsense needs pyrealsense2: "
-            "pip install 'geosuction[realsense]' (Linux also needs libusb-1.0-0)"
-        ) from exc
     return rs
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from ...cell import CellConfig, check_pose
 from ...result import ObjectResult
+from .. import require
 from .failsafe import Link, PlanRefused, RobotError, abort
 from .planning import PickPlan, Step, candidates, plan_pick
 from .safety import MOTIONS, controller_problem, motion_problem, robot_state_problem
@@ -44,14 +45,10 @@ MAX_WAIT_S = 60.0
 
 def connect(host: str) -> tuple[Any, Any, Any]:
     """Open ``(rtde_control, rtde_receive, rtde_io)`` interfaces to the robot at ``host``."""
-    try:
+    with require("geosuction.adapters.ur", "ur_rtde to drive a robot", "ur"):
         import rtde_control
         import rtde_io
         import rtde_receive
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "geosuction.adapters.ur needs ur_rtde to drive a robot: pip install 'geosuction[ur]'"
-        ) from exc
     try:
         receive = rtde_receive.RTDEReceiveInterface(host)
         control = rtde_control.RTDEControlInterface(host)
