@@ -17,6 +17,7 @@ __all__ = [
     "intrinsics_for",
     "params_meta",
     "preset_params",
+    "progress_counter",
     "scaled",
     "scoring_sets",
     "seeded",
@@ -110,6 +111,19 @@ def params_meta(params, base=None) -> dict:
 def tick(progress: Progress | None, done: int, total: int) -> None:
     if progress is not None:
         progress(done, total)
+
+
+def progress_counter(progress: Progress | None, total: int) -> Callable[[], None]:
+    """Report ``0`` of ``total`` now; the function returned reports one more unit done per call."""
+    done = 0
+
+    def step() -> None:
+        nonlocal done
+        done += 1
+        tick(progress, done, total)
+
+    tick(progress, 0, total)
+    return step
 
 
 def preset_params(presets="default", overrides=None) -> dict:

@@ -19,10 +19,10 @@ from .common import (
     Progress,
     check_common,
     intrinsics_for,
+    progress_counter,
     scaled,
     seeded,
     single_set,
-    tick,
 )
 from .detections import detect
 from .judging import judge_grasp, score_masks
@@ -138,13 +138,7 @@ def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str =
     t_start = time.perf_counter()
     n_trials = {lv: scaled(PAPER_TABLE_I[lv]["knn"][0], scale) for lv in (1, 2, 3)}
     total = sum(n_trials.values()) * frames
-    done = [0]
-
-    def on_frame() -> None:
-        done[0] += 1
-        tick(progress, done[0], total)
-
-    tick(progress, 0, total)
+    on_frame = progress_counter(progress, total)
     records = []
     for lv in (1, 2, 3):
         for trial in range(n_trials[lv]):

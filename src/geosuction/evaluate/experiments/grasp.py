@@ -34,11 +34,11 @@ from .common import (
     Progress,
     check_common,
     intrinsics_for,
+    progress_counter,
     scaled,
     scoring_sets,
     seeded,
     sets_meta,
-    tick,
 )
 from .detections import detect
 from .judging import judge_cup, judge_grasp, score_masks
@@ -212,13 +212,7 @@ def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt",
     t_start = time.perf_counter()
     n_poses = {lv: scaled(PAPER_TABLE_II[lv]["knn"][1], scale) for lv in (1, 2, 3)}
     total = sum(n_poses.values()) * len(methods) * len(sets)
-    done = [0]
-
-    def on_attempt() -> None:
-        done[0] += 1
-        tick(progress, done[0], total)
-
-    tick(progress, 0, total)
+    on_attempt = progress_counter(progress, total)
     records = []
     scene_key = 2 if suite == "paper" else 4
     for lv in (1, 2, 3):
