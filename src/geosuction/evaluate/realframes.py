@@ -135,6 +135,8 @@ class SealCheck:
     max_view_deg: float = 80.0
 
     def __post_init__(self) -> None:
+        # Not evaluate._checks.check_positive_fields: the judge imports nothing of the
+        # package beyond frame, io, params and pipeline (a test pins that).
         for name in ("cup_diameter_m", "lip_compliance_m", "max_tilt_deg", "noise_z",
                      "max_view_deg"):
             value = getattr(self, name)

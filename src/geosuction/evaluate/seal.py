@@ -57,6 +57,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._checks import check_positive_fields
+
 __all__ = ["SealParams", "SealResult", "evaluate_seal", "ring_directions"]
 
 
@@ -74,11 +76,9 @@ class SealParams:
     standoff_m: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("cup_radius_m", "max_ring_deviation_m", "max_perimeter_strain",
-                     "max_tilt_rad", "max_inner_protrusion_m", "standoff_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        check_positive_fields(self, ("cup_radius_m", "max_ring_deviation_m",
+                                     "max_perimeter_strain", "max_tilt_rad",
+                                     "max_inner_protrusion_m", "standoff_m"))
         if self.n_ring < 6:
             raise ValueError(f"n_ring must be >= 6, got {self.n_ring}")
         if self.n_inner < 1:

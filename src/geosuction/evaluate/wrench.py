@@ -49,6 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._checks import check_positive_fields
+
 __all__ = ["GRAVITY_WORLD", "VacuumParams", "WrenchResult", "check_hold"]
 
 #: Gravity direction in the synthetic world frame (conveyor plane z = 0, z up).
@@ -67,11 +69,8 @@ class VacuumParams:
     gravity_m_s2: float = 9.81
 
     def __post_init__(self) -> None:
-        for name in ("supply_pressure_bar", "vacuum_kpa", "cup_diameter_m", "safety_factor",
-                     "friction_coeff", "gravity_m_s2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        check_positive_fields(self, ("supply_pressure_bar", "vacuum_kpa", "cup_diameter_m",
+                                     "safety_factor", "friction_coeff", "gravity_m_s2"))
         if self.vacuum_kpa >= 101.325:
             raise ValueError(f"vacuum_kpa must be below atmospheric pressure (101.3 kPa), got {self.vacuum_kpa}")
 
