@@ -308,7 +308,10 @@ def _header(fp: Any, key: str) -> tuple[tuple[int, ...], bool, np.dtype]:
                 shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
             else:
                 raise ValueError(f".npy format version {version} is not supported")
-    except (ValueError, EOFError, OSError, zipfile.BadZipFile, zlib.error) as exc:
+    except (zipfile.BadZipFile, zlib.error) as exc:  # the zip layer: CRC, deflate stream
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"member '{key}' is corrupt ({first})") from None
+    except (ValueError, EOFError, OSError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"member '{key}' is not a valid .npy array ({first})") from None
     if dtype.hasobject:
