@@ -36,6 +36,7 @@ with require("geosuction.adapters.local_detector", "torch, transformers and pill
 
 from ..frame import check_rgb
 from ..perception.boxes import BoxDetections
+from ._hf import default_device, loading
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -130,18 +131,12 @@ def load_detector(
     """
     from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
 
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
+    device = default_device(device)
+    with loading("detector", model, local_files_only):
         net = AutoModelForZeroShotObjectDetection.from_pretrained(
             model, local_files_only=local_files_only
         )
         proc = AutoProcessor.from_pretrained(model, local_files_only=local_files_only)
-    except OSError as exc:
-        raise ValueError(
-            f"cannot load detector model {model!r} (local_files_only={local_files_only}): "
-            f"{str(exc).splitlines()[0]}"
-        ) from None
     if net.config.model_type not in MODEL_TYPES:
         raise ValueError(
             f"model {model!r} is a {net.config.model_type!r}; supported: {', '.join(MODEL_TYPES)}"

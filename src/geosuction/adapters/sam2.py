@@ -37,6 +37,7 @@ with require("geosuction.adapters.sam2", "torch, transformers and pillow", "sam2
 
 from ..frame import check_rgb
 from ..perception.boxes import check_boxes
+from ._hf import default_device, loading
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -210,18 +211,12 @@ def load_predictor(
     local_files_only : bool
         True (default) never touches the network; set False to allow a download.
     """
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = default_device(device)
     if backend == "transformers":
         from transformers import Sam2Model
 
-        try:
+        with loading("SAM2", model, local_files_only):
             net = Sam2Model.from_pretrained(model, local_files_only=local_files_only)
-        except OSError as exc:
-            raise ValueError(
-                f"cannot load SAM2 model {model!r} (local_files_only={local_files_only}): "
-                f"{str(exc).splitlines()[0]}"
-            ) from None
         return TransformersSam2Predictor(net, device=device)
     if backend == "sam2":
         try:
