@@ -119,6 +119,8 @@ def _check_out_dir(path: Path) -> None:
         raise ValueError(f"output directory does not exist: {directory}")
 
 
+# The detection keywords repeat detect_frame's: they are this service's public options,
+# forwarded unchanged to every file's detect_frame call.
 def detect_files(
     paths: Sequence[str | os.PathLike],
     outs: Sequence[str | os.PathLike],

@@ -130,6 +130,7 @@ def _adapter(name: str) -> Any:
     return importlib.import_module(f"geosuction.adapters.{name}")
 
 
+# Every detector has the registry's signature (see DETECTORS), hence the repeated parameters.
 def _detect_gemini(
     frame: Frame,
     prompt: str | None,

@@ -249,6 +249,8 @@ def boxes_to_masks_report(
     return masks, tuple(notes)
 
 
+# The same keywords as boxes_to_masks_report, spelled out (not **options) so that the
+# public function shows and documents them; the body only forwards.
 def boxes_to_masks(
     frame: Frame,
     boxes_xyxy: Any,
