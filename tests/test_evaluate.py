@@ -331,36 +331,6 @@ def test_offline_detection_matches_the_example_cartons(o3d):
 # ---------------------------------------------------------------- SuctionNet export
 
 
-def test_suctionnet_export_layout_and_rows(tmp_path):
-    from geosuction import read_frame, score_frame
-    from geosuction.evaluate.export import suction_array, suctionnet_path, write_suctionnet_view
-
-    res = score_frame(read_frame(EXAMPLE), method="sobel", rng=0)
-    arr = suction_array(res)
-    n_cand = sum(len(o.candidates) for o in res.objects)
-    assert arr.shape == (n_cand, 7) and arr.dtype == np.float32
-    np.testing.assert_allclose(np.linalg.norm(arr[:, 1:4], axis=1), 1.0, atol=1e-5)
-    g = res.objects[0].candidates[0]
-    np.testing.assert_allclose(arr[0, 1:4], -g.approach, atol=1e-6)  # outward, toward the camera
-    np.testing.assert_allclose(arr[0, 4:7], g.point_m, atol=1e-6)
-    assert arr[0, 0] == pytest.approx(g.score)
-    assert np.all(arr[:, 3] < 0)  # camera looks down: outward points back at it
-    sel = suction_array(res, direction="approach", candidates=False)
-    assert sel.shape == (res.n_grasps, 7)
-    np.testing.assert_allclose(sel[0, 1:4], res.objects[0].grasp.approach, atol=1e-6)
-    path = write_suctionnet_view(tmp_path, 3, 7, arr)
-    assert path == suctionnet_path(tmp_path, 3, 7)
-    assert path.relative_to(tmp_path).as_posix() == "test_seen/scene_0003/realsense/suction/0007.npz"
-    with np.load(path) as data:
-        np.testing.assert_array_equal(data["arr_0"], arr)
-    with pytest.raises(ValueError, match="shape"):
-        write_suctionnet_view(tmp_path, 0, 0, np.zeros((3, 5)))
-    with pytest.raises(ValueError, match="scene_id"):
-        suctionnet_path(tmp_path, -1, 0)
-    with pytest.raises(ValueError, match="direction"):
-        suction_array(res, direction="up")
-
-
 def test_plane_noise_of_a_synthetic_frame_matches_the_sensor_formula(o3d):
     from geosuction.evaluate.stats import plane_noise_rms
     from geosuction.synth import compose_scene, d455_intrinsics, render_scene

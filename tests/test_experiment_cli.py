@@ -71,12 +71,13 @@ def test_bad_input_exits_2():
 
 
 def test_export_writes_suctionnet_views(tmp_path):
-    r = _invoke("export", str(EXAMPLE), str(EXAMPLE), "--out", str(tmp_path), "--scene-id", "5", "--json")
+    # Scenes 100-129 are SuctionNet's test_seen split (the split follows the scene id).
+    r = _invoke("export", str(EXAMPLE), str(EXAMPLE), "--out", str(tmp_path), "--scene-id", "100", "--json")
     assert r.exit_code == 0, r.output
     data = json.loads(r.stdout)
     assert [v["view"] for v in data["views"]] == [0, 1]
     for v in (0, 1):
-        p = tmp_path / "test_seen" / "scene_0005" / "realsense" / "suction" / f"{v:04d}.npz"
+        p = tmp_path / "test_seen" / "scene_0100" / "realsense" / "suction" / f"{v:04d}.npz"
         with np.load(p) as d:
             assert d["arr_0"].shape[1] == 7 and d["arr_0"].shape[0] >= 4
     r = _invoke("export", str(tmp_path / "missing.npz"), "--out", str(tmp_path))
