@@ -502,10 +502,6 @@ def test_numpy_scalars_are_accepted(kwargs):
     gs.ScoringParams(**kwargs)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="params.ScoringParams keeps a numpy scalar as given, so to_dict() (and "
-                          "every result JSON) fails: 'Object of type float32 is not JSON "
-                          "serializable'; coerce to float/int in __post_init__ (scoring owner)")
 @pytest.mark.parametrize("kwargs", NUMPY_SCALARS, ids=_scalar_id)
 def test_numpy_scalar_params_give_strict_json(kwargs):
     json.dumps(gs.ScoringParams(**kwargs).to_dict(), allow_nan=False)
@@ -603,45 +599,27 @@ def test_hostile_api_call(call, exc, match):
         call()
 
 
-# Still open: the owner of the code named in each reason fixes it, then drops the mark.
-@pytest.mark.xfail(strict=True, raises=(AttributeError, AssertionError, pytest.fail.Exception),
-                   reason="pipeline.score_object: params=None raises AttributeError; needs "
-                          "TypeError('params must be a ScoringParams') (scoring owner)")
+# Fixed in the scorer (they were strict xfails naming the fix).
 def test_score_object_params_none_is_typeerror():
     with pytest.raises(TypeError, match="params must be a ScoringParams"):
         score_object(_frame(), np.ones((H, W), bool), np.array([0, 0, 1.0]), None, "sobel")
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline.score_object: a float mask of 0.5 is cast to "
-                   "bool silently; needs check_masks' 'mask must be bool (or 0/1 integers)' "
-                   "ValueError (scoring owner)")
 def test_score_object_float_mask_is_refused():
     with pytest.raises(ValueError, match="must be bool"):
         score_object(_frame(), np.full((H, W), 0.5), np.array([0, 0, 1.0]), gs.ScoringParams(), "sobel")
 
 
-@pytest.mark.xfail(strict=True, reason="approach.check_approach: an approach pointing at the camera "
-                   "(0, 0, -1) is accepted; issue 14 item 3 wants a documented range and a "
-                   "ValueError (scoring owner)")
 def test_approach_towards_the_camera_is_refused():
     with pytest.raises(ValueError, match="approach"):
         gs.score_frame(_frame(), approach=(0, 0, -1), rng=0)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeWarning,
-                   reason="approach.check_approach: (1e300, 1e300, 1e300) overflows np.linalg.norm "
-                          "(RuntimeWarning) and the message shows [0, 0, 0]; normalise by the max "
-                          "component first (scoring owner)")
 def test_huge_approach_is_normalised_or_refused_cleanly():
     res = gs.score_frame(_frame(), approach=(1e300, 1e300, 1e300), rng=0)
     np.testing.assert_allclose(res.approach, np.ones(3) / math.sqrt(3))
 
 
-@pytest.mark.xfail(strict=True, raises=(MemoryError, Exception),
-                   reason="window sizing: a focal length of 1e8 px (accepted by Intrinsics) sizes "
-                          "the cup disk in pixels from f*r/z, so sobel/knn/ransac allocate GiB "
-                          "(MemoryError / cv2 bad_alloc); cap every window by the image or the mask "
-                          "box (scoring owner; or an Intrinsics bound, interop owner)")
 @pytest.mark.parametrize("method", ["sobel", "knn", "ransac"])
 def test_huge_focal_length_is_bounded_work(method, memory_cap):
     depth, ids = render([Plane((0, 0, -1.0), 0.8), Box((0, 0, 0.75), (0.1, 0.1, 0.1))],
@@ -652,11 +630,6 @@ def test_huge_focal_length_is_bounded_work(method, memory_cap):
     assert not check_result(frame, res)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeWarning,
-                   reason="cloud.depth_to_points: a finite depth of 3e38 m is 'valid' and overflows "
-                          "float32 in back-projection (RuntimeWarning); treat depth beyond a "
-                          "plausible range as invalid (scoring owner; frame.check_depth overflows "
-                          "on it too, interop owner)")
 def test_float32_max_depth_pixels_are_ignored():
     d = np.full((H, W), 0.8, np.float32)
     d[3:6, 3:6] = np.finfo(np.float32).max

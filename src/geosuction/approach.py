@@ -34,9 +34,15 @@ def check_approach(approach: Any, name: str = "approach") -> np.ndarray:
         raise TypeError(f"{name} must be a 3-vector of numbers, got {approach!r}") from None
     if a.shape != (3,):
         raise ValueError(f"{name} must be a 3-vector, got shape {a.shape}")
-    norm = float(np.linalg.norm(a))
-    if not np.all(np.isfinite(a)) or norm < 1e-9:
+    if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be a finite non-zero 3-vector, got {a.tolist()}")
+    scale = float(np.abs(a).max())
+    if scale < 1e-300:
+        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {a.tolist()}")
+    a = a / scale  # no overflow in the norm of a huge vector
+    norm = float(np.linalg.norm(a))
+    if scale * norm < 1e-9:
+        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {(a * scale).tolist()}")
     return a / norm
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from .frame import Intrinsics
 
 __all__ = [
+    "MAX_VALID_DEPTH_M",
     "MIN_SIZING_DEPTH_M",
     "depth_to_points",
     "disk_offsets",
@@ -25,9 +26,15 @@ __all__ = [
 ]
 
 
+#: Depth beyond this many metres is no depth sensor's reading: invalid (it would
+#: also overflow float32 in back-projection).
+MAX_VALID_DEPTH_M = 1000.0
+
+
 def valid_depth(depth_m: np.ndarray) -> np.ndarray:
-    """(H, W) bool: finite and positive depth."""
-    return np.isfinite(depth_m) & (depth_m > 0)
+    """(H, W) bool: finite, positive depth below :data:`MAX_VALID_DEPTH_M`."""
+    d = np.asarray(depth_m)
+    return (d > 0) & (d < MAX_VALID_DEPTH_M)
 
 
 def depth_to_points(

@@ -23,7 +23,7 @@ import numpy as np
 from .approach import approach_field, check_approach, tilt_angle
 from .cloud import MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth, valid_depth
 from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
-from .frame import Frame
+from .frame import Frame, check_masks
 from .methods import METHODS, ObjectContext
 from .methods.ransac import sphere_window_px
 from .moments import local_planes
@@ -37,6 +37,10 @@ from .terms import tilt_feasibility
 __all__ = ["METHODS", "score_frame", "score_object", "object_context", "object_rng",
            "estimate_approach"]
 
+#: Largest cup radius in pixels that is scored: the bound on every window's size
+#: (a 15 mm cup at 0.3 m on a 12 MP camera is about 75 px; beyond this the
+#: intrinsics or the depth unit are wrong, and the windows would need GiB).
+MAX_CUP_RADIUS_PX = 160
 #: Background pixels (support surface beside the object) needed to measure a noise floor.
 MIN_FLOOR_PIXELS = 150
 #: At most this many of them are evaluated (the floor is a median).
@@ -169,8 +173,10 @@ def score_object(
         ``(r0, c0, ok, scores)`` instead of writing ``score_map``, so that the
         patches are written in object order.
     """
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if not isinstance(params, ScoringParams):
+        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
     m = METHODS[method]
     mparams = params.for_method(method)
     a_s = check_approach(approach)
@@ -182,7 +188,7 @@ def score_object(
     mask = np.asarray(mask)
     if mask.shape != (h, w):
         raise ValueError(f"mask has shape {mask.shape} but the frame is {h}x{w}")
-    mask = np.ascontiguousarray(mask, dtype=bool)
+    mask = np.ascontiguousarray(check_masks(mask[None], (h, w), name="mask")[0])
     bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
     box_mask = mask[br : br + bh, bc : bc + bw]
     box_valid = box_mask & valid_depth(depth[br : br + bh, bc : bc + bw])
@@ -207,6 +213,10 @@ def score_object(
         ctx = object_context(depth[br : br + bh, bc : bc + bw][box_valid], k.f_px, params, offaxis)
     except ValueError as exc:
         return done(f"cannot size the cup: {exc}")
+    if ctx.cup_radius_px > MAX_CUP_RADIUS_PX or ctx.sphere_radius_px > 2 * MAX_CUP_RADIUS_PX:
+        return done(f"the cup would span {ctx.cup_radius_px:.0f} px in radius at "
+                    f"{ctx.depth_m:.3g} m (f = {k.f_px:.3g} px): more than {MAX_CUP_RADIUS_PX} px "
+                    "is no camera a suction cell uses; check the intrinsics and the depth unit")
     margin = int(math.ceil(max(ctx.window_px / 2, 2 * ctx.cup_radius_px + params.mask_margin_px,
                                ctx.sphere_radius_px))) + 2
     vc, vr, vw, vh = cv2.boundingRect(box_valid.view(np.uint8))
@@ -426,6 +436,10 @@ def score_frame(
     exclude = masks if masks.shape[0] else None
     if approach is not None:
         a, source = check_approach(approach), "given"
+        if a[2] <= 0:
+            raise ValueError(f"approach {np.round(a, 4).tolist()} points toward the camera or "
+                             "across its view: the cup travels away from the camera (its z "
+                             "component, camera frame, must be positive)")
         if plane is None and params.noise == "estimate":
             _, _, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
     elif plane is not None:

@@ -96,8 +96,15 @@ def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None 
     """Validate dataclass fields: positive finite numbers, choices, integer floors, bools.
 
     Raises ``TypeError`` for a wrong type and ``ValueError`` for a wrong value,
-    naming the field. Numpy scalars are accepted.
+    naming the field. Numpy scalars are accepted and stored as Python numbers
+    (so ``to_dict()`` stays JSON-serialisable).
     """
+    import dataclasses
+
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, np.generic):
+            object.__setattr__(obj, f.name, v.item())
     name = type(obj).__name__
     for f in positive:
         v = getattr(obj, f)

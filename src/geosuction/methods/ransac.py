@@ -201,6 +201,8 @@ def local_ransac(
     r2 = np.float32(radius_m) ** 2
     tol = np.float32(inlier_tol_m)
     m = off.size
+    # Bound each batch's (chunk, M) gathers to about 4 M entries whatever the window.
+    chunk = max(8, min(int(chunk), int(4_000_000 // max(m, 1))))
     H = int(n_hypotheses)
     E = int(eval_points) if eval_points and eval_points < m else 0
     if E:
