@@ -284,7 +284,7 @@ def check_depth(depth: Any, name: str = "depth") -> Float32Array:
     out: Float32Array = depth.astype(np.float32, copy=False)
     good = np.isfinite(out) & (out > 0)
     if good.any():
-        median = float(np.median(out[good]))
+        median = float(np.median(out[good].astype(np.float64)))  # float32 max + max overflows
         if median > MAX_PLAUSIBLE_DEPTH_M:
             raise ValueError(
                 f"{name} looks like millimetres stored as metres (median {median:.1f}); "
