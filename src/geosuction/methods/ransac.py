@@ -26,7 +26,12 @@ from scipy import ndimage
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from .base import Method, ObjectContext, SurfaceEstimate, check_fields
 
-__all__ = ["RansacParams", "METHOD", "local_ransac", "sphere_window_px"]
+__all__ = ["RansacParams", "METHOD", "local_ransac", "sphere_window_px", "MAX_SPHERE_OFFSETS"]
+
+#: Most neighbour offsets a pixel's sphere window gathers (a 62 px radius); larger
+#: windows are sampled on a coarser grid. Worst case per masked pixel: this many
+#: gathers plus hypotheses x (eval_points or this many) distance evaluations.
+MAX_SPHERE_OFFSETS = 12000
 
 
 @dataclass(frozen=True)
@@ -63,9 +68,10 @@ class RansacParams:
         check_fields(self, positive=("inlier_tol_m", "seal_tol_m"),
                      ints={"hypotheses": 1, "eval_points": 0, "stride": 1},
                      bools=("edge_penalty",))
-        if self.hypotheses > 10000 or self.stride > 16:
-            raise ValueError(f"RansacParams: hypotheses <= 10000 and stride <= 16, "
-                             f"got {self.hypotheses}, {self.stride}")
+        if self.hypotheses > 1000 or self.stride > 16 or self.eval_points > 4096:
+            raise ValueError(f"RansacParams: hypotheses <= 1000, eval_points <= 4096 and "
+                             f"stride <= 16, got {self.hypotheses}, {self.eval_points}, "
+                             f"{self.stride}")
 
     @classmethod
     def paper(cls) -> RansacParams:
@@ -182,6 +188,13 @@ def local_ransac(
     rms = np.full((h, w), np.inf, dtype=np.float32)
     ok = np.zeros((h, w), dtype=bool)
     offsets, _ = disk_offsets(window_radius_px)
+    if offsets.shape[0] > MAX_SPHERE_OFFSETS:
+        # Bounded work: a window this large (a big cup close to the camera) is
+        # sampled on a coarser pixel grid, so every pixel's cost stays within
+        # MAX_SPHERE_OFFSETS neighbours; the sphere is still metric.
+        step = int(np.ceil(np.sqrt(offsets.shape[0] / MAX_SPHERE_OFFSETS)))
+        keep = (offsets[:, 0] % step == 0) & (offsets[:, 1] % step == 0)
+        offsets = offsets[keep]
     R = int(np.ceil(window_radius_px))
     # pixels outside ``valid`` sit far outside every sphere
     planes, wp = padded_channels(points, valid, R, 1.0e4)
