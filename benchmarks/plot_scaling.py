@@ -25,6 +25,8 @@ def load(path: Path) -> dict:
 
 
 def plot(data: dict, out: Path) -> None:
+    """Two panels: end to end on synthetic frames (all sizes and object counts) and the
+    one-box sweep with the approach given, time versus masked pixels, log-log."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -32,30 +34,58 @@ def plot(data: dict, out: Path) -> None:
     import numpy as np
 
     results = data["geosuction"]["results"]
-    fig, ax = plt.subplots(figsize=(7, 4.6), dpi=120)
+    fig, (ax_e, ax_s) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=120)
     colours = {"sobel": "tab:blue", "knn": "tab:orange", "ransac": "tab:green"}
+    markers = {"848x480": "s", "1280x720": "o", "4000x3000": "^"}
     for method, colour in colours.items():
+        pts = []
+        for k, v in results.items():
+            parts = k.split("/")
+            if k.startswith(f"e2e/synthetic/{method}/") and v.get("median_ms") is not None:
+                pts.append((v["mask_px"], v["median_ms"], parts[3]))
+        pts.sort()
+        if pts:
+            ax_e.loglog([p[0] for p in pts], [p[1] for p in pts], "-", color=colour, alpha=0.5,
+                        label=method)
+            for x, y, size in pts:
+                ax_e.loglog([x], [y], markers.get(size, "x"), color=colour, ms=6)
         pts = sorted((v["mask_px"], v["median_ms"]) for k, v in results.items()
                      if k.startswith(f"scaling/{method}/") and v.get("median_ms") is not None)
         if not pts:
             continue
         x, y = np.array(pts, dtype=float).T
-        ax.loglog(x, y, "o-", color=colour, label=method)
+        ax_s.loglog(x, y, "o-", color=colour, label=method)
         lin = results.get(f"linearity/{method}")
         if lin:
             xs = np.geomspace(x.min(), x.max(), 50)
-            ax.loglog(xs, lin["intercept_ms"] + lin["slope_us_per_px"] * 1e-3 * xs, ":",
-                      color=colour, alpha=0.7,
-                      label=f"{method} fit: {lin['slope_us_per_px']:.2f} us/px, "
-                            f"R$^2$={lin['r2']:.3f}")
-    ax.set_xlabel("masked pixels (one box, 1280x720 frame)")
-    ax.set_ylabel("score_frame median (ms)")
+            ax_s.loglog(xs, lin["intercept_ms"] + lin["slope_us_per_px"] * 1e-3 * xs, ":",
+                        color=colour, alpha=0.7,
+                        label=f"{method} fit: {lin['slope_us_per_px']:.2f} us/px, "
+                              f"R$^2$={lin['r2']:.3f}")
+    for size, mk in markers.items():
+        ax_e.loglog([], [], mk, color="grey", label=size)
+    targets = data["geosuction"].get("targets", {})
+    if "12mp_sobel_ms" in targets:
+        ax_e.axhline(targets["12mp_sobel_ms"], color="tab:blue", ls="--", lw=0.8)
+        ax_e.axhline(targets["12mp_any_ms"], color="grey", ls="--", lw=0.8)
+        ax_e.text(ax_e.get_xlim()[0] * 1.1, targets["12mp_sobel_ms"] * 1.08,
+                  "12 MP targets: Sobel 0.5 s, any method 5 s", fontsize=7)
+    ax_e.set_xlabel("masked pixels (1, 8 or 32 boxes)")
+    ax_e.set_ylabel("read_frame + score_frame median (ms)")
+    ax_e.set_title("end to end, support plane estimated", fontsize=10)
+    ax_s.set_xlabel("masked pixels (one box, 1280x720 frame)")
+    ax_s.set_ylabel("score_frame median (ms)")
+    ax_s.set_title("one box, approach given", fontsize=10)
     machine = data.get("machine_info", {}).get("geosuction", {})
     load_avg = machine.get("load_average_at_start")
-    ax.set_title("geosuction scoring time vs object size"
-                 + (f" (load avg at start {load_avg[0]:.1f})" if load_avg else ""), fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    end = data["geosuction"].get("load_average_at_end")
+    fig.suptitle("geosuction time vs masked pixels"
+                 + (f" (load average {load_avg[0]:.1f} at start, {end[0]:.1f} at end, "
+                    f"{machine.get('logical_cpus')} CPUs)" if load_avg and end else ""),
+                 fontsize=10)
+    for ax in (ax_e, ax_s):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp.png")

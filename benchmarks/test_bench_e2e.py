@@ -107,9 +107,20 @@ def synthetic_path(directory: Path, width: int, height: int, n: int) -> tuple[Pa
     return _WRITTEN[key]
 
 
-@pytest.mark.parametrize("n_objects", E2E_OBJECTS)
-@pytest.mark.parametrize("size", E2E_RESOLUTIONS, ids=lambda s: f"{s[0]}x{s[1]}")
-@pytest.mark.parametrize("method", METHODS)
+def _synthetic_cases():
+    """Every method x size x object count, except 32 boxes at 12 MP for KNN and RANSAC
+    (3 M masked pixels: minutes per round on this machine; Sobel runs it)."""
+    out = []
+    for method in METHODS:
+        for size in E2E_RESOLUTIONS:
+            for n in E2E_OBJECTS:
+                if size[0] * size[1] > 4e6 and n > 8 and method != "sobel":
+                    continue
+                out.append(pytest.param(method, size, n, id=f"{method}-{size[0]}x{size[1]}-{n}"))
+    return out
+
+
+@pytest.mark.parametrize("method, size, n_objects", _synthetic_cases())
 def test_e2e_synthetic(benchmark, synthetic_dir, method, size, n_objects):
     path, mask_px = synthetic_path(synthetic_dir, size[0], size[1], n_objects)
     big = size[0] * size[1] > 4e6

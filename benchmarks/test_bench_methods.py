@@ -34,7 +34,7 @@ METHODS = ["sobel", "knn", "ransac"]
 ROUNDS = {"sobel": 25, "knn": 9, "ransac": 5}
 #: Single-object cases are cheap: more rounds make their medians robust to load spikes.
 ROUNDS_ONE = {"sobel": 41, "knn": 21, "ransac": 11}
-STAGES = ("backproject", "normals", "flatness", "tilt", "footprint", "select")
+STAGES = ("backproject", "surface", "support", "flatness", "cup_plane", "tilt", "footprint", "select")
 OBJECT_PX = 14000  # box size target: the masks come out at ~15k pixels
 #: The table's normal (facing the camera) in the synthetic scenes; the cup travels against it.
 DOWN = -(rotation_matrix((1, 0, 0), math.radians(5.0)) @ np.array([0.0, 0.0, -1.0]))
