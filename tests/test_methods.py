@@ -182,3 +182,32 @@ def test_a_fourth_method_is_one_definition_and_one_registration(plane_frame):
             register(Method("flat", FlatParams, estimate, flatness))
     finally:
         del METHODS["flat"]
+
+
+def test_exact_knn_certificate_on_a_non_planar_scene():
+    """The window search's certificate, checked against a k-d tree away from planes:
+    a noisy sphere on a tilted plane with a step (curvature, edges, depth jumps)."""
+    from scipy.spatial import cKDTree
+
+    from geosuction.analytic import Box, Sphere
+
+    K = Intrinsics(500.0, 500.0, 63.5, 47.5, 128, 96)
+    n = rotation_matrix((1, 0, 0), np.radians(25)) @ np.array([0.0, 0.0, -1.0])
+    depth, _ = render([Plane(tuple(n), 0.6), Sphere((0.0, 0.0, 0.52), 0.04),
+                       Box((0.05, 0.03, 0.55), (0.03, 0.03, 0.04))], K)
+    depth = depth + np.random.default_rng(2).normal(0, 0.0008, depth.shape).astype(np.float32)
+    points, valid = depth_to_points(depth, K)
+    normals, ok = normals_knn(points, valid, k=30, search="exact")
+    pts = points[valid].astype(np.float64)
+    dist, idx = cKDTree(pts).query(pts, k=31)
+    nb = pts[idx[:, :30]]
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    ref = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))[1][:, :, 0]
+    dots = np.abs(np.einsum("ij,ij->i", normals[valid], ref))
+    tie = np.isclose(dist[:, 29], dist[:, 30], rtol=1e-4)
+    assert ok[valid].all()
+    assert (~tie).sum() > 10000  # not vacuous
+    assert (dots[~tie] > 0.9999).all()
+    # The window-only search is an approximation: somewhere on this scene it differs.
+    approx, _ = normals_knn(points, valid, k=30, search="window", window_radius_px=2.0)
+    assert (np.abs(np.einsum("ij,ij->i", approx[valid], ref)) < 0.999).any()

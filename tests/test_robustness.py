@@ -66,8 +66,12 @@ def test_degenerate_masks(masks):
     frame = make_frame(SCENE, K).with_masks(masks)
     res = score_frame(frame, rng=0)
     assert len(res.objects) == masks.shape[0]
-    for o in res.objects:
-        assert o.grasp is not None or o.reason
+    for o, m in zip(res.objects, masks):
+        if not m.any():  # nothing to score: no grasp, and the reason says why
+            assert o.grasp is None and "valid depth pixels" in o.reason
+        else:  # the all-covering mask: a grasp on it, on valid depth
+            u, v = o.grasp.pixel_uv
+            assert m[v, u] and frame.valid[v, u]
 
 
 def test_overlapping_masks_are_scored_independently():

@@ -41,7 +41,6 @@ import contextlib
 import json
 import logging
 import os
-import secrets
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -50,7 +49,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from .io import read_frame, write_frame, write_png
+from .io import read_frame, write_bytes, write_frame, write_png
 
 __all__ = ["DetectReport", "ScoreReport", "detect_files", "expand_inputs", "score_files",
            "STREAM_SUFFIXES", "DEFAULT_RESULTS_NAME"]
@@ -391,27 +390,9 @@ class _OverlayPlan:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file renamed over it.
-
-    Unlike :func:`geosuction.io.write_bytes` (``mkstemp``: 0600), the file is
-    created with mode 0666 minus the umask, as any new file is.
-    """
-    directory = path.parent if str(path.parent) else Path(".")
-    while True:
-        tmp = directory / f".{path.name}.{secrets.token_hex(4)}.tmp"
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
+    """Write ``data`` to ``path`` atomically (:func:`geosuction.io.write_bytes`: the
+    umask's permissions for a new file, an existing file's mode kept)."""
+    write_bytes(path, data)
 
 
 def _read_results(path: Path) -> tuple[dict[str, dict[str, dict]], int]:
