@@ -105,4 +105,5 @@ def tilt_angle(normals: np.ndarray, approach: np.ndarray) -> np.ndarray:
     else:
         cos = np.einsum("...i,...i->...", n, a)
     np.abs(cos, out=cos)
-    return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+    theta: np.ndarray = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+    return theta

@@ -8,6 +8,8 @@ camera by :func:`orient_to_camera`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .frame import Intrinsics
@@ -81,7 +83,7 @@ def depth_to_points(
     return points, valid
 
 
-def radius_to_pixels(radius_m: float, depth_m, f_px: float):
+def radius_to_pixels(radius_m: float, depth_m: Any, f_px: float) -> Any:
     """Image radius in pixels of a metric radius seen fronto-parallel at ``depth_m``.
 
     ``radius_m * f_px / depth_m``; ``depth_m`` may be a float (returns a
@@ -148,7 +150,8 @@ def orient_to_camera(normals: np.ndarray, points: np.ndarray, *, out: np.ndarray
     facing += normals[..., 2] * points[..., 2]
     sign = np.where(facing > 0, -1.0, 1.0).astype(normals.dtype)
     if out is None:
-        return normals * sign[..., None]
+        flipped: np.ndarray = normals * sign[..., None]
+        return flipped
     np.multiply(normals, sign[..., None], out=out)
     return out
 

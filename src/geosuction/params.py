@@ -250,7 +250,7 @@ _ALIASES = {
 }
 
 
-def _to_si(key: str, value: Any, known) -> tuple[str, Any] | None:
+def _to_si(key: str, value: Any, known: Any) -> tuple[str, Any] | None:
     """``(si_key, value)`` when ``key`` or its ``*_mm``/``*_deg`` spelling is in ``known``."""
     if key in known:
         return key, value
@@ -312,7 +312,7 @@ def params_from_mapping(
     shared: dict[str, Any] = {}
     per_method: dict[str, dict[str, Any]] = {}
 
-    def put(target: dict, name: str, value: Any, key: str) -> None:
+    def put(target: dict[str, Any], name: str, value: Any, key: str) -> None:
         if name in target:
             raise ValueError(f"scoring parameter {name!r} given twice (as {key!r})")
         target[name] = value
@@ -345,7 +345,8 @@ def params_from_mapping(
     return base.replace(**shared) if shared else base
 
 
-def _put_method(per_method, method: str, key: str, value: Any, label: str, put) -> None:
+def _put_method(per_method: dict[str, dict[str, Any]], method: str, key: str, value: Any,
+                label: str, put: Any) -> None:
     ptype = METHODS[method].params_type
     fields = {f.name: f for f in dataclasses.fields(ptype)}
     hit = _to_si(key, value, fields)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .approach import check_approach
@@ -9,7 +11,7 @@ from .approach import check_approach
 __all__ = ["grasp_pose", "approach_frame"]
 
 
-def approach_frame(approach: np.ndarray, x_hint: np.ndarray = (1.0, 0.0, 0.0)) -> np.ndarray:
+def approach_frame(approach: Any, x_hint: Any = (1.0, 0.0, 0.0)) -> np.ndarray:
     """(3, 3) rotation whose columns are the grasp axes in the parent frame.
 
     z is the unit approach (the way the cup travels; a non-unit vector is
@@ -21,16 +23,16 @@ def approach_frame(approach: np.ndarray, x_hint: np.ndarray = (1.0, 0.0, 0.0)) -
     # The hint, else the camera y and x axes: one of them is far from parallel to z.
     for hint in (np.asarray(x_hint, dtype=np.float64), np.array([0.0, 1.0, 0.0]),
                  np.array([1.0, 0.0, 0.0])):
-        x = hint - (hint @ z) * z
-        nx = np.linalg.norm(x)
-        if np.isfinite(nx) and nx > 1e-3 * max(np.linalg.norm(hint), 1e-12):
+        x = hint - float(hint @ z) * z
+        nx = float(np.linalg.norm(x))
+        if np.isfinite(nx) and nx > 1e-3 * max(float(np.linalg.norm(hint)), 1e-12):
             break
     x = x / nx
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
 
 
-def grasp_pose(point_m: np.ndarray, approach: np.ndarray) -> np.ndarray:
+def grasp_pose(point_m: Any, approach: Any) -> np.ndarray:
     """(4, 4) float64 grasp pose (``grasp2cam`` when inputs are in the camera frame).
 
     Origin at ``point_m``; rotation from :func:`approach_frame`.

@@ -10,10 +10,11 @@ import numpy as np
 __all__ = ["Grasp", "ObjectResult", "FrameResult"]
 
 
-def _list(a: np.ndarray | None, ndigits: int = 6) -> list | None:
+def _list(a: np.ndarray | None, ndigits: int = 6) -> list[Any] | None:
     if a is None:
         return None
-    return np.round(np.asarray(a, dtype=np.float64), ndigits).tolist()
+    out: list[Any] = np.round(np.asarray(a, dtype=np.float64), ndigits).tolist()
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,7 +27,8 @@ def orthogonal_offset(points: np.ndarray, centroid: np.ndarray, approach: np.nda
     a = np.asarray(approach, dtype=np.float64)
     d = np.asarray(points, dtype=np.float64) - np.asarray(centroid, dtype=np.float64)
     along = np.einsum("ij,j->i", d, a)  # not a BLAS gemv: no thread start-up
-    return np.linalg.norm(d - along[:, None] * a[None, :], axis=1)
+    out: np.ndarray = np.linalg.norm(d - along[:, None] * a[None, :], axis=1)
+    return out
 
 
 def select_point(

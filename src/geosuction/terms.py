@@ -17,7 +17,8 @@ __all__ = ["tilt_angle", "tilt_feasibility", "edge_penalty"]
 def tilt_feasibility(theta_rad: np.ndarray, max_tilt_rad: float, band_rad: float) -> np.ndarray:
     """g = 1 - clip((theta - (theta_max - beta)) / (2 beta), 0, 1) (the paper's eq. 3)."""
     t = (np.asarray(theta_rad, dtype=np.float32) - np.float32(max_tilt_rad - band_rad))
-    return (1.0 - np.clip(t / np.float32(2.0 * band_rad), 0.0, 1.0)).astype(np.float32)
+    g: np.ndarray = (1.0 - np.clip(t / np.float32(2.0 * band_rad), 0.0, 1.0)).astype(np.float32)
+    return g
 
 
 def edge_penalty(
