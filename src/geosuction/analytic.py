@@ -31,11 +31,11 @@ __all__ = [
 
 
 def rotation_matrix(axis, angle_rad: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle_rad`` about ``axis`` (Rodrigues)."""
+    """(3, 3) rotation by ``angle_rad`` about ``axis`` (scipy's ``Rotation.from_rotvec``)."""
+    from scipy.spatial.transform import Rotation
+
     a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
+    return Rotation.from_rotvec(a / np.linalg.norm(a) * float(angle_rad)).as_matrix()
 
 
 def rays(intrinsics: Intrinsics) -> np.ndarray:
