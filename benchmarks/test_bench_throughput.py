@@ -58,7 +58,7 @@ TABLE_Z_M = 0.70
 
 #: case name -> numbers for the summary (and the speed-up / overhead derivations)
 RESULTS: dict[str, dict] = {}
-_SERIAL: dict[str, tuple[dict, float]] = {}
+_SERIAL: dict[str, tuple[dict, float, float]] = {}
 
 
 def _disabled(config) -> bool:
@@ -228,14 +228,35 @@ def _batch(paths, workers, executor):
                              rng=SEED, frame_workers=1))
 
 
-def _serial(name: str, paths) -> tuple[dict, float]:
-    """The serial run's stripped results and its wall time per frame (s), once per data."""
+def _serial(name: str, paths) -> tuple[dict, float, float]:
+    """The serial run's stripped results, its wall and CPU time per frame (s), once per data."""
     if name not in _SERIAL:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         reports = _batch(paths, 1, None)
         _SERIAL[name] = ({r.frame_id: _strip(r) for r in reports},
-                         (time.perf_counter() - t0) / len(paths))
+                         (time.perf_counter() - t0) / len(paths),
+                         (time.process_time() - c0) / len(paths))
     return _SERIAL[name]
+
+
+def _cpu_s(runner: str, executor) -> float:
+    """CPU seconds used so far by this process and the runner's workers (user + system).
+
+    What the batch cost in CPU, whatever share of the cores the shared machine gave it:
+    pool workers from ``/proc/<pid>/stat``, Dask workers through ``client.run``.
+    """
+    total = time.process_time()
+    if runner.startswith("pool") and executor is not None:
+        tick = os.sysconf("SC_CLK_TCK")
+        for pid in list(executor._processes or {}):  # the pool's worker pids (stdlib private)
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    elif runner == "dask2":
+        total += sum(executor._client.run(time.process_time).values())  # dask's executor
+    return total
 
 
 def _median_s(benchmark) -> float | None:
@@ -259,10 +280,12 @@ def test_throughput(benchmark, request, datasets, data, runner):
     """Frames per second of ``score_frames`` on a batch, median of rounds."""
     paths = datasets(data)
     workers, executor = _runner(runner, request)
-    serial, _ = _serial(data, paths)
+    serial, _, _ = _serial(data, paths)
     load_before = _load()
+    c0 = _cpu_s(runner, executor)
     reports = benchmark.pedantic(_batch, args=(paths, workers, executor), rounds=ROUNDS,
                                  iterations=1, warmup_rounds=0)
+    cpu_s = _cpu_s(runner, executor) - c0
     assert [r.frame_id for r in reports] == list(serial)
     assert {r.frame_id: _strip(r) for r in reports} == serial  # identical to the serial run
 
@@ -280,6 +303,15 @@ def test_throughput(benchmark, request, datasets, data, runner):
             info["speedup_vs_1"] = base / med
             # worker-seconds per frame beyond the serial scoring (the speed-up deficit)
             info["overhead_ms_per_frame"] = 1e3 * (workers * med - base) / len(paths)
+        # CPU (this process + workers) per frame, and the cores the machine gave the batch
+        total_s = float(benchmark.stats.stats.total)
+        info["cpu_ms_per_frame"] = 1e3 * cpu_s / (ROUNDS * len(paths))
+        info["cores_used"] = cpu_s / total_s
+        base_cpu = RESULTS.get(f"{data}/pool1", {}).get("cpu_ms_per_frame")
+        if runner == "pool1":
+            base_cpu = info["cpu_ms_per_frame"]
+        if base_cpu is not None:
+            info["cpu_overhead_ms_per_frame"] = info["cpu_ms_per_frame"] - base_cpu
     RESULTS[f"{data}/{runner}"] = dict(info, median_s=med)
     benchmark.extra_info.update(info)
 
@@ -291,17 +323,21 @@ OVERHEAD_RUNNERS = [r for r in RUNNERS if r != "pool1"]
 def test_overhead_per_frame(benchmark, request, trivial_paths, runner):
     """Trivial frames: the pool's / Dask's cost per frame, beside the serial cost."""
     workers, executor = _runner(runner, request)
-    serial, serial_s = _serial("trivial", trivial_paths)
+    serial, serial_s, serial_cpu_s = _serial("trivial", trivial_paths)
     if not getattr(benchmark, "disabled", False):  # a steadier serial reference: median of 3
-        times = []
+        times, cpus = [], []
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             _batch(trivial_paths, 1, None)
             times.append((time.perf_counter() - t0) / len(trivial_paths))
-        serial_s = float(np.median(times))
+            cpus.append((time.process_time() - c0) / len(trivial_paths))
+        serial_s, serial_cpu_s = float(np.median(times)), float(np.median(cpus))
     load_before = _load()
+    rounds = ROUNDS + 2
+    c0 = _cpu_s(runner, executor)
     reports = benchmark.pedantic(_batch, args=(trivial_paths, workers, executor),
-                                 rounds=ROUNDS + 2, iterations=1, warmup_rounds=0)
+                                 rounds=rounds, iterations=1, warmup_rounds=0)
+    cpu_s = _cpu_s(runner, executor) - c0
     assert {r.frame_id: _strip(r) for r in reports} == serial
     med = _median_s(benchmark)
     info = {"runner": runner, "workers": workers, "frames": len(trivial_paths),
@@ -311,13 +347,16 @@ def test_overhead_per_frame(benchmark, request, trivial_paths, runner):
         info["wall_ms_per_frame"] = 1e3 * med / len(trivial_paths)
         info["overhead_ms_per_frame"] = 1e3 * (workers * med / len(trivial_paths) - serial_s)
         info["overhead_goal_ms"] = 5.0
+        info["serial_cpu_ms_per_frame"] = 1e3 * serial_cpu_s
+        info["cpu_ms_per_frame"] = 1e3 * cpu_s / (rounds * len(trivial_paths))
+        info["cpu_overhead_ms_per_frame"] = info["cpu_ms_per_frame"] - 1e3 * serial_cpu_s
     RESULTS[f"trivial/{runner}"] = dict(info, median_s=med)
     benchmark.extra_info.update(info)
 
 
 def test_pool_startup(benchmark, trivial_paths):
     """``score_frames(workers=2)`` on one trivial frame: the pool it makes and shuts down."""
-    serial, serial_s = _serial("trivial", trivial_paths)
+    serial, serial_s, _ = _serial("trivial", trivial_paths)
     reports = benchmark.pedantic(_batch, args=(trivial_paths[:1], 2, None), rounds=ROUNDS,
                                  iterations=1, warmup_rounds=0)
     assert [_strip(r) for r in reports] == [serial[reports[0].frame_id]]
@@ -338,13 +377,15 @@ def summary_lines() -> list[str]:
         return lines + [("  benchmarks disabled: smoke run, every parallel result identical "
                          "to the serial run, no timings")]
     lines.append(f"  {'data':10s} {'runner':8s} {'frames':>6s} {'frames/s':>9s} "
-                 f"{'ms/frame':>9s} {'speed-up':>9s} {'overhead ms/frame':>18s}  load")
+                 f"{'ms/frame':>9s} {'speed-up':>9s} {'overhead ms/frame':>18s} "
+                 f"{'CPU ms/frame':>13s} {'cores got':>9s}  load")
     for key, r in RESULTS.items():
         if key.startswith(("synthetic/", "real/")) and r.get("median_s"):
             lines.append(f"  {r['data']:10s} {r['runner']:8s} {r['frames']:6d} "
                          f"{r['frames_per_s']:9.2f} {r['ms_per_frame']:9.1f} "
                          f"{r.get('speedup_vs_1', float('nan')):8.2f}x "
-                         f"{r.get('overhead_ms_per_frame', float('nan')):18.1f}  "
+                         f"{r.get('overhead_ms_per_frame', float('nan')):18.1f} "
+                         f"{r['cpu_ms_per_frame']:13.1f} {r['cores_used']:9.2f}  "
                          f"{r['load_before']}")
     for data in ("synthetic", "real"):
         r = RESULTS.get(f"{data}/pool2", {})
@@ -357,7 +398,9 @@ def summary_lines() -> list[str]:
             o = r["overhead_ms_per_frame"]
             lines.append(f"  overhead {r['runner']}: {o:.2f} ms/frame (wall "
                          f"{r['wall_ms_per_frame']:.2f}, serial {r['serial_ms_per_frame']:.2f} "
-                         f"ms/frame; goal < 5 ms: {'met' if o < 5 else 'NOT met'})")
+                         f"ms/frame; goal < 5 ms: {'met' if o < 5 else 'NOT met'}); CPU "
+                         f"{r['cpu_ms_per_frame']:.2f} vs serial {r['serial_cpu_ms_per_frame']:.2f}"
+                         f" ms/frame: {r['cpu_overhead_ms_per_frame']:.2f} ms/frame more")
     r = RESULTS.get("startup/pool2", {})
     if r.get("startup_ms") is not None:
         lines.append(f"  score_frames(workers=2) pool start-up and shutdown: "
