@@ -207,7 +207,9 @@ def summary_lines() -> list[str]:
                TARGETS["workers_speedup"], unit="x", at_least=True,
                note=("" if "speedup" not in w else
                      f"  [identical {w['identical']}; fastest rounds {w['speedup_of_minima']:.2f}x;"
-                     f" CPU/wall {w['cpu_over_wall_workers2']:.2f}]"))
+                     f" CPU/wall {w['cpu_over_wall_workers2']:.2f}; GIL-free control "
+                     f"{w.get('control_speedup', float('nan')):.2f}x, CPU/wall "
+                     f"{w.get('control_cpu_over_wall', float('nan')):.2f}]"))
     for m in METHODS:
         lin = RESULTS.get(f"linearity/{m}")
         if lin:

@@ -44,11 +44,11 @@ def plot(data: dict, out: Path) -> None:
             if k.startswith(f"e2e/synthetic/{method}/") and v.get("median_ms") is not None:
                 pts.append((v["mask_px"], v["median_ms"], parts[3]))
         pts.sort()
-        if pts:
-            ax_e.loglog([p[0] for p in pts], [p[1] for p in pts], "-", color=colour, alpha=0.5,
-                        label=method)
-            for x, y, size in pts:
-                ax_e.loglog([x], [y], markers.get(size, "x"), color=colour, ms=6)
+        for size, mk in markers.items():  # 1, 8, 32 boxes of one resolution joined
+            sel = [(x, y) for x, y, s_ in pts if s_ == size]
+            if sel:
+                ax_e.loglog(*zip(*sel), "-" + mk, color=colour, alpha=0.8, ms=6,
+                            label=method if size == "1280x720" else None)
         pts = sorted((v["mask_px"], v["median_ms"]) for k, v in results.items()
                      if k.startswith(f"scaling/{method}/") and v.get("median_ms") is not None)
         if not pts:
@@ -70,7 +70,7 @@ def plot(data: dict, out: Path) -> None:
         ax_e.axhline(targets["12mp_any_ms"], color="grey", ls="--", lw=0.8)
         ax_e.text(ax_e.get_xlim()[0] * 1.1, targets["12mp_sobel_ms"] * 1.08,
                   "12 MP targets: Sobel 0.5 s, any method 5 s", fontsize=7)
-    ax_e.set_xlabel("masked pixels (1, 8 or 32 boxes)")
+    ax_e.set_xlabel("masked pixels (1, 8, 32 boxes of one resolution joined)")
     ax_e.set_ylabel("read_frame + score_frame median (ms)")
     ax_e.set_title("end to end, support plane estimated", fontsize=10)
     ax_s.set_xlabel("masked pixels (one box, 1280x720 frame)")

@@ -24,7 +24,10 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import cv2
 
 import numpy as np
 import pytest
@@ -253,7 +256,8 @@ def test_workers_speedup(request, method):
     Not a pytest-benchmark case: the two are timed alternately so that both
     see the same load; the CPU time of the process is recorded beside the wall
     time (CPU / wall near 2 means both threads ran; near 1 that only one core
-    was free or the GIL serialised them).
+    was free or the GIL serialised them). A GIL-free control (``cv2.filter2D``
+    on one thread, then on two) runs in the same loop and tells the two apart.
     """
     frame = box_scene_fast(1280, 720, 8, scene_object_px(1280, 720, 8))
     serial = gs.score_frame(frame, method=method, rng=0, workers=1)
@@ -261,14 +265,28 @@ def test_workers_speedup(request, method):
     identical = _same(serial, threaded)
     assert identical
     rounds = 1 if _disabled(request.config) else {"sobel": 15, "knn": 11, "ransac": 5}[method]
-    wall = {1: [], 2: []}
-    cpu = {1: [], 2: []}
-    for _ in range(rounds):
-        for w in (1, 2):
-            t, c = time.perf_counter(), time.process_time()
-            gs.score_frame(frame, method=method, rng=0, workers=w)
-            wall[w].append((time.perf_counter() - t) * 1e3)
-            cpu[w].append((time.process_time() - c) * 1e3)
+    wall = {1: [], 2: [], "c1": [], "c2": []}
+    cpu = {1: [], 2: [], "c1": [], "c2": []}
+    # The control: a GIL-free OpenCV kernel on one and on two threads, interleaved with
+    # the scoring rounds: how much of a second core this process could get at all.
+    img = np.random.default_rng(0).random((1000, 1000), dtype=np.float32)
+    ker = np.ones((9, 9), np.float32)
+
+    def control(_=None):
+        for _ in range(4):
+            cv2.filter2D(img, -1, ker)
+
+    runs = {1: lambda: gs.score_frame(frame, method=method, rng=0, workers=1),
+            2: lambda: gs.score_frame(frame, method=method, rng=0, workers=2),
+            "c1": lambda: (control(), control()),
+            "c2": lambda: list(pool.map(control, range(2)))}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for _ in range(rounds):
+            for w, fn in runs.items():
+                t, c = time.perf_counter(), time.process_time()
+                fn()
+                wall[w].append((time.perf_counter() - t) * 1e3)
+                cpu[w].append((time.process_time() - c) * 1e3)
     if _disabled(request.config):
         record(f"workers/{method}", None, identical=identical)
         return
@@ -278,5 +296,7 @@ def test_workers_speedup(request, method):
            workers1_min_ms=float(min(wall[1])), workers2_min_ms=float(min(wall[2])),
            speedup_of_minima=float(min(wall[1]) / min(wall[2])),
            cpu_over_wall_workers2=float(np.median(np.array(cpu[2]) / np.array(wall[2]))),
+           control_speedup=float(np.median(wall["c1"]) / np.median(wall["c2"])),
+           control_cpu_over_wall=float(np.median(np.array(cpu["c2"]) / np.array(wall["c2"]))),
            mask_px=int(frame.masks.sum()))
     RESULTS[f"workers/{method}"]["median_ms"] = m2
