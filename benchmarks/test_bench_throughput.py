@@ -14,6 +14,9 @@ What is measured (issue 12, item 5), Sobel, every frame read from its ``.npz``:
   one mask of ~60 px): worker-seconds per frame not spent scoring,
   ``workers * wall / frames - serial_per_frame``, where ``serial_per_frame`` is
   the same frames scored by ``score_frames(workers=1)`` in this process.
+* **CPU per frame** (this process plus the pool's / Dask's workers) and the
+  cores the shared machine actually gave each batch (CPU / wall), so that a
+  speed-up lost to other processes can be told from one lost to overhead.
 * every parallel run is checked **identical to the serial run** (results
   without their timings): the only assertion here; nothing timing-based is
   asserted, the machine is shared.
