@@ -194,7 +194,7 @@ def dask_client(trivial_paths):
     import cv2
 
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster, \
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster, \
             distributed.Client(cluster) as client:
         client.wait_for_workers(2)
         client.run(cv2.setNumThreads, 1)

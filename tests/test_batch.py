@@ -68,7 +68,7 @@ def test_unordered_yields_every_frame_once(frame_dir, serial):
 def test_dask_local_cluster_equals_serial(frame_dir, serial):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster, \
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster, \
             distributed.Client(cluster) as client:
         reports = list(score_frames(str(frame_dir / "*.npz"), method=METHODS, rng=3,
                                     executor=client.get_executor()))
