@@ -35,7 +35,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping
+from typing import Any, Iterable, Iterator, Literal, Mapping
 
 import numpy as np
 
@@ -98,7 +98,7 @@ def _new_file_mode(path: Path) -> int:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it over ``path`` on success.
 
     On any exception the temporary file is removed and ``path`` is untouched, so
@@ -135,19 +135,19 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
-def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+def write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return Path(path)
 
 
-def write_json(path: str | os.PathLike, obj: Any) -> Path:
+def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
     return write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
 
 
-def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
+def write_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 RGB (or (H, W) uint8 grey) image as PNG atomically."""
     import cv2
 
@@ -171,8 +171,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def check_output_paths(
-    outputs: Mapping[str, str | os.PathLike | None],
-    inputs: Iterable[str | os.PathLike] = (),
+    outputs: Mapping[str, str | os.PathLike[str] | None],
+    inputs: Iterable[str | os.PathLike[str]] = (),
     *,
     default_names: Mapping[str, str] | None = None,
     create_dirs: bool = True,
@@ -429,7 +429,7 @@ def _stored_data_start(fh: Any, info: zipfile.ZipInfo) -> int:
     raw = fh.read(_ZIP_LOCAL_HEADER.size)
     if len(raw) != _ZIP_LOCAL_HEADER.size or raw[:4] != b"PK\x03\x04":
         raise zipfile.BadZipFile("bad local file header")
-    fields = _ZIP_LOCAL_HEADER.unpack(raw)
+    fields: tuple[int, ...] = _ZIP_LOCAL_HEADER.unpack(raw)
     return info.header_offset + _ZIP_LOCAL_HEADER.size + fields[10] + fields[11]
 
 
@@ -443,7 +443,7 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
     without inflating the rest. The zip CRC is checked on everything read.
     """
     n = m.nbytes
-    order = "F" if m.fortran else "C"
+    order: Literal["C", "F"] = "F" if m.fortran else "C"
     start = _stored_data_start(fh, m.info)
     if m.info.compress_type == zipfile.ZIP_STORED:
         if mapped is not None:
@@ -455,7 +455,8 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
         arr = np.empty(m.shape, dtype=m.dtype, order=order)
         fh.seek(start)
         header = fh.read(m.data_offset)
-        buf = memoryview(arr.reshape(-1, order="A").view(np.uint8))
+        # .data, not memoryview(...): numpy types ndarray as a Buffer only on Python >= 3.12
+        buf = arr.reshape(-1, order="A").view(np.uint8).data
         got = fh.readinto(buf) if n else 0
         if got != n:
             raise ValueError(f"member '{m.key}' is truncated ({got} of {n} bytes)")
@@ -487,7 +488,7 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
 
 
 def read_frame(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     *,
     max_pixels: int = DEFAULT_MAX_PIXELS,
     max_bytes: int = DEFAULT_MAX_BYTES,
@@ -622,9 +623,9 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
     )
 
 
-def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray]:
+def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray | np.float64]:
     """The ``.npz`` members that :func:`write_frame` stores for ``frame``."""
-    arrays: dict[str, np.ndarray] = {
+    arrays: dict[str, np.ndarray | np.float64] = {
         "rgb": frame.rgb,
         "depth": frame.depth_m.astype(np.float32, copy=False),
         "K": frame.intrinsics.K,
@@ -644,7 +645,7 @@ def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray]:
 
 
 def write_frame(
-    path: str | os.PathLike, frame: Frame, extra: dict[str, np.ndarray] | None = None,
+    path: str | os.PathLike[str], frame: Frame, extra: dict[str, np.ndarray] | None = None,
     *, compress: bool = True,
 ) -> Path:
     """Write ``frame`` to an ``.npz`` atomically; returns the path.
@@ -661,9 +662,11 @@ def write_frame(
         if key in arrays or key in FRAME_KEYS:
             raise ValueError(f"extra key {key!r} clashes with a frame key")
         arrays[key] = np.asarray(value)
-    for key, value in arrays.items():
-        if value.dtype == object:
+    for key, array in arrays.items():
+        if array.dtype == object:
             raise ValueError(f"array {key!r} has dtype object: not storable without pickle")
+    # Any: the stubs' **kwds would also match savez's allow_pickle: bool
+    members: Mapping[str, Any] = arrays
     with atomic_path(path, suffix=".npz") as tmp:
-        (np.savez_compressed if compress else np.savez)(tmp, **arrays)
+        (np.savez_compressed if compress else np.savez)(tmp, **members)
     return Path(path)
