@@ -94,7 +94,9 @@ def _seed_sequence(rng: Any) -> np.random.SeedSequence:
                      f"got {rng!r}")
 
 
-def _noise_floor(method, est, points, valid, background, ctx, mparams, rng, eligible):
+def _noise_floor(method: Any, est: Any, points: np.ndarray, valid: np.ndarray,
+                 background: np.ndarray | None, ctx: ObjectContext, mparams: Any,
+                 rng: np.random.Generator, eligible: np.ndarray) -> tuple[float, str]:
     """The method's statistic on flat support beside the object, else the object's flattest fifth."""
     if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
         inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
@@ -117,7 +119,8 @@ def _noise_floor(method, est, points, valid, background, ctx, mparams, rng, elig
     return 0.0, "none"
 
 
-def _plane_floor(points, background, disk, cup_rms, eligible, rng) -> float:
+def _plane_floor(points: np.ndarray, background: np.ndarray | None, disk: np.ndarray,
+                 cup_rms: np.ndarray, eligible: np.ndarray, rng: np.random.Generator) -> float:
     """RMS from its plane of a cup disk on flat support beside the object (metres).
 
     The median over the background pixels whose whole disk is background; the
@@ -147,7 +150,7 @@ def score_object(
     score_map: np.ndarray | None = None,
     others: np.ndarray | None = None,
     plane: Plane | None = None,
-    _patches: list | None = None,
+    _patches: list[Any] | None = None,
 ) -> ObjectResult:
     """Score one instance mask of ``frame``; only its bounding box (plus a margin) is processed.
 
@@ -197,7 +200,8 @@ def score_object(
     notes: list[str] = []
     diagnostics: dict[str, Any] = {}
 
-    def done(reason: str | None, grasp=None, candidates=()) -> ObjectResult:
+    def done(reason: str | None, grasp: Grasp | None = None,
+             candidates: Any = ()) -> ObjectResult:
         timings["total"] = _ms(t0)
         return ObjectResult(index, label, grasp, reason, tuple(candidates), n_pixels, n_valid,
                             timings, diagnostics)
@@ -302,6 +306,7 @@ def score_object(
     # The approach of every candidate, the tilt term, the point score.
     t = time.perf_counter()
     if params.approach != "support":
+        assert cup_normals is not None  # solved just above whenever the policy needs it
         a_field = approach_field(cup_normals, a_s, params.approach, cone_rad=params.cone_rad)
     else:
         a_field = np.broadcast_to(a_s.astype(np.float32), points.shape)
@@ -458,10 +463,10 @@ def score_frame(
     elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be None or a positive integer, got {workers!r}")
     workers = max(1, min(int(workers), n_obj))
-    others = masks.any(axis=0) if n_obj > 1 else None
+    others: np.ndarray | None = np.asarray(masks.any(axis=0)) if n_obj > 1 else None
     score_map = np.full(frame.shape, np.nan, dtype=np.float32)
 
-    def one(i: int, patches: list | None) -> ObjectResult:
+    def one(i: int, patches: list[Any] | None) -> ObjectResult:
         bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
         key = (br, bc, bh, bw, int(np.count_nonzero(masks[i, br : br + bh, bc : bc + bw])))
         return score_object(
@@ -473,7 +478,7 @@ def score_frame(
     if workers <= 1:
         objects = [one(i, None) for i in range(n_obj)]
     else:
-        patches: list[list] = [[] for _ in range(n_obj)]
+        patches: list[list[Any]] = [[] for _ in range(n_obj)]
         with ThreadPoolExecutor(max_workers=workers) as pool:
             # Largest objects first, so no thread is left with a big one at the end.
             order = sorted(range(n_obj), key=lambda i: -int(np.count_nonzero(masks[i])))

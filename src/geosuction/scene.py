@@ -270,7 +270,7 @@ def segment_objects(
 
 def estimate_approach(
     frame: Frame, *, exclude: np.ndarray | None = None, rng=None, max_points: int = 20000
-) -> tuple[np.ndarray, str, object]:
+) -> tuple[np.ndarray, str, Plane | None]:
     """Default approach: minus the support-plane normal, else the optical axis.
 
     Only a regular grid of about ``max_points`` pixels is back-projected and
