@@ -317,3 +317,10 @@ def test_outputs_get_the_umask_permissions(frame_path, tmp_path):
     finally:
         os.umask(old)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+@pytest.mark.parametrize("text", ["0,0,-1", "1,0,0", "0,0,0", "a,b,c"])
+def test_a_bad_approach_is_an_option_error_before_any_frame(frame_path, text):
+    r = CliRunner().invoke(cli, ["score", str(frame_path), "--approach", text])
+    assert r.exit_code == 2
+    assert "--approach" in r.stderr and str(frame_path) not in r.stderr  # not the frame's fault

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_approach", "approach_field", "tilt_angle"]
+__all__ = ["check_approach", "check_support_approach", "approach_field", "tilt_angle"]
 
 
 def check_approach(approach: Any, name: str = "approach") -> np.ndarray:
@@ -44,6 +44,20 @@ def check_approach(approach: Any, name: str = "approach") -> np.ndarray:
     if scale * norm < 1e-9:
         raise ValueError(f"{name} must be a finite non-zero 3-vector, got {(a * scale).tolist()}")
     return a / norm
+
+
+def check_support_approach(approach: Any, name: str = "approach") -> np.ndarray:
+    """:func:`check_approach`, and the cup must travel away from the camera.
+
+    Raises ``ValueError`` when the unit approach's z component (camera frame)
+    is not positive: such a cup would move toward the camera or across its view.
+    """
+    a = check_approach(approach, name)
+    if a[2] <= 0:
+        raise ValueError(f"{name} {np.round(a, 4).tolist()} points toward the camera or "
+                         "across its view: the cup travels away from the camera (its z "
+                         "component, camera frame, must be positive)")
+    return a
 
 
 def approach_field(normals: np.ndarray, support_approach: np.ndarray, policy: str, *,

@@ -20,7 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .approach import approach_field, check_approach, tilt_angle
+from .approach import approach_field, check_approach, check_support_approach, tilt_angle
 from .cloud import MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth, valid_depth
 from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
 from .frame import Frame, check_masks
@@ -440,11 +440,7 @@ def score_frame(
     t = time.perf_counter()
     exclude = masks if masks.shape[0] else None
     if approach is not None:
-        a, source = check_approach(approach), "given"
-        if a[2] <= 0:
-            raise ValueError(f"approach {np.round(a, 4).tolist()} points toward the camera or "
-                             "across its view: the cup travels away from the camera (its z "
-                             "component, camera frame, must be positive)")
+        a, source = check_support_approach(approach), "given"
         if plane is None and params.noise == "estimate":
             _, _, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
     elif plane is not None:

@@ -63,7 +63,9 @@ def _parse_vector(text: str | None) -> np.ndarray | None:
         raise ValueError(f"--approach must be three comma-separated numbers, got {text!r}") from None
     if len(values) != 3:
         raise ValueError(f"--approach must be three comma-separated numbers, got {text!r}")
-    return np.array(values)
+    from ..approach import check_support_approach
+
+    return check_support_approach(np.array(values), "--approach")
 
 
 def _table_rows(name: str, result: FrameResult) -> list[str]:
