@@ -40,20 +40,13 @@ def _table() -> Plane:
     return Plane(tuple(n), TABLE_Z_M)
 
 
-@functools.lru_cache(maxsize=32)
-def box_scene(width: int, height: int, n_objects: int, target_px: int, seed: int = 0) -> Frame:
-    """``n_objects`` boxes of about ``target_px`` mask pixels each, seeded layout.
-
-    Boxes sit in the cells of a grid over the central part of the image,
-    with random yaw (0-90 deg), tilt (0-12 deg), aspect (1-1.6) and height
-    (2-6 cm).
-    """
-    rng = np.random.default_rng(seed)
-    K = camera(width, height)
-    f = K.fx
+def _boxes(K: Intrinsics, n_objects: int, target_px: int, rng: np.random.Generator) -> list[Box]:
+    """The boxes of :func:`box_scene`: one per cell of a grid over the central image,
+    drawn from ``rng`` in a fixed order (both renderers get the same boxes)."""
+    width, height, f = K.width, K.height, K.fx
     cols = int(math.ceil(math.sqrt(n_objects * width / height)))
     rows = int(math.ceil(n_objects / cols))
-    prims = [_table()]
+    boxes = []
     for i in range(n_objects):
         height_m = rng.uniform(0.02, 0.06)
         z_top = TABLE_Z_M - height_m
@@ -67,7 +60,20 @@ def box_scene(width: int, height: int, n_objects: int, target_px: int, seed: int
         centre = ((u - K.cx) / f * zc, (v - K.cy) / f * zc, zc)
         R = rotation_matrix((0, 0, 1), rng.uniform(0, math.pi / 2)) @ rotation_matrix(
             (1, 0, 0), math.radians(rng.uniform(0, 12)))
-        prims.append(Box(centre, (sx, sy, height_m), R))
+        boxes.append(Box(centre, (sx, sy, height_m), R))
+    return boxes
+
+
+@functools.lru_cache(maxsize=32)
+def box_scene(width: int, height: int, n_objects: int, target_px: int, seed: int = 0) -> Frame:
+    """``n_objects`` boxes of about ``target_px`` mask pixels each, seeded layout.
+
+    Boxes sit in the cells of a grid over the central part of the image,
+    with random yaw (0-90 deg), tilt (0-12 deg), aspect (1-1.6) and height
+    (2-6 cm).
+    """
+    K = camera(width, height)
+    prims = [_table()] + _boxes(K, n_objects, target_px, np.random.default_rng(seed))
     return make_frame(prims, K, noise_m=NOISE_M, rng=seed)
 
 
@@ -93,26 +99,12 @@ def box_scene_fast(width: int, height: int, n_objects: int, target_px: int,
     rng = np.random.default_rng(seed)
     K = camera(width, height)
     f = K.fx
-    cols = int(math.ceil(math.sqrt(n_objects * width / height)))
-    rows = int(math.ceil(n_objects / cols))
     d = rays(K)
     table = _table()
     depth = table.intersect(d)
     ids = np.where(np.isfinite(depth), 0, -1).astype(np.int32)
-    for i in range(n_objects):
-        height_m = rng.uniform(0.02, 0.06)
-        z_top = TABLE_Z_M - height_m
-        aspect = rng.uniform(1.0, 1.6)
-        sx = math.sqrt(target_px * aspect) * z_top / f
-        sy = sx / aspect
-        r, c = divmod(i, cols)
-        u = (c + 0.5) / cols * width * 0.8 + 0.1 * width
-        v = (r + 0.5) / rows * height * 0.8 + 0.1 * height
-        zc = TABLE_Z_M - height_m / 2
-        centre = ((u - K.cx) / f * zc, (v - K.cy) / f * zc, zc)
-        R = rotation_matrix((0, 0, 1), rng.uniform(0, math.pi / 2)) @ rotation_matrix(
-            (1, 0, 0), math.radians(rng.uniform(0, 12)))
-        box = Box(centre, (sx, sy, height_m), R)
+    for i, box in enumerate(_boxes(K, n_objects, target_px, rng)):
+        centre, R = box.center, box.R
         corners = np.array([[a, b, e] for a in (-0.5, 0.5) for b in (-0.5, 0.5)
                             for e in (-0.5, 0.5)]) * np.array(box.size) @ R.T + np.array(centre)
         uu = corners[:, 0] / corners[:, 2] * f + K.cx
