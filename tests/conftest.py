@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics
-from geosuction.analytic import Plane, make_frame
+from geosuction.analytic import Box, Plane, make_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,6 +46,29 @@ def plane_frame(intrinsics):
     mask = np.zeros(frame.shape, bool)
     mask[30:90, 40:120] = True
     return frame.with_masks(mask[None])
+
+
+@pytest.fixture(scope="session")
+def box_top_scene():
+    """160x120, f = 200 px: a 0.1 x 0.08 m box top 0.06 m above a plane at 0.6 m, one mask."""
+    return make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.57), (0.10, 0.08, 0.06))],
+                      Intrinsics(fx=200.0, fy=200.0, cx=79.5, cy=59.5, width=160, height=120))
+
+
+@pytest.fixture(scope="session")
+def box_top_reference(box_top_scene):
+    """The box top scored with Sobel, seed 0: what every other input layout must give."""
+    import geosuction as gs
+
+    return gs.score_frame(box_top_scene, method="sobel", rng=0)
+
+
+def assert_same_grasp(result, reference, tol_px: int) -> None:
+    """The first object's grasp is within ``tol_px`` pixels and 0.05 in score of the reference."""
+    g, r = result.objects[0].grasp, reference.objects[0].grasp
+    assert g is not None and r is not None
+    assert np.abs(np.subtract(g.pixel_uv, r.pixel_uv)).max() <= tol_px
+    assert abs(g.score - r.score) < 0.05
 
 
 #: Lines tests want shown at the end of the run (e.g. real-data pass rates).

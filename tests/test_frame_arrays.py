@@ -9,7 +9,8 @@ import pytest
 
 import geosuction as gs
 from geosuction import Frame, Intrinsics
-from geosuction.analytic import Box, Plane, make_frame
+
+from .conftest import assert_same_grasp
 from geosuction.frame import shade_depth
 from geosuction.overlay import draw_overlay
 
@@ -17,21 +18,17 @@ K = Intrinsics(fx=200.0, fy=200.0, cx=79.5, cy=59.5, width=160, height=120)
 
 
 @pytest.fixture(scope="module")
-def scene() -> Frame:
-    """A 0.1 x 0.08 m box top 0.06 m above a support plane at 0.6 m, one mask."""
-    return make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.57), (0.10, 0.08, 0.06))], K)
+def scene(box_top_scene) -> Frame:
+    return box_top_scene
 
 
 @pytest.fixture(scope="module")
-def reference(scene):
-    return gs.score_frame(scene, method="sobel", rng=0)
+def reference(box_top_reference):
+    return box_top_reference
 
 
 def _same_grasp(a, b, tol_px=2):
-    ga, gb = a.objects[0].grasp, b.objects[0].grasp
-    assert ga is not None and gb is not None
-    assert np.abs(np.subtract(ga.pixel_uv, gb.pixel_uv)).max() <= tol_px
-    assert abs(ga.score - gb.score) < 0.05
+    assert_same_grasp(a, b, tol_px)
 
 
 # --- depth ---------------------------------------------------------------------------------

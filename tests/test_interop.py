@@ -14,27 +14,25 @@ import pytest
 
 import geosuction as gs
 from geosuction import Frame, Intrinsics
-from geosuction.analytic import Box, Plane, make_frame
+
+from .conftest import assert_same_grasp
 from geosuction.interop.ros import frame_from_ros, image_from_ros
 
 K = Intrinsics(fx=200.0, fy=200.0, cx=79.5, cy=59.5, width=160, height=120)
 
 
 @pytest.fixture(scope="module")
-def scene() -> Frame:
-    return make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.57), (0.10, 0.08, 0.06))], K)
+def scene(box_top_scene) -> Frame:
+    return box_top_scene
 
 
 @pytest.fixture(scope="module")
-def reference(scene):
-    return gs.score_frame(scene, method="sobel", rng=0)
+def reference(box_top_reference):
+    return box_top_reference
 
 
 def _close_grasp(result, reference, tol_px=3):
-    g, r = result.objects[0].grasp, reference.objects[0].grasp
-    assert g is not None and r is not None
-    assert np.abs(np.subtract(g.pixel_uv, r.pixel_uv)).max() <= tol_px
-    assert abs(g.score - r.score) < 0.05
+    assert_same_grasp(result, reference, tol_px)
 
 
 def test_interop_package_imports_neither_open3d_nor_ros():
