@@ -1,7 +1,6 @@
 """Bad inputs a real cell produces: the reader raises one-line ValueErrors, the
 scorer never crashes and never picks an invalid pixel."""
 
-import io
 import zipfile
 
 import numpy as np

@@ -9,8 +9,6 @@ plus one line below (see ``docs/methods.md``).
 
 from __future__ import annotations
 
-from typing import Mapping
-
 from . import knn, ransac, sobel
 from .base import Method, ObjectContext, SurfaceEstimate
 
@@ -33,10 +31,3 @@ def register(method: Method) -> Method:
 register(knn.METHOD)
 register(sobel.METHOD)
 register(ransac.METHOD)
-
-
-def method_names() -> Mapping[str, Method]:
-    """The registered methods (read-only view)."""
-    from types import MappingProxyType
-
-    return MappingProxyType(METHODS)
