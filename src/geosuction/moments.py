@@ -15,8 +15,12 @@ neighbourhoods one metre from the camera keep their precision.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
+
+from . import kernels
 
 __all__ = ["smallest_eigenvectors", "window_moments", "local_planes"]
 
@@ -177,7 +181,10 @@ def local_planes(
     Only the bounding box of ``where``, widened by the window's reach, is
     filtered (a cup-plane query on an object's interior skips the crop's
     margin); the sums are centred on the mean of all valid points, as in
-    :func:`window_moments`, so the result does not depend on that box.
+    :func:`window_moments`, so the result does not depend on that box (but
+    for rounding). A disk (any odd 0/1 kernel whose rows are single runs) goes to the
+    compiled backend when it is in use (:mod:`geosuction.kernels`): moments
+    from row prefix sums at the ``where`` pixels only; same planes to rounding.
 
     Parameters
     ----------
@@ -195,9 +202,9 @@ def local_planes(
     -------
     normals : (H, W, 3) float32, unit, facing the camera (zeros where not ok)
     rms_m : (H, W) float32, RMS point-to-plane distance (inf where not ok)
-    count : (H, W) float32, valid pixels in the window (0 outside the box
-        filtered: with the default ``where`` that is every pixel whose window
-        holds a valid pixel)
+    count : (H, W) float32, valid pixels in the window at the ``where``
+        pixels (elsewhere 0, or with the reference backend the counts of the
+        box filtered)
     ok : (H, W) bool
     """
     from .cloud import orient_to_camera
@@ -211,17 +218,45 @@ def local_planes(
     bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(where, dtype=bool).view(np.uint8))
     if bw == 0 or not valid.any():
         return normals, rms, count_full, ok
-    origin = points[valid].astype(np.float64).mean(axis=0)
     ry, rx = _kernel_reach(kernel)
     r0, r1 = max(br - ry, 0), min(br + bh + ry, h)
     c0, c1 = max(bc - rx, 0), min(bc + bw + rx, w)
     box = (slice(r0, r1), slice(c0, c1))
-    count, mean, cov = window_moments(points[box], valid[box], kernel, origin=origin)
+    spans = None if isinstance(kernel, (int, np.integer)) else _row_spans(kernel)
+    fast = kernels.compiled() if spans is not None else None
+    if fast is not None:
+        # The compiled path: moments only at the pixels solved (row prefix
+        # sums, two reads per window row) and the plane solved in the same
+        # pass; the same planes to rounding. The sums are centred on the mean
+        # of the box's valid points (the rounding of the sums is all it sets).
+        rr, cc = np.nonzero(where[box])
+        rr, cc = rr.astype(np.int64), cc.astype(np.int64)
+        nrm, rms_q, ok_q, degenerate, cnt = fast.disk_planes_at(
+            np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box]), spans[0],
+            spans[1], rr, cc, float(min_count))
+        count_full[rr + r0, cc + c0] = cnt
+        if degenerate.any():  # no unique direction: LAPACK, as smallest_eigenvectors does
+            origin = points[box][valid[box]].astype(np.float64).mean(axis=0)
+            cnt, sums = fast.window_sums_at(points[box], valid[box], origin, spans[0], spans[1],
+                                            rr[degenerate], cc[degenerate])
+            m = sums[:, :3] / cnt[:, None]
+            cov = [sums[:, 3 + j] / cnt - m[:, a] * m[:, b] for j, (a, b) in enumerate(_PAIRS)]
+            n = orient_to_camera(smallest_eigenvectors(*cov), m + origin)
+            rms_d = np.sqrt(np.maximum(smallest_eigenvectors(*cov, return_eigenvalue=True)[1], 0))
+            nrm[degenerate], rms_q[degenerate] = n, rms_d
+            ok_q[degenerate] = np.all(np.isfinite(n), axis=1)
+        rr, cc = rr[ok_q] + r0, cc[ok_q] + c0
+        normals[rr, cc] = nrm[ok_q]
+        rms[rr, cc] = rms_q[ok_q]
+        ok[rr, cc] = True
+        return normals, rms, count_full, ok
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    count, mean_box, cov_box = window_moments(points[box], valid[box], kernel, origin=origin)
     count_full[box] = count
     okb = where[box] & (count >= min_count)
     if okb.any():
-        n, lam = smallest_eigenvectors(*(cv[okb] for cv in cov), return_eigenvalue=True)
-        n = orient_to_camera(n, mean[okb])
+        n, lam = smallest_eigenvectors(*(cv[okb] for cv in cov_box), return_eigenvalue=True)
+        n = orient_to_camera(n, mean_box[okb])
         good = np.all(np.isfinite(n), axis=1)
         rr, cc = np.nonzero(okb)
         rr, cc = rr[good] + r0, cc[good] + c0
@@ -230,3 +265,37 @@ def local_planes(
         ok[rr, cc] = True
     return normals, rms, count_full, ok
 
+
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+@functools.lru_cache(maxsize=64)
+def _row_spans_cached(shape: tuple[int, int], data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
+    k = np.frombuffer(data, dtype=np.float64).reshape(shape)
+    if k.shape[0] != k.shape[1] or k.shape[0] % 2 == 0 or not np.all((k == 0) | (k == 1)):
+        return None
+    half = k.shape[1] // 2
+    lo = np.full(k.shape[0], 1, dtype=np.int64)
+    hi = np.zeros(k.shape[0], dtype=np.int64)
+    for i, row in enumerate(k != 0):
+        idx = np.flatnonzero(row)
+        if idx.size == 0:
+            continue
+        if idx[-1] - idx[0] + 1 != idx.size:
+            return None
+        lo[i], hi[i] = idx[0] - half, idx[-1] - half
+    return lo, hi
+
+
+def _row_spans(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per kernel row, the first and last column offset of its ones; None if a row is not one run.
+
+    An odd square 0/1 kernel (a disk from
+    :func:`geosuction.footprint.disk_kernel`) whose rows are each one
+    contiguous run of ones (or empty) is what the compiled path sums; an
+    empty row has ``lo > hi``.
+    """
+    k = np.asarray(kernel, dtype=np.float64)
+    if k.ndim != 2:
+        return None
+    return _row_spans_cached(k.shape, k.tobytes())

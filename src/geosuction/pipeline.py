@@ -282,44 +282,52 @@ def score_object(
     timings["flatness"] = _ms(t)
 
     # The cup disk's own plane: the geometric support and the normal the approach follows.
+    # Everything per candidate is computed on the candidates only (index arrays).
     t = time.perf_counter()
     cup_normals = None
     plane_term = None
+    solved = eligible.copy()  # the pixels whose cup plane is solved
     if params.support == "cup" or params.approach != "support":
         disk = disk_kernel(cup_px)
         cup_normals, cup_rms, _, cup_ok = local_planes(points, valid, disk, where=eligible)
         # A surface seen nearly edge-on is not measured by any depth sensor (its
         # footprint is a sliver of pixels, its depth the flank of a stereo match).
-        ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-9)
-        cos_view = np.abs(np.einsum("...i,...i->...", cup_normals, ray))
-        cup_ok &= cos_view >= np.float32(np.cos(params.max_view_rad))
+        p_s, n_s = points[solved], cup_normals[solved]
+        ray = p_s / np.maximum(np.linalg.norm(p_s, axis=-1, keepdims=True), 1e-9)
+        cos_view = np.abs(np.einsum("...i,...i->...", n_s, ray))
+        cup_ok[solved] &= cos_view >= np.float32(np.cos(params.max_view_rad))
         eligible &= cup_ok
         if not eligible.any():
             return done(f"{method}: no cup-scale plane on the object's {n_valid} valid pixels")
         if params.support == "cup":
             if params.noise == "estimate":
                 plane_floor = _plane_floor(points, background, disk, cup_rms, eligible, rng)
-            excess = np.sqrt(np.maximum(cup_rms * cup_rms - np.float32(plane_floor) ** 2, 0.0))
+            rms_e = cup_rms[eligible]
+            excess = np.sqrt(np.maximum(rms_e * rms_e - np.float32(plane_floor) ** 2, 0.0))
             plane_term = np.clip(1.0 - excess / np.float32(params.plane_tol_m), 0.0, 1.0)
     timings["cup_plane"] = _ms(t)
 
     # The approach of every candidate, the tilt term, the point score.
     t = time.perf_counter()
+    a_field = np.empty(points.shape, dtype=np.float32)
+    a_field[...] = a_s.astype(np.float32)
     if params.approach != "support":
         assert cup_normals is not None  # solved just above whenever the policy needs it
-        a_field = approach_field(cup_normals, a_s, params.approach, cone_rad=params.cone_rad)
-    else:
-        a_field = np.broadcast_to(a_s.astype(np.float32), points.shape)
+        # Elsewhere the cup normal is zero, whose approach is the support approach.
+        a_field[solved] = approach_field(cup_normals[solved], a_s, params.approach,
+                                         cone_rad=params.cone_rad)
     # The cup meets the surface at its own scale: with a per-grasp approach the
     # tilt is that of the cup disk's plane (0 inside the cone, the excess
     # beyond it); with the fixed support approach it is the method's normal's
-    # (the paper).
-    tilt_normals = est.normals
+    # (the paper). Computed where the score is (ok; the candidates are in it).
+    tilt_normals = est.normals[ok]
     if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
-        tilt_normals = np.where(eligible[..., None], cup_normals, est.normals)
-    theta = tilt_angle(tilt_normals, a_field)
-    g = tilt_feasibility(theta, params.max_tilt_rad, params.tilt_band_rad)
-    s = np.where(ok, f * g, 0.0).astype(np.float32)
+        tilt_normals[eligible[ok]] = cup_normals[eligible]
+    theta = np.zeros(ok.shape, dtype=np.float32)
+    theta[ok] = tilt_angle(tilt_normals, a_field[ok])
+    s = np.zeros(ok.shape, dtype=np.float32)
+    s[ok] = (f[ok] * tilt_feasibility(theta[ok], params.max_tilt_rad, params.tilt_band_rad)
+             ).astype(np.float32)
     timings["tilt"] = _ms(t)
 
     t = time.perf_counter()
@@ -328,7 +336,7 @@ def score_object(
         # The support term caps the score rather than multiplying it: it measures
         # the flatness f already carries, at the cup's scale instead of the
         # method's (a product would count a gentle curvature twice).
-        smooth = np.where(eligible, np.minimum(smooth, plane_term), smooth).astype(np.float32)
+        smooth[eligible] = np.minimum(smooth[eligible], plane_term)
     timings["footprint"] = _ms(t)
 
     t = time.perf_counter()

@@ -1,0 +1,188 @@
+"""The numba kernels (imported only through :func:`geosuction.kernels.compiled`).
+
+Each is compiled once for one explicit signature (any memory layout), cached
+on disk, and releases the GIL, so the worker threads of ``score_frame`` run
+them in parallel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["window_sums_at", "disk_planes_at", "warm_up"]
+
+_SIG = ("Tuple((float64[:], float64[:, :]))"
+        "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
+
+
+@njit(_SIG, cache=True, nogil=True, fastmath=False)
+def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
+    """Count and raw moment sums of the valid points in a row-convex window at given pixels.
+
+    The window around pixel (r, c) is, for row offset ``d - R`` (``R =
+    len(col_lo) // 2``), the columns ``c + col_lo[d] .. c + col_hi[d]``
+    (an empty row has ``col_lo > col_hi``); pixels outside the image count as
+    invalid. Sums are of the coordinates minus ``origin`` in float64, from
+    per-row prefix sums: two reads per window row, whatever its width.
+
+    Returns ``count (N,)`` and ``sums (N, 9)``: x, y, z, xx, xy, xz, yy, yz, zz.
+    """
+    h, w = valid.shape
+    prefix = np.zeros((h, w + 1, 10))
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    for r in range(h):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                x = np.float64(points[r, c, 0]) - ox
+                y = np.float64(points[r, c, 1]) - oy
+                z = np.float64(points[r, c, 2]) - oz
+                a0 += 1.0
+                a1 += x
+                a2 += y
+                a3 += z
+                a4 += x * x
+                a5 += x * y
+                a6 += x * z
+                a7 += y * y
+                a8 += y * z
+                a9 += z * z
+            p = prefix[r, c + 1]
+            p[0] = a0
+            p[1] = a1
+            p[2] = a2
+            p[3] = a3
+            p[4] = a4
+            p[5] = a5
+            p[6] = a6
+            p[7] = a7
+            p[8] = a8
+            p[9] = a9
+    n = rows.shape[0]
+    reach = col_lo.shape[0] // 2
+    count = np.zeros(n)
+    sums = np.zeros((n, 9))
+    acc = np.zeros(10)
+    for i in range(n):
+        r, c = rows[i], cols[i]
+        acc[:] = 0.0
+        for d in range(col_lo.shape[0]):
+            rr = r + d - reach
+            if rr < 0 or rr >= h:
+                continue
+            lo = max(c + col_lo[d], 0)
+            hi = min(c + col_hi[d], w - 1)
+            if hi < lo:
+                continue
+            top = prefix[rr, hi + 1]
+            bottom = prefix[rr, lo]
+            for k in range(10):
+                acc[k] += top[k] - bottom[k]
+        count[i] = acc[0]
+        for k in range(9):
+            sums[i, k] = acc[k + 1]
+    return count, sums
+
+
+_PLANES_SIG = ("Tuple((float32[:, :], float32[:], boolean[:], boolean[:], float64[:]))"
+               "(float32[:, :, :], boolean[:, :], int64[:], int64[:], int64[:], int64[:], float64)")
+
+
+@njit(_PLANES_SIG, cache=True, nogil=True, fastmath=False)
+def disk_planes_at(points, valid, col_lo, col_hi, rows, cols, min_count):  # pragma: no cover
+    """The least-squares plane of the valid points in a row-convex window at given pixels.
+
+    The window is that of :func:`window_sums_at`; the sums are centred on the
+    mean of all valid points (float64). The normal is the smallest
+    eigenvector of the window's covariance in the closed form of
+    :func:`geosuction.moments.smallest_eigenvectors` (same operations, same
+    scaling), turned to face the camera at the window's mean.
+
+    Returns ``normals (N, 3) float32``, ``rms (N,) float32`` (metres),
+    ``ok (N,) bool`` (count >= ``min_count`` and a finite normal) and
+    ``degenerate (N,) bool``: a smallest eigenvalue that is not simple (no
+    unique direction; the caller solves those few with LAPACK) and the
+    windows' ``count (N,) float64``.
+    """
+    h, w = valid.shape
+    ox = oy = oz = 0.0
+    nv = 0.0
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c]:
+                ox += np.float64(points[r, c, 0])
+                oy += np.float64(points[r, c, 1])
+                oz += np.float64(points[r, c, 2])
+                nv += 1.0
+    if nv > 0:
+        ox, oy, oz = ox / nv, oy / nv, oz / nv
+    origin = np.array([ox, oy, oz])
+    count, sums = window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols)
+    n = rows.shape[0]
+    normals = np.zeros((n, 3), dtype=np.float32)
+    rms = np.full(n, np.inf, dtype=np.float32)
+    ok = np.zeros(n, dtype=np.bool_)
+    degenerate = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        cnt = count[i]
+        if cnt < min_count:
+            continue
+        inv = 1.0 / max(cnt, 1.0)
+        mx, my, mz = sums[i, 0] * inv, sums[i, 1] * inv, sums[i, 2] * inv
+        a = sums[i, 3] * inv - mx * mx
+        b = sums[i, 4] * inv - mx * my
+        c = sums[i, 5] * inv - mx * mz
+        d = sums[i, 6] * inv - my * my
+        e = sums[i, 7] * inv - my * mz
+        f = sums[i, 8] * inv - mz * mz
+        s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
+        if not s > 0:
+            s = 1.0
+        a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+        q = (a + d + f) / 3.0
+        aq, dq, fq = a - q, d - q, f - q
+        p1 = b * b + c * c + e * e
+        p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+        ps = p if p > 0 else 1.0
+        det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+        rr = min(max(det / (2.0 * ps ** 3), -1.0), 1.0)
+        phi = np.arccos(rr) / 3.0
+        lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+        a0, d0, f0 = a - lam, d - lam, f - lam
+        be, bb, cc, ee = b * e, b * b, c * c, e * e
+        v10, v11, v12 = be - c * d0, c * b - a0 * e, a0 * d0 - bb
+        v20, v21, v22 = b * f0 - c * e, cc - a0 * f0, a0 * e - b * c
+        v30, v31, v32 = d0 * f0 - ee, e * c - b * f0, be - d0 * c
+        n1 = v10 * v10 + v11 * v11 + v12 * v12
+        n2 = v20 * v20 + v21 * v21 + v22 * v22
+        n3 = v30 * v30 + v31 * v31 + v32 * v32
+        if n1 >= n2 and n1 >= n3:
+            x, y, z, nn = v10, v11, v12, n1
+        elif n2 >= n3:
+            x, y, z, nn = v20, v21, v22, n2
+        else:
+            x, y, z, nn = v30, v31, v32, n3
+        norm = np.sqrt(nn)
+        if not norm > 1e-30:
+            degenerate[i] = True
+            continue
+        inv_n = 1.0 / norm
+        x, y, z = x * inv_n, y * inv_n, z * inv_n
+        if x * (mx + ox) + y * (my + oy) + z * (mz + oz) > 0:
+            x, y, z = -x, -y, -z
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            continue
+        normals[i, 0], normals[i, 1], normals[i, 2] = x, y, z
+        rms[i] = np.sqrt(max(lam, 0.0) * s)
+        ok[i] = True
+    return normals, rms, ok, degenerate, count
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel once, on a tiny input."""
+    pts = np.zeros((3, 3, 3), dtype=np.float32)
+    ok = np.ones((3, 3), dtype=bool)
+    one = np.zeros(1, dtype=np.int64)
+    window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
+    disk_planes_at(pts, ok, one, one, one + 1, one + 1, 1.0)

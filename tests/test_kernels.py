@@ -1,0 +1,144 @@
+"""The compiled kernels give the reference (numpy/OpenCV) results; numba stays optional."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import geosuction as gs
+from geosuction import Intrinsics, kernels
+from geosuction.cloud import depth_to_points
+from geosuction.footprint import disk_kernel
+from geosuction.moments import local_planes
+
+from .conftest import REALDATA_REASON, realdata_files
+
+numba = pytest.importorskip("numba", reason="numba is not installed: only the reference path runs")
+
+
+@pytest.fixture
+def reference(monkeypatch):
+    """A context in which the kernels fall back to the reference implementations."""
+    def use_reference():
+        monkeypatch.setenv(kernels.ENV, "numpy")
+        assert kernels.backend() == "numpy"
+
+    def use_compiled():
+        monkeypatch.delenv(kernels.ENV, raising=False)
+        assert kernels.backend() == "numba", kernels.failure()
+    return use_reference, use_compiled
+
+
+def _rough_cloud(seed: int, h: int = 60, w: int = 80):
+    rng = np.random.default_rng(seed)
+    K = Intrinsics(600.0, 600.0, w / 2 - 0.5, h / 2 - 0.5, w, h)
+    yy, xx = np.mgrid[0:h, 0:w]
+    depth = (0.6 + 0.0004 * xx + 0.01 * np.sin(yy / 7.0) + 0.0005 * rng.standard_normal((h, w)))
+    depth = depth.astype(np.float32)
+    depth[rng.random((h, w)) < 0.05] = np.nan  # holes inside every window
+    depth[20:30, 50:60] = 0.0  # a missing block
+    points, valid = depth_to_points(depth, K)
+    return points, valid, rng
+
+
+@pytest.mark.parametrize("radius_px", [1.5, 2.5, 6.3, 11.0])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_disk_planes_equal_the_filtered_moments(reference, radius_px, seed):
+    use_reference, use_compiled = reference
+    points, valid, rng = _rough_cloud(seed)
+    where = valid & (rng.random(valid.shape) < 0.7)
+    disk = disk_kernel(radius_px)
+    for min_count in (6, 0.95 * disk.sum()):  # >= 6 points: a unique plane
+        use_reference()
+        n0, r0, _, ok0 = local_planes(points, valid, disk, where=where, min_count=min_count)
+        use_compiled()
+        n1, r1, c1, ok1 = local_planes(points, valid, disk, where=where, min_count=min_count)
+        assert ok1.any() or not ok0.any()
+        np.testing.assert_array_equal(ok0, ok1)
+        np.testing.assert_allclose(n1[ok1], n0[ok0], atol=2e-5)  # same sign: both face the camera
+        np.testing.assert_allclose(r1[ok1], r0[ok0], rtol=1e-4, atol=1e-9)
+        assert np.all(np.isinf(r1[~ok1])) and not n1[~ok1].any()
+        # The counts at the solved pixels are those of the disk.
+        r, c = np.argwhere(where)[len(np.argwhere(where)) // 2]
+        R = disk.shape[0] // 2
+        vp = np.pad(valid, R)
+        assert c1[r, c] == (vp[r : r + 2 * R + 1, c : c + 2 * R + 1] & (disk > 0)).sum()
+
+
+def test_a_kernel_that_is_not_row_convex_takes_the_reference_path(reference):
+    use_reference, use_compiled = reference
+    points, valid, _ = _rough_cloud(2)
+    ring = disk_kernel(5.0)
+    ring[3:-3, 3:-3] = 0.0  # rows with two runs
+    use_reference()
+    n0, r0, _, ok0 = local_planes(points, valid, ring)
+    use_compiled()
+    n1, r1, _, ok1 = local_planes(points, valid, ring)
+    np.testing.assert_array_equal(ok0, ok1)
+    np.testing.assert_array_equal(r0, r1)  # the same code ran
+
+
+@pytest.mark.parametrize("method", ["sobel", "knn", "ransac"])
+def test_score_frame_gives_the_reference_grasps(reference, method, box_top_scene):
+    use_reference, use_compiled = reference
+    use_reference()
+    ref = gs.score_frame(box_top_scene, method=method, rng=0)
+    use_compiled()
+    got = gs.score_frame(box_top_scene, method=method, rng=0)
+    for a, b in zip(ref.objects, got.objects):
+        assert (a.grasp is None) == (b.grasp is None)
+        assert a.grasp.pixel_uv == b.grasp.pixel_uv
+        assert b.grasp.score == pytest.approx(a.grasp.score, abs=1e-5)
+        np.testing.assert_allclose(b.grasp.approach, a.grasp.approach, atol=1e-5)
+
+
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+@pytest.mark.parametrize("method", ["sobel", "knn", "ransac"])
+def test_real_frames_give_the_reference_grasps(reference, method):
+    """Every real frame, every object: the same pick pixel, score to 1e-4, both backends."""
+    use_reference, use_compiled = reference
+    moved = []
+    for path in realdata_files():
+        frame = gs.read_frame(path)
+        use_reference()
+        ref = gs.score_frame(frame, method=method, rng=0, workers=1)
+        use_compiled()
+        got = gs.score_frame(frame, method=method, rng=0, workers=1)
+        for a, b in zip(ref.objects, got.objects):
+            if (a.grasp is None) != (b.grasp is None):
+                moved.append((path.stem, a.index, "grasp vs none"))
+            elif a.grasp is not None and (a.grasp.pixel_uv != b.grasp.pixel_uv
+                                          or abs(a.grasp.score - b.grasp.score) > 1e-4):
+                moved.append((path.stem, a.index, a.grasp.pixel_uv, b.grasp.pixel_uv,
+                              a.grasp.score, b.grasp.score))
+    assert not moved
+
+
+def test_import_does_not_import_numba():
+    code = ("import sys, geosuction, geosuction.pipeline, geosuction.moments; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_a_bad_backend_name_is_refused(monkeypatch):
+    monkeypatch.setenv(kernels.ENV, "fortran")
+    with pytest.raises(ValueError, match="GEOSUCTION_KERNELS must be 'numba' or 'numpy'"):
+        kernels.backend()
+
+
+def test_without_numba_the_reference_path_runs(tmp_path):
+    """numba unimportable (a platform without its wheel): scoring still works, on numpy."""
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "import geosuction as gs\n"
+            "from geosuction import kernels\n"
+            "from geosuction.analytic import Box, Plane, make_frame\n"
+            "f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.57), (0.10, 0.08, 0.06))],\n"
+            "               gs.Intrinsics(200.0, 200.0, 79.5, 59.5, 160, 120))\n"
+            "r = gs.score_frame(f, method='sobel', rng=0)\n"
+            "print(kernels.backend(), r.objects[0].grasp is not None, kernels.failure() is not None)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["numpy", "True", "True"]
