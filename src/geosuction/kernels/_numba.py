@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["window_sums_at", "disk_planes_at", "warm_up"]
+__all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -179,6 +179,134 @@ def disk_planes_at(points, valid, col_lo, col_hi, rows, cols, min_count):  # pra
     return normals, rms, ok, degenerate, count
 
 
+_RANSAC_SIG = ("Tuple((float32[:, ::1], float32[::1], boolean[::1]))"
+               "(float32[::1], float32[::1], float32[::1], int64[::1], int64[::1], float32, float32,"
+               " int64, int64, float32[:, ::1])")
+
+
+@njit(_RANSAC_SIG, cache=True, nogil=True, fastmath=False)
+def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # pragma: no cover
+    """Local RANSAC planes of :func:`geosuction.methods.ransac.local_ransac` for a batch of pixels.
+
+    ``px, py, pz`` are the padded flat channels (``cloud.padded_channels``),
+    ``centre`` the pixels' flat indices, ``off`` the window's flat offsets,
+    ``uniform (n, 3 n_hyp + n_eval)`` float32 in [0, 1) the random numbers of
+    the reference (the same Generator draws): the same float32 steps, so the
+    same samples, hypotheses, inlier counts and winning plane as the numpy
+    batches (but for the rounding of sums: the eval distances and the RMS).
+    ``n_eval = 0`` counts inliers over the whole sphere.
+
+    Returns ``normals (n, 3)`` (facing the camera), ``rms (n,)`` and ``good (n,)``.
+    """
+    n = centre.shape[0]
+    m = off.shape[0]
+    normals = np.zeros((n, 3), dtype=np.float32)
+    rms = np.full(n, np.inf, dtype=np.float32)
+    good = np.zeros(n, dtype=np.bool_)
+    rx = np.empty(m + 1, dtype=np.float32)
+    ry = np.empty(m + 1, dtype=np.float32)
+    rz = np.empty(m + 1, dtype=np.float32)
+    n_samp = 3 * n_hyp + n_eval
+    sx = np.empty(n_samp, dtype=np.float32)
+    sy = np.empty(n_samp, dtype=np.float32)
+    sz = np.empty(n_samp, dtype=np.float32)
+    ex = np.empty(max(n_eval, 1), dtype=np.float32)
+    ey = np.empty(max(n_eval, 1), dtype=np.float32)
+    ez = np.empty(max(n_eval, 1), dtype=np.float32)
+    hx = np.empty(n_hyp, dtype=np.float32)
+    hy = np.empty(n_hyp, dtype=np.float32)
+    hz = np.empty(n_hyp, dtype=np.float32)
+    hd = np.empty(n_hyp, dtype=np.float32)
+    degen = np.empty(n_hyp, dtype=np.bool_)
+    one_tenth = np.float32(0.1)
+    tiny = np.float32(1e-15)
+    eps = np.float32(1e-12)
+    for i in range(n):
+        c = centre[i]
+        cx, cy, cz = px[c], py[c], pz[c]
+        count = 0
+        for j in range(m):  # the in-sphere neighbours, compacted in offset order
+            k = c + off[j]
+            dx = px[k] - cx
+            dy = py[k] - cy
+            dz = pz[k] - cz
+            # Branch-free compaction: always store, advance only when inside.
+            rx[count] = dx
+            ry[count] = dy
+            rz[count] = dz
+            count += 1 if dx * dx + dy * dy + dz * dz <= r2 else 0
+        cf = np.float32(count)
+        for j in range(n_samp):
+            q = np.int64(uniform[i, j] * cf)
+            if q > count - 1:
+                q = count - 1
+            sx[j] = rx[q]
+            sy[j] = ry[q]
+            sz[j] = rz[q]
+        for e in range(n_eval):
+            ex[e] = sx[3 * n_hyp + e]
+            ey[e] = sy[3 * n_hyp + e]
+            ez[e] = sz[3 * n_hyp + e]
+        for h in range(n_hyp):
+            p0x, p0y, p0z = sx[h], sy[h], sz[h]
+            ax = sx[n_hyp + h] - p0x
+            ay = sy[n_hyp + h] - p0y
+            az = sz[n_hyp + h] - p0z
+            bx = sx[2 * n_hyp + h] - p0x
+            by = sy[2 * n_hyp + h] - p0y
+            bz = sz[2 * n_hyp + h] - p0z
+            nx = ay * bz - az * by
+            ny = az * bx - ax * bz
+            nz = ax * by - ay * bx
+            hn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+            degen[h] = hn <= one_tenth * e1e2 + tiny
+            inv = np.float32(1.0) / max(hn, eps)
+            nx *= inv
+            ny *= inv
+            nz *= inv
+            hx[h], hy[h], hz[h] = nx, ny, nz
+            hd[h] = -(nx * p0x + ny * p0y + nz * p0z)
+        best = -1
+        best_inl = -2
+        for h in range(n_hyp):
+            inl = 0
+            if degen[h]:
+                inl = -1
+            else:
+                # Branch-free counts (SIMD); inlined by hand: a call per
+                # hypothesis would pay the arrays' reference counting.
+                nx, ny, nz, d = hx[h], hy[h], hz[h], hd[h]
+                acc = np.int32(0)
+                if n_eval > 0:
+                    for e in range(n_eval):
+                        v = ex[e] * nx + ey[e] * ny + ez[e] * nz + d
+                        acc += np.int32(1) if abs(v) < tol else np.int32(0)
+                else:
+                    for e in range(count):
+                        v = rx[e] * nx + ry[e] * ny + rz[e] * nz + d
+                        acc += np.int32(1) if abs(v) < tol else np.int32(0)
+                inl = acc
+            if inl > best_inl:  # the first maximum
+                best_inl = inl
+                best = h
+        nx, ny, nz, d = hx[best], hy[best], hz[best], hd[best]
+        n_in = 0
+        ss = np.float32(0.0)
+        for e in range(count):
+            dist = abs(rx[e] * nx + ry[e] * ny + rz[e] * nz + d)
+            inlier = dist < tol
+            n_in += 1 if inlier else 0
+            ss += dist * dist if inlier else np.float32(0.0)
+        if count >= 3 and not degen[best] and n_in >= 3:
+            if nx * cx + ny * cy + nz * cz > 0:
+                nx, ny, nz = -nx, -ny, -nz
+            normals[i, 0], normals[i, 1], normals[i, 2] = nx, ny, nz
+            rms[i] = np.sqrt(ss / np.float32(max(n_in, 1)))
+            good[i] = True
+    return normals, rms, good
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once, on a tiny input."""
     pts = np.zeros((3, 3, 3), dtype=np.float32)
@@ -186,3 +314,6 @@ def warm_up() -> None:
     one = np.zeros(1, dtype=np.int64)
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
     disk_planes_at(pts, ok, one, one, one + 1, one + 1, 1.0)
+    flat = np.zeros(9, dtype=np.float32)
+    ransac_planes(flat, flat, flat, one + 4, one, np.float32(1.0), np.float32(0.1), 1, 1,
+                  np.zeros((1, 4), dtype=np.float32))

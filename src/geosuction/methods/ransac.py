@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from .. import kernels
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from .base import Method, ObjectContext, SurfaceEstimate, check_fields
 
@@ -218,14 +219,26 @@ def local_ransac(
     chunk = max(8, min(int(chunk), int(4_000_000 // max(m, 1))))
     H = int(n_hypotheses)
     E = int(eval_points) if eval_points and eval_points < m else 0
-    if E:
+    if E and kernels.compiled() is None:
         size = min(chunk, rows.size)
         dist_buf = np.empty((size, E, H), dtype=np.float32)
         less_buf = np.empty((size, E, H), dtype=bool)
+    fast = kernels.compiled()
     for start in range(0, rows.size, chunk):
         sl = slice(start, start + chunk)
         cidx = centre_flat[sl]
         n = cidx.size
+        if fast is not None:
+            # The compiled batch: the same random draws, the same float32 steps.
+            pick = rng.random((n, 3 * H + E), dtype=np.float32)
+            bn, r, good = fast.ransac_planes(planes[0], planes[1], planes[2],
+                                             cidx.astype(np.int64), off.astype(np.int64),
+                                             r2, tol, H, E, pick)
+            rr, cc = rows[sl][good], cols[sl][good]
+            normals[rr, cc] = bn[good]
+            rms[rr, cc] = r[good]
+            ok[rr, cc] = True
+            continue
         rel, d2 = gather_relative(planes, cidx, off)  # each (n, M)
         inside = d2 <= r2  # (n, M); the centre itself is always inside
         count = np.count_nonzero(inside, axis=1)
