@@ -115,12 +115,12 @@ def test_box_moment_planes_equal_a_brute_force_fit():
     for r, c in [(10, 10), (12, 20), (3, 3), (7, 10)]:
         win = valid[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3]
         p = points[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3][win].astype(np.float64)
-        assert count[r, c] == p.shape[0]
         if not valid[r, c]:
             assert not ok[r, c]
             continue
         _, sv, vt = np.linalg.svd(p - p.mean(axis=0), full_matrices=False)
         assert abs(normals[r, c] @ vt[2]) == pytest.approx(1.0, abs=1e-5)
+        assert count[r, c] == p.shape[0]  # defined where solved (here: every valid pixel)
         assert rms[r, c] == pytest.approx(sv[2] / np.sqrt(p.shape[0]), rel=1e-3)
         assert normals[r, c] @ p.mean(axis=0) < 0  # faces the camera
     cnt, mean, cov = window_moments(points, valid, np.ones((3, 3), np.float32))

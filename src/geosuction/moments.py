@@ -222,33 +222,34 @@ def local_planes(
     r0, r1 = max(br - ry, 0), min(br + bh + ry, h)
     c0, c1 = max(bc - rx, 0), min(bc + bw + rx, w)
     box = (slice(r0, r1), slice(c0, c1))
-    spans = None if isinstance(kernel, (int, np.integer)) else _row_spans(kernel)
+    spans = _square_spans(int(kernel)) if isinstance(kernel, (int, np.integer)) else _row_spans(kernel)
     fast = kernels.compiled() if spans is not None else None
     if fast is not None:
         # The compiled path: moments only at the pixels solved (row prefix
         # sums, two reads per window row) and the plane solved in the same
         # pass; the same planes to rounding. The sums are centred on the mean
         # of the box's valid points (the rounding of the sums is all it sets).
-        rr, cc = np.nonzero(where[box])
-        rr, cc = rr.astype(np.int64), cc.astype(np.int64)
-        nrm, rms_q, ok_q, degenerate, cnt = fast.disk_planes_at(
-            np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box]), spans[0],
-            spans[1], rr, cc, float(min_count))
-        count_full[rr + r0, cc + c0] = cnt
+        pts_b, valid_b = np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box])
+        nrm, rms_b, ok_b, degenerate, cnt = fast.disk_planes_at(
+            pts_b, valid_b, np.ascontiguousarray(where[box]), spans[0], spans[1],
+            float(min_count))
         if degenerate.any():  # no unique direction: LAPACK, as smallest_eigenvectors does
-            origin = points[box][valid[box]].astype(np.float64).mean(axis=0)
-            cnt, sums = fast.window_sums_at(points[box], valid[box], origin, spans[0], spans[1],
-                                            rr[degenerate], cc[degenerate])
-            m = sums[:, :3] / cnt[:, None]
-            cov = [sums[:, 3 + j] / cnt - m[:, a] * m[:, b] for j, (a, b) in enumerate(_PAIRS)]
-            n = orient_to_camera(smallest_eigenvectors(*cov), m + origin)
-            rms_d = np.sqrt(np.maximum(smallest_eigenvectors(*cov, return_eigenvalue=True)[1], 0))
-            nrm[degenerate], rms_q[degenerate] = n, rms_d
-            ok_q[degenerate] = np.all(np.isfinite(n), axis=1)
-        rr, cc = rr[ok_q] + r0, cc[ok_q] + c0
-        normals[rr, cc] = nrm[ok_q]
-        rms[rr, cc] = rms_q[ok_q]
-        ok[rr, cc] = True
+            dr, dc = np.nonzero(degenerate)
+            origin = pts_b[valid_b].astype(np.float64).mean(axis=0)
+            n_d, sums = fast.window_sums_at(pts_b, valid_b, origin, spans[0], spans[1],
+                                            dr.astype(np.int64), dc.astype(np.int64))
+            m = sums[:, :3] / n_d[:, None]
+            cov = [sums[:, 3 + j] / n_d - m[:, a] * m[:, b] for j, (a, b) in enumerate(_PAIRS)]
+            n, lam = smallest_eigenvectors(*cov, return_eigenvalue=True)
+            n = orient_to_camera(n, m + origin)
+            fin = np.all(np.isfinite(n), axis=1)
+            nrm[dr[fin], dc[fin]] = n[fin]
+            rms_b[dr[fin], dc[fin]] = np.sqrt(lam[fin])
+            ok_b[dr[fin], dc[fin]] = True
+        normals[box] = nrm
+        rms[box] = rms_b
+        ok[box] = ok_b
+        count_full[box] = cnt
         return normals, rms, count_full, ok
     origin = points[valid].astype(np.float64).mean(axis=0)
     count, mean_box, cov_box = window_moments(points[box], valid[box], kernel, origin=origin)
@@ -285,6 +286,14 @@ def _row_spans_cached(shape: tuple[int, int], data: bytes) -> tuple[np.ndarray, 
             return None
         lo[i], hi[i] = idx[0] - half, idx[-1] - half
     return lo, hi
+
+
+@functools.lru_cache(maxsize=64)
+def _square_spans(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The row spans of an odd square window of side ``size``."""
+    half = size // 2
+    return (np.full(2 * half + 1, -half, dtype=np.int64),
+            np.full(2 * half + 1, half, dtype=np.int64))
 
 
 def _row_spans(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

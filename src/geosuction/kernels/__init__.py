@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+import warnings
 from types import ModuleType
 from typing import Any
 
@@ -53,8 +54,13 @@ def compiled() -> Any:
                 from . import _numba
 
                 _numba.warm_up()
-            except Exception as exc:  # noqa: BLE001 - any failure means: use the reference path
+            except ImportError as exc:  # not installed: the reference path, silently
                 _failed = f"{type(exc).__name__}: {exc}"
+            except Exception as exc:  # noqa: BLE001 - installed but broken: say so, once
+                _failed = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                warnings.warn(f"geosuction.kernels: the numba kernels failed to load ({_failed}); "
+                              "using the numpy reference implementations", RuntimeWarning,
+                              stacklevel=2)
             else:
                 _module = _numba
                 _compile_s = time.perf_counter() - t

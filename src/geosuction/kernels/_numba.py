@@ -85,13 +85,52 @@ def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma
     return count, sums
 
 
-_PLANES_SIG = ("Tuple((float32[:, :], float32[:], boolean[:], boolean[:], float64[:]))"
-               "(float32[:, :, :], boolean[:, :], int64[:], int64[:], int64[:], int64[:], float64)")
+@njit("float64[:, :, ::1](float32[:, :, ::1], boolean[:, ::1], float64, float64, float64)",
+      cache=True, nogil=True)
+def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
+    """Per-row prefix sums (h, w + 1, 10) of count, x, y, z and their six products, centred."""
+    h, w = valid.shape
+    prefix = np.zeros((h, w + 1, 10))
+    for r in range(h):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                x = np.float64(points[r, c, 0]) - ox
+                y = np.float64(points[r, c, 1]) - oy
+                z = np.float64(points[r, c, 2]) - oz
+                a0 += 1.0
+                a1 += x
+                a2 += y
+                a3 += z
+                a4 += x * x
+                a5 += x * y
+                a6 += x * z
+                a7 += y * y
+                a8 += y * z
+                a9 += z * z
+            p = prefix[r, c + 1]
+            p[0] = a0
+            p[1] = a1
+            p[2] = a2
+            p[3] = a3
+            p[4] = a4
+            p[5] = a5
+            p[6] = a6
+            p[7] = a7
+            p[8] = a8
+            p[9] = a9
+    return prefix
+
+
+_PLANES_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
+               " float32[:, ::1]))"
+               "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1],"
+               " float64)")
 
 
 @njit(_PLANES_SIG, cache=True, nogil=True, fastmath=False)
-def disk_planes_at(points, valid, col_lo, col_hi, rows, cols, min_count):  # pragma: no cover
-    """The least-squares plane of the valid points in a row-convex window at given pixels.
+def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: no cover
+    """The least-squares plane of the valid points in a row-convex window at the ``where`` pixels.
 
     The window is that of :func:`window_sums_at`; the sums are centred on the
     mean of all valid points (float64). The normal is the smallest
@@ -99,11 +138,12 @@ def disk_planes_at(points, valid, col_lo, col_hi, rows, cols, min_count):  # pra
     :func:`geosuction.moments.smallest_eigenvectors` (same operations, same
     scaling), turned to face the camera at the window's mean.
 
-    Returns ``normals (N, 3) float32``, ``rms (N,) float32`` (metres),
-    ``ok (N,) bool`` (count >= ``min_count`` and a finite normal) and
-    ``degenerate (N,) bool``: a smallest eigenvalue that is not simple (no
-    unique direction; the caller solves those few with LAPACK) and the
-    windows' ``count (N,) float64``.
+    Returns, on the image grid, ``normals (h, w, 3) float32`` (zeros where
+    not ok), ``rms (h, w) float32`` (metres, inf where not ok), ``ok (h, w)
+    bool`` (count >= ``min_count`` and a finite normal), ``degenerate (h, w)
+    bool`` (a smallest eigenvalue that is not simple, no unique direction:
+    the caller solves those few with LAPACK) and the windows' ``count (h, w)
+    float32`` (0 outside ``where``).
     """
     h, w = valid.shape
     ox = oy = oz = 0.0
@@ -117,65 +157,81 @@ def disk_planes_at(points, valid, col_lo, col_hi, rows, cols, min_count):  # pra
                 nv += 1.0
     if nv > 0:
         ox, oy, oz = ox / nv, oy / nv, oz / nv
-    origin = np.array([ox, oy, oz])
-    count, sums = window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols)
-    n = rows.shape[0]
-    normals = np.zeros((n, 3), dtype=np.float32)
-    rms = np.full(n, np.inf, dtype=np.float32)
-    ok = np.zeros(n, dtype=np.bool_)
-    degenerate = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        cnt = count[i]
-        if cnt < min_count:
-            continue
-        inv = 1.0 / max(cnt, 1.0)
-        mx, my, mz = sums[i, 0] * inv, sums[i, 1] * inv, sums[i, 2] * inv
-        a = sums[i, 3] * inv - mx * mx
-        b = sums[i, 4] * inv - mx * my
-        c = sums[i, 5] * inv - mx * mz
-        d = sums[i, 6] * inv - my * my
-        e = sums[i, 7] * inv - my * mz
-        f = sums[i, 8] * inv - mz * mz
-        s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
-        if not s > 0:
-            s = 1.0
-        a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
-        q = (a + d + f) / 3.0
-        aq, dq, fq = a - q, d - q, f - q
-        p1 = b * b + c * c + e * e
-        p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
-        ps = p if p > 0 else 1.0
-        det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
-        rr = min(max(det / (2.0 * ps ** 3), -1.0), 1.0)
-        phi = np.arccos(rr) / 3.0
-        lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-        a0, d0, f0 = a - lam, d - lam, f - lam
-        be, bb, cc, ee = b * e, b * b, c * c, e * e
-        v10, v11, v12 = be - c * d0, c * b - a0 * e, a0 * d0 - bb
-        v20, v21, v22 = b * f0 - c * e, cc - a0 * f0, a0 * e - b * c
-        v30, v31, v32 = d0 * f0 - ee, e * c - b * f0, be - d0 * c
-        n1 = v10 * v10 + v11 * v11 + v12 * v12
-        n2 = v20 * v20 + v21 * v21 + v22 * v22
-        n3 = v30 * v30 + v31 * v31 + v32 * v32
-        if n1 >= n2 and n1 >= n3:
-            x, y, z, nn = v10, v11, v12, n1
-        elif n2 >= n3:
-            x, y, z, nn = v20, v21, v22, n2
-        else:
-            x, y, z, nn = v30, v31, v32, n3
-        norm = np.sqrt(nn)
-        if not norm > 1e-30:
-            degenerate[i] = True
-            continue
-        inv_n = 1.0 / norm
-        x, y, z = x * inv_n, y * inv_n, z * inv_n
-        if x * (mx + ox) + y * (my + oy) + z * (mz + oz) > 0:
-            x, y, z = -x, -y, -z
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
-            continue
-        normals[i, 0], normals[i, 1], normals[i, 2] = x, y, z
-        rms[i] = np.sqrt(max(lam, 0.0) * s)
-        ok[i] = True
+    prefix = _row_prefix(points, valid, ox, oy, oz)
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    rms = np.full((h, w), np.inf, dtype=np.float32)
+    ok = np.zeros((h, w), dtype=np.bool_)
+    degenerate = np.zeros((h, w), dtype=np.bool_)
+    count = np.zeros((h, w), dtype=np.float32)
+    reach = col_lo.shape[0] // 2
+    acc = np.zeros(10)
+    for r0 in range(h):
+        for c0 in range(w):
+            if not where[r0, c0]:
+                continue
+            acc[:] = 0.0
+            for dr in range(col_lo.shape[0]):
+                rr = r0 + dr - reach
+                if rr < 0 or rr >= h:
+                    continue
+                lo = max(c0 + col_lo[dr], 0)
+                hi = min(c0 + col_hi[dr], w - 1)
+                if hi < lo:
+                    continue
+                for k in range(10):
+                    acc[k] += prefix[rr, hi + 1, k] - prefix[rr, lo, k]
+            cnt = acc[0]
+            count[r0, c0] = cnt
+            if cnt < min_count:
+                continue
+            inv = 1.0 / max(cnt, 1.0)
+            mx, my, mz = acc[1] * inv, acc[2] * inv, acc[3] * inv
+            a = acc[4] * inv - mx * mx
+            b = acc[5] * inv - mx * my
+            c = acc[6] * inv - mx * mz
+            d = acc[7] * inv - my * my
+            e = acc[8] * inv - my * mz
+            f = acc[9] * inv - mz * mz
+            s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
+            if not s > 0:
+                s = 1.0
+            a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+            q = (a + d + f) / 3.0
+            aq, dq, fq = a - q, d - q, f - q
+            p1 = b * b + c * c + e * e
+            p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+            ps = p if p > 0 else 1.0
+            det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+            rc = min(max(det / (2.0 * ps ** 3), -1.0), 1.0)
+            phi = np.arccos(rc) / 3.0
+            lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+            a0, d0, f0 = a - lam, d - lam, f - lam
+            be, bb, cc, ee = b * e, b * b, c * c, e * e
+            v10, v11, v12 = be - c * d0, c * b - a0 * e, a0 * d0 - bb
+            v20, v21, v22 = b * f0 - c * e, cc - a0 * f0, a0 * e - b * c
+            v30, v31, v32 = d0 * f0 - ee, e * c - b * f0, be - d0 * c
+            n1 = v10 * v10 + v11 * v11 + v12 * v12
+            n2 = v20 * v20 + v21 * v21 + v22 * v22
+            n3 = v30 * v30 + v31 * v31 + v32 * v32
+            if n1 >= n2 and n1 >= n3:
+                x, y, z, nn = v10, v11, v12, n1
+            elif n2 >= n3:
+                x, y, z, nn = v20, v21, v22, n2
+            else:
+                x, y, z, nn = v30, v31, v32, n3
+            norm = np.sqrt(nn)
+            if not norm > 1e-30:
+                degenerate[r0, c0] = True
+                continue
+            inv_n = 1.0 / norm
+            x, y, z = x * inv_n, y * inv_n, z * inv_n
+            if x * (mx + ox) + y * (my + oy) + z * (mz + oz) > 0:
+                x, y, z = -x, -y, -z
+            if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                continue
+            normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
+            rms[r0, c0] = np.sqrt(max(lam, 0.0) * s)
+            ok[r0, c0] = True
     return normals, rms, ok, degenerate, count
 
 
@@ -313,7 +369,7 @@ def warm_up() -> None:
     ok = np.ones((3, 3), dtype=bool)
     one = np.zeros(1, dtype=np.int64)
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
-    disk_planes_at(pts, ok, one, one, one + 1, one + 1, 1.0)
+    disk_planes_at(pts, ok, ok, one, one, 1.0)
     flat = np.zeros(9, dtype=np.float32)
     ransac_planes(flat, flat, flat, one + 4, one, np.float32(1.0), np.float32(0.1), 1, 1,
                   np.zeros((1, 4), dtype=np.float32))
