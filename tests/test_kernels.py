@@ -142,3 +142,45 @@ def test_without_numba_the_reference_path_runs(tmp_path):
             "print(kernels.backend(), r.objects[0].grasp is not None, kernels.failure() is not None)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["numpy", "True", "True"]
+
+
+@pytest.mark.parametrize("policy", ["normal", "cone"])
+def test_approach_field_equals_the_reference(reference, policy):
+    use_reference, use_compiled = reference
+    from geosuction.approach import approach_field
+
+    rng = np.random.default_rng(4)
+    n = rng.standard_normal((2000, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[n[:, 2] > 0] *= -1  # facing the camera
+    n[:50] = 0.0  # no normal: the support approach
+    a_s = np.array([0.1, 0.3, 0.95])
+    a_s /= np.linalg.norm(a_s)
+    n[50] = a_s  # exactly opposite the support approach
+    use_reference()
+    ref = approach_field(n.reshape(40, 50, 3), a_s, policy, cone_rad=np.radians(35))
+    use_compiled()
+    got = approach_field(n.reshape(40, 50, 3), a_s, policy, cone_rad=np.radians(35))
+    assert got.shape == ref.shape and got.dtype == np.float32
+    np.testing.assert_allclose(got, ref, atol=1e-6)
+
+
+@pytest.mark.parametrize("radius_px", [0.5, 3.2, 7.9])
+def test_footprint_average_equals_the_reference(reference, radius_px):
+    use_reference, use_compiled = reference
+    from geosuction.footprint import footprint_average
+
+    rng = np.random.default_rng(5)
+    score = rng.random((70, 90)).astype(np.float32)
+    score[rng.random(score.shape) < 0.3] = 1.0  # ties at the top
+    valid = rng.random(score.shape) < 0.8
+    where = rng.random(score.shape) < 0.5
+    use_reference()
+    avg0, cov0 = footprint_average(score, valid, radius_px)
+    use_compiled()
+    avg1, cov1 = footprint_average(score, valid, radius_px, where=where)
+    np.testing.assert_allclose(avg1[where], avg0[where], atol=2e-6)
+    np.testing.assert_allclose(cov1[where], cov0[where], atol=2e-6)
+    assert not avg1[~where].any()
+    ones = footprint_average(np.ones_like(score), valid, radius_px, where=where)[0]
+    assert np.all(ones[where & (cov1 > 0)] == 1.0)  # exact counts: a flat 1 stays 1

@@ -138,3 +138,20 @@ def test_a_small_depth_hole_inside_the_mask_is_not_boundary():
     holed = mask.copy()
     holed[20, 20] = False
     assert fill_small_holes(holed, 50)[20, 20] and not fill_small_holes(holed, 0)[20, 20]
+
+
+def test_fill_small_holes_matches_scipys_hole_definition():
+    """Holes are 4-connected non-mask components off the border, as binary_fill_holes has them."""
+    import cv2
+    from scipy import ndimage
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        h, w = rng.integers(1, 50, 2)
+        mask = rng.random((h, w)) < rng.uniform(0.2, 0.9)
+        holes = ndimage.binary_fill_holes(mask) & ~mask
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=4)
+        for area in (0, 3, 1e9):
+            small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= area) + 1
+            expected = mask | (np.isin(labels, small) & holes)
+            np.testing.assert_array_equal(fill_small_holes(mask, area), expected)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from . import kernels
+
 __all__ = ["check_approach", "check_support_approach", "approach_field", "tilt_angle"]
 
 
@@ -86,6 +88,12 @@ def approach_field(normals: np.ndarray, support_approach: np.ndarray, policy: st
         return out
     if policy not in ("normal", "cone"):
         raise ValueError(f"policy must be 'support', 'normal' or 'cone', got {policy!r}")
+    fast = kernels.compiled()
+    if fast is not None and n.size:
+        flat = fast.cone_approaches(np.ascontiguousarray(n.reshape(-1, 3)),
+                                    np.ascontiguousarray(a_s), float(np.cos(cone_rad)),
+                                    float(np.sin(cone_rad)), policy == "normal")
+        return flat.reshape(n.shape)
     d = -n
     has = np.einsum("...i,...i->...", d, d) > 0.5
     if policy == "normal":

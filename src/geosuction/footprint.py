@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
+from . import kernels
 from .cloud import disk_offsets
+from .moments import disk_spans
 
 __all__ = ["disk_kernel", "footprint_average", "cup_support", "fill_small_holes"]
 
@@ -24,7 +25,8 @@ def disk_kernel(radius_px: float) -> np.ndarray:
 
 
 def footprint_average(
-    score: np.ndarray, valid: np.ndarray, radius_px: float, *, support: np.ndarray | None = None
+    score: np.ndarray, valid: np.ndarray, radius_px: float, *, support: np.ndarray | None = None,
+    where: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Masked normalised convolution of ``score`` with the cup disk.
 
@@ -37,6 +39,9 @@ def footprint_average(
         Cup radius in pixels.
     support : (H, W) bool, optional
         Pixels counted by ``coverage`` (default ``valid``).
+    where : (H, W) bool, optional
+        The pixels whose average is wanted (default: all). Elsewhere the
+        compiled backend leaves 0 (the reference computes every pixel anyway).
 
     Returns
     -------
@@ -46,6 +51,14 @@ def footprint_average(
         Fraction of the disk's pixels in ``support``.
     """
     k = disk_kernel(radius_px)
+    fast = kernels.compiled() if support is None else None
+    if fast is not None:  # row prefix sums in float64: exact counts, the same means to rounding
+        lo, hi = disk_spans(k)
+        every = np.ones(valid.shape, dtype=bool) if where is None else where
+        return fast.disk_average(np.ascontiguousarray(score, dtype=np.float32),
+                                 np.ascontiguousarray(valid, dtype=bool),
+                                 np.ascontiguousarray(every, dtype=bool), lo, hi,
+                                 np.float32(1.0 / k.sum()))
     m = valid.astype(np.float32)
     sup = m if support is None else support.astype(np.float32)
     stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
@@ -60,9 +73,17 @@ def footprint_average(
 
 
 def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
-    """``mask`` with its enclosed holes of at most ``max_area_px`` pixels filled."""
-    filled = ndimage.binary_fill_holes(mask)
-    holes = filled & ~mask
+    """``mask`` with its enclosed holes of at most ``max_area_px`` pixels filled.
+
+    A hole is a 4-connected component of non-mask pixels that does not reach
+    the image border (as :func:`scipy.ndimage.binary_fill_holes` defines it).
+    """
+    h, w = mask.shape
+    # Flood the outside from a ring around the image; what stays 0 is enclosed.
+    padded = np.zeros((h + 2, w + 2), dtype=np.uint8)
+    padded[1:-1, 1:-1] = mask
+    cv2.floodFill(padded, None, (0, 0), 2, flags=4)
+    holes = padded[1:-1, 1:-1] == 0
     if not holes.any():
         return mask.copy()
     n, labels, stats, _ = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=4)

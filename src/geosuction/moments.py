@@ -22,7 +22,7 @@ import numpy as np
 
 from . import kernels
 
-__all__ = ["smallest_eigenvectors", "window_moments", "local_planes"]
+__all__ = ["smallest_eigenvectors", "window_moments", "local_planes", "disk_spans"]
 
 
 def smallest_eigenvectors(
@@ -294,6 +294,14 @@ def _square_spans(size: int) -> tuple[np.ndarray, np.ndarray]:
     half = size // 2
     return (np.full(2 * half + 1, -half, dtype=np.int64),
             np.full(2 * half + 1, half, dtype=np.int64))
+
+
+def disk_spans(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) column offsets of each row of a row-convex 0/1 kernel (a disk); ValueError otherwise."""
+    spans = _row_spans(kernel)
+    if spans is None:
+        raise ValueError("kernel must be an odd square 0/1 array whose rows are single runs")
+    return spans
 
 
 def _row_spans(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

@@ -331,7 +331,7 @@ def score_object(
     timings["tilt"] = _ms(t)
 
     t = time.perf_counter()
-    smooth, _ = footprint_average(s, ok, cup_px)
+    smooth, _ = footprint_average(s, ok, cup_px, where=ok)  # read only on ok pixels
     if plane_term is not None:
         # The support term caps the score rather than multiplying it: it measures
         # the flatness f already carries, at the cup's scale instead of the

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "warm_up"]
+__all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "cone_approaches", "disk_average",
+           "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -363,6 +364,92 @@ def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # 
     return normals, rms, good
 
 
+@njit("float32[:, ::1](float32[:, ::1], float32[::1], float64, float64, boolean)",
+      cache=True, nogil=True)
+def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no cover - compiled
+    """The approach of :func:`geosuction.approach.approach_field` for (N, 3) normals.
+
+    ``free``: the ``"normal"`` policy (minus the normal); else the ``"cone"``
+    policy (minus the normal inside the cone, else the cone's edge towards
+    it). A zero normal gets the support approach. The same float32 steps as
+    the reference (the cone edge in float64, as there).
+    """
+    n = normals.shape[0]
+    out = np.empty((n, 3), dtype=np.float32)
+    ax, ay, az = support[0], support[1], support[2]
+    cos_c32 = np.float32(cos_cone)
+    for i in range(n):
+        dx, dy, dz = -normals[i, 0], -normals[i, 1], -normals[i, 2]
+        if not dx * dx + dy * dy + dz * dz > np.float32(0.5):
+            out[i, 0], out[i, 1], out[i, 2] = ax, ay, az
+            continue
+        if free:
+            out[i, 0], out[i, 1], out[i, 2] = dx, dy, dz
+            continue
+        c = dx * ax + dy * ay + dz * az
+        if c >= cos_c32:
+            out[i, 0], out[i, 1], out[i, 2] = dx, dy, dz
+            continue
+        px, py, pz = dx - c * ax, dy - c * ay, dz - c * az
+        norm = np.sqrt(px * px + py * py + pz * pz)
+        if not norm > np.float32(1e-6):  # exactly opposite the support approach
+            out[i, 0], out[i, 1], out[i, 2] = ax, ay, az
+            continue
+        px, py, pz = px / norm, py / norm, pz / norm
+        out[i, 0] = np.float32(cos_cone * np.float64(ax) + sin_cone * np.float64(px))
+        out[i, 1] = np.float32(cos_cone * np.float64(ay) + sin_cone * np.float64(py))
+        out[i, 2] = np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz))
+    return out
+
+
+@njit("Tuple((float32[:, ::1], float32[:, ::1]))"
+      "(float32[:, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1], float32)",
+      cache=True, nogil=True)
+def disk_average(score, valid, where, col_lo, col_hi, inv_size):  # pragma: no cover - compiled
+    """Masked mean of ``score`` over a row-convex window at the ``where`` pixels, clipped to [0, 1].
+
+    ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
+    pixel, and outside ``where``), the sums from float64 row prefix sums
+    (exact counts); and the coverage ``sum(valid) * inv_size`` clipped to [0, 1].
+    """
+    h, w = valid.shape
+    num = np.zeros((h, w + 1))
+    den = np.zeros((h, w + 1))
+    for r in range(h):
+        a = 0.0
+        b = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                a += np.float64(score[r, c])
+                b += 1.0
+            num[r, c + 1] = a
+            den[r, c + 1] = b
+    out = np.zeros((h, w), dtype=np.float32)
+    cover = np.zeros((h, w), dtype=np.float32)
+    reach = col_lo.shape[0] // 2
+    for r in range(h):
+        for c in range(w):
+            if not where[r, c]:
+                continue
+            sn = 0.0
+            sd = 0.0
+            for d in range(col_lo.shape[0]):
+                rr = r + d - reach
+                if rr < 0 or rr >= h:
+                    continue
+                lo = max(c + col_lo[d], 0)
+                hi = min(c + col_hi[d], w - 1)
+                if hi < lo:
+                    continue
+                sn += num[rr, hi + 1] - num[rr, lo]
+                sd += den[rr, hi + 1] - den[rr, lo]
+            if sd > 0.5:
+                v = np.float32(sn) / np.float32(sd)
+                out[r, c] = min(max(v, np.float32(0.0)), np.float32(1.0))
+                cover[r, c] = min(np.float32(sd) * inv_size, np.float32(1.0))
+    return out, cover
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once, on a tiny input."""
     pts = np.zeros((3, 3, 3), dtype=np.float32)
@@ -371,5 +458,8 @@ def warm_up() -> None:
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
     disk_planes_at(pts, ok, ok, one, one, 1.0)
     flat = np.zeros(9, dtype=np.float32)
+    cone_approaches(np.zeros((1, 3), dtype=np.float32), np.ones(3, dtype=np.float32), 0.5, 0.5,
+                    False)
+    disk_average(np.zeros((3, 3), dtype=np.float32), ok, ok, one, one, np.float32(1.0))
     ransac_planes(flat, flat, flat, one + 4, one, np.float32(1.0), np.float32(0.1), 1, 1,
                   np.zeros((1, 4), dtype=np.float32))
