@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "cone_approaches", "disk_average",
-           "warm_up"]
+           "sobel_normals", "spread_at", "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -165,12 +165,14 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
     degenerate = np.zeros((h, w), dtype=np.bool_)
     count = np.zeros((h, w), dtype=np.float32)
     reach = col_lo.shape[0] // 2
-    acc = np.zeros(10)
+    flat = prefix.ravel()
+    row_len = (w + 1) * 10
     for r0 in range(h):
         for c0 in range(w):
             if not where[r0, c0]:
                 continue
-            acc[:] = 0.0
+            # Ten scalar accumulators (registers), two prefix reads per window row.
+            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
             for dr in range(col_lo.shape[0]):
                 rr = r0 + dr - reach
                 if rr < 0 or rr >= h:
@@ -179,20 +181,30 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
                 hi = min(c0 + col_hi[dr], w - 1)
                 if hi < lo:
                     continue
-                for k in range(10):
-                    acc[k] += prefix[rr, hi + 1, k] - prefix[rr, lo, k]
-            cnt = acc[0]
+                t = rr * row_len + (hi + 1) * 10
+                u = rr * row_len + lo * 10
+                s0 += flat[t] - flat[u]
+                s1 += flat[t + 1] - flat[u + 1]
+                s2 += flat[t + 2] - flat[u + 2]
+                s3 += flat[t + 3] - flat[u + 3]
+                s4 += flat[t + 4] - flat[u + 4]
+                s5 += flat[t + 5] - flat[u + 5]
+                s6 += flat[t + 6] - flat[u + 6]
+                s7 += flat[t + 7] - flat[u + 7]
+                s8 += flat[t + 8] - flat[u + 8]
+                s9 += flat[t + 9] - flat[u + 9]
+            cnt = s0
             count[r0, c0] = cnt
             if cnt < min_count:
                 continue
             inv = 1.0 / max(cnt, 1.0)
-            mx, my, mz = acc[1] * inv, acc[2] * inv, acc[3] * inv
-            a = acc[4] * inv - mx * mx
-            b = acc[5] * inv - mx * my
-            c = acc[6] * inv - mx * mz
-            d = acc[7] * inv - my * my
-            e = acc[8] * inv - my * mz
-            f = acc[9] * inv - mz * mz
+            mx, my, mz = s1 * inv, s2 * inv, s3 * inv
+            a = s4 * inv - mx * mx
+            b = s5 * inv - mx * my
+            c = s6 * inv - mx * mz
+            d = s7 * inv - my * my
+            e = s8 * inv - my * mz
+            f = s9 * inv - mz * mz
             s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
             if not s > 0:
                 s = 1.0
@@ -450,6 +462,121 @@ def disk_average(score, valid, where, col_lo, col_hi, inv_size):  # pragma: no c
     return out, cover
 
 
+@njit("float64[:, :, ::1](float32[:, :, ::1], boolean[:, ::1], boolean)", cache=True, nogil=True)
+def _integral(values, valid, squares):  # pragma: no cover - compiled
+    """Summed-area table (h + 1, w + 1, 1 + C [+ C]) of valid count, values [and their squares]."""
+    h, w = valid.shape
+    nc = values.shape[2]
+    depth = 1 + nc + (nc if squares else 0)
+    table = np.zeros((h + 1, w + 1, depth))
+    row = np.zeros(depth)
+    for r in range(h):
+        row[:] = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                row[0] += 1.0
+                for k in range(nc):
+                    v = values[r, c, k]
+                    row[1 + k] += np.float64(v)
+                    if squares:
+                        row[1 + nc + k] += np.float64(v * v)  # the float32 square, as the reference
+            for k in range(depth):
+                table[r + 1, c + 1, k] = table[r, c + 1, k] + row[k]
+    return table
+
+
+@njit("Tuple((float32[:, :, ::1], boolean[:, ::1]))(float32[:, :, ::1], boolean[:, ::1], int64)",
+      cache=True, nogil=True)
+def sobel_normals(points, valid, b):  # pragma: no cover - compiled
+    """:func:`geosuction.methods.sobel.normals_sobel`: tangents of the masked box mean over ``b``.
+
+    The box sums come from a float64 summed-area table (OpenCV's box filter
+    sums in float64 too), then the reference's float32 steps.
+    """
+    h, w = valid.shape
+    size = 2 * b + 1
+    table = _integral(points, valid, False)
+    mean = np.zeros((h, w, 3), dtype=np.float32)
+    good = np.zeros((h, w), dtype=np.bool_)
+    half_area = np.float32(0.5 * size * size)
+    for r in range(h):
+        r0, r1 = max(r - b, 0), min(r + b, h - 1) + 1
+        for c in range(w):
+            c0, c1 = max(c - b, 0), min(c + b, w - 1) + 1
+            cnt = np.float32(table[r1, c1, 0] - table[r0, c1, 0] - table[r1, c0, 0]
+                             + table[r0, c0, 0])
+            good[r, c] = cnt >= half_area
+            inv = max(cnt, np.float32(1.0))
+            for k in range(3):
+                sk = np.float32(table[r1, c1, 1 + k] - table[r0, c1, 1 + k]
+                                - table[r1, c0, 1 + k] + table[r0, c0, 1 + k])
+                mean[r, c, k] = sk / inv
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    ok = np.zeros((h, w), dtype=np.bool_)
+    tiny = np.float32(1e-12)
+    for r in range(b, h - b):
+        for c in range(b, w - b):
+            if not (valid[r, c] and good[r, c + b] and good[r, c - b] and good[r + b, c]
+                    and good[r - b, c]):
+                continue
+            ux = mean[r, c + b, 0] - mean[r, c - b, 0]
+            uy = mean[r, c + b, 1] - mean[r, c - b, 1]
+            uz = mean[r, c + b, 2] - mean[r, c - b, 2]
+            vx = mean[r + b, c, 0] - mean[r - b, c, 0]
+            vy = mean[r + b, c, 1] - mean[r - b, c, 1]
+            vz = mean[r + b, c, 2] - mean[r - b, c, 2]
+            nx = uy * vz - uz * vy
+            ny = uz * vx - ux * vz
+            nz = ux * vy - uy * vx
+            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if not norm > tiny:
+                continue
+            nx, ny, nz = nx / norm, ny / norm, nz / norm
+            if nx * points[r, c, 0] + ny * points[r, c, 1] + nz * points[r, c, 2] > 0:
+                nx, ny, nz = -nx, -ny, -nz
+            normals[r, c, 0], normals[r, c, 1], normals[r, c, 2] = nx, ny, nz
+            ok[r, c] = True
+    return normals, ok
+
+
+@njit("float32[:, ::1](float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)",
+      cache=True, nogil=True)
+def spread_at(normals, valid, where, size, min_count):  # pragma: no cover - compiled
+    """:func:`geosuction.methods.base.normal_spread` at the ``where`` pixels (inf elsewhere).
+
+    Masked per-channel standard deviation of the normals over the odd
+    ``size`` square, averaged over x, y, z; inf where the pixel is not valid
+    or its window has fewer than ``min_count`` valid pixels. Window sums from
+    a float64 summed-area table, then the reference's float32 steps.
+    """
+    h, w = valid.shape
+    half = size // 2
+    table = _integral(normals, valid, True)
+    sigma = np.full((h, w), np.inf, dtype=np.float32)
+    third = np.float32(1.0 / 3.0)
+    for r in range(h):
+        r0, r1 = max(r - half, 0), min(r + half, h - 1) + 1
+        for c in range(w):
+            if not (where[r, c] and valid[r, c]):
+                continue
+            c0, c1 = max(c - half, 0), min(c + half, w - 1) + 1
+            cnt = np.float32(table[r1, c1, 0] - table[r0, c1, 0] - table[r1, c0, 0]
+                             + table[r0, c0, 0])
+            if not cnt >= min_count:
+                continue
+            inv = np.float32(1.0) / max(cnt, np.float32(1.0))
+            total = np.float32(0.0)
+            for k in range(3):
+                s1 = np.float32(table[r1, c1, 1 + k] - table[r0, c1, 1 + k]
+                                - table[r1, c0, 1 + k] + table[r0, c0, 1 + k]) * inv
+                s2 = np.float32(table[r1, c1, 4 + k] - table[r0, c1, 4 + k]
+                                - table[r1, c0, 4 + k] + table[r0, c0, 4 + k]) * inv
+                s2 = max(s2 - s1 * s1, np.float32(0.0))
+                total += np.sqrt(s2)
+            sigma[r, c] = total * third
+    return sigma
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once, on a tiny input."""
     pts = np.zeros((3, 3, 3), dtype=np.float32)
@@ -458,6 +585,8 @@ def warm_up() -> None:
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
     disk_planes_at(pts, ok, ok, one, one, 1.0)
     flat = np.zeros(9, dtype=np.float32)
+    sobel_normals(pts, ok, 1)
+    spread_at(pts, ok, ok, 3, 2.0)
     cone_approaches(np.zeros((1, 3), dtype=np.float32), np.ones(3, dtype=np.float32), 0.5, 0.5,
                     False)
     disk_average(np.zeros((3, 3), dtype=np.float32), ok, ok, one, one, np.float32(1.0))

@@ -16,6 +16,8 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
+from .. import kernels
+
 __all__ = ["ObjectContext", "SurfaceEstimate", "Method", "normal_spread", "spread_flatness",
            "spread_estimate", "check_fields"]
 
@@ -135,7 +137,7 @@ def _box(image: np.ndarray, size: int) -> np.ndarray:
 
 
 def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
-                  min_fraction: float = 0.0) -> np.ndarray:
+                  min_fraction: float = 0.0, where: np.ndarray | None = None) -> np.ndarray:
     """Mean per-channel standard deviation of unit normals in a square window.
 
     Masked statistics: only pixels in ``valid`` enter the mean and variance of
@@ -151,6 +153,8 @@ def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
         Windows with fewer valid pixels than this fraction of the window get
         ``inf`` (a window mostly off the object says nothing about the cup;
         it must not look flat because its few pixels agree).
+    where : (H, W) bool, optional
+        Only these pixels are wanted (default: all); the others get ``inf``.
 
     Returns
     -------
@@ -158,6 +162,13 @@ def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
     the window has fewer than two valid pixels or fewer than ``min_fraction``.
     """
     size = int(window_px) | 1
+    min_count = max(2.0, min_fraction * size * size - 1e-3)
+    fast = kernels.compiled()
+    if fast is not None:
+        every = np.ones(valid.shape, dtype=bool) if where is None else where
+        return fast.spread_at(np.ascontiguousarray(normals, dtype=np.float32),
+                              np.ascontiguousarray(valid, dtype=bool),
+                              np.ascontiguousarray(every, dtype=bool), size, float(min_count))
     m = valid.astype(np.float32)
     m3 = cv2.merge([m, m, m])
     nm = np.multiply(normals, m3, dtype=np.float32)
@@ -174,8 +185,10 @@ def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
     sigma = s2[..., 0] + s2[..., 1]
     sigma += s2[..., 2]
     sigma *= np.float32(1.0 / 3.0)
-    enough = count >= max(2.0, min_fraction * size * size - 1e-3)
+    enough = count >= min_count
     sigma[~(valid & enough)] = np.inf
+    if where is not None:
+        sigma[~where] = np.inf
     return sigma
 
 
@@ -213,7 +226,7 @@ def spread_estimate(normals: np.ndarray, ok: np.ndarray, ctx: ObjectContext,
     import time
 
     t = time.perf_counter()
-    sigma = normal_spread(normals, ok, ctx.window_px)
+    sigma = normal_spread(normals, ok, ctx.window_px, where=query)
     if query is not None:
         ok = ok & query
         sigma = np.where(ok, sigma, np.float32(np.inf))

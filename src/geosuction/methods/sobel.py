@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .. import kernels
 from ..cloud import orient_to_camera
 from .base import Method, ObjectContext, SurfaceEstimate, check_fields, spread_estimate, spread_flatness
 
@@ -80,6 +81,10 @@ def normals_sobel(points: np.ndarray, valid: np.ndarray, baseline_px: int
     ok : (H, W) bool: valid pixels whose four tangent samples exist
     """
     b = max(int(baseline_px), 1)
+    fast = kernels.compiled()
+    if fast is not None:
+        return fast.sobel_normals(np.ascontiguousarray(points, dtype=np.float32),
+                                  np.ascontiguousarray(valid, dtype=bool), b)
     size = 2 * b + 1
     h, w = valid.shape
     m = valid.astype(np.float32)
