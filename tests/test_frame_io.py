@@ -161,3 +161,36 @@ def test_real_frames_load_unchanged(path):
     np.testing.assert_array_equal(f.rgb, raw["rgb"])
     if "masks" in raw.files:
         assert f.n_objects == raw["masks"].shape[0]
+
+
+@pytest.mark.parametrize("inflater", ["zlib-ng", "zlib"])
+def test_large_deflated_members_inflate_side_by_side_with_either_library(tmp_path, monkeypatch,
+                                                                          inflater):
+    """Members over 1 MiB inflate on threads; the standard zlib gives the same arrays."""
+    import zlib
+
+    import geosuction.io as gio
+
+    if inflater == "zlib":
+        monkeypatch.setattr(gio, "_inflate_lib", zlib)
+    rng = np.random.default_rng(0)
+    h, w = 480, 640
+    masks = np.zeros((6, h, w), bool)  # 1.8 MB: inflated beside the rgb
+    for i in range(6):
+        masks[i, 40 * i : 40 * i + 60, 50 : 50 + 80 * (i + 1)] = True
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = (0.6 + 0.1 * rng.random((h, w))).astype(np.float32)
+    frame = Frame(rgb, depth, Intrinsics(500.0, 500.0, w / 2, h / 2, w, h), masks=masks)
+    back = read_frame(write_frame(tmp_path / "big.npz", frame))
+    np.testing.assert_array_equal(back.masks, masks)
+    np.testing.assert_array_equal(back.rgb, rgb)
+    np.testing.assert_array_equal(back.depth_m, depth)
+    assert back.masks.flags.writeable and back.rgb.flags.writeable
+    # A corrupt large member still gives one line naming it, after the others finished.
+    data = bytearray((tmp_path / "big.npz").read_bytes())
+    at = data.find(b"masks.npy") + 200
+    data[at : at + 64] = bytes(64)
+    (tmp_path / "bad.npz").write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"^bad\.npz: ") as err:
+        read_frame(tmp_path / "bad.npz")
+    assert "\n" not in str(err.value)

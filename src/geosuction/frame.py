@@ -282,9 +282,16 @@ def check_depth(depth: Any, name: str = "depth") -> Float32Array:
             "or depth_raw with depth_scale in an .npz)"
         )
     out: Float32Array = depth.astype(np.float32, copy=False)
-    good = np.isfinite(out) & (out > 0)
+    # The unit check reads a regular grid of about 60k pixels (a median is
+    # robust; the whole image only when that grid has no valid depth).
+    step = max(1, int(math.sqrt(out.size / 60000)))
+    sample = out[::step, ::step]
+    good = np.isfinite(sample) & (sample > 0)
+    if not good.any() and step > 1:
+        sample = out
+        good = np.isfinite(sample) & (sample > 0)
     if good.any():
-        median = float(np.median(out[good].astype(np.float64)))  # float32 max + max overflows
+        median = float(np.median(sample[good].astype(np.float64)))  # float32 max + max overflows
         if median > MAX_PLAUSIBLE_DEPTH_M:
             raise ValueError(
                 f"{name} looks like millimetres stored as metres (median {median:.1f}); "

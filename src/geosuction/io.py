@@ -25,6 +25,7 @@ Any other key is kept out of the frame and named in ``frame.meta["ignored_keys"]
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -69,6 +70,13 @@ DEFAULT_MAX_PIXELS = 50_000_000
 DEFAULT_MAX_BYTES = 2 * 1024**3
 
 _NPY_MAGIC = b"\x93NUMPY"
+
+try:  # zlib-ng inflates the same deflate streams 2-4x faster (docs/performance.md)
+    from zlib_ng import zlib_ng as _inflate_lib
+except ImportError:  # pragma: no cover - a core dependency; the standard library otherwise
+    _inflate_lib = zlib  # type: ignore[assignment]
+#: The deflate errors a read can meet (either library's).
+_ZLIB_ERRORS: tuple[type[Exception], ...] = tuple({zlib.error, _inflate_lib.error})
 _ZIP_LOCAL_HEADER = struct.Struct("<4s2B4HL2L2H")  # zipfile's sizeFileHeader layout
 
 
@@ -433,13 +441,14 @@ def _stored_data_start(fh: Any, info: zipfile.ZipInfo) -> int:
     return info.header_offset + _ZIP_LOCAL_HEADER.size + fields[10] + fields[11]
 
 
-def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
+def _read_member(fh: Any, m: _Member, mapped: Any = None) -> Any:
     """The member's array, read once into its final buffer, never past its declared size.
 
     Stored (uncompressed) members are read straight from the file into the
     array (or, with ``mapped``, are a copy-on-write view of the mapped file:
-    no copy, no CRC). Deflated members are inflated in one call with an output
-    limit of their declared size, so a stream that holds more is refused
+    no copy, no CRC). A deflated member's raw stream is read and a callable
+    returned that inflates it (:func:`_inflate_member`), in one call with an
+    output limit of its declared size, so a stream that holds more is refused
     without inflating the rest. The zip CRC is checked on everything read.
     """
     n = m.nbytes
@@ -460,7 +469,7 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
         got = fh.readinto(buf) if n else 0
         if got != n:
             raise ValueError(f"member '{m.key}' is truncated ({got} of {n} bytes)")
-        if zlib.crc32(buf, zlib.crc32(header)) != m.info.CRC:
+        if _inflate_lib.crc32(buf, _inflate_lib.crc32(header)) != m.info.CRC:
             raise ValueError(f"member '{m.key}' is corrupt (CRC mismatch)")
         return arr
     if m.info.compress_type != zipfile.ZIP_DEFLATED:
@@ -470,21 +479,58 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> np.ndarray:
     raw = fh.read(m.info.compress_size)
     if len(raw) != m.info.compress_size:
         raise ValueError(f"member '{m.key}' is truncated")
-    inflater = zlib.decompressobj(-zlib.MAX_WBITS)
+    return functools.partial(_inflate_member, raw, m)
+
+
+def _inflate_member(raw: bytes, m: _Member) -> np.ndarray:
+    """A deflated member's array from its raw stream (zlib releases the GIL: run in threads)."""
+    n = m.nbytes
+    order: Literal["C", "F"] = "F" if m.fortran else "C"
+    inflater = _inflate_lib.decompressobj(-zlib.MAX_WBITS)
     try:
         data = inflater.decompress(raw, m.data_offset + n)
-    except zlib.error as exc:
+    except _ZLIB_ERRORS as exc:
         raise ValueError(f"member '{m.key}' is corrupt ({exc})") from None
     del raw
     if len(data) != m.data_offset + n:
         raise ValueError(f"member '{m.key}' is truncated ({len(data) - m.data_offset} of {n} bytes)")
     if inflater.unconsumed_tail or not inflater.eof:
         raise ValueError(f"member '{m.key}' holds more data than its header declares")
-    if zlib.crc32(data) != m.info.CRC:
+    if _inflate_lib.crc32(data) != m.info.CRC:
         raise ValueError(f"member '{m.key}' is corrupt (CRC mismatch)")
     flat = np.frombuffer(data, dtype=m.dtype, count=math.prod(m.shape), offset=m.data_offset)
     # bytes are immutable: one copy makes the array writable, as np.load's are
     return flat.reshape(m.shape, order=order).copy(order="K")
+
+
+#: Deflated members at least this large are inflated on worker threads, side by side.
+_PARALLEL_INFLATE_BYTES = 1 << 20
+
+
+def _inflate_all(arrays: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Run the pending inflations; the large ones side by side (zlib and crc32 drop the GIL).
+
+    The first error in member order is raised, as a serial read would.
+    """
+    pending = [k for k, v in arrays.items() if callable(v)]
+    big = [k for k in pending if arrays[k].args[1].nbytes >= _PARALLEL_INFLATE_BYTES]
+    futures: dict[str, Any] = {}
+    if len(big) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=min(len(big), os.cpu_count() or 1)) as pool:
+            futures = {k: pool.submit(arrays[k]) for k in big}
+            for k in futures:
+                futures[k].exception()  # wait for all before raising any
+    out: dict[str, np.ndarray] = {}
+    for k, v in arrays.items():
+        if k in futures:
+            out[k] = futures[k].result()
+        elif callable(v):
+            out[k] = v()
+        else:
+            out[k] = v
+    return out
 
 
 def read_frame(
@@ -558,12 +604,13 @@ def read_frame(
 
                     mapped = _mmap.mmap(fh.fileno(), 0, access=_mmap.ACCESS_COPY)
                 arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()}
+        arrays = _inflate_all(arrays)
         return _frame_from_arrays(arrays, others, path)
     except ValueError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else "invalid frame"
         raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
     except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, EOFError,
-            zlib.error, OSError) as exc:
+            OSError, *_ZLIB_ERRORS) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"{path.name}: not a readable .npz file ({first})") from None
 
