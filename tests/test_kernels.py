@@ -184,3 +184,33 @@ def test_footprint_average_equals_the_reference(reference, radius_px):
     assert not avg1[~where].any()
     ones = footprint_average(np.ones_like(score), valid, radius_px, where=where)[0]
     assert np.all(ones[where & (cov1 > 0)] == 1.0)  # exact counts: a flat 1 stays 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_support_plane_fit_equals_the_reference(reference, seed):
+    use_reference, use_compiled = reference
+    from geosuction.scene import fit_support_plane
+
+    rng = np.random.default_rng(seed)
+    n = np.array([0.05, -0.6, -0.8])
+    n /= np.linalg.norm(n)
+    xy = rng.uniform(-0.4, 0.4, (30000, 2))
+    z = (0.9 - n[0] * xy[:, 0] - n[1] * xy[:, 1]) / -n[2] * -1.0
+    pts = np.column_stack([xy, np.abs(z)]) + 0.002 * rng.standard_normal((30000, 3))
+    pts[:8000, 2] -= rng.uniform(0.03, 0.2, 8000)  # objects above the table
+    use_reference()
+    ref = fit_support_plane(pts, rng=seed)
+    use_compiled()
+    got = fit_support_plane(pts, rng=seed)
+    assert ref is not None and got is not None
+    np.testing.assert_allclose(got.normal, ref.normal, atol=1e-9)
+    assert got.offset_m == pytest.approx(ref.offset_m, abs=1e-9)
+    assert got.inlier_fraction == pytest.approx(ref.inlier_fraction, abs=1e-12)
+    assert got.rms_m == pytest.approx(ref.rms_m, rel=1e-9)
+    assert got.n_points == ref.n_points
+    # No dominant plane: both refuse.
+    noise = rng.uniform(-1, 1, (5000, 3)) + [0, 0, 2]
+    use_reference()
+    assert fit_support_plane(noise, rng=seed) is None
+    use_compiled()
+    assert fit_support_plane(noise, rng=seed) is None

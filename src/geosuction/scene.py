@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import kernels
 from .cloud import depth_to_points
 from .footprint import footprint_average
 from .frame import Frame
@@ -114,6 +115,16 @@ def fit_support_plane(
     # Blocks of hypotheses whose distances stay in cache (same values).
     nf, of = normals.astype(np.float32), offsets.astype(np.float32)
     st = np.ascontiguousarray(score_set.T, dtype=np.float32)
+    fast = kernels.compiled()
+    if fast is not None:  # the same float32 counts and refinement steps, compiled
+        counts = fast.plane_counts(nf, of, st, np.float32(inlier_tol_m))
+        best = int(np.argmax(counts))
+        n, d, frac, rms, ok = fast.plane_refine(np.ascontiguousarray(p), normals[best],
+                                                float(offsets[best]), float(inlier_tol_m), 3)
+        if not ok or frac < min_inlier_fraction:
+            return None
+        return Plane(normal=n, offset_m=float(d), inlier_fraction=float(frac),
+                     rms_m=float(rms), n_points=n_pts)
     block = max(1, 32768 // max(st.shape[1], 1))
     buf = np.empty((min(block, nf.shape[0]), st.shape[1]), dtype=np.float32)
     near = np.empty(buf.shape, dtype=bool)

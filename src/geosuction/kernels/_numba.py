@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "cone_approaches", "disk_average",
-           "sobel_normals", "spread_at", "warm_up"]
+           "sobel_normals", "spread_at", "plane_counts", "plane_refine", "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -577,6 +577,93 @@ def spread_at(normals, valid, where, size, min_count):  # pragma: no cover - com
     return sigma
 
 
+@njit("int64[::1](float32[:, ::1], float32[::1], float32[:, ::1], float32)", cache=True,
+      nogil=True)
+def plane_counts(normals, offsets, points_t, tol):  # pragma: no cover - compiled
+    """Inliers of every plane hypothesis: ``|n . p + d| < tol`` over (3, S) points, float32."""
+    n_h = normals.shape[0]
+    n_p = points_t.shape[1]
+    counts = np.zeros(n_h, dtype=np.int64)
+    x, y, z = points_t[0], points_t[1], points_t[2]
+    for h in range(n_h):
+        a, b, c, d = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
+        k = 0
+        for i in range(n_p):
+            v = a * x[i] + b * y[i] + c * z[i] + d
+            k += 1 if abs(v) < tol else 0
+        counts[h] = k
+    return counts
+
+
+@njit("Tuple((float64[::1], float64, float64, float64, boolean))"
+      "(float64[:, ::1], float64[::1], float64, float64, int64)", cache=True, nogil=True)
+def plane_refine(points, normal, offset, tol, iters):  # pragma: no cover - compiled
+    """Least-squares refinement of a plane on its inliers, as ``scene.fit_support_plane`` does.
+
+    ``iters`` rounds of: inliers within ``tol``, their covariance, its
+    smallest eigenvector (LAPACK); coordinates centred on the points' mean.
+    Returns ``(normal, offset, inlier_fraction, rms, ok)`` in camera
+    coordinates, the normal facing the camera; ``ok`` False when a round had
+    fewer than 3 inliers.
+    """
+    n_p = points.shape[0]
+    ox = oy = oz = 0.0
+    for i in range(n_p):
+        ox += points[i, 0]
+        oy += points[i, 1]
+        oz += points[i, 2]
+    ox, oy, oz = ox / n_p, oy / n_p, oz / n_p
+    nx, ny, nz = normal[0], normal[1], normal[2]
+    d = offset + nx * ox + ny * oy + nz * oz
+    for _ in range(iters):
+        cnt = 0.0
+        sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+        for i in range(n_p):
+            x, y, z = points[i, 0] - ox, points[i, 1] - oy, points[i, 2] - oz
+            if abs(x * nx + y * ny + z * nz + d) < tol:
+                cnt += 1.0
+                sx += x
+                sy += y
+                sz += z
+                sxx += x * x
+                sxy += x * y
+                sxz += x * z
+                syy += y * y
+                syz += y * z
+                szz += z * z
+        if cnt < 3:
+            return np.zeros(3), 0.0, 0.0, 0.0, False
+        mx, my, mz = sx / cnt, sy / cnt, sz / cnt
+        cov = np.empty((3, 3))
+        cov[0, 0] = sxx / cnt - mx * mx
+        cov[0, 1] = cov[1, 0] = sxy / cnt - mx * my
+        cov[0, 2] = cov[2, 0] = sxz / cnt - mx * mz
+        cov[1, 1] = syy / cnt - my * my
+        cov[1, 2] = cov[2, 1] = syz / cnt - my * mz
+        cov[2, 2] = szz / cnt - mz * mz
+        vec = np.linalg.eigh(cov)[1]
+        nx, ny, nz = vec[0, 0], vec[1, 0], vec[2, 0]
+        d = -(nx * mx + ny * my + nz * mz)
+    n_in = 0
+    ss = 0.0
+    px = py = pz = 0.0
+    for i in range(n_p):
+        x, y, z = points[i, 0] - ox, points[i, 1] - oy, points[i, 2] - oz
+        dist = x * nx + y * ny + z * nz + d
+        if abs(dist) < tol:
+            n_in += 1
+            ss += dist * dist
+            px += points[i, 0]
+            py += points[i, 1]
+            pz += points[i, 2]
+    d = d - (nx * ox + ny * oy + nz * oz)
+    if n_in > 0 and nx * px + ny * py + nz * pz > 0:
+        nx, ny, nz, d = -nx, -ny, -nz, -d
+    out = np.empty(3)
+    out[0], out[1], out[2] = nx, ny, nz
+    return out, d, n_in / n_p, np.sqrt(ss / max(n_in, 1)), True
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once, on a tiny input."""
     pts = np.zeros((3, 3, 3), dtype=np.float32)
@@ -585,6 +672,10 @@ def warm_up() -> None:
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
     disk_planes_at(pts, ok, ok, one, one, 1.0)
     flat = np.zeros(9, dtype=np.float32)
+    plane_counts(np.ones((1, 3), dtype=np.float32), np.zeros(1, dtype=np.float32),
+                 np.ones((3, 4), dtype=np.float32), np.float32(0.1))
+    cube = np.array([[0.0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1.01]])
+    plane_refine(cube, np.array([0.0, 0.0, -1.0]), 1.0, 0.1, 1)
     sobel_normals(pts, ok, 1)
     spread_at(pts, ok, ok, 3, 2.0)
     cone_approaches(np.zeros((1, 3), dtype=np.float32), np.ones(3, dtype=np.float32), 0.5, 0.5,
