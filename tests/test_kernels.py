@@ -96,22 +96,33 @@ def test_score_frame_gives_the_reference_grasps(reference, method, box_top_scene
 
 
 @pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+@pytest.mark.parametrize("preset", ["default", "paper"])
 @pytest.mark.parametrize("method", ["sobel", "knn", "ransac"])
-def test_real_frames_give_the_reference_grasps(reference, method):
-    """Every real frame, every object: the same pick pixel, score to 1e-4, both backends."""
+def test_real_frames_give_the_reference_grasps(reference, method, preset):
+    """Every real frame, every object: the same pick pixel, score to 1e-4, both backends.
+
+    One exception: an object whose every score is 0 (the paper preset's
+    fallback on a tilted object) has no best pixel; the reference's
+    DFT-based disk filter leaves ~1e-8 noise there, which decides its pick.
+    """
+    from geosuction.params import ScoringParams
+
+    params = ScoringParams() if preset == "default" else ScoringParams.paper()
     use_reference, use_compiled = reference
     moved = []
     for path in realdata_files():
         frame = gs.read_frame(path)
         use_reference()
-        ref = gs.score_frame(frame, method=method, rng=0, workers=1)
+        ref = gs.score_frame(frame, params, method=method, rng=0, workers=1)
         use_compiled()
-        got = gs.score_frame(frame, method=method, rng=0, workers=1)
+        got = gs.score_frame(frame, params, method=method, rng=0, workers=1)
         for a, b in zip(ref.objects, got.objects):
             if (a.grasp is None) != (b.grasp is None):
                 moved.append((path.stem, a.index, "grasp vs none"))
-            elif a.grasp is not None and (a.grasp.pixel_uv != b.grasp.pixel_uv
-                                          or abs(a.grasp.score - b.grasp.score) > 1e-4):
+            elif a.grasp is None:
+                continue
+            elif abs(a.grasp.score - b.grasp.score) > 1e-4 or (
+                    a.grasp.pixel_uv != b.grasp.pixel_uv and max(a.grasp.score, b.grasp.score) > 1e-6):
                 moved.append((path.stem, a.index, a.grasp.pixel_uv, b.grasp.pixel_uv,
                               a.grasp.score, b.grasp.score))
     assert not moved
