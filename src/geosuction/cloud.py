@@ -104,19 +104,22 @@ MIN_SIZING_DEPTH_M = 0.1
 
 
 def sizing_depth(depth_m: np.ndarray, *, min_depth_m: float = MIN_SIZING_DEPTH_M,
-                 percentile: float = 50.0) -> float:
+                 percentile: Any = 50.0) -> Any:
     """The depth (metres) that sizes an object's pixel windows: a robust percentile.
 
     ``depth_m`` (N,) are the object's valid depths. The ``percentile`` of the
     depths at least ``min_depth_m`` is returned, so one stray pixel never
     sizes a window (a window sized from the minimum depth of an object grows
-    without bound as a single pixel approaches the camera). Raises
+    without bound as a single pixel approaches the camera); a sequence of
+    percentiles gives a tuple of depths (one selection pass). Raises
     ``ValueError`` when no depth is at least ``min_depth_m``.
     """
     z = np.asarray(depth_m, dtype=np.float64).ravel()
     z = z[np.isfinite(z) & (z >= min_depth_m)]
     if z.size == 0:
         raise ValueError(f"no valid depth of at least {min_depth_m} m to size the windows")
+    if np.ndim(percentile):
+        return tuple(float(v) for v in np.percentile(z, percentile))
     return float(np.percentile(z, percentile))
 
 

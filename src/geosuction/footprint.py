@@ -58,7 +58,7 @@ def footprint_average(
         return fast.disk_average(np.ascontiguousarray(score, dtype=np.float32),
                                  np.ascontiguousarray(valid, dtype=bool),
                                  np.ascontiguousarray(every, dtype=bool), lo, hi,
-                                 np.float32(1.0 / k.sum()))
+                                 np.float32(k.sum()))
     m = valid.astype(np.float32)
     sup = m if support is None else support.astype(np.float32)
     stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
@@ -119,7 +119,15 @@ def cup_support(region: np.ndarray, valid: np.ndarray, radius_px: float, *, marg
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     clearance = dist - np.float32(radius_px)
     k = disk_kernel(radius_px)
-    have = cv2.filter2D(valid.astype(np.float32), cv2.CV_32F, k,
-                        borderType=cv2.BORDER_CONSTANT) / np.float32(k.sum())
-    eligible = valid & (clearance > margin_px) & (have >= min_valid_fraction)
+    inside = valid & (clearance > margin_px)
+    fast = kernels.compiled()
+    if fast is not None:  # exact counts, at the pixels that can still be eligible
+        lo, hi = disk_spans(k)
+        _, have = fast.disk_average(np.zeros(valid.shape, dtype=np.float32),
+                                    np.ascontiguousarray(valid, dtype=bool),
+                                    np.ascontiguousarray(inside), lo, hi, np.float32(k.sum()))
+    else:
+        have = cv2.filter2D(valid.astype(np.float32), cv2.CV_32F, k,
+                            borderType=cv2.BORDER_CONSTANT) / np.float32(k.sum())
+    eligible = inside & (have >= min_valid_fraction)
     return eligible, clearance

@@ -64,8 +64,7 @@ def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
     """
     r = params.cup_radius_m
     floor = max(MIN_SIZING_DEPTH_M, 2.5 * r)
-    z = sizing_depth(depth_m, min_depth_m=floor)
-    z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=2.0)
+    z, z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=(50.0, 2.0))
     cup_px = max(radius_to_pixels(r, z, f_px), 0.5)
     window = max(3, int(round(params.window_scale * 2.0 * cup_px)) | 1)
     sphere = max(sphere_window_px(r, z_near, f_px, max_offaxis), 1.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -20,16 +21,20 @@ def approach_frame(approach: Any, x_hint: Any = (1.0, 0.0, 0.0)) -> np.ndarray:
     z or zero; y = z x x, so the frame is right-handed.
     """
     z = check_approach(approach)
+    z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
     # The hint, else the camera y and x axes: one of them is far from parallel to z.
-    for hint in (np.asarray(x_hint, dtype=np.float64), np.array([0.0, 1.0, 0.0]),
-                 np.array([1.0, 0.0, 0.0])):
-        x = hint - float(hint @ z) * z
-        nx = float(np.linalg.norm(x))
-        if np.isfinite(nx) and nx > 1e-3 * max(float(np.linalg.norm(hint)), 1e-12):
+    # Scalar arithmetic: three-vectors cost more in numpy calls than in flops.
+    for hint in (x_hint, (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)):
+        h0, h1, h2 = (float(v) for v in np.asarray(hint, dtype=np.float64).reshape(3))
+        dot = h0 * z0 + h1 * z1 + h2 * z2
+        x0, x1, x2 = h0 - dot * z0, h1 - dot * z1, h2 - dot * z2
+        nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+        if math.isfinite(nx) and nx > 1e-3 * max(nh, 1e-12):
             break
-    x = x / nx
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 def grasp_pose(point_m: Any, approach: Any) -> np.ndarray:

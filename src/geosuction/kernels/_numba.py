@@ -417,12 +417,12 @@ def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no c
 @njit("Tuple((float32[:, ::1], float32[:, ::1]))"
       "(float32[:, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1], float32)",
       cache=True, nogil=True)
-def disk_average(score, valid, where, col_lo, col_hi, inv_size):  # pragma: no cover - compiled
+def disk_average(score, valid, where, col_lo, col_hi, size):  # pragma: no cover - compiled
     """Masked mean of ``score`` over a row-convex window at the ``where`` pixels, clipped to [0, 1].
 
     ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
     pixel, and outside ``where``), the sums from float64 row prefix sums
-    (exact counts); and the coverage ``sum(valid) * inv_size`` clipped to [0, 1].
+    (exact counts); and the coverage ``sum(valid) / size`` clipped to [0, 1].
     """
     h, w = valid.shape
     num = np.zeros((h, w + 1))
@@ -458,7 +458,7 @@ def disk_average(score, valid, where, col_lo, col_hi, inv_size):  # pragma: no c
             if sd > 0.5:
                 v = np.float32(sn) / np.float32(sd)
                 out[r, c] = min(max(v, np.float32(0.0)), np.float32(1.0))
-                cover[r, c] = min(np.float32(sd) * inv_size, np.float32(1.0))
+                cover[r, c] = min(np.float32(sd) / size, np.float32(1.0))
     return out, cover
 
 
