@@ -225,6 +225,21 @@ def summary_lines() -> list[str]:
         k = f"process/cli_score/{m}"
         lines.append(f"  {'geosuction score m2t2_real_00 --json, ' + m:40s} {_cell(k):>18s}")
     lines.append("")
+    comp = RESULTS.get("kernels/compile") or {}
+    lines.append("Compiled kernels (geosuction.kernels, numba "
+                 f"{comp.get('numba', '?')}): first use with an empty cache "
+                 f"{_fmt(comp.get('compile_s'), ' s')} (compile), later processes "
+                 f"{_fmt(comp.get('cached_load_s'), ' s')} (import numba + load the cache)")
+    for m in METHODS:
+        a_, b_ = _get(f"e2e/backend/{m}/numba"), _get(f"e2e/backend/{m}/numpy")
+        same = None
+        if f"e2e/backend/{m}/numba" in RESULTS and f"e2e/backend/{m}/numpy" in RESULTS:
+            same = (RESULTS[f"e2e/backend/{m}/numba"].get("picks")
+                    == RESULTS[f"e2e/backend/{m}/numpy"].get("picks"))
+        lines.append(f"  {m:7s} m2t2_real_00 e2e: numba {_fmt(a_, ' ms'):>10s}  numpy reference "
+                     f"{_fmt(b_, ' ms'):>10s}  speed-up {_fmt(_ratio(b_, a_), 'x')}"
+                     f"  same picks: {same}")
+    lines.append("")
     lines.append("Peers in the same run (median ms):")
     for m in METHODS:
         base, ours = _get(f"e2e/reference/{m}/paper_style"), _get(f"e2e/reference/{m}/ours")

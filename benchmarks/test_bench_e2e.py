@@ -300,3 +300,42 @@ def test_workers_speedup(request, method):
            control_cpu_over_wall=float(np.median(np.array(cpu["c2"]) / np.array(wall["c2"]))),
            mask_px=int(frame.masks.sum()))
     RESULTS[f"workers/{method}"]["median_ms"] = m2
+
+
+# -- the compiled kernels against their numpy reference -----------------------------------
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("method", METHODS)
+def test_kernel_backends_e2e(benchmark, monkeypatch, method, backend):
+    """m2t2_real_00 end to end with the compiled kernels and with their numpy reference:
+    what the numba dependency buys (docs/performance.md, 'Dependencies by measurement')."""
+    from geosuction import kernels
+
+    path = [p for p in realdata_files() if p.name == REFERENCE_FRAME]
+    if not path:
+        pytest.skip(REALDATA_REASON)
+    monkeypatch.setenv(kernels.ENV, backend)
+    assert kernels.backend() == backend, kernels.failure()
+    r, med = run_e2e(benchmark, path[0], method, ROUNDS_REAL[method])
+    record(f"e2e/backend/{method}/{backend}", benchmark, stages_ms=med,
+           picks=[None if o.grasp is None else list(o.grasp.pixel_uv) for o in r.objects])
+
+
+def test_kernel_compile_time(tmp_path):
+    """First use in a process with an empty numba cache (compile) and with the cache warm
+    (load): what a first run and every later process pay for the compiled kernels."""
+    code = ("import time; t = time.perf_counter(); from geosuction import kernels; "
+            "assert kernels.backend() == 'numba', kernels.failure(); "
+            "print(time.perf_counter() - t)")
+    env = dict(__import__("os").environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    env.pop("GEOSUCTION_KERNELS", None)
+    times = []
+    for _ in range(3):  # compile, then two loads from the cache just written
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             env=env, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        times.append(float(out.stdout.strip().splitlines()[-1]))
+    import numba
+
+    record("kernels/compile", None, compile_s=times[0], cached_load_s=min(times[1:]),
+           numba=numba.__version__)
