@@ -1,6 +1,10 @@
 """End to end, as a user runs it (issue 11): ``read_frame`` + ``score_frame`` with the
 support plane estimated, the CLI as a whole process, and the worker threads.
 
+Frames are read as ``geosuction score`` reads them when it draws no overlay:
+``read_frame(path, rgb=False)`` (the colour is not decompressed; scoring never
+reads it). ``test_bench_io.py`` times the read with and without the colour.
+
 * every real frame of ``../shared/realdata`` per method (default workers, and
   ``workers=1`` on the 12-object ``m2t2_real_00``);
 * synthetic 848x480 / 1280x720 / 4000x3000 frames with 1, 8 and 32 boxes
@@ -76,7 +80,7 @@ def run_e2e(benchmark, path, method, rounds, *, workers=None, warmup=1):
 
     def target():
         t = time.perf_counter()
-        frame = gs.read_frame(path)
+        frame = gs.read_frame(path, rgb=False)  # as `geosuction score` reads with no overlay
         reads.append((time.perf_counter() - t) * 1e3)
         r = gs.score_frame(frame, method=method, rng=0, workers=workers)
         stages.append(_stage_sums(r))
@@ -194,7 +198,7 @@ def test_reference_object_e2e(benchmark, reference_one, method, impl):
     params = preset("paper")
 
     def paper():
-        frame = gs.read_frame(reference_one)
+        frame = gs.read_frame(reference_one, rgb=False)  # the same read as ours
         a, _, _ = estimate_approach(frame, exclude=frame.masks, rng=0)
         return score_object_paper_style(frame, frame.masks[0], method, params, a, rng=0)
 

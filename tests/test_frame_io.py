@@ -194,3 +194,58 @@ def test_large_deflated_members_inflate_side_by_side_with_either_library(tmp_pat
     with pytest.raises(ValueError, match=r"^bad\.npz: ") as err:
         read_frame(tmp_path / "bad.npz")
     assert "\n" not in str(err.value)
+
+
+def test_read_without_the_colour_gives_a_depth_only_frame(tmp_path):
+    """rgb=False: the colour stream is not inflated; the frame is depth-only, rendered lazily."""
+    from geosuction.frame import shade_depth
+
+    a = _arrays()
+    a["rgb"] = np.full((24, 32, 3), 200, np.uint8)
+    a["depth"][5:10, 5:10] = 0.7
+    p = _save(tmp_path, **a)
+    f = read_frame(p, rgb=False)
+    assert not f.has_rgb and f.meta["rgb_skipped"] is True
+    assert "rgb" not in f.__dict__  # nothing rendered yet
+    np.testing.assert_array_equal(f.rgb, shade_depth(f.depth_m, f.intrinsics))
+    assert read_frame(p).has_rgb and not read_frame(p).meta.get("rgb_skipped")
+    # A corrupt colour stream is not read, so it is not an error here (it is with rgb=True).
+    import struct
+    import zipfile
+
+    big = _arrays(240, 320)  # a colour stream longer than what parsing its header reads
+    big["rgb"] = np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    bad = tmp_path / "bad_rgb.npz"
+    np.savez_compressed(bad, **big)
+    info = zipfile.ZipFile(bad).getinfo("rgb.npy")
+    data = bytearray(bad.read_bytes())
+    n_name, n_extra = struct.unpack("<HH", data[info.header_offset + 26 : info.header_offset + 30])
+    end = info.header_offset + 30 + n_name + n_extra + info.compress_size
+    data[end - 20] ^= 0x55  # inside the pixel data, past the .npy header
+    bad.write_bytes(bytes(data))
+    assert read_frame(bad, rgb=False).depth_m.shape == (240, 320)
+    with pytest.raises(ValueError, match="bad_rgb.npz"):
+        read_frame(bad)
+    with pytest.raises(TypeError, match="rgb must be True or False"):
+        read_frame(p, rgb="no")
+
+
+def test_a_depth_only_frame_renders_once_and_survives_copies():
+    import copy
+    import pickle
+
+    from geosuction.frame import shade_depth
+
+    depth = np.full((24, 32), 0.8, np.float32)
+    depth[3:9, 3:9] = 0.75
+    f = Frame(None, depth, Intrinsics(100.0, 100.0, 16, 12, 32, 24))
+    assert "rgb" not in f.__dict__ and not f.has_rgb
+    g = pickle.loads(pickle.dumps(f))
+    m = f.with_masks(np.ones((1, 24, 32), bool))
+    assert "rgb" not in g.__dict__ and "rgb" not in m.__dict__
+    expected = shade_depth(depth, f.intrinsics)
+    for frame in (f, g, m, copy.deepcopy(f)):
+        np.testing.assert_array_equal(frame.rgb, expected)
+    assert f.rgb is f.rgb  # rendered once, then kept
+    with pytest.raises(AttributeError, match="no attribute 'colour'"):
+        f.colour  # noqa: B018

@@ -289,7 +289,8 @@ def _score_one(frame_id: str, item: Item, *, params: ScoringParams, methods: tup
         if isinstance(item, Frame):
             frame = item
         elif isinstance(item, Path):
-            frame = read_frame(item)
+            # The colour is decompressed only for what draws or detects on it.
+            frame = read_frame(item, rgb=overlay or prepare is not None)
         else:  # a dataset source's loader for this id
             frame = item()
     except (ValueError, OSError, MemoryError) as exc:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -579,6 +580,10 @@ def _open3d_array(image: Any) -> npt.NDArray[Any]:
     return np.asarray(image)
 
 
+#: Serialises the first rendering of a depth-only frame read from several threads.
+_SHADE_LOCK = threading.Lock()
+
+
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One registered RGB-D frame.
@@ -593,7 +598,8 @@ class Frame:
     rgb : (H, W, 3) uint8, RGB order, or None
         Colour image registered to the depth grid. ``None`` makes a depth-only
         frame: ``rgb`` is then a grey :func:`shade_depth` rendering (so
-        overlays shade the depth) and :attr:`has_rgb` is False. Other layouts
+        overlays shade the depth), made the first time it is read, and
+        :attr:`has_rgb` is False. Other layouts
         (grey, BGR, BGRA, float): :meth:`from_arrays`.
     depth_m : (H, W) float32, metres
         Depth along the optical axis; NaN, inf and <= 0 mark invalid pixels.
@@ -638,8 +644,8 @@ class Frame:
                 f"intrinsics are for {K.width}x{K.height} but the depth is "
                 f"{depth.shape[1]}x{depth.shape[0]}"
             )
+        rgb = None
         if self.rgb is None:
-            rgb = shade_depth(depth, K)
             meta["rgb_source"] = "depth"
         else:
             rgb = check_rgb(self.rgb)
@@ -648,7 +654,11 @@ class Frame:
                     f"rgb is {rgb.shape[0]}x{rgb.shape[1]} but depth is "
                     f"{depth.shape[0]}x{depth.shape[1]}: they must be registered to one grid"
                 )
-        object.__setattr__(self, "rgb", rgb)
+        if rgb is None:
+            # Rendered on first use (__getattr__): scoring never reads it.
+            object.__delattr__(self, "rgb")
+        else:
+            object.__setattr__(self, "rgb", rgb)
         object.__setattr__(self, "depth_m", depth)
         object.__setattr__(self, "meta", meta)
         if self.masks is not None:
@@ -831,6 +841,22 @@ class Frame:
             f"{type(rgbd_or_pcd).__name__}"
         )
 
+    def __getattr__(self, name: str) -> Any:
+        # Reached only for an attribute that is not set: a depth-only frame's
+        # rendering, made the first time it is read (then stored like a field).
+        if name == "rgb" and "depth_m" in self.__dict__:
+            with _SHADE_LOCK:
+                if "rgb" not in self.__dict__:
+                    object.__setattr__(self, "rgb", shade_depth(self.depth_m, self.intrinsics))
+            return self.__dict__["rgb"]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _fields_unrendered(self, changes: dict[str, Any]) -> dict[str, Any]:
+        """``changes`` for dataclasses.replace that keep an unrendered depth-only frame so."""
+        if "rgb" not in self.__dict__ and "rgb" not in changes:
+            changes["rgb"] = None
+        return changes
+
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) of the image grid."""
@@ -854,9 +880,8 @@ class Frame:
 
     def with_masks(self, masks: Any, labels: Any = None) -> Frame:
         """A copy of this frame with other instance masks (and labels)."""
-        return dataclasses.replace(
-            self, masks=masks, labels=None if labels is None else tuple(labels)
-        )
+        return dataclasses.replace(self, **self._fields_unrendered(
+            {"masks": masks, "labels": None if labels is None else tuple(labels)}))
 
     def replace(self, **changes: Any) -> Frame:
         """A copy with some fields changed (validated again).
@@ -871,4 +896,4 @@ class Frame:
                 changes["meta"] = meta
             elif "depth_m" in changes or "intrinsics" in changes:
                 changes["rgb"] = None
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **self._fields_unrendered(changes))

@@ -539,6 +539,7 @@ def read_frame(
     max_pixels: int = DEFAULT_MAX_PIXELS,
     max_bytes: int = DEFAULT_MAX_BYTES,
     mmap: bool = False,
+    rgb: bool = True,
 ) -> Frame:
     """Read a frame ``.npz`` (see the module docstring for the schema).
 
@@ -563,6 +564,11 @@ def read_frame(
         over the depth. The file must not be truncated in place while the
         frame is used (files written by :func:`write_frame` are replaced
         atomically, never truncated). Deflated members are read as usual.
+    rgb : bool
+        False: the colour member is not decompressed (scoring never reads it;
+        ``geosuction score`` without an overlay reads this way). Its header
+        is still checked; the frame is depth-only (``has_rgb`` False, ``rgb``
+        a rendering of the depth when read) and ``meta["rgb_skipped"]`` is True.
 
     Returns
     -------
@@ -582,6 +588,9 @@ def read_frame(
             raise TypeError(f"{name} must be an int, got {value!r}")
         if value <= 0:
             raise ValueError(f"{name} must be positive, got {value}")
+    for name, flag in (("mmap", mmap), ("rgb", rgb)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise TypeError(f"{name} must be True or False, got {flag!r}")
     if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = Path(path)
@@ -603,9 +612,10 @@ def read_frame(
                     import mmap as _mmap
 
                     mapped = _mmap.mmap(fh.fileno(), 0, access=_mmap.ACCESS_COPY)
-                arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()}
+                arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()
+                          if rgb or k != "rgb"}
         arrays = _inflate_all(arrays)
-        return _frame_from_arrays(arrays, others, path)
+        return _frame_from_arrays(arrays, others, path, rgb=rgb)
     except ValueError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else "invalid frame"
         raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
@@ -628,7 +638,8 @@ def _no_valid_depth(depth: np.ndarray, name: str) -> str:
             f"{neg} negative)")
 
 
-def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: Path) -> Frame:
+def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: Path, *,
+                       rgb: bool = True) -> Frame:
     """Build the Frame from member arrays whose headers :func:`_check_headers` passed."""
     if "depth" in arrays:
         depth, name = arrays["depth"], "depth"
@@ -658,8 +669,10 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
         meta["file_meta"] = parsed if isinstance(parsed, dict) else {"value": parsed}
     if others:
         meta["ignored_keys"] = sorted(others)
+    if not rgb:
+        meta["rgb_skipped"] = True
     return Frame(
-        rgb=arrays["rgb"],
+        rgb=arrays["rgb"] if rgb else None,
         depth_m=depth,
         intrinsics=intrinsics,
         masks=arrays.get("masks"),
