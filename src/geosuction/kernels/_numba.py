@@ -167,10 +167,30 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
     reach = col_lo.shape[0] // 2
     flat = prefix.ravel()
     row_len = (w + 1) * 10
+    size = 0
+    for d in range(col_lo.shape[0]):
+        size += max(col_hi[d] - col_lo[d] + 1, 0)
+    # A demanding count (the plane floor asks for 95 % of the disk) is checked
+    # first, on the count channel alone: most failing windows skip the rest.
+    precheck = min_count > 0.5 * size
     for r0 in range(h):
         for c0 in range(w):
             if not where[r0, c0]:
                 continue
+            if precheck:
+                s0 = 0.0
+                for dr in range(col_lo.shape[0]):
+                    rr = r0 + dr - reach
+                    if rr < 0 or rr >= h:
+                        continue
+                    lo = max(c0 + col_lo[dr], 0)
+                    hi = min(c0 + col_hi[dr], w - 1)
+                    if hi < lo:
+                        continue
+                    s0 += flat[rr * row_len + (hi + 1) * 10] - flat[rr * row_len + lo * 10]
+                if s0 < min_count:
+                    count[r0, c0] = s0
+                    continue
             # Ten scalar accumulators (registers), two prefix reads per window row.
             s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
             for dr in range(col_lo.shape[0]):
