@@ -482,25 +482,48 @@ def _read_member(fh: Any, m: _Member, mapped: Any = None) -> Any:
     return functools.partial(_inflate_member, raw, m)
 
 
+#: Inflated in pieces of this many bytes, copied into the array as they come: the
+#: array is the only large buffer touched (no whole-member bytes object, no copy of it).
+_INFLATE_CHUNK = 1 << 20
+
+
 def _inflate_member(raw: bytes, m: _Member) -> np.ndarray:
-    """A deflated member's array from its raw stream (zlib releases the GIL: run in threads)."""
+    """A deflated member's array from its raw stream (zlib releases the GIL: run in threads).
+
+    Inflated piece by piece into the array's own (writable) buffer, never
+    past the declared size; the CRC is accumulated over the pieces.
+    """
     n = m.nbytes
     order: Literal["C", "F"] = "F" if m.fortran else "C"
+    arr = np.empty(m.shape, dtype=m.dtype, order=order)
+    out = arr.reshape(-1, order="A").view(np.uint8)
     inflater = _inflate_lib.decompressobj(-zlib.MAX_WBITS)
+    total = m.data_offset + n  # the .npy header, then the array's bytes
+    crc, got, pending = 0, 0, raw
     try:
-        data = inflater.decompress(raw, m.data_offset + n)
+        while got < total:
+            piece = inflater.decompress(pending, min(_INFLATE_CHUNK, total - got))
+            pending = inflater.unconsumed_tail
+            if not piece:
+                break
+            crc = _inflate_lib.crc32(piece, crc)
+            start = got
+            got += len(piece)
+            lo = max(start, m.data_offset)
+            if got > lo:
+                out[lo - m.data_offset : got - m.data_offset] = np.frombuffer(
+                    piece, dtype=np.uint8)[lo - start :]
     except _ZLIB_ERRORS as exc:
         raise ValueError(f"member '{m.key}' is corrupt ({exc})") from None
     del raw
-    if len(data) != m.data_offset + n:
-        raise ValueError(f"member '{m.key}' is truncated ({len(data) - m.data_offset} of {n} bytes)")
-    if inflater.unconsumed_tail or not inflater.eof:
+    if got != total:
+        raise ValueError(f"member '{m.key}' is truncated ({max(got - m.data_offset, 0)} of {n} "
+                         "bytes)")
+    if pending or not inflater.eof:
         raise ValueError(f"member '{m.key}' holds more data than its header declares")
-    if _inflate_lib.crc32(data) != m.info.CRC:
+    if crc != m.info.CRC:
         raise ValueError(f"member '{m.key}' is corrupt (CRC mismatch)")
-    flat = np.frombuffer(data, dtype=m.dtype, count=math.prod(m.shape), offset=m.data_offset)
-    # bytes are immutable: one copy makes the array writable, as np.load's are
-    return flat.reshape(m.shape, order=order).copy(order="K")
+    return arr
 
 
 #: Deflated members at least this large are inflated on worker threads, side by side.
