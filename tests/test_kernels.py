@@ -225,3 +225,19 @@ def test_support_plane_fit_equals_the_reference(reference, seed):
     assert fit_support_plane(noise, rng=seed) is None
     use_compiled()
     assert fit_support_plane(noise, rng=seed) is None
+
+
+@pytest.mark.parametrize("side", [3, 7, 15])
+def test_square_window_planes_equal_the_box_filtered_moments(reference, side):
+    """Square windows (KNN's metric PCA) go to a summed-area table: O(1) in the side."""
+    use_reference, use_compiled = reference
+    points, valid, rng = _rough_cloud(3)
+    where = valid & (rng.random(valid.shape) < 0.6)
+    use_reference()
+    n0, r0, c0, ok0 = local_planes(points, valid, side, where=where)
+    use_compiled()
+    n1, r1, c1, ok1 = local_planes(points, valid, side, where=where)
+    np.testing.assert_array_equal(ok0, ok1)
+    np.testing.assert_allclose(n1[ok1], n0[ok0], atol=2e-5)
+    np.testing.assert_allclose(r1[ok1], r0[ok0], rtol=1e-4, atol=1e-9)
+    np.testing.assert_array_equal(c1[where], c0[where])  # exact counts

@@ -230,9 +230,14 @@ def local_planes(
         # pass; the same planes to rounding. The sums are centred on the mean
         # of the box's valid points (the rounding of the sums is all it sets).
         pts_b, valid_b = np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box])
-        nrm, rms_b, ok_b, degenerate, cnt = fast.disk_planes_at(
-            pts_b, valid_b, np.ascontiguousarray(where[box]), spans[0], spans[1],
-            float(min_count))
+        if isinstance(kernel, (int, np.integer)):  # a square: a summed-area table, O(1)
+            nrm, rms_b, ok_b, degenerate, cnt = fast.box_planes_at(
+                pts_b, valid_b, np.ascontiguousarray(where[box]), int(kernel) // 2,
+                float(min_count))
+        else:
+            nrm, rms_b, ok_b, degenerate, cnt = fast.disk_planes_at(
+                pts_b, valid_b, np.ascontiguousarray(where[box]), spans[0], spans[1],
+                float(min_count))
         if degenerate.any():  # no unique direction: LAPACK, as smallest_eigenvectors does
             dr, dc = np.nonzero(degenerate)
             origin = pts_b[valid_b].astype(np.float64).mean(axis=0)

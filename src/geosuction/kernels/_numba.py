@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["window_sums_at", "disk_planes_at", "ransac_planes", "cone_approaches", "disk_average",
-           "sobel_normals", "spread_at", "plane_counts", "plane_refine", "warm_up"]
+__all__ = ["window_sums_at", "disk_planes_at", "box_planes_at", "ransac_planes",
+           "cone_approaches", "disk_average", "sobel_normals", "spread_at", "plane_counts",
+           "plane_refine", "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -123,6 +124,146 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     return prefix
 
 
+_TOO_FEW, _DEGENERATE, _NOT_FINITE, _SOLVED = 0, 1, 2, 3
+
+
+@njit("Tuple((int64, float32, float32, float32, float32))"
+      "(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64,"
+      " float64, float64, float64, float64)", cache=True, nogil=True, inline="always")
+def _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, ox, oy, oz,
+                  min_count):  # pragma: no cover - compiled
+    """The plane of a window from its count and centred moment sums (see disk_planes_at).
+
+    Returns ``(status, nx, ny, nz, rms)``: status ``_TOO_FEW`` (count below
+    ``min_count``), ``_DEGENERATE`` (no unique normal), ``_NOT_FINITE`` or
+    ``_SOLVED``; the normal faces the camera, the rms is metres.
+    """
+    zero = np.float32(0.0)
+    if s0 < min_count:
+        return _TOO_FEW, zero, zero, zero, zero
+    inv = 1.0 / max(s0, 1.0)
+    mx, my, mz = s1 * inv, s2 * inv, s3 * inv
+    a = s4 * inv - mx * mx
+    b = s5 * inv - mx * my
+    c = s6 * inv - mx * mz
+    d = s7 * inv - my * my
+    e = s8 * inv - my * mz
+    f = s9 * inv - mz * mz
+    s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
+    if not s > 0:
+        s = 1.0
+    a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+    q = (a + d + f) / 3.0
+    aq, dq, fq = a - q, d - q, f - q
+    p1 = b * b + c * c + e * e
+    p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+    ps = p if p > 0 else 1.0
+    det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+    rc = min(max(det / (2.0 * ps ** 3), -1.0), 1.0)
+    phi = np.arccos(rc) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    a0, d0, f0 = a - lam, d - lam, f - lam
+    be, bb, cc, ee = b * e, b * b, c * c, e * e
+    v10, v11, v12 = be - c * d0, c * b - a0 * e, a0 * d0 - bb
+    v20, v21, v22 = b * f0 - c * e, cc - a0 * f0, a0 * e - b * c
+    v30, v31, v32 = d0 * f0 - ee, e * c - b * f0, be - d0 * c
+    n1 = v10 * v10 + v11 * v11 + v12 * v12
+    n2 = v20 * v20 + v21 * v21 + v22 * v22
+    n3 = v30 * v30 + v31 * v31 + v32 * v32
+    if n1 >= n2 and n1 >= n3:
+        x, y, z, nn = v10, v11, v12, n1
+    elif n2 >= n3:
+        x, y, z, nn = v20, v21, v22, n2
+    else:
+        x, y, z, nn = v30, v31, v32, n3
+    norm = np.sqrt(nn)
+    if not norm > 1e-30:
+        return _DEGENERATE, zero, zero, zero, zero
+    inv_n = 1.0 / norm
+    x, y, z = x * inv_n, y * inv_n, z * inv_n
+    if x * (mx + ox) + y * (my + oy) + z * (mz + oz) > 0:
+        x, y, z = -x, -y, -z
+    if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+        return _NOT_FINITE, zero, zero, zero, zero
+    return (_SOLVED, np.float32(x), np.float32(y), np.float32(z),
+            np.float32(np.sqrt(max(lam, 0.0) * s)))
+
+
+_BOX_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
+            " float32[:, ::1]))"
+            "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)")
+
+
+@njit(_BOX_SIG, cache=True, nogil=True, fastmath=False)
+def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - compiled
+    """:func:`disk_planes_at` for a ``2 half + 1`` square window, from a summed-area table.
+
+    Four reads per moment whatever the window's size (cost independent of the
+    neighbourhood); the table is float64 on coordinates centred on the mean of
+    the valid points. The same outputs as :func:`disk_planes_at`.
+    """
+    h, w = valid.shape
+    ox = oy = oz = 0.0
+    nv = 0.0
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c]:
+                ox += np.float64(points[r, c, 0])
+                oy += np.float64(points[r, c, 1])
+                oz += np.float64(points[r, c, 2])
+                nv += 1.0
+    if nv > 0:
+        ox, oy, oz = ox / nv, oy / nv, oz / nv
+    table = np.zeros((h + 1, w + 1, 10))
+    row = np.zeros(10)
+    for r in range(h):
+        row[:] = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                x = np.float64(points[r, c, 0]) - ox
+                y = np.float64(points[r, c, 1]) - oy
+                z = np.float64(points[r, c, 2]) - oz
+                row[0] += 1.0
+                row[1] += x
+                row[2] += y
+                row[3] += z
+                row[4] += x * x
+                row[5] += x * y
+                row[6] += x * z
+                row[7] += y * y
+                row[8] += y * z
+                row[9] += z * z
+            for k in range(10):
+                table[r + 1, c + 1, k] = table[r, c + 1, k] + row[k]
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    rms = np.full((h, w), np.inf, dtype=np.float32)
+    ok = np.zeros((h, w), dtype=np.bool_)
+    degenerate = np.zeros((h, w), dtype=np.bool_)
+    count = np.zeros((h, w), dtype=np.float32)
+    for r0 in range(h):
+        ra, rb = max(r0 - half, 0), min(r0 + half, h - 1) + 1
+        for c0 in range(w):
+            if not where[r0, c0]:
+                continue
+            ca, cb = max(c0 - half, 0), min(c0 + half, w - 1) + 1
+            t11, t01, t10, t00 = table[rb, cb], table[ra, cb], table[rb, ca], table[ra, ca]
+            s0 = (t11[0] - t01[0]) - (t10[0] - t00[0])
+            count[r0, c0] = s0
+            status, x, y, z, rr = _solve_window(
+                s0, (t11[1] - t01[1]) - (t10[1] - t00[1]), (t11[2] - t01[2]) - (t10[2] - t00[2]),
+                (t11[3] - t01[3]) - (t10[3] - t00[3]), (t11[4] - t01[4]) - (t10[4] - t00[4]),
+                (t11[5] - t01[5]) - (t10[5] - t00[5]), (t11[6] - t01[6]) - (t10[6] - t00[6]),
+                (t11[7] - t01[7]) - (t10[7] - t00[7]), (t11[8] - t01[8]) - (t10[8] - t00[8]),
+                (t11[9] - t01[9]) - (t10[9] - t00[9]), ox, oy, oz, min_count)
+            if status == _DEGENERATE:
+                degenerate[r0, c0] = True
+            elif status == _SOLVED:
+                normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
+                rms[r0, c0] = rr
+                ok[r0, c0] = True
+    return normals, rms, ok, degenerate, count
+
+
 _PLANES_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
                " float32[:, ::1]))"
                "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1],"
@@ -213,58 +354,15 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
                 s7 += flat[t + 7] - flat[u + 7]
                 s8 += flat[t + 8] - flat[u + 8]
                 s9 += flat[t + 9] - flat[u + 9]
-            cnt = s0
-            count[r0, c0] = cnt
-            if cnt < min_count:
-                continue
-            inv = 1.0 / max(cnt, 1.0)
-            mx, my, mz = s1 * inv, s2 * inv, s3 * inv
-            a = s4 * inv - mx * mx
-            b = s5 * inv - mx * my
-            c = s6 * inv - mx * mz
-            d = s7 * inv - my * my
-            e = s8 * inv - my * mz
-            f = s9 * inv - mz * mz
-            s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
-            if not s > 0:
-                s = 1.0
-            a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
-            q = (a + d + f) / 3.0
-            aq, dq, fq = a - q, d - q, f - q
-            p1 = b * b + c * c + e * e
-            p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
-            ps = p if p > 0 else 1.0
-            det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
-            rc = min(max(det / (2.0 * ps ** 3), -1.0), 1.0)
-            phi = np.arccos(rc) / 3.0
-            lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-            a0, d0, f0 = a - lam, d - lam, f - lam
-            be, bb, cc, ee = b * e, b * b, c * c, e * e
-            v10, v11, v12 = be - c * d0, c * b - a0 * e, a0 * d0 - bb
-            v20, v21, v22 = b * f0 - c * e, cc - a0 * f0, a0 * e - b * c
-            v30, v31, v32 = d0 * f0 - ee, e * c - b * f0, be - d0 * c
-            n1 = v10 * v10 + v11 * v11 + v12 * v12
-            n2 = v20 * v20 + v21 * v21 + v22 * v22
-            n3 = v30 * v30 + v31 * v31 + v32 * v32
-            if n1 >= n2 and n1 >= n3:
-                x, y, z, nn = v10, v11, v12, n1
-            elif n2 >= n3:
-                x, y, z, nn = v20, v21, v22, n2
-            else:
-                x, y, z, nn = v30, v31, v32, n3
-            norm = np.sqrt(nn)
-            if not norm > 1e-30:
+            count[r0, c0] = s0
+            status, x, y, z, r = _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9,
+                                               ox, oy, oz, min_count)
+            if status == _DEGENERATE:
                 degenerate[r0, c0] = True
-                continue
-            inv_n = 1.0 / norm
-            x, y, z = x * inv_n, y * inv_n, z * inv_n
-            if x * (mx + ox) + y * (my + oy) + z * (mz + oz) > 0:
-                x, y, z = -x, -y, -z
-            if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
-                continue
-            normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
-            rms[r0, c0] = np.sqrt(max(lam, 0.0) * s)
-            ok[r0, c0] = True
+            elif status == _SOLVED:
+                normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
+                rms[r0, c0] = r
+                ok[r0, c0] = True
     return normals, rms, ok, degenerate, count
 
 
@@ -691,6 +789,7 @@ def warm_up() -> None:
     one = np.zeros(1, dtype=np.int64)
     window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
     disk_planes_at(pts, ok, ok, one, one, 1.0)
+    box_planes_at(pts, ok, ok, 1, 1.0)
     flat = np.zeros(9, dtype=np.float32)
     plane_counts(np.ones((1, 3), dtype=np.float32), np.zeros(1, dtype=np.float32),
                  np.ones((3, 4), dtype=np.float32), np.float32(0.1))
