@@ -20,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from . import kernels
 from .approach import approach_field, check_approach, check_support_approach, tilt_angle
 from .cloud import MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth, valid_depth
 from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
@@ -134,6 +135,33 @@ def _plane_floor(points: np.ndarray, background: np.ndarray | None, disk: np.nda
     vals = cup_rms[eligible]
     vals = vals[np.isfinite(vals)]
     return float(np.percentile(vals, 20)) if vals.size else 0.0
+
+
+def _tilt_scores(points: np.ndarray, est: Any, ok: np.ndarray, eligible: np.ndarray,
+                 solved: np.ndarray, cup_normals: np.ndarray | None, f: np.ndarray,
+                 a_s: np.ndarray, params: ScoringParams
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The approach field, the tilt and the point score (the reference of ``kernels.tilt_scores``)."""
+    a_field = np.empty(points.shape, dtype=np.float32)
+    a_field[...] = a_s.astype(np.float32)
+    if params.approach != "support":
+        assert cup_normals is not None  # solved whenever the policy needs it
+        # Elsewhere the cup normal is zero, whose approach is the support approach.
+        a_field[solved] = approach_field(cup_normals[solved], a_s, params.approach,
+                                         cone_rad=params.cone_rad)
+    # The cup meets the surface at its own scale: with a per-grasp approach the
+    # tilt is that of the cup disk's plane (0 inside the cone, the excess
+    # beyond it); with the fixed support approach it is the method's normal's
+    # (the paper). Computed where the score is (ok; the candidates are in it).
+    tilt_normals = est.normals[ok]
+    if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
+        tilt_normals[eligible[ok]] = cup_normals[eligible]
+    theta = np.zeros(ok.shape, dtype=np.float32)
+    theta[ok] = tilt_angle(tilt_normals, a_field[ok])
+    s = np.zeros(ok.shape, dtype=np.float32)
+    s[ok] = (f[ok] * tilt_feasibility(theta[ok], params.max_tilt_rad, params.tilt_band_rad)
+             ).astype(np.float32)
+    return a_field, theta, s
 
 
 def score_object(
@@ -308,25 +336,22 @@ def score_object(
 
     # The approach of every candidate, the tilt term, the point score.
     t = time.perf_counter()
-    a_field = np.empty(points.shape, dtype=np.float32)
-    a_field[...] = a_s.astype(np.float32)
-    if params.approach != "support":
-        assert cup_normals is not None  # solved just above whenever the policy needs it
-        # Elsewhere the cup normal is zero, whose approach is the support approach.
-        a_field[solved] = approach_field(cup_normals[solved], a_s, params.approach,
-                                         cone_rad=params.cone_rad)
-    # The cup meets the surface at its own scale: with a per-grasp approach the
-    # tilt is that of the cup disk's plane (0 inside the cone, the excess
-    # beyond it); with the fixed support approach it is the method's normal's
-    # (the paper). Computed where the score is (ok; the candidates are in it).
-    tilt_normals = est.normals[ok]
-    if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
-        tilt_normals[eligible[ok]] = cup_normals[eligible]
-    theta = np.zeros(ok.shape, dtype=np.float32)
-    theta[ok] = tilt_angle(tilt_normals, a_field[ok])
-    s = np.zeros(ok.shape, dtype=np.float32)
-    s[ok] = (f[ok] * tilt_feasibility(theta[ok], params.max_tilt_rad, params.tilt_band_rad)
-             ).astype(np.float32)
+    fast = kernels.compiled()
+    if fast is not None and f.dtype == np.float32:  # one compiled pass, the same steps
+        a_field, theta, s = fast.tilt_scores(
+            np.ascontiguousarray(ok),
+            np.ascontiguousarray(eligible if cup_normals is not None else np.zeros_like(ok)),
+            solved,
+            np.ascontiguousarray(est.normals, dtype=np.float32),
+            np.zeros_like(est.normals, dtype=np.float32) if cup_normals is None else cup_normals,
+            np.ascontiguousarray(f), a_s.astype(np.float32),
+            {"support": 0, "normal": 1, "cone": 2}[params.approach],
+            float(np.cos(params.cone_rad)), float(np.sin(params.cone_rad)),
+            np.float32(params.max_tilt_rad - params.tilt_band_rad),
+            np.float32(2.0 * params.tilt_band_rad))
+    else:
+        a_field, theta, s = _tilt_scores(points, est, ok, eligible, solved, cup_normals, f,
+                                         a_s, params)
     timings["tilt"] = _ms(t)
 
     t = time.perf_counter()

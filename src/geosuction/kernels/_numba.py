@@ -12,7 +12,7 @@ from numba import njit
 
 __all__ = ["window_sums_at", "disk_planes_at", "box_planes_at", "ransac_planes",
            "cone_approaches", "disk_average", "sobel_normals", "spread_at", "plane_counts",
-           "plane_refine", "warm_up"]
+           "plane_refine", "tilt_scores", "warm_up"]
 
 _SIG = ("Tuple((float64[:], float64[:, :]))"
         "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
@@ -782,6 +782,66 @@ def plane_refine(points, normal, offset, tol, iters):  # pragma: no cover - comp
     return out, d, n_in / n_p, np.sqrt(ss / max(n_in, 1)), True
 
 
+_TILT_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], float32[:, ::1]))"
+             "(boolean[:, ::1], boolean[:, ::1], boolean[:, ::1], float32[:, :, ::1],"
+             " float32[:, :, ::1], float32[:, ::1], float32[::1], int64, float64, float64,"
+             " float32, float32)")
+
+
+@njit(_TILT_SIG, cache=True, nogil=True)
+def tilt_scores(ok, eligible, solved, method_normals, cup_normals, flat, support, policy,
+                cos_cone, sin_cone, tilt_lo, tilt_span):  # pragma: no cover - compiled
+    """The approach field, the tilt and the point score ``s = f g`` of ``score_object``.
+
+    ``policy`` 0 (support), 1 (normal) or 2 (cone): at the ``solved`` pixels
+    the approach follows the cup normal (:func:`cone_approaches`), elsewhere
+    it is ``support``. The tilt normal is the cup's on ``eligible`` pixels and
+    the method's elsewhere; ``theta = arccos(|n . a|)``, ``g = 1 - clip((theta
+    - tilt_lo) / tilt_span, 0, 1)`` (the paper's eq. 3 with ``tilt_lo =
+    theta_max - beta``, ``tilt_span = 2 beta``), ``s = f g`` on ``ok`` pixels
+    (0 elsewhere). float32 throughout, as the reference.
+    """
+    h, w = ok.shape
+    approach = np.empty((h, w, 3), dtype=np.float32)
+    theta = np.zeros((h, w), dtype=np.float32)
+    score = np.zeros((h, w), dtype=np.float32)
+    ax, ay, az = support[0], support[1], support[2]
+    cos_c32 = np.float32(cos_cone)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for r in range(h):
+        for c in range(w):
+            bx, by, bz = ax, ay, az
+            if policy != 0 and solved[r, c]:
+                dx, dy, dz = -cup_normals[r, c, 0], -cup_normals[r, c, 1], -cup_normals[r, c, 2]
+                if dx * dx + dy * dy + dz * dz > np.float32(0.5):
+                    cp = dx * ax + dy * ay + dz * az
+                    if policy == 1 or cp >= cos_c32:
+                        bx, by, bz = dx, dy, dz
+                    else:
+                        px, py, pz = dx - cp * ax, dy - cp * ay, dz - cp * az
+                        norm = np.sqrt(px * px + py * py + pz * pz)
+                        if norm > np.float32(1e-6):
+                            px, py, pz = px / norm, py / norm, pz / norm
+                            bx = np.float32(cos_cone * np.float64(ax) + sin_cone * np.float64(px))
+                            by = np.float32(cos_cone * np.float64(ay) + sin_cone * np.float64(py))
+                            bz = np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz))
+            approach[r, c, 0], approach[r, c, 1], approach[r, c, 2] = bx, by, bz
+            if not ok[r, c]:
+                continue
+            if eligible[r, c]:
+                nx, ny, nz = cup_normals[r, c, 0], cup_normals[r, c, 1], cup_normals[r, c, 2]
+            else:
+                nx, ny, nz = (method_normals[r, c, 0], method_normals[r, c, 1],
+                              method_normals[r, c, 2])
+            cos = abs(nx * bx + ny * by + nz * bz)
+            t = np.arccos(min(max(cos, zero), one))
+            theta[r, c] = t
+            g = one - min(max((t - tilt_lo) / tilt_span, zero), one)
+            score[r, c] = flat[r, c] * g
+    return approach, theta, score
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once, on a tiny input."""
     pts = np.zeros((3, 3, 3), dtype=np.float32)
@@ -795,6 +855,8 @@ def warm_up() -> None:
                  np.ones((3, 4), dtype=np.float32), np.float32(0.1))
     cube = np.array([[0.0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1.01]])
     plane_refine(cube, np.array([0.0, 0.0, -1.0]), 1.0, 0.1, 1)
+    tilt_scores(ok, ok, ok, pts, pts, np.zeros((3, 3), dtype=np.float32),
+                np.ones(3, dtype=np.float32), 2, 0.5, 0.8, np.float32(0.1), np.float32(0.2))
     sobel_normals(pts, ok, 1)
     spread_at(pts, ok, ok, 3, 2.0)
     cone_approaches(np.zeros((1, 3), dtype=np.float32), np.ones(3, dtype=np.float32), 0.5, 0.5,
