@@ -178,6 +178,7 @@ def score_object(
     others: np.ndarray | None = None,
     plane: Plane | None = None,
     _patches: list[Any] | None = None,
+    _box: tuple[int, int, int, int] | None = None,
 ) -> ObjectResult:
     """Score one instance mask of ``frame``; only its bounding box (plus a margin) is processed.
 
@@ -202,6 +203,8 @@ def score_object(
         Internal (parallel :func:`score_frame`): receives the score-map patch
         ``(r0, c0, ok, scores)`` instead of writing ``score_map``, so that the
         patches are written in object order.
+    _box : (x, y, w, h), optional
+        Internal: the mask's bounding rectangle (``cv2.boundingRect``), when known.
     """
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
@@ -219,7 +222,8 @@ def score_object(
     if mask.shape != (h, w):
         raise ValueError(f"mask has shape {mask.shape} but the frame is {h}x{w}")
     mask = np.ascontiguousarray(check_masks(mask[None], (h, w), name="mask")[0])
-    bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
+    # _box: the mask's bounding rectangle when score_frame has it already.
+    bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8)) if _box is None else _box
     box_mask = mask[br : br + bh, bc : bc + bw]
     box_valid = box_mask & valid_depth(depth[br : br + bh, bc : bc + bw])
     n_pixels = int(np.count_nonzero(box_mask))
@@ -501,6 +505,7 @@ def score_frame(
             frame, masks[i], a, params, method, index=i,
             label=None if labels is None else labels[i], rng=object_rng(seq, key),
             score_map=score_map, others=others, plane=plane, _patches=patches,
+            _box=(bc, br, bw, bh),
         )
 
     if workers <= 1:
