@@ -205,5 +205,6 @@ def test_version_names_the_core_dependencies():
     assert f"numpy {np.__version__}" in text and f"scipy {scipy.__version__}" in text
     assert f"click {version('click')}" in text
     assert f"opencv-python-headless {version('opencv-python-headless')}" in text
+    assert f"numba {version('numba')}" in text and f"zlib-ng {version('zlib-ng')}" in text
     p = sub("--version")
     assert p.returncode == 0 and b"numpy " in p.stdout and b"opencv-python-headless " in p.stdout

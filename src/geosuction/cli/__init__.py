@@ -73,7 +73,7 @@ HELP = {
 }
 
 #: The distributions ``--version`` reports beside geosuction's.
-VERSION_OF = ("numpy", "scipy", "opencv-python-headless", "click")
+VERSION_OF = ("numpy", "scipy", "opencv-python-headless", "click", "numba", "zlib-ng")
 
 LOGGER = "geosuction"
 _VERBOSITY_LEVELS = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}
