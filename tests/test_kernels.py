@@ -241,3 +241,29 @@ def test_square_window_planes_equal_the_box_filtered_moments(reference, side):
     np.testing.assert_allclose(n1[ok1], n0[ok0], atol=2e-5)
     np.testing.assert_allclose(r1[ok1], r0[ok0], rtol=1e-4, atol=1e-9)
     np.testing.assert_array_equal(c1[where], c0[where])  # exact counts
+
+
+def test_a_numba_that_fails_warns_once_and_the_reference_runs():
+    """Installed but broken (a compile error, an incompatible LLVM): one RuntimeWarning naming
+    the failure, then the numpy reference, and scoring still works."""
+    code = ("import warnings\n"
+            "import geosuction.kernels._numba as nb\n"
+            "def broken():\n"
+            "    raise RuntimeError('LLVM says no\\nsecond line')\n"
+            "nb.warm_up = broken\n"
+            "import geosuction as gs\n"
+            "from geosuction import kernels\n"
+            "from geosuction.analytic import Box, Plane, make_frame\n"
+            "with warnings.catch_warnings(record=True) as seen:\n"
+            "    warnings.simplefilter('always')\n"
+            "    first, second = kernels.backend(), kernels.backend()\n"
+            "f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.57), (0.10, 0.08, 0.06))],\n"
+            "               gs.Intrinsics(200.0, 200.0, 79.5, 59.5, 160, 120))\n"
+            "r = gs.score_frame(f, method='sobel', rng=0)\n"
+            "print(first, second, len(seen), seen[0].category.__name__, r.objects[0].grasp is not None)\n"
+            "print(seen[0].message)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    first_line, message = out.stdout.splitlines()[:2]
+    assert first_line.split() == ["numpy", "numpy", "1", "RuntimeWarning", "True"]
+    assert "RuntimeError: LLVM says no" in message and "numpy reference" in message
+    assert "second line" not in message
