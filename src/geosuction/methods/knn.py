@@ -24,7 +24,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from ..moments import local_planes, smallest_eigenvectors
@@ -326,6 +325,8 @@ def normals_knn(
 def _kdtree_moments(pts: np.ndarray, which: np.ndarray, k: int, workers: int,
                     mom: np.ndarray) -> None:
     """Exact k-nearest moments of ``pts[which]`` among all ``pts`` into ``mom[:, which]``."""
+    from scipy.spatial import cKDTree  # here, not at import: scipy.spatial costs ~0.25 s
+
     tree = cKDTree(pts)
     q = pts[which]
     # Thread start-up costs more than it saves on small batches.

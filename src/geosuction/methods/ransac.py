@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from .. import kernels
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
@@ -352,6 +351,8 @@ def _fill_strided(normals, rms, ok, valid, stride):
     rest = valid & ~ok
     if rest.any():
         # No evaluated node around: copy the nearest evaluated pixel.
+        from scipy import ndimage  # here, not at import (the stride option only)
+
         _, (ir, ic) = ndimage.distance_transform_edt(~ok, return_indices=True)
         normals[rest] = normals[ir[rest], ic[rest]]
         rms[rest] = rms[ir[rest], ic[rest]]
