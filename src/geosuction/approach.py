@@ -93,7 +93,8 @@ def approach_field(normals: np.ndarray, support_approach: np.ndarray, policy: st
         flat = fast.cone_approaches(np.ascontiguousarray(n.reshape(-1, 3)),
                                     np.ascontiguousarray(a_s), float(np.cos(cone_rad)),
                                     float(np.sin(cone_rad)), policy == "normal")
-        return flat.reshape(n.shape)
+        shaped: np.ndarray = flat.reshape(n.shape)
+        return shaped
     d = -n
     has = np.einsum("...i,...i->...", d, d) > 0.5
     if policy == "normal":

@@ -328,8 +328,8 @@ def check_masks(masks: Any, shape: tuple[int, int], name: str = "masks") -> Bool
         out: BoolArray = masks != 0
         return out
     if lo >= 0 and hi == 255 and bool(np.all((masks == 0) | (masks == 255))):
-        out = masks != 0
-        return out
+        out255: BoolArray = masks != 0
+        return out255
     raise ValueError(
         f"{name} must be bool, 0/1 or 0/255, got {masks.dtype} with values in "
         f"[{lo}, {hi}] (threshold them, or pass one (H, W) integer "

@@ -31,12 +31,13 @@ import math
 import os
 import stat
 import struct
+import types
 import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Literal, Mapping
+from typing import Any, Iterable, Iterator, Literal, Mapping, cast
 
 import numpy as np
 
@@ -71,12 +72,18 @@ DEFAULT_MAX_BYTES = 2 * 1024**3
 
 _NPY_MAGIC = b"\x93NUMPY"
 
+_inflate_lib: types.ModuleType
 try:  # zlib-ng inflates the same deflate streams 2-4x faster (docs/performance.md)
     from zlib_ng import zlib_ng as _inflate_lib
 except ImportError:  # pragma: no cover - a core dependency; the standard library otherwise
-    _inflate_lib = zlib  # type: ignore[assignment]
+    _inflate_lib = zlib
 #: The deflate errors a read can meet (either library's).
-_ZLIB_ERRORS: tuple[type[Exception], ...] = tuple({zlib.error, _inflate_lib.error})
+_ZLIB_ERRORS: tuple[type[Exception], ...] = (
+    (zlib.error,) if _inflate_lib is zlib else (zlib.error, _inflate_lib.error))
+#: What a damaged archive raises below read_frame's own checks (one line each, exit 2).
+_READ_ERRORS: tuple[type[Exception], ...] = (
+    zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, EOFError, OSError,
+    *_ZLIB_ERRORS)
 _ZIP_LOCAL_HEADER = struct.Struct("<4s2B4HL2L2H")  # zipfile's sizeFileHeader layout
 
 
@@ -642,8 +649,7 @@ def read_frame(
     except ValueError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else "invalid frame"
         raise ValueError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, EOFError,
-            OSError, *_ZLIB_ERRORS) as exc:
+    except _READ_ERRORS as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"{path.name}: not a readable .npz file ({first})") from None
 
@@ -695,7 +701,7 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
     if not rgb:
         meta["rgb_skipped"] = True
     return Frame(
-        rgb=arrays["rgb"] if rgb else None,
+        rgb=arrays["rgb"] if rgb else cast(Any, None),  # None: a depth-only frame
         depth_m=depth,
         intrinsics=intrinsics,
         masks=arrays.get("masks"),
