@@ -14,77 +14,9 @@ __all__ = ["window_sums_at", "disk_planes_at", "box_planes_at", "ransac_planes",
            "cone_approaches", "disk_average", "sobel_normals", "spread_at", "plane_counts",
            "plane_refine", "tilt_scores", "warm_up"]
 
-_SIG = ("Tuple((float64[:], float64[:, :]))"
-        "(float32[:, :, :], boolean[:, :], float64[:], int64[:], int64[:], int64[:], int64[:])")
-
-
-@njit(_SIG, cache=True, nogil=True, fastmath=False)
-def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
-    """Count and raw moment sums of the valid points in a row-convex window at given pixels.
-
-    The window around pixel (r, c) is, for row offset ``d - R`` (``R =
-    len(col_lo) // 2``), the columns ``c + col_lo[d] .. c + col_hi[d]``
-    (an empty row has ``col_lo > col_hi``); pixels outside the image count as
-    invalid. Sums are of the coordinates minus ``origin`` in float64, from
-    per-row prefix sums: two reads per window row, whatever its width.
-
-    Returns ``count (N,)`` and ``sums (N, 9)``: x, y, z, xx, xy, xz, yy, yz, zz.
-    """
-    h, w = valid.shape
-    prefix = np.zeros((h, w + 1, 10))
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    for r in range(h):
-        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = 0.0
-        for c in range(w):
-            if valid[r, c]:
-                x = np.float64(points[r, c, 0]) - ox
-                y = np.float64(points[r, c, 1]) - oy
-                z = np.float64(points[r, c, 2]) - oz
-                a0 += 1.0
-                a1 += x
-                a2 += y
-                a3 += z
-                a4 += x * x
-                a5 += x * y
-                a6 += x * z
-                a7 += y * y
-                a8 += y * z
-                a9 += z * z
-            p = prefix[r, c + 1]
-            p[0] = a0
-            p[1] = a1
-            p[2] = a2
-            p[3] = a3
-            p[4] = a4
-            p[5] = a5
-            p[6] = a6
-            p[7] = a7
-            p[8] = a8
-            p[9] = a9
-    n = rows.shape[0]
-    reach = col_lo.shape[0] // 2
-    count = np.zeros(n)
-    sums = np.zeros((n, 9))
-    acc = np.zeros(10)
-    for i in range(n):
-        r, c = rows[i], cols[i]
-        acc[:] = 0.0
-        for d in range(col_lo.shape[0]):
-            rr = r + d - reach
-            if rr < 0 or rr >= h:
-                continue
-            lo = max(c + col_lo[d], 0)
-            hi = min(c + col_hi[d], w - 1)
-            if hi < lo:
-                continue
-            top = prefix[rr, hi + 1]
-            bottom = prefix[rr, lo]
-            for k in range(10):
-                acc[k] += top[k] - bottom[k]
-        count[i] = acc[0]
-        for k in range(9):
-            sums[i, k] = acc[k + 1]
-    return count, sums
+_SIG = ("Tuple((float64[::1], float64[:, ::1]))"
+        "(float32[:, :, ::1], boolean[:, ::1], float64[::1], int64[::1], int64[::1], int64[::1],"
+        " int64[::1])")
 
 
 @njit("float64[:, :, ::1](float32[:, :, ::1], boolean[:, ::1], float64, float64, float64)",
@@ -122,6 +54,64 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
             p[8] = a8
             p[9] = a9
     return prefix
+
+
+@njit("UniTuple(float64, 3)(float32[:, :, ::1], boolean[:, ::1])", cache=True, nogil=True)
+def _valid_mean(points, valid):  # pragma: no cover - compiled
+    """The mean (float64) of the valid points: the origin the moment sums are centred on."""
+    h, w = valid.shape
+    ox = oy = oz = 0.0
+    nv = 0.0
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c]:
+                ox += np.float64(points[r, c, 0])
+                oy += np.float64(points[r, c, 1])
+                oz += np.float64(points[r, c, 2])
+                nv += 1.0
+    if nv > 0:
+        return ox / nv, oy / nv, oz / nv
+    return ox, oy, oz
+
+
+@njit(_SIG, cache=True, nogil=True, fastmath=False)
+def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
+    """Count and raw moment sums of the valid points in a row-convex window at given pixels.
+
+    The window around pixel (r, c) is, for row offset ``d - R`` (``R =
+    len(col_lo) // 2``), the columns ``c + col_lo[d] .. c + col_hi[d]``
+    (an empty row has ``col_lo > col_hi``); pixels outside the image count as
+    invalid. Sums are of the coordinates minus ``origin`` in float64, from
+    per-row prefix sums: two reads per window row, whatever its width.
+
+    Returns ``count (N,)`` and ``sums (N, 9)``: x, y, z, xx, xy, xz, yy, yz, zz.
+    """
+    h, w = valid.shape
+    prefix = _row_prefix(points, valid, origin[0], origin[1], origin[2])
+    n = rows.shape[0]
+    reach = col_lo.shape[0] // 2
+    count = np.zeros(n)
+    sums = np.zeros((n, 9))
+    acc = np.zeros(10)
+    for i in range(n):
+        r, c = rows[i], cols[i]
+        acc[:] = 0.0
+        for d in range(col_lo.shape[0]):
+            rr = r + d - reach
+            if rr < 0 or rr >= h:
+                continue
+            lo = max(c + col_lo[d], 0)
+            hi = min(c + col_hi[d], w - 1)
+            if hi < lo:
+                continue
+            top = prefix[rr, hi + 1]
+            bottom = prefix[rr, lo]
+            for k in range(10):
+                acc[k] += top[k] - bottom[k]
+        count[i] = acc[0]
+        for k in range(9):
+            sums[i, k] = acc[k + 1]
+    return count, sums
 
 
 _TOO_FEW, _DEGENERATE, _NOT_FINITE, _SOLVED = 0, 1, 2, 3
@@ -189,6 +179,26 @@ def _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, ox, oy, oz,
             np.float32(np.sqrt(max(lam, 0.0) * s)))
 
 
+@njit("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
+      " float32[:, ::1]))(int64, int64)", cache=True, nogil=True)
+def _plane_outputs(h, w):  # pragma: no cover - compiled
+    """Empty plane outputs on an (h, w) grid: normals, rms (inf), ok, degenerate, count."""
+    return (np.zeros((h, w, 3), dtype=np.float32), np.full((h, w), np.inf, dtype=np.float32),
+            np.zeros((h, w), dtype=np.bool_), np.zeros((h, w), dtype=np.bool_),
+            np.zeros((h, w), dtype=np.float32))
+
+
+@njit(inline="always", nogil=True)
+def _store(status, x, y, z, r, r0, c0, normals, rms, ok, degenerate):  # pragma: no cover
+    """Write one window's solve into the plane outputs (inlined into the loops)."""
+    if status == _DEGENERATE:
+        degenerate[r0, c0] = True
+    elif status == _SOLVED:
+        normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
+        rms[r0, c0] = r
+        ok[r0, c0] = True
+
+
 _BOX_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
             " float32[:, ::1]))"
             "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)")
@@ -203,17 +213,7 @@ def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - 
     the valid points. The same outputs as :func:`disk_planes_at`.
     """
     h, w = valid.shape
-    ox = oy = oz = 0.0
-    nv = 0.0
-    for r in range(h):
-        for c in range(w):
-            if valid[r, c]:
-                ox += np.float64(points[r, c, 0])
-                oy += np.float64(points[r, c, 1])
-                oz += np.float64(points[r, c, 2])
-                nv += 1.0
-    if nv > 0:
-        ox, oy, oz = ox / nv, oy / nv, oz / nv
+    ox, oy, oz = _valid_mean(points, valid)
     table = np.zeros((h + 1, w + 1, 10))
     row = np.zeros(10)
     for r in range(h):
@@ -235,11 +235,7 @@ def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - 
                 row[9] += z * z
             for k in range(10):
                 table[r + 1, c + 1, k] = table[r, c + 1, k] + row[k]
-    normals = np.zeros((h, w, 3), dtype=np.float32)
-    rms = np.full((h, w), np.inf, dtype=np.float32)
-    ok = np.zeros((h, w), dtype=np.bool_)
-    degenerate = np.zeros((h, w), dtype=np.bool_)
-    count = np.zeros((h, w), dtype=np.float32)
+    normals, rms, ok, degenerate, count = _plane_outputs(h, w)
     for r0 in range(h):
         ra, rb = max(r0 - half, 0), min(r0 + half, h - 1) + 1
         for c0 in range(w):
@@ -255,12 +251,7 @@ def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - 
                 (t11[5] - t01[5]) - (t10[5] - t00[5]), (t11[6] - t01[6]) - (t10[6] - t00[6]),
                 (t11[7] - t01[7]) - (t10[7] - t00[7]), (t11[8] - t01[8]) - (t10[8] - t00[8]),
                 (t11[9] - t01[9]) - (t10[9] - t00[9]), ox, oy, oz, min_count)
-            if status == _DEGENERATE:
-                degenerate[r0, c0] = True
-            elif status == _SOLVED:
-                normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
-                rms[r0, c0] = rr
-                ok[r0, c0] = True
+            _store(status, x, y, z, rr, r0, c0, normals, rms, ok, degenerate)
     return normals, rms, ok, degenerate, count
 
 
@@ -288,23 +279,9 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
     float32`` (0 outside ``where``).
     """
     h, w = valid.shape
-    ox = oy = oz = 0.0
-    nv = 0.0
-    for r in range(h):
-        for c in range(w):
-            if valid[r, c]:
-                ox += np.float64(points[r, c, 0])
-                oy += np.float64(points[r, c, 1])
-                oz += np.float64(points[r, c, 2])
-                nv += 1.0
-    if nv > 0:
-        ox, oy, oz = ox / nv, oy / nv, oz / nv
+    ox, oy, oz = _valid_mean(points, valid)
     prefix = _row_prefix(points, valid, ox, oy, oz)
-    normals = np.zeros((h, w, 3), dtype=np.float32)
-    rms = np.full((h, w), np.inf, dtype=np.float32)
-    ok = np.zeros((h, w), dtype=np.bool_)
-    degenerate = np.zeros((h, w), dtype=np.bool_)
-    count = np.zeros((h, w), dtype=np.float32)
+    normals, rms, ok, degenerate, count = _plane_outputs(h, w)
     reach = col_lo.shape[0] // 2
     flat = prefix.ravel()
     row_len = (w + 1) * 10
@@ -357,12 +334,7 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
             count[r0, c0] = s0
             status, x, y, z, r = _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9,
                                                ox, oy, oz, min_count)
-            if status == _DEGENERATE:
-                degenerate[r0, c0] = True
-            elif status == _SOLVED:
-                normals[r0, c0, 0], normals[r0, c0, 1], normals[r0, c0, 2] = x, y, z
-                rms[r0, c0] = r
-                ok[r0, c0] = True
+            _store(status, x, y, z, r, r0, c0, normals, rms, ok, degenerate)
     return normals, rms, ok, degenerate, count
 
 
