@@ -267,3 +267,19 @@ def test_a_numba_that_fails_warns_once_and_the_reference_runs():
     assert first_line.split() == ["numpy", "numpy", "1", "RuntimeWarning", "True"]
     assert "RuntimeError: LLVM says no" in message and "numpy reference" in message
     assert "second line" not in message
+
+
+def test_a_cold_cache_is_announced_before_the_compile(tmp_path, monkeypatch):
+    """The first use compiles for seconds: a warning says so before it starts."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not kernels._cache_is_warm()
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "_numba.disk_planes_at-1.py311.nbi").write_bytes(b"")
+    assert kernels._cache_is_warm()
+    code = ("import logging, geosuction.kernels as k\n"
+            "logging.basicConfig(level=logging.WARNING, format='%(name)s: %(message)s')\n"
+            "k._cache_is_warm = lambda: False\n"
+            "print(k.backend())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "numba"
+    assert "geosuction.kernels: compiling geosuction's numba kernels: once" in out.stderr

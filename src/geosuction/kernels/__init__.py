@@ -13,10 +13,12 @@ True
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
 import warnings
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -26,6 +28,7 @@ __all__ = ["backend", "compiled", "compile_seconds", "ENV"]
 #: imports) or ``numpy`` (the reference implementations).
 ENV = "GEOSUCTION_KERNELS"
 
+logger = logging.getLogger(__name__)
 _lock = threading.Lock()
 _module: ModuleType | None = None
 _failed: str | None = None
@@ -50,6 +53,9 @@ def compiled() -> Any:
     with _lock:
         if _module is None and _failed is None:
             t = time.perf_counter()
+            if not _cache_is_warm():
+                logger.warning("compiling geosuction's numba kernels: once, about 10-20 s; "
+                               "later runs load them from the cache")
             try:
                 from . import _numba
 
@@ -65,6 +71,21 @@ def compiled() -> Any:
                 _module = _numba
                 _compile_s = time.perf_counter() - t
     return _module
+
+
+def _cache_is_warm() -> bool:
+    """Whether numba's cache of the kernels is there (beside the module, or in NUMBA_CACHE_DIR)."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    # numba caches in NUMBA_CACHE_DIR when it is set, else beside the module (or,
+    # where that is not writable, in a user cache this check does not look at).
+    places = [Path(env)] if env else [Path(__file__).with_name("__pycache__")]
+    for place in places:
+        try:
+            if next(place.rglob("_numba.*.nbi"), None) is not None:
+                return True
+        except OSError:
+            continue
+    return False
 
 
 def compile_seconds() -> float | None:
