@@ -280,6 +280,10 @@ def test_a_cold_cache_is_announced_before_the_compile(tmp_path, monkeypatch):
             "logging.basicConfig(level=logging.WARNING, format='%(name)s: %(message)s')\n"
             "k._cache_is_warm = lambda: False\n"
             "print(k.backend())\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # the warm cache
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=env)
     assert out.stdout.strip() == "numba"
     assert "geosuction.kernels: compiling geosuction's numba kernels: once" in out.stderr
