@@ -74,9 +74,9 @@ def test_a_kernel_that_is_not_row_convex_takes_the_reference_path(reference):
     ring = disk_kernel(5.0)
     ring[3:-3, 3:-3] = 0.0  # rows with two runs
     use_reference()
-    n0, r0, _, ok0 = local_planes(points, valid, ring)
+    _, r0, _, ok0 = local_planes(points, valid, ring)
     use_compiled()
-    n1, r1, _, ok1 = local_planes(points, valid, ring)
+    _, r1, _, ok1 = local_planes(points, valid, ring)
     np.testing.assert_array_equal(ok0, ok1)
     np.testing.assert_array_equal(r0, r1)  # the same code ran
 

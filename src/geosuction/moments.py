@@ -22,7 +22,7 @@ import numpy as np
 
 from . import kernels
 
-__all__ = ["smallest_eigenvectors", "window_moments", "local_planes", "disk_spans"]
+__all__ = ["disk_spans", "local_planes", "smallest_eigenvectors", "window_moments"]
 
 
 def smallest_eigenvectors(
@@ -182,9 +182,10 @@ def local_planes(
     filtered (a cup-plane query on an object's interior skips the crop's
     margin); the sums are centred on the mean of all valid points, as in
     :func:`window_moments`, so the result does not depend on that box (but
-    for rounding). A disk (any odd 0/1 kernel whose rows are single runs) goes to the
-    compiled backend when it is in use (:mod:`geosuction.kernels`): moments
-    from row prefix sums at the ``where`` pixels only; same planes to rounding.
+    for rounding). With the compiled backend (:mod:`geosuction.kernels`) a
+    square window is solved from a summed-area table and a disk (any odd 0/1
+    kernel whose rows are single runs) from row prefix sums, at the
+    ``where`` pixels only: the same planes to rounding.
 
     Parameters
     ----------
@@ -222,7 +223,8 @@ def local_planes(
     r0, r1 = max(br - ry, 0), min(br + bh + ry, h)
     c0, c1 = max(bc - rx, 0), min(bc + bw + rx, w)
     box = (slice(r0, r1), slice(c0, c1))
-    spans = _square_spans(int(kernel)) if isinstance(kernel, (int, np.integer)) else _row_spans(kernel)
+    square = isinstance(kernel, (int, np.integer))
+    spans = _square_spans(int(kernel)) if square else _row_spans(kernel)
     fast = kernels.compiled() if spans is not None else None
     if fast is not None:
         # The compiled path: moments only at the pixels solved (row prefix
@@ -230,7 +232,7 @@ def local_planes(
         # pass; the same planes to rounding. The sums are centred on the mean
         # of the box's valid points (the rounding of the sums is all it sets).
         pts_b, valid_b = np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box])
-        if isinstance(kernel, (int, np.integer)):  # a square: a summed-area table, O(1)
+        if square:  # a summed-area table: O(1) in the side
             nrm, rms_b, ok_b, degenerate, cnt = fast.box_planes_at(
                 pts_b, valid_b, np.ascontiguousarray(where[box]), int(kernel) // 2,
                 float(min_count))

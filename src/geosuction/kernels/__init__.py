@@ -22,7 +22,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["backend", "compiled", "compile_seconds", "ENV"]
+__all__ = ["ENV", "backend", "compile_seconds", "compiled", "failure"]
 
 #: Environment variable choosing the backend: ``numba`` (default when numba
 #: imports) or ``numpy`` (the reference implementations).

@@ -10,9 +10,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["window_sums_at", "disk_planes_at", "box_planes_at", "ransac_planes",
-           "cone_approaches", "disk_average", "sobel_normals", "spread_at", "plane_counts",
-           "plane_refine", "tilt_scores", "warm_up"]
+__all__ = [
+    "box_planes_at",
+    "cone_approaches",
+    "disk_average",
+    "disk_planes_at",
+    "plane_counts",
+    "plane_refine",
+    "ransac_planes",
+    "sobel_normals",
+    "spread_at",
+    "tilt_scores",
+    "warm_up",
+    "window_sums_at",
+]
 
 _SIG = ("Tuple((float64[::1], float64[:, ::1]))"
         "(float32[:, :, ::1], boolean[:, ::1], float64[::1], int64[::1], int64[::1], int64[::1],"
@@ -396,9 +407,7 @@ def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # 
             count += 1 if dx * dx + dy * dy + dz * dz <= r2 else 0
         cf = np.float32(count)
         for j in range(n_samp):
-            q = np.int64(uniform[i, j] * cf)
-            if q > count - 1:
-                q = count - 1
+            q = min(np.int64(uniform[i, j] * cf), count - 1)
             sx[j] = rx[q]
             sy[j] = ry[q]
             sz[j] = rz[q]
