@@ -475,6 +475,30 @@ def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # 
     return normals, rms, good
 
 
+@njit(inline="always", nogil=True)
+def _approach_of(nx, ny, nz, ax, ay, az, cos_cone, sin_cone, free):  # pragma: no cover
+    """One pixel's approach for a float32 normal ``n`` and support approach ``a``.
+
+    Minus the normal (``free``, or inside the cone), else the cone's edge
+    towards it (in float64, as the reference); the support approach for a
+    zero normal or one exactly opposite it.
+    """
+    dx, dy, dz = -nx, -ny, -nz
+    if not dx * dx + dy * dy + dz * dz > np.float32(0.5):
+        return ax, ay, az
+    c = dx * ax + dy * ay + dz * az
+    if free or c >= np.float32(cos_cone):
+        return dx, dy, dz
+    px, py, pz = dx - c * ax, dy - c * ay, dz - c * az
+    norm = np.sqrt(px * px + py * py + pz * pz)
+    if not norm > np.float32(1e-6):  # exactly opposite the support approach
+        return ax, ay, az
+    px, py, pz = px / norm, py / norm, pz / norm
+    return (np.float32(cos_cone * np.float64(ax) + sin_cone * np.float64(px)),
+            np.float32(cos_cone * np.float64(ay) + sin_cone * np.float64(py)),
+            np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz)))
+
+
 @njit("float32[:, ::1](float32[:, ::1], float32[::1], float64, float64, boolean)",
       cache=True, nogil=True)
 def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no cover - compiled
@@ -488,28 +512,9 @@ def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no c
     n = normals.shape[0]
     out = np.empty((n, 3), dtype=np.float32)
     ax, ay, az = support[0], support[1], support[2]
-    cos_c32 = np.float32(cos_cone)
     for i in range(n):
-        dx, dy, dz = -normals[i, 0], -normals[i, 1], -normals[i, 2]
-        if not dx * dx + dy * dy + dz * dz > np.float32(0.5):
-            out[i, 0], out[i, 1], out[i, 2] = ax, ay, az
-            continue
-        if free:
-            out[i, 0], out[i, 1], out[i, 2] = dx, dy, dz
-            continue
-        c = dx * ax + dy * ay + dz * az
-        if c >= cos_c32:
-            out[i, 0], out[i, 1], out[i, 2] = dx, dy, dz
-            continue
-        px, py, pz = dx - c * ax, dy - c * ay, dz - c * az
-        norm = np.sqrt(px * px + py * py + pz * pz)
-        if not norm > np.float32(1e-6):  # exactly opposite the support approach
-            out[i, 0], out[i, 1], out[i, 2] = ax, ay, az
-            continue
-        px, py, pz = px / norm, py / norm, pz / norm
-        out[i, 0] = np.float32(cos_cone * np.float64(ax) + sin_cone * np.float64(px))
-        out[i, 1] = np.float32(cos_cone * np.float64(ay) + sin_cone * np.float64(py))
-        out[i, 2] = np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz))
+        out[i, 0], out[i, 1], out[i, 2] = _approach_of(
+            normals[i, 0], normals[i, 1], normals[i, 2], ax, ay, az, cos_cone, sin_cone, free)
     return out
 
 
@@ -787,26 +792,15 @@ def tilt_scores(ok, eligible, solved, method_normals, cup_normals, flat, support
     theta = np.zeros((h, w), dtype=np.float32)
     score = np.zeros((h, w), dtype=np.float32)
     ax, ay, az = support[0], support[1], support[2]
-    cos_c32 = np.float32(cos_cone)
     one = np.float32(1.0)
     zero = np.float32(0.0)
     for r in range(h):
         for c in range(w):
             bx, by, bz = ax, ay, az
             if policy != 0 and solved[r, c]:
-                dx, dy, dz = -cup_normals[r, c, 0], -cup_normals[r, c, 1], -cup_normals[r, c, 2]
-                if dx * dx + dy * dy + dz * dz > np.float32(0.5):
-                    cp = dx * ax + dy * ay + dz * az
-                    if policy == 1 or cp >= cos_c32:
-                        bx, by, bz = dx, dy, dz
-                    else:
-                        px, py, pz = dx - cp * ax, dy - cp * ay, dz - cp * az
-                        norm = np.sqrt(px * px + py * py + pz * pz)
-                        if norm > np.float32(1e-6):
-                            px, py, pz = px / norm, py / norm, pz / norm
-                            bx = np.float32(cos_cone * np.float64(ax) + sin_cone * np.float64(px))
-                            by = np.float32(cos_cone * np.float64(ay) + sin_cone * np.float64(py))
-                            bz = np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz))
+                bx, by, bz = _approach_of(cup_normals[r, c, 0], cup_normals[r, c, 1],
+                                          cup_normals[r, c, 2], ax, ay, az, cos_cone, sin_cone,
+                                          policy == 1)
             approach[r, c, 0], approach[r, c, 1], approach[r, c, 2] = bx, by, bz
             if not ok[r, c]:
                 continue
