@@ -341,14 +341,14 @@ def score_object(
     # The approach of every candidate, the tilt term, the point score.
     t = time.perf_counter()
     fast = kernels.compiled()
-    if fast is not None and f.dtype == np.float32:  # one compiled pass, the same steps
+    if fast is not None:  # one compiled pass, the same steps
         a_field, theta, s = fast.tilt_scores(
             np.ascontiguousarray(ok),
             np.ascontiguousarray(eligible if cup_normals is not None else np.zeros_like(ok)),
             solved,
             np.ascontiguousarray(est.normals, dtype=np.float32),
             np.zeros_like(est.normals, dtype=np.float32) if cup_normals is None else cup_normals,
-            np.ascontiguousarray(f), a_s.astype(np.float32),
+            np.ascontiguousarray(f, dtype=np.float32), a_s.astype(np.float32),
             {"support": 0, "normal": 1, "cone": 2}[params.approach],
             float(np.cos(params.cone_rad)), float(np.sin(params.cone_rad)),
             np.float32(params.max_tilt_rad - params.tilt_band_rad),
