@@ -1,7 +1,7 @@
 """Seeded analytic scenes for the benchmarks (public API only).
 
 Boxes and slabs on a slightly tilted table, ray-cast by
-:func:`geosuction.analytic.make_frame` with Gaussian axial depth noise, seen
+:func:`tools.analytic.make_frame` with Gaussian axial depth noise, seen
 by a RealSense-D455-like camera at 1280x720 or 848x480. Object sizes are
 chosen so that each box's mask has about ``target_px`` pixels; the actual
 counts are reported by the benchmarks.
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from geosuction import Frame, Intrinsics, read_frame
-from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, rotation_matrix
 
 #: (width, height) -> focal length in pixels (D455-like, ~87 deg horizontal FOV; the
 #: 12 MP camera has the same field of view, so the same scene is ~10x the pixels).
@@ -94,7 +94,7 @@ def box_scene_fast(width: int, height: int, n_objects: int, target_px: int,
     (``analytic.Box.intersect`` on the rays of the box's image rectangle), so
     12 MP scenes render in seconds instead of a minute.
     """
-    from geosuction.analytic import rays
+    from tools.analytic import rays
 
     rng = np.random.default_rng(seed)
     K = camera(width, height)

@@ -31,7 +31,7 @@ METHODS = ["sobel", "knn", "ransac"]
 _CHILD = r"""
 import gc, json, resource, sys
 import geosuction as gs
-from geosuction.analytic import Box, Plane, make_frame
+from tools.analytic import Box, Plane, make_frame
 
 
 def status(key):

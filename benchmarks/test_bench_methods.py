@@ -26,7 +26,7 @@ from _scenes import (
 from paper_style import score_object_paper_style
 
 import geosuction as gs
-from geosuction.analytic import rotation_matrix
+from tools.analytic import rotation_matrix
 from geosuction.params import params_from_mapping, preset
 from geosuction.scene import estimate_approach
 

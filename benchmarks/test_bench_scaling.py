@@ -16,7 +16,7 @@ from _registry import RESULTS, record
 from _scenes import box_scene
 
 import geosuction as gs
-from geosuction.analytic import rotation_matrix
+from tools.analytic import rotation_matrix
 
 METHODS = ["sobel", "knn", "ransac"]
 SIZES = [1000, 3000, 10000, 30000, 100000, 200000]

@@ -43,7 +43,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics, write_frame
-from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, rotation_matrix
 from geosuction.batch import score_frames
 
 METHOD = "sobel"

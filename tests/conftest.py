@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics
-from geosuction.analytic import Box, Plane, make_frame
+from tools.analytic import Box, Plane, make_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 

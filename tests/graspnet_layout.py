@@ -1,7 +1,7 @@
 """Write a tiny GraspNet-1Billion scene folder, in the dataset's exact layout, for the tests.
 
 A table (z = 0 of the table frame) with two boxes, seen by a camera that moves
-between views; rendered with geosuction.analytic and written the way the
+between views; rendered with tools.analytic and written the way the
 dataset stores it: ``rgb/%04d.png`` (8-bit, BGR on disk as OpenCV writes it),
 ``depth/%04d.png`` (uint16, ``factor_depth`` units per metre), ``label/%04d.png``
 (uint8, 0 background, value v = object v - 1), ``meta/%04d.mat``
@@ -18,7 +18,7 @@ import numpy as np
 import scipy.io
 
 from geosuction import Intrinsics
-from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, rotation_matrix
 
 K = Intrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
 #: Boxes in the table frame: (label value, centre, size, box2table rotation). The first stands
@@ -49,7 +49,7 @@ def render_view(view: int, *, empty: bool = False):
     if not empty:
         prims += [Box(tuple(R @ np.array(c) + t), s, R @ Rb) for _, c, s, Rb in BOXES]
     frame = make_frame(prims, K)
-    from geosuction.analytic import render
+    from tools.analytic import render
 
     _, ids = render(prims, K)
     return frame, ids

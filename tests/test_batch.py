@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics, read_frame, score_frame, write_frame
-from geosuction.analytic import Box, Plane, Sphere, make_frame
+from tools.analytic import Box, Plane, Sphere, make_frame
 from geosuction.batch import (FrameReport, expand_sources, frame_name, frame_seed, iter_sources,
                               score_frames)
 

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from geosuction import Intrinsics, write_frame
-from geosuction.analytic import Box, Plane, make_frame
+from tools.analytic import Box, Plane, make_frame
 from geosuction.cli import cli
 
 from .conftest import ROOT

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from geosuction import Intrinsics, write_frame
-from geosuction.analytic import Box, Plane, Sphere, make_frame
+from tools.analytic import Box, Plane, Sphere, make_frame
 from geosuction.cli import cli
 
 from .conftest import ROOT

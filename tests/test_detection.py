@@ -149,7 +149,7 @@ def test_missing_extras_name_their_pip_commands():
         "import sys\n"
         "sys.modules['torch'] = None; sys.modules['google.genai'] = None\n"
         "from geosuction.perception import detect_frame\n"
-        "from geosuction.analytic import make_frame, Plane\n"
+        "from tools.analytic import make_frame, Plane\n"
         "from geosuction import Intrinsics\n"
         "K = Intrinsics(100., 100., 31.5, 23.5, 64, 48)\n"
         "f = make_frame([Plane((0, 0, -1), 0.5)], K, object_ids=[])\n"

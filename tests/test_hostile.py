@@ -26,8 +26,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import geosuction as gs
-from geosuction.analytic import Box, Plane, Sphere, render, rotation_matrix
-from geosuction.fuzz import check_result
+from tools.analytic import Box, Plane, Sphere, render, rotation_matrix
+from tools.fuzz import check_result
 from geosuction.io import check_output_paths, read_frame, write_frame, write_json
 from geosuction.params import params_from_mapping
 from geosuction.pipeline import score_object

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geosuction import Intrinsics, depth_to_points
-from geosuction.analytic import Plane, render, rotation_matrix
+from tools.analytic import Plane, render, rotation_matrix
 from geosuction.cloud import orient_to_camera
 from geosuction.methods.knn import normals_knn, normals_pca_window
 from geosuction.methods.sobel import normals_sobel, normals_sobel_pixel
@@ -189,7 +189,7 @@ def test_exact_knn_certificate_on_a_non_planar_scene():
     a noisy sphere on a tilted plane with a step (curvature, edges, depth jumps)."""
     from scipy.spatial import cKDTree
 
-    from geosuction.analytic import Box, Sphere
+    from tools.analytic import Box, Sphere
 
     K = Intrinsics(500.0, 500.0, 63.5, 47.5, 128, 96)
     n = rotation_matrix((1, 0, 0), np.radians(25)) @ np.array([0.0, 0.0, -1.0])

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geosuction import METHODS, Intrinsics, ScoringParams, score_frame
-from geosuction.analytic import Box, Cylinder, Plane, Sphere, make_frame, rotation_matrix
+from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, rotation_matrix
 
 K = Intrinsics(400.0, 400.0, 99.5, 79.5, 200, 160)
 ALL = sorted(METHODS)

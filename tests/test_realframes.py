@@ -21,7 +21,7 @@ from click.testing import CliRunner
 from scipy.stats import binomtest
 
 from geosuction import Intrinsics, ScoringParams, read_frame, write_frame
-from geosuction.analytic import Box, Plane, make_frame, render, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, render, rotation_matrix
 from geosuction.cli import cli
 from geosuction.evaluate import realframes as rf
 from geosuction.evaluate.realframes import (

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from geosuction import METHODS, Intrinsics, read_frame, score_frame, write_frame
-from geosuction.analytic import Box, Cylinder, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Cylinder, Plane, make_frame, rotation_matrix
 
 K = Intrinsics(250.0, 250.0, 63.5, 47.5, 128, 96)
 SCENE = [Plane((0, 0, -1.0), 0.6), Box((-0.03, 0, 0.57), (0.05, 0.05, 0.06)),

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics, depth_to_points
-from geosuction.analytic import Box, Plane, Sphere, make_frame, render, rotation_matrix
+from tools.analytic import Box, Plane, Sphere, make_frame, render, rotation_matrix
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics, ScoringParams, score_frame
-from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, rotation_matrix
 from geosuction.params import params_from_mapping, preset
 from geosuction.pipeline import object_context, score_object
 from geosuction.pose import approach_frame

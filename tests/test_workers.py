@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from geosuction import METHODS, Intrinsics, read_frame, score_frame
-from geosuction.analytic import Box, Plane, make_frame, rotation_matrix
+from tools.analytic import Box, Plane, make_frame, rotation_matrix
 
 from .conftest import realdata_files
 

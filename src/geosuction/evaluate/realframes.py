@@ -604,9 +604,9 @@ def check_grasp(frame: Frame, mask: np.ndarray, point: Any, approach: Any, *,
 
     Examples
     --------
-    >>> from geosuction import Intrinsics
-    >>> from geosuction.analytic import Plane, make_frame
-    >>> f = make_frame([Plane((0, 0, -1), 0.5)], Intrinsics(300, 300, 79.5, 59.5, 160, 120))
+    >>> from geosuction import Frame, Intrinsics
+    >>> f = Frame.from_arrays(np.zeros((120, 160, 3), np.uint8), np.full((120, 160), 0.5, np.float32),
+    ...                       Intrinsics(300, 300, 79.5, 59.5, 160, 120))
     >>> m = np.ones(f.shape, bool)
     >>> check_grasp(f, m, (80, 60), (0, 0, 1)).passed
     True

@@ -1,9 +1,14 @@
 """Analytic scenes ray-cast to exact depth: planes, boxes, spheres, cylinders.
 
-Numpy only; used by the tests (known answers), the benchmarks and the shipped
-example frame. Every primitive is intersected with the pixel rays of an
-:class:`~geosuction.frame.Intrinsics` in the camera frame; the nearest hit wins.
+Numpy only; used by the tests (known answers), the benchmarks, the fuzzer
+(``python -m tools.fuzz``) and the shipped example frame
+(``python -m tools.make_example_frame``). A harness beside the package, not in
+it: it lives in the source checkout's ``tools/`` and is not installed (0.1.0
+shipped it as ``geosuction.analytic``). Every primitive is intersected with the
+pixel rays of an :class:`~geosuction.frame.Intrinsics` in the camera frame; the
+nearest hit wins.
 
+>>> from geosuction import Intrinsics
 >>> K = Intrinsics(500.0, 500.0, 32.0, 24.0, 64, 48)
 >>> depth, ids = render([Plane((0, 0, -1), 1.0)], K)
 >>> float(depth[0, 0]), int(ids[0, 0])
@@ -16,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .frame import Frame, Intrinsics
+from geosuction.frame import Frame, Intrinsics
 
 __all__ = [
     "Plane",
@@ -187,4 +192,5 @@ def make_frame(
                     0.5, 1.0) if (depth > 0).any() else 1.0
     rgb = (rgb * np.asarray(shade)[..., None]).astype(np.uint8)
     return Frame(rgb=rgb, depth_m=depth, intrinsics=intrinsics, masks=masks,
+                 # the provenance label evaluate.realframes recognises (kept from 0.1.0)
                  labels=labels, meta={"source": "geosuction.analytic"})

@@ -5,7 +5,7 @@ intrinsics) carrying three boxes (one tilted 25 degrees), a tilted slab, a
 lying cylinder and a sphere, with 0.5 mm Gaussian depth noise and one
 instance mask per object. Deterministic (seed 7).
 
-    python examples/make_example_frame.py            # writes examples/data/boxes_on_plane.npz
+    python -m tools.make_example_frame               # from the checkout root; writes examples/data/boxes_on_plane.npz
     geosuction score examples/data/boxes_on_plane.npz --overlay boxes.png
 """
 
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from geosuction import Intrinsics, write_frame
-from geosuction.analytic import Box, Cylinder, Plane, Sphere, make_frame, rotation_matrix
+from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, rotation_matrix
 
-OUT = Path(__file__).parent / "data" / "boxes_on_plane.npz"
+OUT = Path(__file__).resolve().parents[1] / "examples" / "data" / "boxes_on_plane.npz"
 
 
 def main() -> None:

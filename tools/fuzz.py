@@ -1,4 +1,7 @@
-"""Random-frame fuzzing of the scorer: ``python -m geosuction.fuzz --frames 10000``.
+"""Random-frame fuzzing of the scorer: ``python -m tools.fuzz --frames 10000``.
+
+Run from the root of a source checkout (``tools/`` is beside the package and
+not installed; 0.1.0 shipped it as ``python -m geosuction.fuzz``).
 
 Each frame ``i`` is drawn from its own stream ``SeedSequence([seed, i])``, so a
 failure is reproduced alone with ``--start i --frames 1``. A frame is an
@@ -43,10 +46,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from geosuction.frame import Frame, Intrinsics
+from geosuction.params import ScoringParams, preset
+from geosuction.pipeline import METHODS, score_frame
+
 from .analytic import Box, Cylinder, Plane, Sphere, render, rotation_matrix
-from .frame import Frame, Intrinsics
-from .params import ScoringParams, preset
-from .pipeline import METHODS, score_frame
 
 __all__ = ["random_frame", "check_result", "run", "main", "FuzzCase", "FuzzReport"]
 
@@ -509,7 +513,7 @@ def _limit_memory(mb: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m geosuction.fuzz", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.fuzz", description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=1000, help="frames per method (default 1000)")
     ap.add_argument("--method", default="all", help=f"one of {sorted(METHODS)} or 'all'")
     ap.add_argument("--seed", type=int, default=0)
