@@ -48,3 +48,78 @@ def test_import_linter_contracts_hold():
     out = subprocess.run([exe], cwd=root, capture_output=True, text=True)
     assert out.returncode == 0, out.stdout[-2000:]
     assert "0 broken" in out.stdout
+
+
+# ---------------------------------------------------------------- extras and harnesses (issue 21 item 5)
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+NO_OPEN3D = "import sys; sys.modules['open3d'] = None\n"
+
+
+def _run(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          timeout=300)
+
+
+def test_synth_without_open3d_is_a_polite_importerror():
+    out = _run(NO_OPEN3D + "import geosuction.synth")
+    assert out.returncode == 1
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("ImportError:") and "pip install 'geosuction[sim]'" in last, out.stderr
+
+
+def test_evaluate_experiments_need_sim_but_the_real_frame_judge_does_not():
+    code = NO_OPEN3D + (
+        "import geosuction.evaluate as ev\n"
+        "from geosuction.evaluate.realframes import evaluate_frames, check_grasp\n"
+        "print('judge', callable(evaluate_frames), callable(ev.evaluate_seal))\n"
+        "for stmt in ('ev.run_grasp', 'import geosuction.evaluate.experiments'):\n"
+        "    try:\n"
+        "        exec(stmt)\n"
+        "    except ImportError as e:\n"
+        "        print('refused', \"pip install 'geosuction[sim]'\" in str(e))\n"
+    )
+    out = _run(code)
+    assert out.stdout.split("\n")[:3] == ["judge True True", "refused True", "refused True"], (
+        out.stdout + out.stderr)
+
+
+def test_geosuction_evaluate_runs_without_the_sim_extra():
+    """The core ``geosuction evaluate`` command reads only the real-frame judge."""
+    frame = ROOT / "examples" / "data" / "boxes_on_plane.npz"
+    code = NO_OPEN3D + (
+        "from geosuction.cli import cli\n"
+        f"cli(['evaluate', {str(frame)!r}, '--method', 'sobel', '--preset', 'default', '--json'],"
+        " standalone_mode=False)\n"
+    )
+    out = _run(code)  # open3d unimportable: any import of it would raise
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout)["summary"]["methods"][0]["objects"] == 6
+
+
+def test_harnesses_are_not_in_the_package():
+    import importlib.util
+
+    for name in ("geosuction.fuzz", "geosuction.analytic"):
+        assert importlib.util.find_spec(name) is None, name
+    src = ROOT / "src" / "geosuction"
+    assert not (src / "fuzz.py").exists() and not (src / "analytic.py").exists()
+    import ast
+
+    for path in src.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
+                     else [])
+            assert not any(n == "tools" or n.startswith("tools.") for n in names), path
+
+
+def test_the_fuzzer_runs_from_the_checkout():
+    out = subprocess.run([sys.executable, "-m", "tools.fuzz", "--frames", "1", "--method", "sobel",
+                          "--quiet", "--seed", "7"], capture_output=True, text=True, cwd=ROOT,
+                         timeout=300)
+    assert out.returncode in (0, 1), out.stderr[-2000:]
+    assert out.stdout.splitlines()[-1].startswith("fuzz: seed 7, frames 0..0, methods sobel: 1 runs")
+    usage = subprocess.run([sys.executable, "-m", "tools.fuzz", "--help"], capture_output=True,
+                           text=True, cwd=ROOT, timeout=120)
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: python -m tools.fuzz")

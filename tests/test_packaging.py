@@ -90,6 +90,9 @@ def test_the_wheel_carries_py_typed_licence_and_every_subpackage(tmp_path):
     for pkg in packages:
         assert f"{pkg}/__init__.py" in names, pkg
     assert "geosuction/interop/ros.py" in names and "geosuction/interop/open3d.py" in names
+    # harnesses live beside the package (tools/), not in what users install (issue 21)
+    assert not {"geosuction/fuzz.py", "geosuction/analytic.py"} & names
+    assert not any(n.startswith(("tools/", "tests/", "benchmarks/")) for n in names)
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     text = zipfile.ZipFile(wheel).read(meta).decode()
     assert "License-Expression: BSD-3-Clause" in text

@@ -5,15 +5,18 @@ D455 looking down at a belt) and the field suite's (:func:`field_scene`:
 oblique, close-range D435 views of tabletops and belts, and
 :mod:`~geosuction.synth.mask_errors` for realistic mask errors).
 
-Rendering and ray casting use Open3D's ``RaycastingScene``; ``open3d`` is
-imported only when something is rendered, and a missing install raises
-``ImportError("... pip install 'geosuction[sim]'")``.
+Rendering and ray casting use Open3D's ``RaycastingScene``. The package is
+importable only with the ``sim`` extra: without ``open3d`` installed,
+``import geosuction.synth`` raises ``ImportError("... pip install
+'geosuction[sim]'")``. ``open3d`` itself is still imported only when something
+is rendered (the import checks that it is installed, not that it loads).
 
 >>> from geosuction import synth  # doctest: +SKIP
 >>> scene = synth.compose_scene(4, 1, rng=7)  # doctest: +SKIP
 >>> frame, truth = synth.render_scene(scene, rng=7)  # doctest: +SKIP
 """
 
+from . import _require  # noqa: F401  (first: without the sim extra this raises ImportError)
 from .camera import (
     DepthNoiseModel,
     apply_depth_noise,

@@ -17,6 +17,7 @@ returns an :class:`ExperimentResult` whose ``rows`` are the table, beside the
 paper's own numbers (``PAPER_TABLE_*``).
 """
 
+from ... import synth as _synth  # noqa: F401  (the sim extra's gate: ImportError without open3d)
 from .clutter import clutter_plan, run_clutter
 from .common import METHODS_ALL, ExperimentResult, preset_params
 from .consistency import run_consistency
