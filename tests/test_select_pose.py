@@ -1,4 +1,6 @@
-"""Selection against brute force, ranked candidates, and the grasp pose."""
+"""Selection against brute force, ranked candidates, the grasp pose and its ROS form."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -6,7 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from geosuction.pose import approach_frame, grasp_pose
+from geosuction.pose import (
+    approach_frame,
+    grasp_pose,
+    quaternion_to_rotation,
+    ros_pose_to_matrix,
+    rotation_to_quaternion,
+    to_ros_pose,
+)
 from geosuction.select import orthogonal_offset, rank_candidates, select_by_rule, select_point
 
 
@@ -90,3 +99,97 @@ def test_grasp_pose_x_axis_follows_camera_x():
     np.testing.assert_allclose(T[:3, 0], [0, 1, 0])
     with pytest.raises(ValueError, match="approach must be a finite non-zero"):
         grasp_pose(np.zeros(3), np.zeros(3))
+
+
+# ---------------------------------------------------------------- ROS poses
+
+def _canonical(q):
+    """A quaternion with w >= 0 (q and -q are the same rotation)."""
+    q = np.asarray(q, dtype=np.float64)
+    return -q if q[3] < 0 else q
+
+
+@settings(max_examples=80, deadline=None)
+@given(arrays(np.float64, (4,), elements=st.floats(-1, 1)).filter(lambda q: np.linalg.norm(q) > 0.1))
+def test_rotation_to_quaternion_matches_scipy(q):
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(q).as_matrix()
+    mine = rotation_to_quaternion(R)
+    assert np.linalg.norm(mine) == pytest.approx(1.0, abs=1e-12) and mine[3] >= 0
+    np.testing.assert_allclose(mine, _canonical(Rotation.from_matrix(R).as_quat()), atol=1e-9)
+    np.testing.assert_allclose(quaternion_to_rotation(mine), R, atol=1e-9)
+
+
+def test_rotation_to_quaternion_half_turns_and_bad_input():
+    from scipy.spatial.transform import Rotation
+
+    # The trace is -1 for every half turn: the branches that do not divide by w.
+    for axis in ([1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0.3, -0.5, 0.8]):
+        r = Rotation.from_rotvec(np.pi * np.asarray(axis, float) / np.linalg.norm(axis))
+        q = rotation_to_quaternion(r.as_matrix())
+        assert abs(float(np.dot(q, r.as_quat()))) == pytest.approx(1.0, abs=1e-9)
+    with pytest.raises(ValueError, match="shape"):
+        rotation_to_quaternion(np.eye(4))
+    with pytest.raises(ValueError, match="proper rotation"):
+        rotation_to_quaternion(np.diag([1.0, 1.0, -1.0]))  # a reflection
+    with pytest.raises(ValueError, match="zero norm"):
+        quaternion_to_rotation([0, 0, 0, 0])
+
+
+def _grasp_with_base():
+    from scipy.spatial.transform import Rotation
+
+    from geosuction.result import Grasp
+
+    a = np.array([0.2, -0.3, 0.93])
+    T = grasp_pose(np.array([0.05, -0.02, 0.71]), a)
+    cam2base = np.eye(4)
+    cam2base[:3, :3] = Rotation.from_euler("xyz", [180, 4, 30], degrees=True).as_matrix()
+    cam2base[:3, 3] = [0.4, -0.1, 0.9]
+    return Grasp(pixel_uv=(10, 20), point_m=T[:3, 3], normal=-a / np.linalg.norm(a),
+                 approach=T[:3, 2], grasp2cam=T, score=0.9, flatness=0.95, tilt_deg=3.0,
+                 method="sobel", grasp2base=cam2base @ T)
+
+
+def test_to_ros_pose_round_trips_both_frames_and_names_them():
+    g = _grasp_with_base()
+    ros = to_ros_pose(g, camera_frame="camera_color_optical_frame", base_frame="base_link")
+    assert ros["camera"]["header"]["frame_id"] == "camera_color_optical_frame"
+    assert ros["base"]["header"]["frame_id"] == "base_link"
+    p = ros["camera"]["pose"]["position"]
+    assert (p["x"], p["y"], p["z"]) == pytest.approx(tuple(g.point_m))  # metres, the contact point
+    for key, T in (("camera", g.grasp2cam), ("base", g.grasp2base)):
+        o = ros[key]["pose"]["orientation"]
+        assert o["x"] ** 2 + o["y"] ** 2 + o["z"] ** 2 + o["w"] ** 2 == pytest.approx(1.0)
+        np.testing.assert_allclose(ros_pose_to_matrix(ros[key]), T, atol=1e-12)
+        np.testing.assert_allclose(ros_pose_to_matrix(ros[key]["pose"]), T, atol=1e-12)
+    no_base = dataclasses.replace(g, grasp2base=None)
+    assert to_ros_pose(no_base)["base"] is None
+    assert to_ros_pose(no_base)["camera"]["header"]["frame_id"] == "camera"
+
+
+def test_ros_pose_in_the_json_result_matches_its_matrices(plane_frame):
+    import json
+
+    from scipy.spatial.transform import Rotation
+
+    import geosuction as gs
+
+    cam2base = np.eye(4)
+    cam2base[:3, :3] = Rotation.from_euler("zyx", [90, 0, 180], degrees=True).as_matrix()
+    cam2base[:3, 3] = [0.5, 0.0, 1.2]
+    frame = plane_frame.replace(cam2base=cam2base)
+    doc = json.loads(json.dumps(gs.score_frame(frame, rng=0).to_dict()))
+    grasps = [c for o in doc["objects"] for c in o["candidates"]]
+    assert grasps, "the plane frame gives at least one grasp"
+    for g in grasps:
+        for key, matrix in (("camera", g["grasp2cam"]), ("base", g["grasp2base"])):
+            pose = g["ros_pose"][key]
+            T = np.asarray(matrix)
+            np.testing.assert_allclose(ros_pose_to_matrix(pose), T, atol=2e-6)
+            o = pose["pose"]["orientation"]
+            q = [o["x"], o["y"], o["z"], o["w"]]
+            np.testing.assert_allclose(
+                _canonical(q), _canonical(Rotation.from_matrix(T[:3, :3]).as_quat()), atol=2e-6)
+        assert g["ros_pose"]["base"]["header"]["frame_id"] == "base"

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from .pose import to_ros_pose
+
 __all__ = ["Grasp", "ObjectResult", "FrameResult"]
 
 
@@ -15,6 +17,14 @@ def _list(a: np.ndarray | None, ndigits: int = 6) -> list[Any] | None:
         return None
     out: list[Any] = np.round(np.asarray(a, dtype=np.float64), ndigits).tolist()
     return out
+
+
+def _round_pose(pose: dict[str, Any], ndigits: int = 9) -> dict[str, Any]:
+    """A PoseStamped-shaped dict with its numbers rounded (nanometres, 1e-9 in the quaternion)."""
+    p = pose["pose"]
+    return {"header": dict(pose["header"]),
+            "pose": {part: {k: round(float(v), ndigits) for k, v in p[part].items()}
+                     for part in ("position", "orientation")}}
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,8 +68,15 @@ class Grasp:
     fallback: bool = False
     grasp2base: np.ndarray | None = None
 
+    def ros_pose(self, *, camera_frame: str = "camera",
+                 base_frame: str = "base") -> dict[str, dict[str, Any] | None]:
+        """This pose as ROS ``PoseStamped``-shaped dicts (:func:`geosuction.pose.to_ros_pose`):
+        ``{"camera": ..., "base": ... or None}``, metres and a unit quaternion (x, y, z, w)."""
+        return to_ros_pose(self, camera_frame=camera_frame, base_frame=base_frame)
+
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (metres, degrees)."""
+        """JSON-ready dict (metres, degrees); ``ros_pose`` is :meth:`ros_pose` rounded."""
+        ros = {k: None if v is None else _round_pose(v) for k, v in self.ros_pose().items()}
         return {
             "pixel_uv": [int(self.pixel_uv[0]), int(self.pixel_uv[1])],
             "point_m": _list(self.point_m),
@@ -72,6 +89,7 @@ class Grasp:
             "tilt_deg": round(float(self.tilt_deg), 4),
             "method": self.method,
             "fallback": bool(self.fallback),
+            "ros_pose": ros,
         }
 
 
