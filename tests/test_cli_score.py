@@ -201,13 +201,16 @@ def test_an_interrupted_run_resumes_without_redoing_or_losing_frames(five_frames
     r = run("score", five_frames, "--jobs", 1, "--out", out, "--resume", "--json")
     assert r.exit_code == 0, r.output
     assert [json.loads(x)["frame"] for x in r.stdout.splitlines()] == ["f2", "f3", "f4"]
-    resumed = _records(out)  # the cut line is gone, nothing twice, nothing missing
+    # the cut line is kept (resume never truncates) and skipped; nothing twice, nothing missing
+    lines = out.read_text().splitlines()
+    assert lines.count('{"frame_id": "cut mid-li') == 1
+    resumed = [json.loads(x) for x in lines if x != '{"frame_id": "cut mid-li']
     assert sorted(x["frame"] for x in resumed) == [f"f{k}" for k in range(5)]
     by_frame = {x["frame"]: _comparable(x) for x in resumed}
     assert by_frame == {x["frame"]: _comparable(x) for x in _records(full)}
     # a second resume scores nothing and keeps the exit code of the results
     r = run("score", five_frames, "--out", out, "--resume", "--json")
-    assert r.exit_code == 0 and r.stdout == "" and len(_records(out)) == 5
+    assert r.exit_code == 0 and r.stdout == "" and out.read_text().splitlines() == lines
 
 
 def test_a_killed_process_keeps_every_finished_frame(tmp_path):

@@ -823,3 +823,123 @@ def _hypothesis_case(method):
 @pytest.mark.parametrize("method", sorted(gs.METHODS))
 def test_random_frames_keep_every_invariant(method):
     _hypothesis_case(method)()
+
+
+# ================================================================ issue 22: files, resume, datasets,
+# Dask, secrets (defects 4-10, 12; the harness/IO/batch section; CLI cases live in their own section)
+
+def _one_frame(tmp_path: Path, name: str = "a.npz") -> Path:
+    from tools.analytic import make_frame
+
+    K = gs.Intrinsics(200.0, 200.0, 79.5, 59.5, 160, 120)
+    frame = make_frame([Plane((0, 0, -1.0), 0.6), Box((0, 0, 0.57), (0.10, 0.08, 0.06))], K,
+                       noise_m=0.0005, rng=1)
+    p = tmp_path / name
+    write_frame(p, frame)
+    return p
+
+
+def _cli(*args):
+    from click.testing import CliRunner
+
+    from geosuction.cli import cli
+
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def _scored_lines(path: Path) -> list[str]:
+    return [line for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_resume_refuses_a_record_that_is_not_ours(tmp_path):
+    """Defect 4: ``"n_grasps": "x"`` was a ValueError traceback; now exit 2, one line, file kept."""
+    a = _one_frame(tmp_path)
+    out = tmp_path / "r.jsonl"
+    assert _cli("score", a, "--out", out, "--jobs", 1).exit_code == 0
+    rec = json.loads(out.read_text())
+    rec["n_grasps"] = "x"
+    out.write_text(json.dumps(rec) + "\n")
+    before = out.read_bytes()
+    r = _cli("score", a, "--out", out, "--resume", "--jobs", 1)
+    assert r.exit_code == 2, r.output
+    (line,) = r.stderr.strip().splitlines()
+    assert str(out) in line and "line 1" in line and "'n_grasps' is 'x'" in line
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize("content", [
+    pytest.param(None, id="npz_renamed_jsonl"),
+    pytest.param(b'{"rows": [1, 2]}\n{"rows": []}\n', id="foreign_json_lines"),
+    pytest.param(b"frame,score\na,1\n", id="csv"),
+    pytest.param(b"[1, 2, 3]\n", id="json_array"),
+])
+def test_resume_never_adopts_or_truncates_a_foreign_file(tmp_path, content):
+    """Defect 4: a ``.npz`` renamed ``.jsonl`` was cut at its last newline and JSON appended."""
+    a = _one_frame(tmp_path)
+    out = tmp_path / "r.jsonl"
+    out.write_bytes(a.read_bytes() if content is None else content)
+    before = out.read_bytes()
+    r = _cli("score", a, "--out", out, "--resume", "--jobs", 1)
+    assert r.exit_code == 2, r.output
+    (line,) = r.stderr.strip().splitlines()
+    assert str(out) in line and "refusing to resume" in line
+    assert out.read_bytes() == before
+
+
+def test_resume_keeps_a_last_line_without_newline(tmp_path):
+    """Defect 4: the last record, its newline lost, was dropped (and its frame scored again)."""
+    a, b = _one_frame(tmp_path, "a.npz"), _one_frame(tmp_path, "b.npz")
+    out = tmp_path / "r.jsonl"
+    assert _cli("score", a, "--out", out, "--jobs", 1).exit_code == 0
+    out.write_bytes(out.read_bytes().rstrip(b"\n"))
+    kept = out.read_bytes()
+    r = _cli("score", a, b, "--out", out, "--resume", "--jobs", 1, "--json")
+    assert r.exit_code == 0, r.output
+    assert [json.loads(x)["frame"] for x in r.stdout.splitlines()] == ["b"]  # a was not redone
+    assert out.read_bytes().startswith(kept + b"\n")
+    assert [json.loads(x)["frame"] for x in _scored_lines(out)] == ["a", "b"]
+
+
+def test_resume_skips_a_torn_line_and_keeps_it(tmp_path):
+    """A line cut by a kill stays in the file (never truncated); resume scores that frame again."""
+    from geosuction.batch import read_results
+
+    a = _one_frame(tmp_path)
+    out = tmp_path / "r.jsonl"
+    out.write_text('{"frame_id": "a.npz", "method": "sob')
+    done, needs_newline = read_results(out)
+    assert done == {} and needs_newline
+    r = _cli("score", a, "--out", out, "--resume", "--jobs", 1)
+    assert r.exit_code == 0, r.output
+    lines = out.read_text().splitlines()
+    assert lines[0] == '{"frame_id": "a.npz", "method": "sob' and json.loads(lines[1])["frame"] == "a"
+
+
+def test_resume_refuses_a_fifo_without_blocking(tmp_path):
+    from geosuction.batch import read_results
+
+    fifo = tmp_path / "r.jsonl"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match=r"r\.jsonl: not a regular file"):
+        read_results(fifo)
+
+
+def test_a_file_name_that_is_not_utf8_scores(tmp_path):
+    """Defect 6: ``bad\\xff\\xfe.npz`` was refused ("surrogates not allowed", batch.frame_seed)."""
+    from geosuction.batch import frame_seed
+    from geosuction.service import score_files
+
+    src = _one_frame(tmp_path)
+    name = os.fsdecode(b"bad\xff\xfe.npz")
+    bad = tmp_path / name
+    try:
+        bad.write_bytes(src.read_bytes())
+    except (UnicodeEncodeError, OSError):
+        pytest.skip("this file system refuses names that are not UTF-8")
+    (rep,) = list(score_files([bad], jobs=1, out=tmp_path / "r.jsonl"))
+    assert rep.error is None and rep.records[0]["n_grasps"] == 1
+    # the seed hashes the name's bytes; a UTF-8 name keeps the seed it always had
+    assert frame_seed(0, name).spawn_key != frame_seed(0, "bad.npz").spawn_key
+    assert frame_seed(0, "x/é.npz").spawn_key == (zlib.crc32("é.npz".encode()),)
+    (line,) = _scored_lines(tmp_path / "r.jsonl")
+    assert json.loads(line)["frame_id"] == str(bad)

@@ -55,7 +55,9 @@ import functools
 import glob
 import logging
 import multiprocessing
+import json
 import os
+import stat
 import zlib
 from collections import deque
 from dataclasses import dataclass
@@ -80,6 +82,8 @@ __all__ = [
     "frame_name",
     "frame_seed",
     "iter_sources",
+    "prepare_resume",
+    "read_results",
     "score_frames",
 ]
 
@@ -147,7 +151,127 @@ def frame_seed(entropy: int, frame_id: str) -> np.random.SeedSequence:
     point (a cluster worker) or through another relative path keeps its seed.
     """
     key = frame_id.replace(os.sep, "/").rsplit("/", 1)[-1]
-    return np.random.SeedSequence(entropy, spawn_key=(zlib.crc32(key.encode("utf-8")),))
+    # surrogateescape: a file name that is not UTF-8 (decoded by Python with lone surrogates)
+    # hashes its original bytes; a UTF-8 name gives the same bytes, so its seed is unchanged.
+    return np.random.SeedSequence(entropy, spawn_key=(zlib.crc32(
+        key.encode("utf-8", "surrogateescape")),))
+
+
+#: The longest line a results file may hold (a frame of hundreds of objects with their
+#: candidates is a few hundred kB); a longer line is not ours.
+MAX_RESULTS_LINE_BYTES = 64 * 2**20
+
+
+def _record_problem(rec: Any) -> str | None:
+    """Why a parsed line is not a results record written by :func:`geosuction.service.score_files`."""
+    if not isinstance(rec, dict):
+        return f"a JSON {type(rec).__name__}, not an object"
+    if not isinstance(rec.get("frame_id"), str):
+        return "no string 'frame_id'"
+    if "error" in rec:
+        return None if isinstance(rec["error"], str) else "'error' is not a string"
+    if not isinstance(rec.get("method"), str):
+        return "no string 'method'"
+    n = rec.get("n_grasps")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        return f"'n_grasps' is {n!r}, not a count"
+    objects = rec.get("objects")
+    if not isinstance(objects, list) or not all(
+            isinstance(o, dict) and (o.get("grasp") is None or isinstance(o["grasp"], dict))
+            for o in objects):
+        return "'objects' is not a list of object results"
+    return None
+
+
+def read_results(path: str | os.PathLike) -> tuple[dict[str, dict[str, dict]], bool]:
+    """The records of a JSON-lines results file, checked to be ours, without changing the file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``results.jsonl`` written by ``geosuction score --out`` (or
+        :func:`geosuction.service.score_files`). A missing file has no records.
+
+    Returns
+    -------
+    done : dict
+        ``{frame_id: {method: record}}`` of the scored records (error lines are
+        not done: those frames are scored again). A frame listed twice keeps its
+        last record.
+    needs_newline : bool
+        The file's last line has no newline (a complete record is kept all the
+        same); an append must write one first.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and the line: not a regular file, not UTF-8
+        JSON lines, a line longer than :data:`MAX_RESULTS_LINE_BYTES`, or a line
+        that is not one of our records (no ``frame_id``/``method``, an
+        ``n_grasps`` that is not a count, ...). The one exception is a torn
+        line from an interrupted write (a line starting ``{`` that is not
+        valid JSON): it is skipped with a warning, and kept in the file.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        return {}, False
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{p}: not a regular file; refusing to resume into it")
+    done: dict[str, dict[str, dict]] = {}
+    torn, last = 0, b""
+    with open(p, "rb") as fh:
+        for number, line in enumerate(iter(lambda: fh.readline(MAX_RESULTS_LINE_BYTES + 1), b""), 1):
+            last = line
+            if len(line) > MAX_RESULTS_LINE_BYTES:
+                raise ValueError(f"{p}: line {number} is longer than {MAX_RESULTS_LINE_BYTES} "
+                                 f"bytes: not a geosuction results file; refusing to resume into it")
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line.decode("utf-8"))
+            except UnicodeDecodeError:
+                raise ValueError(f"{p}: line {number} is not UTF-8 text: not a geosuction results "
+                                 f"file; refusing to resume into it (use another --out)") from None
+            except json.JSONDecodeError:
+                if line.lstrip().startswith(b"{"):  # a write cut by a kill: skip it, keep it
+                    torn += 1
+                    continue
+                raise ValueError(f"{p}: line {number} is not JSON: not a geosuction results file; "
+                                 f"refusing to resume into it (use another --out)") from None
+            problem = _record_problem(rec)
+            if problem is not None:
+                raise ValueError(f"{p}: line {number} is not a geosuction results record "
+                                 f"({problem}); refusing to resume into it (use another --out)")
+            if "error" not in rec:
+                done.setdefault(rec["frame_id"], {})[rec["method"]] = rec
+    if torn:
+        logger.warning("%s: %d incomplete line(s) from an interrupted write skipped (kept in "
+                       "the file)", p, torn)
+    return done, bool(last) and not last.endswith(b"\n")
+
+
+def prepare_resume(path: str | os.PathLike) -> dict[str, dict[str, dict]]:
+    """Check a results file before a resumed run appends to it; its records, by frame and method.
+
+    :func:`read_results`, then, when the last line has no newline, one newline
+    appended (``O_APPEND``), so the next record starts a line of its own. The
+    file is never truncated: every byte already there stays.
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_results`: the file is not a results file of ours.
+    """
+    done, needs_newline = read_results(path)
+    if needs_newline:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        try:
+            os.write(fd, b"\n")
+        finally:
+            os.close(fd)
+    return done
 
 
 def default_workers() -> int:

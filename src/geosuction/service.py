@@ -395,31 +395,6 @@ def _write_atomic(path: Path, data: bytes) -> None:
     write_bytes(path, data)
 
 
-def _read_results(path: Path) -> tuple[dict[str, dict[str, dict]], int]:
-    """Records already in a JSONL results file: ``{frame_id: {method: record}}``, and the
-    byte length up to the last complete line (a line cut by a kill is dropped)."""
-    done: dict[str, dict[str, dict]] = {}
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        return done, 0
-    good = data.rfind(b"\n") + 1
-    bad_lines = 0
-    for line in data[:good].splitlines():
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            bad_lines += 1
-            continue
-        if isinstance(rec, dict) and "error" not in rec and {"frame_id", "method"} <= rec.keys():
-            done.setdefault(str(rec["frame_id"]), {})[str(rec["method"])] = rec
-    if bad_lines:
-        logger.warning("%s: %d unreadable line(s) ignored", path, bad_lines)
-    return done, good
-
-
 def score_files(
     sources: Any,
     params: Any = None,
@@ -538,12 +513,10 @@ def score_files(
         _ensure_dir(plan.parent, "overlay")
 
     done: dict[str, dict[str, dict]] = {}
-    if resume:
-        done, good = _read_results(out_path)
-        if out_path.exists() and out_path.stat().st_size > good:
-            with open(out_path, "r+b") as fh:
-                fh.truncate(good)
-            logger.warning("%s: dropped an incomplete last line (an interrupted write)", out_path)
+    if resume:  # refuses a file that is not our results file; never truncates
+        from .batch import prepare_resume
+
+        done = prepare_resume(out_path)
     prepare = None
     if detect:
         from .perception import read_prompt_file
