@@ -13,11 +13,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from . import kernels
 from .cloud import depth_to_points
 from .footprint import footprint_average
 from .frame import Frame
+from .workspace import Workspace
 
 __all__ = [
     "OPTICAL_AXIS",
@@ -110,67 +112,15 @@ def fit_support_plane(
         return None
     normals = normals[good] / norms[good, None]
     offsets = -np.einsum("hi,hi->h", normals, tri[good, 0])
-    # (hypotheses, points) float32 distances, counted along rows. einsum, not
-    # BLAS: a K=3 product is memory-bound and BLAS threads only add latency.
-    # Blocks of hypotheses whose distances stay in cache (same values).
-    nf, of = normals.astype(np.float32), offsets.astype(np.float32)
-    st = np.ascontiguousarray(score_set.T, dtype=np.float32)
-    fast = kernels.compiled()
-    if fast is not None:  # the same float32 counts and refinement steps, compiled
-        counts = fast.plane_counts(nf, of, st, np.float32(inlier_tol_m))
-        best = int(np.argmax(counts))
-        n, d, frac, rms, ok = fast.plane_refine(np.ascontiguousarray(p), normals[best],
-                                                float(offsets[best]), float(inlier_tol_m), 3)
-        if not ok or frac < min_inlier_fraction:
-            return None
-        return Plane(normal=n, offset_m=float(d), inlier_fraction=float(frac),
-                     rms_m=float(rms), n_points=n_pts)
-    block = max(1, 32768 // max(st.shape[1], 1))
-    buf = np.empty((min(block, nf.shape[0]), st.shape[1]), dtype=np.float32)
-    near = np.empty(buf.shape, dtype=bool)
-    tol32 = np.float32(inlier_tol_m)
-    counts = np.empty(nf.shape[0], dtype=np.intp)
-    for s0 in range(0, nf.shape[0], block):
-        s1 = min(s0 + block, nf.shape[0])
-        dist = np.einsum("hk,kn->hn", nf[s0:s1], st, out=buf[: s1 - s0])
-        dist += of[s0:s1, None]
-        np.abs(dist, out=dist)
-        hit = np.less(dist, tol32, out=near[: s1 - s0])
-        counts[s0:s1] = np.count_nonzero(hit, axis=1)
+    # Every hypothesis's float32 inlier count, then the best one refined by
+    # least squares on its inliers (kernels.plane_counts / plane_refine).
+    counts = kernels.plane_counts(normals, offsets, score_set.T, inlier_tol_m)
     best = int(np.argmax(counts))
-    n, d = normals[best], offsets[best]
-    # Refine on the inliers of all points: least squares from weighted moments of
-    # contiguous, centred coordinate columns (no gathers, no BLAS calls).
-    origin = p.mean(axis=0)
-    cols = [np.ascontiguousarray(p[:, i] - origin[i]) for i in range(3)]
-    d = d + n @ origin  # the plane in centred coordinates
-
-    def distance(n, d):
-        return cols[0] * n[0] + cols[1] * n[1] + cols[2] * n[2] + d
-
-    for _ in range(3):
-        w = (np.abs(distance(n, d)) < inlier_tol_m).astype(np.float64)
-        cnt = w.sum()
-        if cnt < 3:
-            return None
-        wc = [w * c for c in cols]
-        m = np.array([v.sum() for v in wc]) / cnt
-        S = np.array([[np.einsum("i,i->", wc[i], cols[j]) for j in range(3)]
-                      for i in range(3)]) / cnt
-        n = np.linalg.eigh(S - np.outer(m, m))[1][:, 0]
-        d = -float(n @ m)
-    dist = distance(n, d)
-    inl = np.abs(dist) < inlier_tol_m
-    frac = float(inl.mean())
-    if frac < min_inlier_fraction:
+    n, d, frac, rms, ok = kernels.plane_refine(p, normals[best], float(offsets[best]),
+                                               inlier_tol_m, 3)
+    if not ok or frac < min_inlier_fraction:
         return None
-    d = d - n @ origin  # back to camera coordinates
-    if n @ p[inl].mean(axis=0) > 0:
-        n, d = -n, -d
-    return Plane(
-        normal=n, offset_m=float(d), inlier_fraction=frac,
-        rms_m=float(np.sqrt(np.mean(dist[inl] ** 2))), n_points=n_pts,
-    )
+    return Plane(normal=n, offset_m=d, inlier_fraction=frac, rms_m=rms, n_points=n_pts)
 
 
 def support_plane_from_points(
@@ -227,56 +177,376 @@ def segment_objects(
     valid: np.ndarray,
     *,
     plane: Plane | None = None,
-    min_height_m: float = 0.006,
-    min_area_px: int = 150,
-    jump_m: float = 0.01,
-    jump_rel: float = 0.02,
+    workspace: Workspace | None = None,
+    cam2base: np.ndarray | None = None,
+    min_height_m: float = 0.004,
+    noise_k: float = 4.0,
+    min_area_m2: float = 3e-4,
+    min_area_px: int = 40,
+    jump_m: float = 0.005,
+    jump_slope: float = 4.0,
+    jump_rel: float | None = None,
+    crease_deg: float = 40.0,
+    max_walls: int = 4,
+    wall_min_fraction: float = 0.04,
+    fill_px: int = 1,
     max_background_fraction: float = 0.3,
+    stand_m: float = 0.035,
+    keep_cut_off: bool = False,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
-    """Instance masks without a model: support-plane removal plus
-    depth-discontinuity-aware connected components.
+    """Instance masks without a model: the objects that stand on the support.
+
+    The stages (docs/methods.md, "Offline segmentation"):
+
+    1. **Where to look**: the valid pixels inside ``workspace``; one-pixel
+       gaps of grid-sparse depth are closed (``fill_px``).
+    2. **The support**: the dominant plane (floor, table, belt), its noise
+       ``sigma(z) = c z**2`` measured on its own inliers; then up to
+       ``max_walls`` further planes that are walls: steeper than 45 degrees to
+       the floor, at least ``wall_min_fraction`` of the pixels, and reaching
+       the edge of the region looked at. Pixels within
+       ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind
+       one, are support.
+    3. **Cuts**: depth discontinuities (a 4-neighbour step above
+       ``max(jump_m, jump_slope z / f) + noise``: ``jump_slope z / f`` is the
+       step of a surface seen at ``atan(jump_slope)`` from the line of sight)
+       and concave creases (two neighbouring normals turning toward each
+       other by more than ``crease_deg``, the valley between touching
+       objects; convex edges, a box's own faces, are kept together).
+    4. **Objects**: connected components of what is left, of at least
+       ``min_area_m2`` (metric area) and ``min_area_px``, that rise above the
+       support by more than its noise and whose centroid stands over the
+       support (inside the floor's extent seen from above): the far
+       background beyond a table's edge is not an object. The cut pixels are
+       given back to the nearest object within 2 pixels.
 
     Parameters
     ----------
-    points : (H, W, 3) float32, metres
+    points : (H, W, 3) float32, metres, camera frame
     valid : (H, W) bool
     plane : Plane, optional
-        The support plane; fitted on all valid pixels when omitted.
+        The support plane; searched for inside the workspace when omitted.
+    workspace : Workspace, optional
+        Where to look (:class:`geosuction.workspace.Workspace`).
+    cam2base : (4, 4) float64, optional
+        For a workspace box in the base frame.
     min_height_m : float
-        Pixels at most this far above the plane are support.
-    min_area_px : int
+        Floor of the height threshold, metres.
+    noise_k : float
+        The height threshold in units of the support's noise at that depth.
+    min_area_m2, min_area_px : float, int
         Smaller components are dropped.
-    jump_m, jump_rel : float
-        Depth-discontinuity threshold (see :func:`depth_edges`).
+    jump_m, jump_slope : float
+        Depth-discontinuity threshold (see above).
+    jump_rel : float, optional
+        Deprecated spelling: when given, the old threshold
+        ``jump_m + jump_rel z`` is used instead.
+    crease_deg : float
+        Concave crease threshold, degrees.
+    max_walls : int
+        Support planes searched besides the floor (0: the floor only).
+    wall_min_fraction : float
+        A wall holds at least this fraction of the pixels looked at.
+    fill_px : int
+        Gaps of up to ``2 fill_px - 1`` pixels are closed (0: none).
     max_background_fraction : float
-        Without a plane, components larger than this fraction of the valid
-        pixels are taken as background.
+        Without a support plane, components larger than this fraction of the
+        valid pixels are taken as background.
     rng : seed or Generator
 
     Returns
     -------
-    masks : (N, H, W) bool, largest first
-    plane : the support plane used (None when none was found)
+    masks : (N, H, W) bool, disjoint, largest first
+    plane : the support (floor) plane used (None when none was found)
     """
+    rng = np.random.default_rng(rng)
+    valid = np.asarray(valid, dtype=bool)
+    look = valid if workspace is None else workspace.mask(points, valid, cam2base=cam2base)
+    pts, ok = _close_gaps(points, look, fill_px)
+    h, w = ok.shape
+    empty = np.zeros((0, h, w), dtype=bool)
+    if not ok.any():
+        return empty, plane
+    z = pts[..., 2]
+    f_px = _focal_px(pts, ok)
     if plane is None:
-        plane = support_plane_from_points(points, valid, rng=rng)
-    if plane is not None:
-        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
-        fg = valid & (height > min_height_m)
-    else:
-        fg = valid.copy()
-    fg &= ~depth_edges(points[..., 2], valid, jump_m=jump_m, jump_rel=jump_rel)
-    fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    keep = np.flatnonzero(areas >= min_area_px) + 1
+        plane = support_plane_from_points(pts, ok, rng=rng)
     if plane is None:
-        total = max(int(valid.sum()), 1)
-        keep = keep[areas[keep - 1] <= max_background_fraction * total]
-    keep = keep[np.argsort(-areas[keep - 1], kind="stable")]
-    masks = labels[None, :, :] == keep[:, None, None]
-    return masks, plane
+        edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
+                            jump_rel)
+        labels, keep = _components(ok & ~edges, z, f_px, min_area_m2, min_area_px)
+        total = max(int(ok.sum()), 1)
+        areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
+        keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
+        return _masks(labels, keep), None
+    height = (pts @ plane.normal.astype(np.float32) + np.float32(plane.offset_m))
+    sigma = _plane_sigma(height, z, ok)
+    thr = np.maximum(np.float32(min_height_m), np.float32(noise_k) * sigma * z * z)
+    above = ok & (height > thr)
+    support = ok & ~above
+    # Walls: further support planes among the pixels above the floor.
+    for _ in range(max_walls):
+        if above.sum() < wall_min_fraction * ok.sum():
+            break
+        wall = support_plane_from_points(pts, above, inlier_tol_m=0.005, rng=rng,
+                                         max_points=8000)
+        if wall is None or abs(float(wall.normal @ plane.normal)) > math.cos(math.radians(45)):
+            break
+        dist = pts @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
+        on = above & (dist < np.maximum(thr, np.float32(0.005)))
+        if on.sum() < wall_min_fraction * ok.sum() or not _reaches_edge(on, look):
+            break
+        support |= on
+        above &= ~on
+    step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * sigma * z * z)
+    cut = _step_edges(z, ok, step, f_px, jump_slope, jump_rel)
+    if crease_deg < 180:
+        cut |= _concave_creases(pts, above, f_px, crease_deg)
+    fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
+                          np.ones((3, 3), np.uint8)).astype(bool)
+    labels, keep = _components(fg, z, f_px, min_area_m2, min_area_px)
+    floor = _support_region(support & (np.abs(height) <= thr) & ~cut)
+    hull = None if floor is None else _support_hull(pts, floor, plane)
+    near_floor = (np.zeros(ok.shape, bool) if floor is None else
+                  cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
+    candidates, standing = [], []
+    for k in keep:
+        m = labels == k
+        hk = height[m]
+        if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[m])):
+            continue  # a patch of the support, not something standing on it
+        if hull is not None and not _over_support(pts[m].mean(axis=0), plane, hull):
+            continue  # beyond the support's edge: the far background
+        if not keep_cut_off and _reaches_edge(m, look, band_px=2):
+            continue  # cut off by the edge of the view: not seen whole
+        candidates.append(k)
+        if np.percentile(hk, 2) <= stand_m or np.count_nonzero(m & near_floor) >= 10:
+            standing.append(k)  # its foot is seen on the support
+    objects = _stacked(labels, candidates, standing)
+    labels = _grow(labels, objects, above)
+    return _masks(labels, objects), plane
+
+
+def _masks(labels: np.ndarray, keep: list[int]) -> np.ndarray:
+    """(N, H, W) bool masks of the kept labels, largest first."""
+    if not keep:
+        return np.zeros((0, *labels.shape), dtype=bool)
+    counts = np.bincount(labels.ravel(), minlength=max(keep) + 1)
+    order = sorted(keep, key=lambda k: (-int(counts[k]), k))
+    ids = np.asarray(order)
+    out: np.ndarray = labels[None, :, :] == ids[:, None, None]
+    return out
+
+
+def _close_gaps(points: np.ndarray, ok: np.ndarray, fill_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Close gaps of up to ``2 fill_px - 1`` pixels; the new pixels take the nearest point."""
+    if fill_px <= 0:
+        return points, ok
+    size = 2 * fill_px + 1
+    closed = cv2.morphologyEx(ok.astype(np.uint8), cv2.MORPH_CLOSE,
+                              np.ones((size, size), np.uint8)).astype(bool)
+    new = closed & ~ok
+    if not new.any():
+        return points, ok
+    _, idx = ndimage.distance_transform_edt(~ok, return_indices=True)
+    pts = points.copy()
+    pts[new] = points[idx[0][new], idx[1][new]]
+    return pts, closed
+
+
+def _focal_px(points: np.ndarray, ok: np.ndarray) -> float:
+    """The focal length in pixels, from the spacing of neighbouring points."""
+    both = ok[:, 1:] & ok[:, :-1]
+    dx = (points[:, 1:, 0] - points[:, :-1, 0])[both]
+    zz = points[:, :-1, 2][both]
+    good = np.abs(dx) > 1e-9
+    if not good.any():
+        return 500.0
+    return float(np.median(zz[good] / np.abs(dx[good])))
+
+
+def _plane_sigma(height: np.ndarray, z: np.ndarray, ok: np.ndarray) -> np.float32:
+    """``c`` of the support's noise ``sigma(z) = c z**2`` (robust, from its inliers)."""
+    near = ok & (np.abs(height) < 0.01)
+    if near.sum() < 50:
+        return np.float32(0.0)
+    hz = np.abs(height[near]) / np.maximum(z[near], 1e-3) ** 2
+    return np.float32(1.4826 * np.median(hz))
+
+
+def _step_edges(z: np.ndarray, ok: np.ndarray, step_m: np.ndarray, f_px: float,
+                slope: float, jump_rel: float | None) -> np.ndarray:
+    """(H, W) bool: both pixels of every 4-neighbour pair whose depths jump."""
+    zz = np.where(ok, z, np.nan).astype(np.float32)
+    edges = np.zeros(ok.shape, dtype=bool)
+    for axis in (0, 1):
+        a = zz[:-1, :] if axis == 0 else zz[:, :-1]
+        b = zz[1:, :] if axis == 0 else zz[:, 1:]
+        s = step_m[:-1, :] if axis == 0 else step_m[:, :-1]
+        near = np.fmin(a, b)
+        with np.errstate(invalid="ignore"):
+            if jump_rel is not None:
+                limit = s + np.float32(jump_rel) * near
+            else:
+                limit = np.maximum(s, np.float32(slope / f_px) * near) + s * 0.5
+            jump = np.abs(a - b) > limit
+        jump &= np.isfinite(a) & np.isfinite(b)
+        if axis == 0:
+            edges[:-1, :] |= jump
+            edges[1:, :] |= jump
+        else:
+            edges[:, :-1] |= jump
+            edges[:, 1:] |= jump
+    return edges
+
+
+def _box_mean(values: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
+    """Masked box mean of (H, W, C) float32 values over a k x k window."""
+    wsum = cv2.boxFilter(weight, cv2.CV_32F, (k, k), normalize=False)
+    out = np.empty_like(values)
+    for c in range(values.shape[-1]):
+        out[..., c] = cv2.boxFilter(values[..., c] * weight, cv2.CV_32F, (k, k),
+                                    normalize=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out /= wsum[..., None]
+    return out
+
+
+def _concave_creases(points: np.ndarray, ok: np.ndarray, f_px: float,
+                     crease_deg: float) -> np.ndarray:
+    """(H, W) bool: pixels on a concave crease (a valley between two surfaces).
+
+    Normals from the box-smoothed points (a window of about 6 mm); a pair of
+    pixels ``s`` apart is concave when ``(n_p - n_q) . (p - q) / |p - q|`` is
+    below ``-2 sin(crease_deg / 2)`` (normals facing the camera).
+    """
+    zmed = float(np.median(points[..., 2][ok])) if ok.any() else 1.0
+    k = max(3, int(round(0.006 * f_px / max(zmed, 1e-3))) | 1)
+    s = max(1, k // 2)
+    wgt = ok.astype(np.float32)
+    sm = _box_mean(np.where(ok[..., None], points, 0).astype(np.float32), wgt, k)
+    du = np.zeros_like(sm)
+    dv = np.zeros_like(sm)
+    du[:, s:-s] = sm[:, 2 * s:] - sm[:, : -2 * s]
+    dv[s:-s, :] = sm[2 * s:, :] - sm[: -2 * s, :]
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / norm
+    flip = np.einsum("...i,...i->...", n, sm) > 0
+    n[flip] *= -1
+    good = ok & np.isfinite(n).all(axis=-1)
+    limit = -2.0 * math.sin(math.radians(crease_deg) / 2.0)
+    out = np.zeros(ok.shape, dtype=bool)
+    for axis in (0, 1):
+        sl_a = (slice(None, -s), slice(None)) if axis == 0 else (slice(None), slice(None, -s))
+        sl_b = (slice(s, None), slice(None)) if axis == 0 else (slice(None), slice(s, None))
+        d = sm[sl_a] - sm[sl_b]
+        dn = np.linalg.norm(d, axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = np.einsum("...i,...i->...", n[sl_a] - n[sl_b], d) / dn
+            hit = (c < limit) & good[sl_a] & good[sl_b]
+        out[sl_a] |= hit
+        out[sl_b] |= hit
+    return out & ok
+
+
+def _components(fg: np.ndarray, z: np.ndarray, f_px: float, min_area_m2: float,
+                min_area_px: int) -> tuple[np.ndarray, list[int]]:
+    """Labels of 4-connected components and those of at least the minimum areas."""
+    n, labels = cv2.connectedComponents(fg.astype(np.uint8), connectivity=4)
+    if n <= 1:
+        return labels, []
+    lab = labels.ravel()
+    px = np.bincount(lab, minlength=n)
+    zz = np.where(fg, z, 0).astype(np.float64).ravel()
+    area = np.bincount(lab, weights=(zz / f_px) ** 2, minlength=n)
+    keep = [k for k in range(1, n) if px[k] >= min_area_px and area[k] >= min_area_m2]
+    return labels, keep
+
+
+def _reaches_edge(on: np.ndarray, look: np.ndarray, band_px: int = 4) -> bool:
+    """True when ``on`` touches the edge of the region looked at (its bounding box)."""
+    rows = np.flatnonzero(look.any(axis=1))
+    cols = np.flatnonzero(look.any(axis=0))
+    if rows.size == 0:
+        return False
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    sub = on[r0:r1, c0:c1]
+    b = band_px
+    edge = np.zeros(sub.shape, dtype=bool)
+    edge[:b, :] = edge[-b:, :] = edge[:, :b] = edge[:, -b:] = True
+    return int(np.count_nonzero(sub & edge)) >= 10
+
+
+def _plane_axes(plane: Plane) -> np.ndarray:
+    """(2, 3) two unit vectors spanning the plane."""
+    n = plane.normal
+    t = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t)])
+
+
+def _support_region(support: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool: the largest connected part of the support (the floor itself)."""
+    # Thin bridges (a row of pixels along a table's edge) do not join the
+    # support to the background beside it: eroded first.
+    core = cv2.erode(support.astype(np.uint8), np.ones((7, 7), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=4)
+    if n <= 1:
+        return None
+    floor: np.ndarray = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if floor.sum() < 50:
+        return None
+    return floor
+
+
+def _support_hull(points: np.ndarray, floor: np.ndarray, plane: Plane) -> np.ndarray:
+    """Convex hull (K, 1, 2) float32 of the floor's pixels in plane coordinates, metres."""
+    step = max(1, int(np.sqrt(floor.sum() / 20000)))
+    p = points[::step, ::step][floor[::step, ::step]].astype(np.float64)
+    uv = (p @ _plane_axes(plane).T).astype(np.float32)
+    hull: np.ndarray = cv2.convexHull(uv)
+    return hull
+
+
+def _over_support(centroid: np.ndarray, plane: Plane, hull: np.ndarray,
+                  margin_m: float = 0.01) -> bool:
+    """True when the centroid seen along the plane normal lies within the hull (+ margin)."""
+    uv = _plane_axes(plane) @ centroid.astype(np.float64)
+    d = cv2.pointPolygonTest(hull, (float(uv[0]), float(uv[1])), True)
+    return bool(d >= -margin_m)
+
+
+def _stacked(labels: np.ndarray, candidates: list[int], standing: list[int],
+             touch_px: int = 2) -> list[int]:
+    """The standing candidates and those resting on them, transitively (image adjacency)."""
+    accepted = set(standing)
+    rest = [k for k in candidates if k not in accepted]
+    kernel = np.ones((2 * touch_px + 1, 2 * touch_px + 1), np.uint8)
+    while rest:
+        near = cv2.dilate(np.isin(labels, list(accepted)).astype(np.uint8), kernel).astype(bool)
+        touching = set(np.unique(labels[near]).tolist())
+        new = [k for k in rest if k in touching]
+        if not new:
+            break
+        accepted.update(new)
+        rest = [k for k in rest if k not in accepted]
+    return [k for k in candidates if k in accepted]
+
+
+def _grow(labels: np.ndarray, keep: list[int], allowed: np.ndarray,
+          grow_px: float = 2.0) -> np.ndarray:
+    """Give the unlabelled ``allowed`` pixels to the nearest kept label within ``grow_px``."""
+    if not keep:
+        return labels
+    kept = np.isin(labels, keep)
+    dist, idx = ndimage.distance_transform_edt(~kept, return_indices=True)
+    out = np.where(kept, labels, 0)
+    take = allowed & ~kept & (dist <= grow_px)
+    out[take] = labels[idx[0][take], idx[1][take]]
+    return out
 
 
 def estimate_approach(
