@@ -34,6 +34,7 @@ from .result import FrameResult, Grasp, ObjectResult
 from .scene import Plane, estimate_approach, fraction_support, segment_objects
 from .select import rank_candidates, select_by_rule
 from .terms import tilt_feasibility
+from .workspace import Workspace
 
 __all__ = ["METHODS", "score_frame", "score_object", "object_context", "object_rng",
            "estimate_approach"]
@@ -418,6 +419,7 @@ def score_frame(
     approach: np.ndarray | None = None,
     rng: Any = None,
     workers: int | None = None,
+    workspace: Workspace | None = None,
 ) -> FrameResult:
     """Score every object of a frame and pick one suction grasp per object.
 
@@ -444,6 +446,9 @@ def score_frame(
         ``1`` scores them one after the other. The result does not depend on
         it: each object has its own random stream and the score map is
         written in object order.
+    workspace : Workspace, optional
+        Where the offline segmentation looks (a frame without masks only):
+        :class:`geosuction.workspace.Workspace`.
 
     Returns
     -------
@@ -468,7 +473,11 @@ def score_frame(
     if masks is None:
         t = time.perf_counter()
         points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-        masks, plane = segment_objects(points, valid, rng=scene_rng)
+        if workspace is not None and not isinstance(workspace, Workspace):
+            raise TypeError(f"workspace must be a geosuction.Workspace, got "
+                            f"{type(workspace).__name__}")
+        masks, plane = segment_objects(points, valid, rng=scene_rng, workspace=workspace,
+                                       cam2base=frame.cam2base)
         labels = None
         mask_source = "offline"
         timings["segment"] = _ms(t)
