@@ -95,3 +95,63 @@ def test_offline_segmentation_separates_touching_objects():
         iou = max((m & t).sum() / (m | t).sum() for m in masks)
         assert iou > 0.8
     assert not (masks.sum(axis=0) > 1).any()  # disjoint
+
+
+def _bin(box_center=(0.0, 0.0, 0.66), box_size=(0.08, 0.06, 0.08), flare_deg=20.0):
+    """A tote: floor at z = 0.7 m, four walls flaring outward, one box inside."""
+    t = np.tan(np.radians(flare_deg))
+    walls = [Plane((1.0, 0.0, t), -(0.12 + 0.7 * t)), Plane((-1.0, 0.0, t), -(0.12 + 0.7 * t)),
+             Plane((0.0, 1.0, t), -(0.09 + 0.7 * t)), Plane((0.0, -1.0, t), -(0.09 + 0.7 * t))]
+    return [Plane((0, 0, -1.0), 0.7), Box(box_center, box_size), *walls]
+
+
+def test_flat_tabletop_with_nothing_on_it_returns_no_object():
+    n = rotation_matrix((1, 0, 0), np.radians(20)) @ np.array([0, 0, -1.0])
+    frame = make_frame([Plane(tuple(n), 0.7)], K, noise_m=0.0008, rng=1)
+    points, valid = depth_to_points(frame.depth_m, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.normal @ n) > 0.999
+    assert masks.shape[0] == 0
+
+
+def test_box_in_a_bin_returns_the_box_and_not_the_walls():
+    frame = make_frame(_bin(), K, object_ids=[1], noise_m=0.0004, rng=2)
+    _, ids = render(_bin(), K)
+    points, valid = depth_to_points(frame.depth_m, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.normal[2]) > 0.999  # the floor, not a wall
+    assert (ids >= 2).mean() > 0.15  # the walls are a good part of the view
+    assert masks.shape[0] == 1
+    box = frame.masks[0]
+    assert (masks[0] & box).sum() / (masks[0] | box).sum() > 0.8
+    assert not (masks[0] & (ids >= 2)).any()
+    # The old rule (one plane, every component above it) returned the walls too.
+    old, _ = segment_objects(points, valid, rng=0, max_walls=0, keep_cut_off=True)
+    assert old.shape[0] > 1
+
+
+def test_a_box_seen_on_two_faces_is_one_object():
+    R = rotation_matrix((1, 0, 0), np.radians(35))
+    prims = [Plane((0, 0, -1.0), 0.7), Box((0.0, 0.0, 0.64), (0.1, 0.08, 0.08), R)]
+    frame = make_frame(prims, K, noise_m=0.0003, rng=3)
+    points, valid = depth_to_points(frame.depth_m, K)
+    masks, _ = segment_objects(points, valid, rng=0)
+    assert masks.shape[0] == 1  # a convex edge does not split an object
+    t = frame.masks[0]
+    assert (masks[0] & t).sum() / (masks[0] | t).sum() > 0.8
+
+
+def test_workspace_box_excludes_an_object_outside_it():
+    from geosuction.workspace import Workspace
+
+    prims = [Plane((0, 0, -1.0), 0.7), Box((-0.1, 0.0, 0.66), (0.06, 0.06, 0.08)),
+             Box((0.1, 0.0, 0.66), (0.06, 0.06, 0.08))]
+    frame = make_frame(prims, K, noise_m=0.0003, rng=4)
+    points, valid = depth_to_points(frame.depth_m, K)
+    both, _ = segment_objects(points, valid, rng=0)
+    assert both.shape[0] == 2
+    ws = Workspace(box_min_m=(-0.3, -0.3, 0.3), box_max_m=(0.0, 0.3, 0.8))
+    masks, _ = segment_objects(points, valid, rng=0, workspace=ws)
+    assert masks.shape[0] == 1
+    left = frame.masks[0]
+    assert (masks[0] & left).sum() / (masks[0] | left).sum() > 0.8

@@ -130,12 +130,14 @@ def support_plane_from_points(
     exclude: np.ndarray | None = None,
     max_points: int = 20000,
     inlier_tol_m: float = 0.01,
+    min_inlier_fraction: float = 0.3,
     rng: int | np.random.Generator | None = None,
 ) -> Plane | None:
     """Fit the support plane on an organized point image's valid pixels outside ``exclude``.
 
     ``points`` (H, W, 3) float32 metres, ``valid`` and ``exclude`` (H, W) bool.
-    A regular grid subsample of at most ``max_points`` pixels is used.
+    A regular grid subsample of at most ``max_points`` pixels is used;
+    ``min_inlier_fraction`` as in :func:`fit_support_plane`.
     """
     cand = valid if exclude is None else (valid & ~exclude)
     n = int(cand.sum())
@@ -144,7 +146,8 @@ def support_plane_from_points(
     step = max(1, int(np.sqrt(n / max_points)))
     sub = cand[::step, ::step]
     return fit_support_plane(
-        points[::step, ::step][sub], inlier_tol_m=inlier_tol_m, max_points=max_points, rng=rng
+        points[::step, ::step][sub], inlier_tol_m=inlier_tol_m, max_points=max_points,
+        min_inlier_fraction=min_inlier_fraction, rng=rng,
     )
 
 
@@ -270,8 +273,8 @@ def segment_objects(
         return empty, plane
     z = pts[..., 2]
     f_px = _focal_px(pts, ok)
-    if plane is None:
-        plane = support_plane_from_points(pts, ok, rng=rng)
+    if plane is None:  # a tote floor may be a fifth of the view: the walls take the rest
+        plane = support_plane_from_points(pts, ok, min_inlier_fraction=0.15, rng=rng)
     if plane is None:
         edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
                             jump_rel)
