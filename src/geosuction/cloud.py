@@ -8,6 +8,7 @@ camera by :func:`orient_to_camera`.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ __all__ = [
     "disk_offsets",
     "orient_to_camera",
     "sizing_depth",
+    "sphere_window_px",
     "gather_relative",
     "padded_channels",
     "radius_to_pixels",
@@ -198,3 +200,16 @@ def gather_relative(
     d2 += rel[1] * rel[1]
     d2 += rel[2] * rel[2]
     return rel, d2
+
+
+def sphere_window_px(radius_m: float, depth_m: float, f_px: float, max_offaxis: float) -> float:
+    """Image radius (pixels) that holds any sphere of ``radius_m`` centred at depth >= ``depth_m``.
+
+    For a centre ``p`` and a point ``q`` with ``|q - p| <= r``, the image
+    distance is ``f |q_x/q_z - p_x/p_z| <= f r sqrt(1 + (p_x/p_z)^2) / (p_z - r)``
+    (and likewise in y); ``max_offaxis`` is the largest ``|p_x/p_z|`` or
+    ``|p_y/p_z|`` of the object. ``depth_m`` must exceed ``2 r``.
+    """
+    if not depth_m > 2.0 * radius_m:
+        raise ValueError(f"sizing depth {depth_m} m must exceed twice the sphere radius {radius_m} m")
+    return float(f_px * radius_m * math.sqrt(1.0 + max_offaxis ** 2) / (depth_m - radius_m))

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from .. import kernels
-from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
+from ..cloud import disk_offsets, orient_to_camera, padded_channels, sphere_window_px
 from .base import Method, ObjectContext, SurfaceEstimate, check_fields
 
 __all__ = ["RansacParams", "METHOD", "local_ransac", "sphere_window_px", "MAX_SPHERE_OFFSETS"]
@@ -79,19 +79,6 @@ class RansacParams:
         return cls(seal_tol_m=0.002, edge_penalty=True)
 
 
-def sphere_window_px(radius_m: float, depth_m: float, f_px: float, max_offaxis: float) -> float:
-    """Image radius (pixels) that holds any sphere of ``radius_m`` centred at depth >= ``depth_m``.
-
-    For a centre ``p`` and a point ``q`` with ``|q - p| <= r``, the image
-    distance is ``f |q_x/q_z - p_x/p_z| <= f r sqrt(1 + (p_x/p_z)^2) / (p_z - r)``
-    (and likewise in y); ``max_offaxis`` is the largest ``|p_x/p_z|`` or
-    ``|p_y/p_z|`` of the object. ``depth_m`` must exceed ``2 r``.
-    """
-    if not depth_m > 2.0 * radius_m:
-        raise ValueError(f"sizing depth {depth_m} m must exceed twice the sphere radius {radius_m} m")
-    return float(f_px * radius_m * math.sqrt(1.0 + max_offaxis ** 2) / (depth_m - radius_m))
-
-
 def estimate(points, valid, *, ctx: ObjectContext, params: RansacParams, rng=None,
              query: np.ndarray | None = None) -> SurfaceEstimate:
     """Local RANSAC planes on the cup sphere; the statistic is their inlier RMS (metres)."""
@@ -122,7 +109,8 @@ def flatness(statistic, floor: float, *, ctx: ObjectContext, params: RansacParam
 
 
 METHOD = Method("ransac", RansacParams, estimate, flatness,
-                "local RANSAC planes on the cup sphere; inlier RMS against tau_seal")
+                "local RANSAC planes on the cup sphere; inlier RMS against tau_seal",
+                kernels=("ransac_planes",))
 
 
 def local_ransac(
@@ -211,107 +199,18 @@ def local_ransac(
     if rows.size == 0:
         return normals, rms, ok
     centre_flat = (rows + R).astype(np.intp) * wp + (cols + R)
-    r2 = np.float32(radius_m) ** 2
-    tol = np.float32(inlier_tol_m)
     m = off.size
     # Bound each batch's (chunk, M) gathers to about 4 M entries whatever the window.
     chunk = max(8, min(int(chunk), int(4_000_000 // max(m, 1))))
     H = int(n_hypotheses)
     E = int(eval_points) if eval_points and eval_points < m else 0
-    if E and kernels.compiled() is None:
-        size = min(chunk, rows.size)
-        dist_buf = np.empty((size, E, H), dtype=np.float32)
-        less_buf = np.empty((size, E, H), dtype=bool)
-    fast = kernels.compiled()
     for start in range(0, rows.size, chunk):
         sl = slice(start, start + chunk)
         cidx = centre_flat[sl]
-        n = cidx.size
-        if fast is not None:
-            # The compiled batch: the same random draws, the same float32 steps.
-            pick = rng.random((n, 3 * H + E), dtype=np.float32)
-            bn, r, good = fast.ransac_planes(planes[0], planes[1], planes[2],
-                                             cidx.astype(np.int64), off.astype(np.int64),
-                                             r2, tol, H, E, pick)
-            rr, cc = rows[sl][good], cols[sl][good]
-            normals[rr, cc] = bn[good]
-            rms[rr, cc] = r[good]
-            ok[rr, cc] = True
-            continue
-        rel, d2 = gather_relative(planes, cidx, off)  # each (n, M)
-        inside = d2 <= r2  # (n, M); the centre itself is always inside
-        count = np.count_nonzero(inside, axis=1)
-        # Uniform samples (with replacement) from each pixel's in-sphere list.
-        flat = np.flatnonzero(inside)
-        first = np.cumsum(count) - count
-        n_samp = 3 * H + E
-        pick = rng.random((n, n_samp), dtype=np.float32)
-        pick *= count[:, None].astype(np.float32)
-        pick = pick.astype(np.intp)
-        np.minimum(pick, (count - 1)[:, None], out=pick)
-        pick += first[:, None]
-        pos = np.take(flat, pick)  # (n, n_samp) into the (n, M) grid
-        sx, sy, sz = (np.take(v, pos) for v in rel)  # (n, n_samp)
-        p0x, p1x, p2x = sx[:, :H], sx[:, H : 2 * H], sx[:, 2 * H : 3 * H]
-        p0y, p1y, p2y = sy[:, :H], sy[:, H : 2 * H], sy[:, 2 * H : 3 * H]
-        p0z, p1z, p2z = sz[:, :H], sz[:, H : 2 * H], sz[:, 2 * H : 3 * H]
-        ax, ay, az = p1x - p0x, p1y - p0y, p1z - p0z
-        bx, by, bz = p2x - p0x, p2y - p0y, p2z - p0z
-        hyp = np.empty((n, 4, H), dtype=np.float32)  # rows: normal x, y, z, offset
-        hx, hy, hz, hd = hyp[:, 0], hyp[:, 1], hyp[:, 2], hyp[:, 3]
-        np.subtract(ay * bz, az * by, out=hx)
-        np.subtract(az * bx, ax * bz, out=hy)
-        np.subtract(ax * by, ay * bx, out=hz)
-        hnorm = np.sqrt(hx * hx + hy * hy + hz * hz)
-        e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
-        # Near-collinear triplets give unreliable normals: require sin(angle) > 0.1.
-        degenerate = hnorm <= np.float32(0.1) * e1e2 + np.float32(1e-15)
-        inv = np.float32(1.0) / np.maximum(hnorm, np.float32(1e-12))
-        hx *= inv
-        hy *= inv
-        hz *= inv
-        np.negative(hx * p0x + hy * p0y + hz * p0z, out=hd)
-        if E:
-            ev = np.empty((n, E, 4), dtype=np.float32)  # homogeneous eval points
-            ev[:, :, 0] = sx[:, 3 * H :]
-            ev[:, :, 1] = sy[:, 3 * H :]
-            ev[:, :, 2] = sz[:, 3 * H :]
-            ev[:, :, 3] = 1.0
-            # (n, E, H) signed distances into buffers reused across chunks: a
-            # fresh ~10 MB array per chunk costs its page faults every time.
-            dist = np.matmul(ev, hyp, out=dist_buf[:n])
-            np.abs(dist, out=dist)
-            inside_e = np.less(dist, tol, out=less_buf[:n])
-            if E < 256:  # count along E with a uint8 accumulator (no overflow)
-                inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
-            else:
-                inl = inside_e.sum(axis=1, dtype=np.int32)
-        else:
-            inl = np.zeros((n, H), dtype=np.int32)
-            for j in range(H):
-                dj = rel[0] * hx[:, j, None]
-                dj += rel[1] * hy[:, j, None]
-                dj += rel[2] * hz[:, j, None]
-                dj += hd[:, j, None]
-                np.abs(dj, out=dj)
-                inl[:, j] = np.count_nonzero((dj < tol) & inside, axis=1)
-        inl[degenerate] = -1
-        best = np.argmax(inl, axis=1)  # first maximum
-        rows_n = np.arange(n)  # one row per pixel of the chunk
-        bn = np.stack([hx[rows_n, best], hy[rows_n, best], hz[rows_n, best]], axis=1)
-        bd = hd[rows_n, best]
-        full = rel[0] * bn[:, 0, None]
-        full += rel[1] * bn[:, 1, None]
-        full += rel[2] * bn[:, 2, None]
-        full += bd[:, None]
-        np.abs(full, out=full)
-        full_in = (full < tol) & inside
-        n_in = np.count_nonzero(full_in, axis=1)
-        full *= full_in
-        r = np.sqrt(np.einsum("ij,ij->i", full, full) / np.maximum(n_in, 1).astype(np.float32))
-        good = (count >= 3) & ~degenerate[rows_n, best] & (n_in >= 3)
-        centre = np.stack([np.take(p, cidx) for p in planes], axis=1)
-        orient_to_camera(bn, centre, out=bn)
+        # The same random draws for both backends, the same float32 steps.
+        pick = rng.random((cidx.size, 3 * H + E), dtype=np.float32)
+        bn, r, good = kernels.ransac_planes(planes[0], planes[1], planes[2], cidx, off,
+                                            radius_m, inlier_tol_m, H, E, pick)
         rr, cc = rows[sl][good], cols[sl][good]
         normals[rr, cc] = bn[good]
         rms[rr, cc] = r[good]

@@ -1,0 +1,473 @@
+"""The per-object scorer as named stages over one small state.
+
+:func:`geosuction.pipeline.score_object` runs :data:`STAGES` in order on an
+:class:`ObjectState`. Each stage reads what the earlier ones left in the state
+and adds its own fields; it returns ``None`` to go on, or a reason (a string)
+when the object gets no grasp. Every stage is a plain function a test can
+call on a state built by :func:`start`.
+
+The stages, in order (the names are also the keys of the object's
+``timings_ms``):
+
+``crop``
+    Size the cup for the object (:func:`object_context`), cut the object's
+    bounding box plus the largest window's margin, back-project it.
+``surface``
+    The method's normals and flatness statistic (:data:`geosuction.methods.METHODS`).
+``support``
+    Where the whole cup rests on the object (``params.support``).
+``flatness``
+    The method's noise floor on the flat support beside the object, and the
+    flatness term ``f``.
+``cup_plane``
+    The cup disk's own plane at every candidate: its normal (the approach a
+    per-grasp policy follows), its RMS (the geometric support term), and the
+    view-angle limit.
+``tilt``
+    The approach field, the tilt ``theta`` and the point score ``s = f * g``.
+``footprint``
+    ``s`` averaged over the cup disk, capped by the support term.
+``select``
+    The selection rule, the ranked candidates and their poses.
+
+Conventions: camera frame x right, y down, z forward; arrays ``(h, w, ...)`` of
+the object's crop; metres and radians inside.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from . import kernels
+from .approach import approach_field, check_approach, tilt_angle
+from .cloud import (MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth,
+                    sphere_window_px, valid_depth)
+from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
+from .frame import Frame
+from .methods import METHODS, Method, ObjectContext, SurfaceEstimate
+from .moments import local_planes
+from .params import ScoringParams
+from .pose import grasp_pose
+from .result import Grasp
+from .scene import Plane, fraction_support
+from .select import rank_candidates, select_by_rule
+from .terms import tilt_feasibility
+
+__all__ = ["ObjectState", "STAGES", "start", "object_context", "MAX_CUP_RADIUS_PX",
+           "MIN_FLOOR_PIXELS", "FLOOR_SAMPLES", "FLOOR_PLANE_BAND_M"]
+
+#: Largest cup radius in pixels that is scored: the bound on every window's size
+#: (a 15 mm cup at 0.3 m on a 12 MP camera is about 75 px; beyond this the
+#: intrinsics or the depth unit are wrong, and the windows would need GiB).
+MAX_CUP_RADIUS_PX = 160
+#: Background pixels (support surface beside the object) needed to measure a noise floor.
+MIN_FLOOR_PIXELS = 150
+#: At most this many of them are evaluated (the floor is a median).
+FLOOR_SAMPLES = 400
+#: Background within this distance of the support plane counts as flat support.
+FLOOR_PLANE_BAND_M = 0.005
+
+
+@dataclass(eq=False)
+class ObjectState:
+    """One object on its way through :data:`STAGES` (mutable; the stages fill it in).
+
+    The inputs come first (set by :func:`start`); every later field is
+    ``None`` until the stage named beside it has run. Crop arrays are
+    ``(h, w, ...)`` over rows ``r0:r1`` and columns ``c0:c1`` of the frame.
+    """
+
+    frame: Frame
+    mask: np.ndarray  # (H, W) bool, C-contiguous
+    approach: np.ndarray  # (3,) float64 unit: the support approach
+    params: ScoringParams
+    method: Method
+    method_params: Any
+    rng: np.random.Generator
+    box: tuple[int, int, int, int]  # (x, y, w, h): the mask's bounding rectangle
+    others: np.ndarray | None = None  # (H, W) bool: every object of the frame
+    plane: Plane | None = None  # the support plane
+    n_pixels: int = 0
+    n_valid: int = 0
+    notes: list[str] = field(default_factory=list)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    # crop
+    ctx: ObjectContext | None = None
+    crop: tuple[int, int, int, int] = (0, 0, 0, 0)  # r0, r1, c0, c1
+    points: np.ndarray | None = None  # (h, w, 3) float32 metres
+    crop_valid: np.ndarray | None = None  # (h, w) bool: any valid depth in the crop
+    crop_mask: np.ndarray | None = None  # (h, w) bool: the mask in the crop
+    valid: np.ndarray | None = None  # (h, w) bool: the mask's valid depth
+    # surface
+    est: SurfaceEstimate | None = None
+    ok: np.ndarray | None = None  # (h, w) bool: valid and estimated
+    # support
+    eligible: np.ndarray | None = None  # (h, w) bool: where the cup may rest
+    # flatness
+    background: np.ndarray | None = None  # (h, w) bool: flat support beside the object
+    floor: float = 0.0
+    floor_source: str = "none"
+    f: np.ndarray | None = None  # (h, w) float32 in [0, 1]
+    # cup_plane
+    solved: np.ndarray | None = None  # (h, w) bool: where the cup plane was solved
+    cup_normals: np.ndarray | None = None  # (h, w, 3) float32 or None
+    plane_floor: float = 0.0
+    plane_term: np.ndarray | None = None  # (n_eligible,) float32 or None
+    # tilt
+    a_field: np.ndarray | None = None  # (h, w, 3) float32 unit
+    theta: np.ndarray | None = None  # (h, w) float32 radians
+    s: np.ndarray | None = None  # (h, w) float32 point score
+    # footprint
+    smooth: np.ndarray | None = None  # (h, w) float32 footprint-averaged score
+    # select
+    grasps: list[Grasp] = field(default_factory=list)
+    fallback: bool = False
+
+    @property
+    def method_name(self) -> str:
+        return self.method.name
+
+
+def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
+                   max_offaxis: float = 0.0) -> ObjectContext:
+    """The object's scales in pixels, from its valid depths (metres).
+
+    The sizing depth is the median of the depths that are at least
+    ``max(MIN_SIZING_DEPTH_M, 2.5 * cup radius)``; the sphere window (the
+    image radius holding any cup-radius sphere on the object) is sized from
+    their 2nd percentile and the off-axis factor, so one stray near pixel
+    never sizes a window. Raises ``ValueError`` when no depth qualifies.
+    """
+    r = params.cup_radius_m
+    floor = max(MIN_SIZING_DEPTH_M, 2.5 * r)
+    z, z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=(50.0, 2.0))
+    cup_px = max(radius_to_pixels(r, z, f_px), 0.5)
+    window = max(3, int(round(params.window_scale * 2.0 * cup_px)) | 1)
+    sphere = max(sphere_window_px(r, z_near, f_px, max_offaxis), 1.0)
+    return ObjectContext(f_px=float(f_px), depth_m=z, cup_radius_m=r, cup_radius_px=cup_px,
+                         sphere_radius_px=sphere, window_px=window)
+
+
+def start(frame: Frame, mask: np.ndarray, approach: np.ndarray, params: ScoringParams,
+          method: str, rng: np.random.Generator, *, box: tuple[int, int, int, int] | None = None,
+          others: np.ndarray | None = None, plane: Plane | None = None) -> ObjectState:
+    """The state before the first stage: inputs checked by the caller, counts taken."""
+    bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8)) if box is None else box
+    box_mask = mask[br : br + bh, bc : bc + bw]
+    box_valid = box_mask & valid_depth(frame.depth_m[br : br + bh, bc : bc + bw])
+    return ObjectState(frame=frame, mask=mask, approach=approach, params=params,
+                       method=METHODS[method], method_params=params.for_method(method), rng=rng,
+                       box=(bc, br, bw, bh), others=others, plane=plane,
+                       n_pixels=int(np.count_nonzero(box_mask)),
+                       n_valid=int(np.count_nonzero(box_valid)))
+
+
+def crop(st: ObjectState) -> str | None:
+    """Size the cup, cut the crop (the largest window's margin around the depth), back-project."""
+    params, frame = st.params, st.frame
+    if st.n_valid < params.min_object_pixels:
+        return (f"only {st.n_valid} valid depth pixels in the mask "
+                f"(min_object_pixels={params.min_object_pixels})")
+    depth = frame.depth_m
+    h, w = frame.shape
+    bc, br, bw, bh = st.box
+    box_valid = st.mask[br : br + bh, bc : bc + bw] & valid_depth(depth[br : br + bh, bc : bc + bw])
+    k = frame.intrinsics
+    corners_u = (np.array([bc, bc + bw]) - k.cx) / k.fx
+    corners_v = (np.array([br, br + bh]) - k.cy) / k.fy
+    offaxis = float(max(np.abs(corners_u).max(), np.abs(corners_v).max()))
+    try:
+        ctx = object_context(depth[br : br + bh, bc : bc + bw][box_valid], k.f_px, params, offaxis)
+    except ValueError as exc:
+        return f"cannot size the cup: {exc}"
+    if ctx.cup_radius_px > MAX_CUP_RADIUS_PX or ctx.sphere_radius_px > 2 * MAX_CUP_RADIUS_PX:
+        return (f"the cup would span {ctx.cup_radius_px:.0f} px in radius at "
+                f"{ctx.depth_m:.3g} m (f = {k.f_px:.3g} px): more than {MAX_CUP_RADIUS_PX} px "
+                "is no camera a suction cell uses; check the intrinsics and the depth unit")
+    margin = int(math.ceil(max(ctx.window_px / 2, 2 * ctx.cup_radius_px + params.mask_margin_px,
+                               ctx.sphere_radius_px))) + 2
+    vc, vr, vw, vh = cv2.boundingRect(box_valid.view(np.uint8))
+    r0, r1 = max(br + vr - margin, 0), min(br + vr + vh + margin, h)
+    c0, c1 = max(bc + vc - margin, 0), min(bc + vc + vw + margin, w)
+    st.ctx, st.crop = ctx, (r0, r1, c0, c1)
+    st.points, st.crop_valid = depth_to_points(depth[r0:r1, c0:c1],
+                                               k.crop(r0, c0, r1 - r0, c1 - c0))
+    st.crop_mask = st.mask[r0:r1, c0:c1]
+    st.valid = st.crop_mask & st.crop_valid
+    return None
+
+
+def surface(st: ObjectState) -> str | None:
+    """The method's normals and raw flatness statistic on the object's valid pixels."""
+    assert st.points is not None and st.valid is not None
+    est = st.method.estimate(st.points, st.valid, ctx=st.ctx, params=st.method_params, rng=st.rng)
+    st.timings.update({f"surface_{k}": v for k, v in est.timings_ms.items()})
+    st.est, st.ok = est, est.ok & st.valid
+    if not st.ok.any():
+        return f"{st.method_name}: no surface estimate on the object's {st.n_valid} valid pixels"
+    return None
+
+
+def support(st: ObjectState) -> str | None:
+    """Where the cup may rest: the whole disk on the object, clear of the mask error."""
+    assert st.ctx is not None and st.ok is not None and st.valid is not None
+    assert st.crop_mask is not None and st.points is not None
+    params, cup_px, ok = st.params, st.ctx.cup_radius_px, st.ok
+    if params.support == "cup":
+        region = (fill_small_holes(st.crop_mask, math.pi * cup_px * cup_px) if params.fill_holes
+                  else st.valid)
+        eligible, clearance = cup_support(region, st.valid, cup_px,
+                                          margin_px=params.mask_margin_px,
+                                          min_valid_fraction=params.min_valid_fraction)
+        eligible &= ok
+        if not eligible.any():
+            eligible = ok & (clearance >= clearance[ok].max() - 0.5)
+            st.notes.append(f"no pixel has the whole cup on the object {params.mask_margin_px:g} "
+                            "px inside the mask; the most interior pixels are used")
+    elif params.support == "fraction":
+        eligible = ok & fraction_support(st.valid, st.points[..., 2], cup_px,
+                                         step_tol_m=params.step_tol_m,
+                                         min_fraction=params.min_support_fraction)
+        if not eligible.any():
+            eligible = ok
+            st.notes.append(f"no pixel has {params.min_support_fraction:.0%} of the cup disk on "
+                            "the object; support requirement relaxed")
+    else:
+        eligible = ok
+    st.eligible = eligible
+    return None
+
+
+def _noise_floor(st: ObjectState) -> tuple[float, str]:
+    """The method's statistic on flat support beside the object, else the object's flattest fifth."""
+    assert st.est is not None and st.eligible is not None and st.ctx is not None
+    background, est = st.background, st.est
+    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+        inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
+                          iterations=max(1, int(round(st.ctx.cup_radius_px)))).view(bool)
+        rows, cols = np.nonzero(inner)
+        if rows.size >= 30:
+            pick = st.rng.choice(rows.size, min(rows.size, FLOOR_SAMPLES), replace=False)
+            query = np.zeros_like(background)
+            query[rows[pick], cols[pick]] = True
+            bg = st.method.estimate(st.points, background, ctx=st.ctx, params=st.method_params,
+                                    rng=st.rng, query=query)
+            stat = bg.statistic[bg.ok & query]
+            stat = stat[np.isfinite(stat)]
+            if stat.size >= 20:
+                return float(np.median(stat)), "support"
+    stat = est.statistic[st.eligible & est.ok]
+    stat = stat[np.isfinite(stat)]
+    if stat.size:
+        return float(np.percentile(stat, 20)), "object"
+    return 0.0, "none"
+
+
+def flatness(st: ObjectState) -> str | None:
+    """The noise floor of the method's statistic, and the flatness term ``f``."""
+    assert st.est is not None and st.points is not None and st.crop_valid is not None
+    params = st.params
+    if params.noise == "estimate" and st.plane is not None:
+        r0, r1, c0, c1 = st.crop
+        assert st.crop_mask is not None
+        objects = st.crop_mask if st.others is None else (st.others[r0:r1, c0:c1] | st.crop_mask)
+        st.background = (st.crop_valid & ~objects
+                         & (np.abs(st.plane.distance(st.points)) < FLOOR_PLANE_BAND_M))
+    if params.noise == "estimate":
+        st.floor, st.floor_source = _noise_floor(st)
+    f = st.method.flatness(st.est.statistic, st.floor, ctx=st.ctx, params=st.method_params,
+                           norm=params.flatness_norm)
+    st.f = f if st.est.penalty is None else f * st.est.penalty
+    return None
+
+
+def _plane_floor(st: ObjectState, disk: np.ndarray, cup_rms: np.ndarray) -> float:
+    """RMS from its plane of a cup disk on flat support beside the object (metres).
+
+    The median over the background pixels whose whole disk is background; the
+    object's flattest fifth when there is too little background.
+    """
+    assert st.eligible is not None and st.points is not None
+    background = st.background
+    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+        # Only the disks that are 95 % background are solved (min_count).
+        _, rms, _, ok = local_planes(st.points, background, disk, min_count=0.95 * disk.sum())
+        vals = rms[ok]
+        if vals.size >= 20:
+            return float(np.median(vals))
+    vals = cup_rms[st.eligible]
+    vals = vals[np.isfinite(vals)]
+    return float(np.percentile(vals, 20)) if vals.size else 0.0
+
+
+def cup_plane(st: ObjectState) -> str | None:
+    """The cup disk's own plane at every candidate: support term, normal, view limit.
+
+    Everything per candidate is computed on the candidates only.
+    """
+    assert st.eligible is not None and st.points is not None and st.ctx is not None
+    params = st.params
+    st.solved = st.eligible.copy()
+    if not (params.support == "cup" or params.approach != "support"):
+        return None
+    disk = disk_kernel(st.ctx.cup_radius_px)
+    cup_normals, cup_rms, _, cup_ok = local_planes(st.points, st.valid, disk, where=st.eligible)
+    # A surface seen nearly edge-on is not measured by any depth sensor (its
+    # footprint is a sliver of pixels, its depth the flank of a stereo match).
+    p_s, n_s = st.points[st.solved], cup_normals[st.solved]
+    ray = p_s / np.maximum(np.linalg.norm(p_s, axis=-1, keepdims=True), 1e-9)
+    cos_view = np.abs(np.einsum("...i,...i->...", n_s, ray))
+    cup_ok[st.solved] &= cos_view >= np.float32(np.cos(params.max_view_rad))
+    st.eligible &= cup_ok
+    st.cup_normals = cup_normals
+    if not st.eligible.any():
+        return f"{st.method_name}: no cup-scale plane on the object's {st.n_valid} valid pixels"
+    if params.support == "cup":
+        if params.noise == "estimate":
+            st.plane_floor = _plane_floor(st, disk, cup_rms)
+        rms_e = cup_rms[st.eligible]
+        excess = np.sqrt(np.maximum(rms_e * rms_e - np.float32(st.plane_floor) ** 2, 0.0))
+        st.plane_term = np.clip(1.0 - excess / np.float32(params.plane_tol_m), 0.0, 1.0)
+    return None
+
+
+def _tilt_scores(points: np.ndarray, est: Any, ok: np.ndarray, eligible: np.ndarray,
+                 solved: np.ndarray, cup_normals: np.ndarray | None, f: np.ndarray,
+                 a_s: np.ndarray, params: ScoringParams
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The approach field, the tilt and the point score (the reference of ``kernels.tilt_scores``)."""
+    a_field = np.empty(points.shape, dtype=np.float32)
+    a_field[...] = a_s.astype(np.float32)
+    if params.approach != "support":
+        assert cup_normals is not None  # solved whenever the policy needs it
+        # Elsewhere the cup normal is zero, whose approach is the support approach.
+        a_field[solved] = approach_field(cup_normals[solved], a_s, params.approach,
+                                         cone_rad=params.cone_rad)
+    # The cup meets the surface at its own scale: with a per-grasp approach the
+    # tilt is that of the cup disk's plane (0 inside the cone, the excess
+    # beyond it); with the fixed support approach it is the method's normal's
+    # (the paper). Computed where the score is (ok; the candidates are in it).
+    tilt_normals = est.normals[ok]
+    if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
+        tilt_normals[eligible[ok]] = cup_normals[eligible]
+    theta = np.zeros(ok.shape, dtype=np.float32)
+    theta[ok] = tilt_angle(tilt_normals, a_field[ok])
+    s = np.zeros(ok.shape, dtype=np.float32)
+    s[ok] = (f[ok] * tilt_feasibility(theta[ok], params.max_tilt_rad, params.tilt_band_rad)
+             ).astype(np.float32)
+    return a_field, theta, s
+
+
+def tilt(st: ObjectState) -> str | None:
+    """The approach of every candidate, the tilt term and the point score ``s = f * g``."""
+    assert st.est is not None and st.ok is not None and st.eligible is not None
+    assert st.f is not None and st.points is not None and st.solved is not None
+    params, ok, est = st.params, st.ok, st.est
+    fast = kernels.compiled()
+    if fast is not None:  # one compiled pass, the same steps
+        st.a_field, st.theta, st.s = fast.tilt_scores(
+            np.ascontiguousarray(ok),
+            np.ascontiguousarray(st.eligible if st.cup_normals is not None
+                                 else np.zeros_like(ok)),
+            st.solved,
+            np.ascontiguousarray(est.normals, dtype=np.float32),
+            (np.zeros_like(est.normals, dtype=np.float32) if st.cup_normals is None
+             else st.cup_normals),
+            np.ascontiguousarray(st.f, dtype=np.float32), st.approach.astype(np.float32),
+            {"support": 0, "normal": 1, "cone": 2}[params.approach],
+            float(np.cos(params.cone_rad)), float(np.sin(params.cone_rad)),
+            np.float32(params.max_tilt_rad - params.tilt_band_rad),
+            np.float32(2.0 * params.tilt_band_rad))
+    else:
+        st.a_field, st.theta, st.s = _tilt_scores(st.points, est, ok, st.eligible, st.solved,
+                                                  st.cup_normals, st.f, st.approach, params)
+    return None
+
+
+def footprint(st: ObjectState) -> str | None:
+    """The point score averaged over the cup disk, capped by the cup plane's support term."""
+    assert st.s is not None and st.ok is not None and st.ctx is not None
+    smooth, _ = footprint_average(st.s, st.ok, st.ctx.cup_radius_px, where=st.ok)
+    if st.plane_term is not None:
+        # The support term caps the score rather than multiplying it: it measures
+        # the flatness f already carries, at the cup's scale instead of the
+        # method's (a product would count a gentle curvature twice).
+        assert st.eligible is not None
+        smooth[st.eligible] = np.minimum(smooth[st.eligible], st.plane_term)
+    st.smooth = smooth
+    return None
+
+
+def select(st: ObjectState) -> str | None:
+    """The selection rule, the ranked candidates and one pose each."""
+    assert st.eligible is not None and st.smooth is not None and st.points is not None
+    assert st.a_field is not None and st.theta is not None and st.f is not None
+    assert st.est is not None and st.valid is not None
+    params, frame = st.params, st.frame
+    r0, _, c0, _ = st.crop
+    cand_pts = st.points[st.eligible].astype(np.float64)
+    cand_score = st.smooth[st.eligible]
+    centroid = np.array(cv2.mean(st.points, mask=st.valid.view(np.uint8))[:3])
+    first, fallback = select_by_rule(cand_pts, cand_score, centroid, st.approach,
+                                     rule=params.selection, s_min=params.s_min,
+                                     balance=params.balance)
+    picks = rank_candidates(cand_pts, cand_score, first, radius_m=params.cup_radius_m,
+                            n=params.n_candidates)
+    er, ec = np.nonzero(st.eligible)
+    normals = st.est.normals if st.cup_normals is None else st.cup_normals
+    for rank, i in enumerate(picks):
+        r, c = int(er[i]), int(ec[i])
+        a = check_approach(st.a_field[r, c])
+        pose = grasp_pose(cand_pts[i], a)
+        st.grasps.append(Grasp(
+            pixel_uv=(int(c + c0), int(r + r0)),
+            point_m=cand_pts[i],
+            normal=normals[r, c].astype(np.float64),
+            approach=a,
+            grasp2cam=pose,
+            score=float(cand_score[i]),
+            flatness=float(st.f[r, c]),
+            tilt_deg=float(np.degrees(st.theta[r, c])),
+            method=st.method_name,
+            fallback=bool(fallback) if rank == 0 else bool(cand_score[i] < params.s_min),
+            grasp2base=None if frame.cam2base is None else frame.cam2base @ pose,
+        ))
+    st.fallback = bool(fallback)
+    if fallback:
+        st.notes.append(f"no point reached s_min={params.s_min}; global maximum used")
+    assert st.ctx is not None
+    st.diagnostics.update(depth_m=st.ctx.depth_m, cup_radius_px=st.ctx.cup_radius_px,
+                          noise_floor=st.floor, noise_floor_source=st.floor_source,
+                          plane_floor_m=st.plane_floor, best_score=float(cand_score.max()))
+    return None
+
+
+#: The stages in the order :func:`geosuction.pipeline.score_object` runs them.
+STAGES: tuple[tuple[str, Callable[[ObjectState], str | None]], ...] = (
+    ("backproject", crop),
+    ("surface", surface),
+    ("support", support),
+    ("flatness", flatness),
+    ("cup_plane", cup_plane),
+    ("tilt", tilt),
+    ("footprint", footprint),
+    ("select", select),
+)
+
+
+def run(st: ObjectState) -> str | None:
+    """Run :data:`STAGES` on ``st``, timing each; the first reason to stop, or None."""
+    for name, stage in STAGES:
+        t = time.perf_counter()
+        reason = stage(st)
+        st.timings[name] = (time.perf_counter() - t) * 1e3
+        if reason is not None:
+            return reason
+    return None
