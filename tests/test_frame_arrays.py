@@ -230,11 +230,12 @@ def test_depth_only_frame_scores_like_the_colour_frame(scene, reference):
 
 def test_depth_only_overlay_shades_the_depth(scene, reference):
     f = Frame.from_arrays(depth=scene.depth_m, K=K, masks=scene.masks)
-    img = draw_overlay(f, reference)
+    img = draw_overlay(f, reference, legend=False, caption="")  # no strips, no colour bar
     assert img.shape == (120, 160, 3)
     outside = ~scene.masks[0]
     # the support is a grey shading of the depth: neither black nor the colour frame's RGB
-    assert np.all(img[outside][:, 0] == img[outside][:, 1])
+    # (but for the grasp's label box beside the ring)
+    assert np.mean(img[outside][:, 0] == img[outside][:, 1]) > 0.9
     assert img[outside].mean() > 40
 
 

@@ -303,6 +303,9 @@ def test_tensor_rgbd_image(scene):
     f = Frame.from_open3d(rgbd, K, depth_scale=1e-3)
     np.testing.assert_array_equal(f.rgb, scene.rgb)
     np.testing.assert_allclose(f.depth_m, mm * 1e-3, rtol=1e-6)
+    # Open3D's own spelling: its depth_scale is units per metre
+    g = Frame.from_open3d(rgbd, K, depth_units_per_m=1000.0)
+    np.testing.assert_allclose(g.depth_m, f.depth_m, rtol=1e-6)
 
 
 @needs_open3d
@@ -339,3 +342,62 @@ def test_to_open3d_cloud_coloured_by_score_and_a_cup_at_each_grasp(scene, refere
         cup_mesh(g, 0.0)
     with pytest.raises(TypeError, match="result must be a FrameResult"):
         score_cloud(scene, scene)
+
+
+# ---------------------------------------------------------------- depth_scale: metres per unit
+
+
+def test_an_open3d_depth_scale_is_named_as_the_inverse(scene):
+    mm = np.rint(scene.depth_m * 1000).astype(np.uint16)
+    # 1000 is Open3D's / GraspNet's depth_scale (units per metre), ours is metres per unit
+    with pytest.raises(ValueError, match=r"depth_scale is metres per depth unit .*got 1000: .*"
+                                         r"Open3D's or GraspNet's depth_scale, which is units per "
+                                         r"metre \(the inverse\); pass depth_scale=0.001 or "
+                                         r"depth_units_per_m=1000"):
+        Frame.from_arrays(depth=mm, K=K, depth_scale=1000)
+    f = Frame.from_arrays(depth=mm, K=K, depth_units_per_m=1000)
+    np.testing.assert_allclose(f.depth_m, mm * 1e-3, rtol=1e-6)
+    with pytest.raises(ValueError, match="not both"):
+        Frame.from_arrays(depth=mm, K=K, depth_scale=0.001, depth_units_per_m=1000)
+    with pytest.raises(ValueError, match="depth_units_per_m must be a positive"):
+        Frame.from_arrays(depth=mm, K=K, depth_units_per_m=0)
+    with pytest.raises(ValueError, match="or depth_units_per_m"):
+        Frame.from_arrays(depth=mm, K=K)  # no scale: both spellings are offered
+
+
+def test_npz_depth_raw_with_either_scale_key(scene, tmp_path):
+    mm = np.rint(scene.depth_m * 1000).astype(np.uint16)
+    base = {"rgb": scene.rgb, "depth_raw": mm, "K": K.K}
+    np.savez(tmp_path / "o3d.npz", **base, depth_units_per_m=np.float64(1000))
+    f = gs.read_frame(tmp_path / "o3d.npz")
+    np.testing.assert_allclose(f.depth_m, mm * 1e-3, rtol=1e-6)
+    assert "ignored_keys" not in f.meta
+    np.savez(tmp_path / "inverted.npz", **base, depth_scale=np.float64(1000))
+    with pytest.raises(ValueError, match="units per metre .*depth_units_per_m=1000"):
+        gs.read_frame(tmp_path / "inverted.npz")
+    np.savez(tmp_path / "none.npz", **base)
+    with pytest.raises(ValueError, match="depth_raw needs 'depth_scale' .* or 'depth_units_per_m'"):
+        gs.read_frame(tmp_path / "none.npz")
+    np.savez(tmp_path / "both.npz", **base, depth_scale=np.float64(0.001),
+             depth_units_per_m=np.float64(1000))
+    with pytest.raises(ValueError, match="not both"):
+        gs.read_frame(tmp_path / "both.npz")
+
+
+# ---------------------------------------------------------------- grasps as ROS poses
+
+
+def test_grasp_pose_round_trips_through_ros_message_objects(scene, reference):
+    from geosuction.pose import ros_pose_to_matrix
+
+    g = next(o.grasp for o in reference.objects if o.grasp is not None)
+    d = g.ros_pose(camera_frame="camera_color_optical_frame")["camera"]
+    # the shape rclpy / rosbags messages have: attributes instead of keys
+    msg = SimpleNamespace(header=SimpleNamespace(frame_id=d["header"]["frame_id"]),
+                          pose=SimpleNamespace(
+                              position=SimpleNamespace(**d["pose"]["position"]),
+                              orientation=SimpleNamespace(**d["pose"]["orientation"])))
+    np.testing.assert_allclose(ros_pose_to_matrix(msg), g.grasp2cam, atol=1e-12)
+    assert msg.header.frame_id == "camera_color_optical_frame"
+    with pytest.raises(ValueError, match="no field 'orientation'"):
+        ros_pose_to_matrix({"position": {"x": 0, "y": 0, "z": 0}})

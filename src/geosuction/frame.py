@@ -32,6 +32,7 @@ __all__ = [
     "Frame",
     "Intrinsics",
     "check_depth",
+    "check_depth_scale",
     "check_masks",
     "check_rgb",
     "check_transform",
@@ -73,6 +74,44 @@ def _real(value: Any, name: str) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
     return float(value)
+
+
+def check_depth_scale(depth_scale: Any = None, depth_units_per_m: Any = None) -> float | None:
+    """Metres per depth unit from geosuction's ``depth_scale`` or Open3D's spelling.
+
+    ``depth_scale`` is **metres per unit** (0.001 for millimetres). Open3D's and
+    GraspNet's ``depth_scale`` is the inverse, **units per metre** (1000 for
+    millimetres): give that as ``depth_units_per_m``. At most one may be given;
+    None when neither is.
+
+    Raises
+    ------
+    TypeError
+        Not a real number.
+    ValueError
+        Not finite and positive; both given; or a ``depth_scale`` above 1 (no
+        sensor has units coarser than a metre), whose message names the inversion.
+    """
+    if depth_scale is not None and depth_units_per_m is not None:
+        raise ValueError("give depth_scale (metres per unit) or depth_units_per_m "
+                         "(Open3D's depth_scale, units per metre), not both")
+    if depth_units_per_m is not None:
+        per_m = _real(depth_units_per_m, "depth_units_per_m")
+        if not (math.isfinite(per_m) and per_m > 0):
+            raise ValueError(f"depth_units_per_m must be a positive number of units per metre, "
+                             f"got {per_m}")
+        return 1.0 / per_m
+    if depth_scale is None:
+        return None
+    scale = _real(depth_scale, "depth_scale")
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"depth_scale must be a positive number of metres per unit, got {scale}")
+    if scale > 1.0:
+        raise ValueError(
+            f"depth_scale is metres per depth unit (0.001 for millimetres), got {scale:g}: "
+            "that looks like Open3D's or GraspNet's depth_scale, which is units per metre "
+            f"(the inverse); pass depth_scale={1.0 / scale:g} or depth_units_per_m={scale:g}")
+    return scale
 
 
 def _whole(value: Any, name: str) -> int:
@@ -392,25 +431,22 @@ def shade_depth(depth_m: Any, intrinsics: Intrinsics | None = None) -> UInt8Arra
     return out
 
 
-def _depth_from_any(depth: Any, depth_scale: Any) -> Float32Array:
+def _depth_from_any(depth: Any, depth_scale: Any, depth_units_per_m: Any = None) -> Float32Array:
     """(H, W) float32 metres from (H, W) / (H, W, 1) float metres or integer units."""
     d = _numeric_array(depth, "depth")
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
     if d.ndim != 2:
         raise ValueError(f"depth must have shape (H, W) or (H, W, 1), got {d.shape}")
-    scale = None
-    if depth_scale is not None:
-        scale = _real(depth_scale, "depth_scale")
-        if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"depth_scale must be a positive number of metres per unit, got {scale}")
+    scale = check_depth_scale(depth_scale, depth_units_per_m)
     if d.dtype == np.bool_:
         raise ValueError("depth must be float metres or integer sensor units, got bool")
     if np.issubdtype(d.dtype, np.integer):
         if scale is None:
             raise ValueError(
                 f"depth is {d.dtype} (integer sensor units): pass depth_scale, the metres per "
-                "unit (0.001 for millimetres, as RealSense, Kinect and ROS 16UC1 give)"
+                "unit (0.001 for millimetres, as RealSense, Kinect and ROS 16UC1 give), or "
+                "depth_units_per_m (Open3D's depth_scale, e.g. 1000)"
             )
         return check_depth(d.astype(np.float32) * np.float32(scale), "depth*depth_scale")
     if scale is not None:
@@ -694,6 +730,7 @@ class Frame:
         masks: Any = None,
         depth_scale: float | None = None,
         *,
+        depth_units_per_m: float | None = None,
         bgr: bool = False,
         encoding: str | None = None,
         labels: Sequence[str] | None = None,
@@ -726,7 +763,12 @@ class Frame:
             other label in increasing order; the ids go to
             ``meta["mask_ids"]``). An (H, W) bool or 0/255 image is one mask.
         depth_scale : float, optional
-            Metres per depth unit; multiplies float depth too.
+            Metres per depth unit (0.001 for millimetres); multiplies float
+            depth too. Not Open3D's ``depth_scale``, which is its inverse: a
+            value above 1 is refused with a message saying so.
+        depth_units_per_m : float, optional
+            Open3D's and GraspNet's ``depth_scale`` (units per metre, e.g.
+            1000 for millimetres), instead of ``depth_scale``.
         bgr : bool
             The colour image is BGR / BGRA (OpenCV order).
         encoding : str, optional
@@ -751,7 +793,7 @@ class Frame:
             raise TypeError("Frame.from_arrays() needs depth")
         if K is None:
             raise TypeError("Frame.from_arrays() needs K (the camera intrinsics)")
-        depth_m = _depth_from_any(depth, depth_scale)
+        depth_m = _depth_from_any(depth, depth_scale, depth_units_per_m)
         shape = (int(depth_m.shape[0]), int(depth_m.shape[1]))
         intrinsics = _intrinsics_from(K, shape[0], shape[1])
         image = None if rgb is None else _rgb_from_any(rgb, shape, bgr=bgr, encoding=encoding)
@@ -781,6 +823,7 @@ class Frame:
         intrinsic: Any,
         *,
         depth_scale: float | None = None,
+        depth_units_per_m: float | None = None,
         masks: Any = None,
         labels: Sequence[str] | None = None,
         cam2base: Any = None,
@@ -808,7 +851,10 @@ class Frame:
             :class:`Intrinsics`).
         depth_scale : float, optional
             Metres per depth unit, for a tensor ``open3d.t.geometry.RGBDImage``
-            (it keeps the raw uint16 depth; Open3D's own default is 1/1000).
+            (it keeps the raw uint16 depth): 0.001 for millimetres.
+        depth_units_per_m : float, optional
+            The same in Open3D's own spelling: its ``depth_scale`` (units per
+            metre, default 1000), instead of ``depth_scale``.
         masks, labels, cam2base, timestamp_s, meta
             As for :meth:`from_arrays`.
         """
@@ -819,7 +865,8 @@ class Frame:
             depth = _open3d_array(obj.depth)
             color = _open3d_array(obj.color)
             rgb = color if color.size else None
-            return cls.from_arrays(rgb, depth, intrinsic, depth_scale=depth_scale, **extra)
+            return cls.from_arrays(rgb, depth, intrinsic, depth_scale=depth_scale,
+                                   depth_units_per_m=depth_units_per_m, **extra)
         if hasattr(obj, "points"):
             if isinstance(intrinsic, Intrinsics):
                 K = intrinsic

@@ -10,7 +10,9 @@ key             shape, dtype      meaning
 ``rgb``         (H, W, 3) uint8   colour registered to the depth grid
 ``depth``       (H, W) float      metres; NaN, inf, <= 0 are invalid
 ``depth_raw``   (H, W) uint16     instead of ``depth``: raw units ...
-``depth_scale`` () float          ... times this many metres per unit
+``depth_scale`` () float          ... times this many metres per unit (0.001
+                                  for mm; Open3D's depth_scale is the inverse:
+                                  store that as ``depth_units_per_m``)
 ``K``           (3, 3) float      pinhole intrinsics of the grid
 ``masks``       (N, H, W) bool    optional instance masks
 ``labels``      (N,) str          optional, one per mask
@@ -41,7 +43,7 @@ from typing import Any, Iterable, Iterator, Literal, Mapping, cast
 
 import numpy as np
 
-from .frame import Frame, Intrinsics
+from .frame import Frame, Intrinsics, check_depth_scale
 
 __all__ = [
     "read_frame",
@@ -58,8 +60,8 @@ __all__ = [
 ]
 
 FRAME_KEYS = (
-    "rgb", "depth", "depth_raw", "depth_scale", "K", "masks", "labels", "cam2base",
-    "timestamp_s", "meta",
+    "rgb", "depth", "depth_raw", "depth_scale", "depth_units_per_m", "K", "masks", "labels",
+    "cam2base", "timestamp_s", "meta",
 )
 
 #: Largest image grid :func:`read_frame` accepts by default (pixels): a 50 MP
@@ -396,14 +398,16 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int)
             raise ValueError(f"depth_raw must have shape (H, W), got {d.shape}")
         if d.dtype != np.uint16:
             raise ValueError(f"depth_raw must be uint16, got {d.dtype}")
-        if "depth_scale" not in members:
-            raise ValueError("depth_raw needs 'depth_scale' (metres per unit)")
+        if "depth_scale" not in members and "depth_units_per_m" not in members:
+            raise ValueError("depth_raw needs 'depth_scale' (metres per unit, 0.001 for mm) "
+                             "or 'depth_units_per_m' (Open3D's depth_scale, 1000 for mm)")
     h, w = _grid(d, d.key, max_pixels)
     if h == 0 or w == 0:
         raise ValueError(f"{d.key} is empty: shape {d.shape}")
     if rgb.shape[:2] != (h, w):
         raise ValueError(f"rgb is {rgb.shape[0]}x{rgb.shape[1]} but depth is {h}x{w}")
     fixed = {"K": ((3, 3), "fi"), "cam2base": ((4, 4), "fi"), "depth_scale": ((), "fiu"),
+             "depth_units_per_m": ((), "fiu"),
              "timestamp_s": ((), "fiu"), "meta": ((), "USfiub")}
     for key, (shape, kinds) in fixed.items():
         m = members.get(key)
@@ -675,9 +679,11 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
         if depth.dtype != np.float32:
             depth = depth.astype(np.float32)
     else:
-        scale = float(arrays["depth_scale"].item())
-        if not (np.isfinite(scale) and scale > 0):
-            raise ValueError(f"depth_scale must be a positive number of metres, got {scale}")
+        given = {k: float(arrays[k].item()) for k in ("depth_scale", "depth_units_per_m")
+                 if k in arrays}
+        scale = check_depth_scale(**given)
+        if scale is None:  # not reached: _check_headers requires one of the two keys
+            raise ValueError("depth_raw needs 'depth_scale'")
         depth, name = arrays["depth_raw"].astype(np.float32), "depth_raw*depth_scale"
         depth *= np.float32(scale)
     if not np.count_nonzero((depth > 0) & (depth < np.inf)):

@@ -218,6 +218,7 @@ def boxes_to_masks_report(
     notes : tuple of str
         One line for each box whose GrabCut result was empty or could not run
         (and what was used instead), and one when no support plane was found.
+        Returned, not logged (:func:`boxes_to_masks`, which drops them, logs them).
     """
     if not isinstance(frame, Frame):
         raise ValueError(f"frame must be a geosuction.Frame, got {type(frame).__name__}")
@@ -244,9 +245,7 @@ def boxes_to_masks_report(
         )
         masks[i, R0:R1, C0:C1] = result
         notes.extend(box_notes)
-    for note in notes:
-        logger.warning(note)
-    return masks, tuple(notes)
+    return masks, tuple(notes)  # the caller reports them (detect / score log each once)
 
 
 # The same keywords as boxes_to_masks_report, spelled out (not **options) so that the
@@ -306,7 +305,7 @@ def boxes_to_masks(
     >>> masks.shape  # doctest: +SKIP
     (1, 480, 640)
     """
-    masks, _ = boxes_to_masks_report(
+    masks, notes = boxes_to_masks_report(
         frame,
         boxes_xyxy,
         plane=plane,
@@ -318,4 +317,6 @@ def boxes_to_masks(
         largest_component=largest_component,
         rng=rng,
     )
+    for note in notes:  # nobody else sees them: logged here, once
+        logger.warning(note)
     return masks
