@@ -199,7 +199,7 @@ FILE_CASES = [
     ("header_masks_bytes", _raw_member("masks.npy", _header((5000, H, W), np.float64)),
      "masks must be bool"),
     ("header_masks_many", _raw_member("masks.npy", _header((10**7, H, W), bool)),
-     r"above the 2048 MiB limit"),
+     r"10000000 instance masks, above the 1000-mask limit"),
     ("header_K_huge", _raw_member("K.npy", _header((30000, 30000), np.float64)),
      r"K must have shape \(3, 3\)"),
     ("header_cam2base_huge", _raw_member("cam2base.npy", _header((10**5, 4, 4), np.float64)),
@@ -943,3 +943,157 @@ def test_a_file_name_that_is_not_utf8_scores(tmp_path):
     assert frame_seed(0, "x/é.npz").spawn_key == (zlib.crc32("é.npz".encode()),)
     (line,) = _scored_lines(tmp_path / "r.jsonl")
     assert json.loads(line)["frame_id"] == str(bad)
+
+
+# ---------------------------------------------------------------- decoded size and work (defect 5)
+
+def _claimed(path: Path, h: int, w: int, masks: tuple[tuple[int, ...], Any] | None = None,
+             full_masks: int = 0) -> Path:
+    """A small file whose headers claim an (h, w) frame: every member's stream holds only its
+    .npy header (so it is refused before inflating, or reported truncated)."""
+    entries = []
+    k = _npy(np.array([[w, 0, w / 2], [0, w, h / 2], [0, 0, 1.0]]))
+    entries.append(("K.npy", _deflate(k), zlib.crc32(k), len(k)))
+    for name, shape, dtype in (("rgb", (h, w, 3), np.uint8), ("depth", (h, w), np.float32)) + (
+            (("masks",) + masks,) if masks else ()):
+        head = _header(shape, dtype)
+        n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        entries.append((f"{name}.npy", _deflate(head), zlib.crc32(head), len(head) + n))
+    return _raw_zip(path, entries)
+
+
+def _peak_read(path: Path, **kw) -> tuple[str, int]:
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError) as info:
+            read_frame(path, **kw)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return str(info.value), peak
+
+
+def test_masks_bomb_inside_the_old_limits_is_refused_before_inflating(tmp_path):
+    """Defect 5: 1.85 MB of uint8 masks (155000 x 96 x 128) peaked at 3.7 GB in read_frame."""
+    for dtype in (np.uint8, np.bool_):
+        path = _claimed(tmp_path / "f.npz", 96, 128, ((155000, 96, 128), dtype))
+        msg, peak = _peak_read(path)
+        assert msg == ("f.npz: masks declare 155000 instance masks, above the 1000-mask limit "
+                       "(each is an object to score; read_frame(max_masks=...))")
+        assert peak < 8 << 20
+
+
+def test_a_45_mp_frame_from_a_small_file_is_refused_before_inflating(tmp_path):
+    """Defect 5: a 45 MP frame from a 415 KB file took 2.5 GB and over 60 s."""
+    path = _claimed(tmp_path / "f.npz", 5000, 9000)
+    msg, peak = _peak_read(path)
+    assert path.stat().st_size < 2 << 20 and peak < 8 << 20
+    assert msg.startswith("f.npz: scoring it needs about 6738 MiB (45.0 MP at 150 B per pixel, "
+                          "300 MiB of decoded arrays, 0 masks) from a 0.00 MiB file")
+    assert msg.endswith("(read_frame(max_expansion=...))")
+    # the same grid is fine from a file large enough to hold a real frame of that size
+    assert "truncated" in _peak_read(path, max_expansion=math.inf)[0]
+
+
+def test_integer_masks_count_their_bool_copy(tmp_path):
+    """uint8 masks are converted to bool: the work counts both copies."""
+    shape = (400, 960, 1280)  # 469 MiB as uint8, and 469 more for the bool copy
+    msg, _ = _peak_read(_claimed(tmp_path / "f.npz", 960, 1280, (shape, np.uint8)))
+    work = (150 * 960 * 1280 + 7 * 960 * 1280 + 2 * 400 * 960 * 1280) / 2**20
+    assert msg.startswith(f"f.npz: scoring it needs about {work:.0f} MiB (1.2 MP at 150 B per "
+                          f"pixel, 477 MiB of decoded arrays, 400 masks)"), msg
+    as_bool, _ = _peak_read(_claimed(tmp_path / "g.npz", 960, 1280, (shape, np.bool_)))
+    assert "truncated" in as_bool  # 653 MiB of work: under the floor, so read (and truncated)
+
+
+def test_masks_covering_the_image_over_and_over_are_refused(tmp_path):
+    """Defect 5: 10^4 masks on a 96 x 128 frame scored for over 60 s; 1000 full masks
+    (inside the count limit) are 1000 images of work."""
+    a = _arrays(masks=np.ones((1000, H, W), bool))
+    path = _zip(tmp_path / "f.npz", {k: _npy(v) for k, v in a.items()})
+    with pytest.raises(ValueError, match=r"^f\.npz: the 1000 masks' bounding boxes cover the "
+                       r"24x32 image 1000\.0 times, above the 4x limit .*max_mask_cover"):
+        read_frame(path)
+    few = _zip(tmp_path / "g.npz", {k: _npy(v) for k, v in _arrays(
+        masks=np.ones((4, H, W), bool)).items()})
+    assert read_frame(few).n_objects == 4
+    assert read_frame(path, max_mask_cover=1000).n_objects == 1000
+
+
+def _score_peak(path: Path) -> tuple[int, str, int]:
+    """``geosuction score path`` in a fresh interpreter: exit code, stderr, peak RSS (bytes)."""
+    import subprocess
+    import sys
+
+    code = ("import resource, sys\n"
+            "from geosuction.cli import cli\n"
+            "try:\n"
+            f"    cli(['score', {str(path)!r}], standalone_mode=False)\n"
+            "    rc = 0\n"
+            "except SystemExit as e:\n"
+            "    rc = e.code\n"
+            "print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    rc, kb = out.stdout.split()[-2:]
+    return int(rc), out.stderr, int(kb) * 1024
+
+
+@pytest.mark.parametrize("case", ["masks_uint8", "masks_bool", "45mp", "many_masks"])
+def test_every_bomb_under_2mb_is_one_line_and_under_1gb(tmp_path, case):
+    path = tmp_path / f"{case}.npz"
+    if case == "many_masks":
+        _zip(path, {k: _npy(v) for k, v in _arrays(masks=np.zeros((10**4, H, W), bool)).items()})
+    else:
+        _claimed(path, *((5000, 9000) if case == "45mp" else (96, 128)),
+                 None if case == "45mp" else ((155000, 96, 128),
+                                              np.uint8 if case == "masks_uint8" else np.bool_))
+    assert path.stat().st_size < 2 << 20
+    rc, err, peak = _score_peak(path)
+    lines = [x for x in err.splitlines() if "RuntimeWarning" not in x and "kernels" not in x]
+    assert rc == 2 and len(lines) == 1 and f"{case}.npz" in lines[0], err
+    assert peak < 1 << 30
+
+
+@pytest.mark.slow
+def test_the_largest_frame_a_2mb_file_may_hold_scores_under_1gb(tmp_path):
+    """The worst accepted case: the work floor's whole 768 MiB as pixels (5.1 MP, no masks:
+    offline segmentation), from a file padded to just under 2 MB."""
+    from geosuction import io as gio
+
+    h, w = 2200, 2320
+    assert (gio.PEAK_BYTES_PER_PIXEL * h * w + 7 * h * w) < gio.WORK_FLOOR_BYTES
+    rng = np.random.default_rng(0)
+    depth = np.full((h, w), 0.8, np.float32)
+    for k in range(12):
+        r, c = rng.integers(0, h - h // 6), rng.integers(0, w - w // 6)
+        depth[r:r + h // 8, c:c + w // 8] = 0.75 - 0.002 * k
+    arrays = {"rgb": np.zeros((h, w, 3), np.uint8), "depth": depth,
+              "K": np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]]),
+              "pad": rng.integers(0, 255, 1_900_000, dtype=np.uint8)}
+    path = tmp_path / "big.npz"
+    np.savez_compressed(path, **arrays)
+    assert path.stat().st_size < 2_000_000
+    rc, err, peak = _score_peak(path)
+    assert rc == 0, err
+    assert peak < 1 << 30
+
+
+# ---------------------------------------------------------------- write_frame types (defect 7)
+
+def test_write_frame_misuse_raises_documented_types(tmp_path):
+    """Defect 7: write_frame(p, None) was AttributeError, a directory IsADirectoryError."""
+    frame = gs.Frame(np.zeros((H, W, 3), np.uint8), np.full((H, W), 0.8, np.float32),
+                     gs.Intrinsics(100.0, 100.0, W / 2, H / 2, W, H))
+    with pytest.raises(TypeError, match="frame must be a geosuction.Frame, got NoneType"):
+        write_frame(tmp_path / "a.npz", None)
+    with pytest.raises(TypeError, match="path must be a str or os.PathLike, got int"):
+        write_frame(3, frame)
+    with pytest.raises(TypeError, match="extra must be a mapping"):
+        write_frame(tmp_path / "a.npz", frame, extra=[1, 2])
+    with pytest.raises(ValueError, match=r"is a directory; give write_frame a file name"):
+        write_frame(tmp_path, frame)
+    with pytest.raises(ValueError, match=r"is a directory; give write_frame a file name"):
+        write_frame(f"{tmp_path}/new/", frame)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing left behind
+    assert read_frame(write_frame(tmp_path / "a.npz", frame)).shape == (H, W)

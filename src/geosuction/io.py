@@ -57,6 +57,11 @@ __all__ = [
     "frame_to_arrays",
     "DEFAULT_MAX_PIXELS",
     "DEFAULT_MAX_BYTES",
+    "DEFAULT_MAX_MASKS",
+    "DEFAULT_MAX_EXPANSION",
+    "DEFAULT_MAX_MASK_COVER",
+    "PEAK_BYTES_PER_PIXEL",
+    "WORK_FLOOR_BYTES",
 ]
 
 FRAME_KEYS = (
@@ -71,6 +76,30 @@ DEFAULT_MAX_PIXELS = 50_000_000
 
 #: Largest total of decompressed array bytes :func:`read_frame` reads by default.
 DEFAULT_MAX_BYTES = 2 * 1024**3
+
+#: Most instance masks :func:`read_frame` accepts by default. Each mask is an object
+#: to score (milliseconds each, however small it is), so the count bounds the work
+#: per frame: 10^4 masks on a 96x128 frame took over a minute.
+DEFAULT_MAX_MASKS = 1000
+
+#: How many times over the masks' bounding boxes may cover the image by default. An object
+#: is scored over its bounding box, so the sum of the boxes' areas is the work of scoring
+#: the masks; real masks cover the image less than once (overlapping ones twice at most).
+DEFAULT_MAX_MASK_COVER = 4.0
+
+#: Peak memory of scoring a frame, per pixel of its grid, beyond its decoded arrays
+#: (``geosuction score`` measured 133 B/px at 5.3 and 9 MP, offline segmentation included).
+PEAK_BYTES_PER_PIXEL = 150
+
+#: A frame's *work*: ``PEAK_BYTES_PER_PIXEL * H * W`` plus every decoded array (masks x H x W
+#: included) plus the bool copy of integer masks. Any file may ask for this much, whatever
+#: its size: a 5 MP frame, or a noise-free synthetic frame that compresses to nothing.
+WORK_FLOOR_BYTES = 768 * 2**20
+
+#: Beyond :data:`WORK_FLOOR_BYTES`, how many times its own size a file's work may be. Real
+#: RGB-D frames ask for 30-70x their file (docs/reliability.md); a deflate bomb for
+#: thousands. With the defaults a file under 2 MB is scored in under 1 GB.
+DEFAULT_MAX_EXPANSION = 256
 
 _NPY_MAGIC = b"\x93NUMPY"
 
@@ -370,7 +399,10 @@ def _grid(m: _Member, what: str, max_pixels: int) -> tuple[int, int]:
     return h, w
 
 
-def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int) -> None:
+def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int, *,
+                   max_masks: int = DEFAULT_MAX_MASKS,
+                   max_expansion: float = DEFAULT_MAX_EXPANSION,
+                   file_bytes: int | None = None) -> None:
     """Every shape and dtype check that needs no array data, before any is read."""
     for key in ("rgb", "K"):
         if key not in members:
@@ -427,6 +459,9 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int)
             raise ValueError(f"masks have size {m.shape[1]}x{m.shape[2]} but the depth is {h}x{w}")
         if m.dtype.kind not in "biu":
             raise ValueError(f"masks must be bool (or 0/1 integers), got {m.dtype}")
+        if m.shape[0] > max_masks:
+            raise ValueError(f"masks declare {m.shape[0]} instance masks, above the {max_masks}-mask "
+                             f"limit (each is an object to score; read_frame(max_masks=...))")
     if "labels" in members:
         m = members["labels"]
         if len(m.shape) != 1 or m.dtype.kind not in "US":
@@ -437,10 +472,45 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int)
         raise ValueError(f"the arrays declare {total / 2**20:.0f} MiB ('{biggest.key}' "
                          f"{biggest.shape} {biggest.dtype}: {biggest.nbytes / 2**20:.0f} MiB), "
                          f"above the {max_bytes / 2**20:.0f} MiB limit (read_frame(max_bytes=...))")
+    if file_bytes is not None:
+        _check_work(members, total, h * w, file_bytes, max_expansion)
     for m in members.values():
         if m.info.file_size != m.data_offset + m.nbytes:
             raise ValueError(f"member '{m.key}' holds {m.info.file_size - m.data_offset} bytes "
                              f"but its header declares {m.nbytes} ({m.shape} {m.dtype})")
+
+
+def _check_work(members: dict[str, _Member], total: int, pixels: int, file_bytes: int,
+                max_expansion: float) -> None:
+    """Refuse a frame whose work (memory of reading and scoring it) its file cannot justify."""
+    masks = members.get("masks")
+    copy = int(np.prod(masks.shape)) if masks is not None and masks.dtype != np.bool_ else 0
+    work = PEAK_BYTES_PER_PIXEL * pixels + total + copy
+    allowed = max(float(WORK_FLOOR_BYTES), max_expansion * file_bytes)
+    if work > allowed:
+        n = 0 if masks is None else masks.shape[0]
+        raise ValueError(
+            f"scoring it needs about {work / 2**20:.0f} MiB ({pixels / 1e6:.1f} MP at "
+            f"{PEAK_BYTES_PER_PIXEL} B per pixel, {total / 2**20:.0f} MiB of decoded arrays, "
+            f"{n} masks) from a {file_bytes / 2**20:.2f} MiB file: above the "
+            f"{WORK_FLOOR_BYTES >> 20} MiB any file may ask for and {max_expansion:g}x the "
+            f"file's size (read_frame(max_expansion=...))")
+
+
+def _check_mask_cover(masks: np.ndarray, max_cover: float) -> None:
+    """Refuse masks whose bounding boxes cover the image more than ``max_cover`` times."""
+    n, h, w = masks.shape
+    if n == 0 or h * w == 0:
+        return
+    rows: np.ndarray = np.asarray(masks.any(axis=2))  # (N, H): the rows each mask touches
+    cols: np.ndarray = np.asarray(masks.any(axis=1))  # (N, W)
+    extent_r = np.where(rows.any(axis=1), h - rows[:, ::-1].argmax(axis=1) - rows.argmax(axis=1), 0)
+    extent_c = np.where(cols.any(axis=1), w - cols[:, ::-1].argmax(axis=1) - cols.argmax(axis=1), 0)
+    cover = float(np.dot(extent_r.astype(np.float64), extent_c)) / (h * w)
+    if cover > max_cover:
+        raise ValueError(f"the {n} masks' bounding boxes cover the {h}x{w} image {cover:.1f} times, "
+                         f"above the {max_cover:g}x limit (each object is scored over its box; "
+                         f"read_frame(max_mask_cover=...))")
 
 
 def _stored_data_start(fh: Any, info: zipfile.ZipInfo) -> int:
@@ -574,15 +644,23 @@ def read_frame(
     max_bytes: int = DEFAULT_MAX_BYTES,
     mmap: bool = False,
     rgb: bool = True,
+    max_masks: int = DEFAULT_MAX_MASKS,
+    max_expansion: float = DEFAULT_MAX_EXPANSION,
+    max_mask_cover: float = DEFAULT_MAX_MASK_COVER,
 ) -> Frame:
     """Read a frame ``.npz`` (see the module docstring for the schema).
 
     Every member's ``.npy`` header (shape, dtype) is checked before any array
     data is decompressed: an image above ``max_pixels`` pixels, arrays above
-    ``max_bytes`` bytes in total, a member whose stream does not match its
-    header, a wrong shape or dtype, mismatched sizes are refused without
-    inflating anything large (a deflate bomb costs its header, not its
-    payload). Members that are not part of the schema are never read.
+    ``max_bytes`` bytes in total, more than ``max_masks`` masks, a frame
+    whose work (:data:`PEAK_BYTES_PER_PIXEL` x H x W plus every decoded
+    array, masks x H x W included) is above both
+    :data:`WORK_FLOOR_BYTES` (768 MiB) and ``max_expansion`` times the
+    file's size, a member whose stream does not match its header, a wrong
+    shape or dtype, mismatched sizes are refused without inflating anything
+    large (a deflate bomb costs its header, not its payload). Members that
+    are not part of the schema are never read. With the defaults a file
+    under 2 MB is read and scored in under 1 GB (docs/reliability.md).
 
     Parameters
     ----------
@@ -591,6 +669,17 @@ def read_frame(
         Largest image grid (H * W) accepted; default 50 MP.
     max_bytes : int
         Largest total of array bytes read; default 2 GiB.
+    max_masks : int
+        Most instance masks (``masks.shape[0]``) accepted; default 1000. Each
+        is an object to score, so this bounds the work per frame.
+    max_expansion : float
+        Largest ratio of a frame's work (bytes, see above) to its file's
+        size, applied above :data:`WORK_FLOOR_BYTES`; default 256 (real
+        frames ask for 30-70x). ``math.inf`` turns it off.
+    max_mask_cover : float
+        Largest sum of the masks' bounding-box areas, in images: each object
+        is scored over its box, so this bounds the work of scoring the masks
+        (checked once they are decoded, before scoring); default 4.
     mmap : bool
         Map the file and return its stored (uncompressed, see
         ``write_frame(compress=False)``) arrays as copy-on-write views of it:
@@ -622,6 +711,15 @@ def read_frame(
             raise TypeError(f"{name} must be an int, got {value!r}")
         if value <= 0:
             raise ValueError(f"{name} must be positive, got {value}")
+    if isinstance(max_masks, bool) or not isinstance(max_masks, (int, np.integer)):
+        raise TypeError(f"max_masks must be an int, got {max_masks!r}")
+    if max_masks < 0:
+        raise ValueError(f"max_masks must be >= 0, got {max_masks}")
+    for name, limit in (("max_expansion", max_expansion), ("max_mask_cover", max_mask_cover)):
+        if isinstance(limit, bool) or not isinstance(limit, (int, float, np.number)):
+            raise TypeError(f"{name} must be a number, got {limit!r}")
+        if not limit > 0:  # NaN too
+            raise ValueError(f"{name} must be positive, got {limit}")
     for name, flag in (("mmap", mmap), ("rgb", rgb)):
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be True or False, got {flag!r}")
@@ -639,7 +737,9 @@ def read_frame(
             fh.seek(0)
             with zipfile.ZipFile(fh) as zf:
                 members, others = _members(zf)
-                _check_headers(members, int(max_pixels), int(max_bytes))
+                _check_headers(members, int(max_pixels), int(max_bytes), max_masks=int(max_masks),
+                               max_expansion=float(max_expansion),
+                               file_bytes=os.fstat(fh.fileno()).st_size)
                 mapped = None
                 if mmap and any(m.info.compress_type == zipfile.ZIP_STORED and m.nbytes
                                 for m in members.values()):
@@ -649,6 +749,8 @@ def read_frame(
                 arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()
                           if rgb or k != "rgb"}
         arrays = _inflate_all(arrays)
+        if "masks" in arrays:
+            _check_mask_cover(arrays["masks"], float(max_mask_cover))
         return _frame_from_arrays(arrays, others, path, rgb=rgb)
     except ValueError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else "invalid frame"
@@ -751,7 +853,28 @@ def write_frame(
 
     ``extra`` arrays (ground truth, say) are stored beside the schema keys;
     :func:`read_frame` ignores them and names them in ``meta["ignored_keys"]``.
+
+    Raises
+    ------
+    TypeError
+        ``frame`` is not a :class:`~geosuction.frame.Frame` (``None`` included),
+        ``path`` is not a str or path, ``extra`` is not a mapping.
+    ValueError
+        ``path`` is a directory (or ends in a separator), an ``extra`` key
+        clashes with a frame key, an array has dtype object.
+    OSError
+        The file cannot be written (permissions, a full disk); nothing is left
+        behind (the write is atomic).
     """
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
+    if not isinstance(frame, Frame):
+        raise TypeError(f"frame must be a geosuction.Frame, got {type(frame).__name__}")
+    if extra is not None and not isinstance(extra, Mapping):
+        raise TypeError(f"extra must be a mapping of name -> array, got {type(extra).__name__}")
+    text = os.fspath(path)
+    if Path(path).is_dir() or str(text).endswith(("/", os.sep)):
+        raise ValueError(f"{text} is a directory; give write_frame a file name")
     arrays = frame_to_arrays(frame)
     for key, value in (extra or {}).items():
         if key in arrays or key in FRAME_KEYS:
