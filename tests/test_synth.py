@@ -16,6 +16,7 @@ from geosuction.synth.camera import (
     DepthNoiseModel,
     apply_depth_noise,
     axial_sigma_m,
+    d435_intrinsics,
     d455_intrinsics,
 )
 
@@ -485,3 +486,230 @@ def test_field_frame_is_quantised_d435_depth_with_neighbours(o3d):
     np.testing.assert_allclose(d / 0.001, np.round(d / 0.001), atol=1e-3)  # 1 mm steps
     assert d.min() >= 0.28
     assert len(scene.objects) >= 2 and truth["visible_px"][0] >= 100
+
+
+# ------------------------------------------- see-through and specular objects (issue 18)
+
+
+#: 4-connected erosion: the ring of pixels with a 4-neighbour outside (the model's 1 px rim).
+CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+
+
+def _disk_case(shape=(120, 160), radius=40):
+    """A transparent disk 0.40 m away in front of a plane at 0.50 m (pure numpy, no render)."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    sil = (xx - shape[1] / 2) ** 2 + (yy - shape[0] / 2) ** 2 <= radius ** 2
+    front = np.where(sil, 0.40, 0.50).astype(np.float32)
+    behind = np.full(shape, 0.50, np.float32)
+    return front, behind, np.where(sil, 3, -1), sil
+
+
+def test_material_model_and_scene_object_validate():
+    from geosuction.synth.camera import MaterialModel
+    from geosuction.synth.scene import SceneObject
+
+    with pytest.raises(ValueError, match="hole/front/mixed fractions"):
+        MaterialModel(hole_fraction=0.7, front_fraction=0.4)
+    with pytest.raises(ValueError, match="rim_hole/front/mixed fractions"):
+        MaterialModel(rim_mixed_fraction=-0.1)
+    with pytest.raises(ValueError, match="specular angles"):
+        MaterialModel(specular_lobe_deg=20.0, specular_halo_deg=10.0)
+    m, spec = cartons.make_distractor("bottle", rng=0)
+    with pytest.raises(ValueError, match="material must be one of"):
+        SceneObject(m, spec, np.zeros(3), material="glass")
+    assert DepthNoiseModel().materials == MaterialModel()
+    assert not DepthNoiseModel.clean().materials.see_through
+
+
+def test_see_through_depth_splits_the_silhouette_into_the_stated_fractions():
+    import cv2
+
+    from geosuction.synth.camera import MaterialModel, see_through_depth
+
+    front, behind, ids, sil = _disk_case()
+    K = d455_intrinsics(160, 120)
+    model = MaterialModel()
+    out = see_through_depth(front, behind, ids, K, model, rng=4)
+    np.testing.assert_array_equal(out[~sil], front[~sil])  # only the object changes
+    rim = sil & ~cv2.erode(sil.astype(np.uint8), CROSS).astype(bool)  # 1 px ring at 160 wide
+    inner = sil & ~rim
+    for region, (h, f, m) in ((inner, (model.hole_fraction, model.front_fraction, model.mixed_fraction)),
+                              (rim, (model.rim_hole_fraction, model.rim_front_fraction, model.rim_mixed_fraction))):
+        d = out[region]
+        n = d.size
+        assert np.isinf(d).sum() == pytest.approx(h * n, abs=1)
+        assert (d == np.float32(0.40)).sum() == pytest.approx(f * n, abs=1)
+        assert ((d > 0.40) & (d < 0.50)).sum() == pytest.approx(m * n, abs=2)
+        assert (d == np.float32(0.50)).sum() == pytest.approx((1 - h - f - m) * n, abs=2)
+    np.testing.assert_array_equal(out, see_through_depth(front, behind, ids, K, model, rng=4))
+    assert not np.array_equal(out, see_through_depth(front, behind, ids, K, model, rng=5))
+    np.testing.assert_array_equal(see_through_depth(front, behind, ids, K, MaterialModel.off(), rng=4), front)
+    # Nothing behind the object: what would be seen through it is a hole.
+    out = see_through_depth(front, np.where(sil, np.inf, behind).astype(np.float32), ids, K, model, rng=4)
+    assert np.isinf(out[sil]).mean() == pytest.approx(1 - model.front_fraction * inner.sum() / sil.sum()
+                                                       - model.rim_front_fraction * rim.sum() / sil.sum(), abs=0.01)
+
+
+def _bottle_on_a_table(material="transparent", *, tilt_deg=20.0, seed=3):
+    from geosuction.synth.field import TABLE_ALBEDOS
+    from geosuction.synth.scene import Scene, SceneObject, look_at_pose, support_square
+
+    m, spec = cartons.make_distractor("bottle", rng=seed)
+    m, _ = cartons.rest_on_conveyor(m, spec, rng=seed)
+    obj = SceneObject(m, spec, m.volume_and_centroid()[1], material=material)
+    K = d435_intrinsics(424, 240)
+    cam = look_at_pose((0.0, 0.0, 0.02), 0.42, np.radians(tilt_deg), 0.3)
+    return Scene((obj,), cam, K, seed, {}, support=support_square(albedo=TABLE_ALBEDOS[0]),
+                 noise=DepthNoiseModel.d435())
+
+
+def _world_points(frame, depth):
+    from geosuction.cloud import depth_to_points
+
+    pts, valid = depth_to_points(depth, frame.intrinsics)
+    T = frame.cam2base
+    return pts @ T[:3, :3].T + T[:3, 3], valid
+
+
+def test_a_transparent_bottle_shows_the_table_through_it_and_keeps_its_true_surface(o3d):
+    from dataclasses import replace
+
+    from geosuction.synth.camera import MaterialModel
+    from geosuction.synth.scene import render_scene
+
+    scene = _bottle_on_a_table()
+    frame, truth = render_scene(scene, rng=2)
+    mask = frame.masks[0]
+    assert frame.labels == ("bottle",) and np.array_equal(mask, truth["instance"] == 0)  # the true silhouette
+    model = MaterialModel()
+    n = mask.sum()
+    assert n > 1500
+    world, valid = _world_points(frame, frame.depth_m)
+    z = frame.depth_m[mask]
+    tol = 3 * float(axial_sigma_m(z[z > 0].max(), frame.intrinsics.f_px, scene.noise)) + 0.001
+    on_table = valid[mask] & (np.abs(world[..., 2][mask]) < tol)
+    through = 1 - model.hole_fraction - model.front_fraction - model.mixed_fraction
+    assert on_table.mean() == pytest.approx(through, abs=0.04)  # rim fractions are close to these
+    assert (z == 0).mean() == pytest.approx(model.hole_fraction, abs=0.02)
+    # The reference depth is the bottle's surface: on its mesh, above the table.
+    ref_world, ref_valid = _world_points(frame, frame.depth_ref_m)
+    assert ref_valid[mask].all()
+    ray = o3d.t.geometry.RaycastingScene()
+    ray.add_triangles(o3d.t.geometry.TriangleMesh(o3d.core.Tensor(scene.objects[0].mesh.vertices.astype(np.float32)),
+                                                  o3d.core.Tensor(scene.objects[0].mesh.triangles)))
+    dist = ray.compute_distance(o3d.core.Tensor(ref_world[mask].astype(np.float32))).numpy()
+    assert np.quantile(dist, 0.99) < 2e-4
+    np.testing.assert_array_equal(truth["depth_ref"], frame.depth_ref_m)
+    # Where the table is seen, the real surface is in front of it: a cup would meet the bottle first.
+    gap = (frame.depth_m - frame.depth_ref_m)[mask][on_table]
+    assert np.median(gap) > 0.02
+    # The ideal sensor sees the bottle itself.
+    clean_frame, _ = render_scene(scene, noise=replace(DepthNoiseModel.clean(), min_depth_m=0.1), rng=2)
+    np.testing.assert_allclose(clean_frame.depth_m[mask], frame.depth_ref_m[mask], atol=1e-6)
+
+
+def test_the_rim_of_a_transparent_object_is_mixed_or_invalid(o3d):
+    import cv2
+
+    from geosuction.synth.camera import MaterialModel
+    from geosuction.synth.scene import render_scene
+
+    scene = _bottle_on_a_table(tilt_deg=10.0, seed=5)
+    frame, truth = render_scene(scene, rng=1)
+    mask = frame.masks[0]
+    rim = mask & ~cv2.erode(mask.astype(np.uint8), CROSS).astype(bool)
+    d, ref, behind = frame.depth_m[rim], truth["depth_ref"][rim], truth["depth_behind"][rim]
+    model = MaterialModel()
+    assert (d == 0).mean() == pytest.approx(model.rim_hole_fraction, abs=0.03)
+    tol = 0.003
+    mixed = (d > ref + tol) & (d < behind - tol)
+    assert mixed.sum() >= 5 and mixed.mean() >= 0.5 * model.rim_mixed_fraction
+    assert ((d == 0) | mixed).mean() >= model.rim_hole_fraction + 0.5 * model.rim_mixed_fraction
+    # The rest of the rim is mostly the table seen through the bottle's edge ...
+    world, valid = _world_points(frame, frame.depth_m)
+    on_table = valid[rim] & (np.abs(world[..., 2][rim]) < tol)
+    rim_through = 1 - model.rim_hole_fraction - model.rim_front_fraction - model.rim_mixed_fraction
+    assert on_table.mean() == pytest.approx(rim_through, abs=0.06)
+    # ... which the rim of an opaque bottle of the same shape never shows (grazing holes and flying
+    # pixels, but no table).
+    f2, _ = render_scene(_bottle_on_a_table("opaque", tilt_deg=10.0, seed=5), rng=1)
+    world2, valid2 = _world_points(f2, f2.depth_m)
+    assert (valid2[rim] & (np.abs(world2[..., 2][rim]) < tol)).mean() < 0.05
+
+
+def test_specular_holes_lie_where_the_normal_meets_the_half_vector(o3d):
+    from dataclasses import replace
+
+    from geosuction.synth.camera import MaterialModel
+    from geosuction.synth.cartons import CartonSpec
+    from geosuction.synth.scene import Scene, SceneObject, look_at_pose, render_scene
+
+    top_m = 0.04
+    v, t = meshmod.box_grid((0.095, 0.064, top_m), 0.003)
+    box = meshmod.Mesh(v, t, np.full(v.shape, 0.7, np.float32))
+    spec = CartonSpec("brick", 1, 1000.0, (0.095, 0.064, top_m), 0.03)
+    cam = look_at_pose((0.0, 0.0, top_m), 0.45, 0.0)
+    light = (0.16, 0.0, top_m + 0.45)  # mirror point on the top at x = 0.08 m
+    K = d435_intrinsics(424, 240)
+    model = replace(DepthNoiseModel.clean(), materials=MaterialModel())
+    scene = Scene((SceneObject(box, spec, np.array([0, 0, top_m / 2]), material="specular"),), cam, K, 0, {},
+                  noise=model, light_m=light)
+    frame, _ = render_scene(scene, rng=0)
+    world, _ = _world_points(frame, frame.depth_ref_m)
+    # The top face, 4 mm in from its edges (interpolated normals round the edges over one 3 mm cell).
+    top = (frame.masks[0] & (np.abs(world[..., 2] - top_m) < 1e-4) & (np.abs(world[..., 0]) < 0.0475 - 0.004)
+           & (np.abs(world[..., 1]) < 0.032 - 0.004))
+    # The predicted highlight, from geometry alone: the angle between the face normal (+z) and the
+    # half-vector of the directions to the camera and to the light.
+    p = world[top]
+    to_cam = cam[:3, 3] - p
+    to_light = np.asarray(light) - p
+    half = to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True) + to_light / np.linalg.norm(to_light, axis=1,
+                                                                                                keepdims=True)
+    angle = np.degrees(np.arccos(half[:, 2] / np.linalg.norm(half, axis=1)))
+    hole = frame.depth_m[top] == 0
+    inside, outside = angle < 7.5, angle > 8.5
+    assert inside.sum() > 200 and outside.sum() > 200
+    assert hole[inside].mean() == pytest.approx(model.materials.specular_hole_prob, abs=0.06)
+    assert hole[outside].mean() == 0.0
+    noisy = outside & (angle < 15.5)
+    err = (frame.depth_m[top] - frame.depth_ref_m[top])
+    assert np.std(err[noisy]) == pytest.approx(model.materials.specular_noise_m, rel=0.2)
+    assert np.all(err[angle > 16.5] == 0)
+    assert np.all(frame.rgb[top][inside] == 255)  # the colour image saturates there too
+
+
+def test_material_scenes_are_seeded_and_hold_the_fractions_at_scale(o3d):
+    from geosuction.synth.camera import MaterialModel
+    from geosuction.synth.field import MATERIAL_CASES, TILT_DEG, material_scene, material_suite
+    from geosuction.synth.scene import render_scene
+
+    K = d435_intrinsics(320, 240)
+    model = MaterialModel()
+    cases = set()
+    for k, scene in enumerate(material_suite(8, seed=11, intrinsics=K)):
+        kind, material = scene.meta["target_kind"], scene.meta["target_material"]
+        cases.add((kind, material))
+        assert scene.objects[0].material == material and scene.objects[0].spec.kind in (kind, "brick", "gable")
+        assert all(o.material == "opaque" for o in scene.objects[1:])
+        assert TILT_DEG[0] <= scene.meta["camera_tilt_deg"] <= TILT_DEG[1]
+        frame, truth = render_scene(scene, rng=k)
+        again, _ = render_scene(material_scene(rng=np.random.default_rng([11, k]), intrinsics=K), rng=k)
+        np.testing.assert_array_equal(frame.depth_m, again.depth_m)
+        np.testing.assert_array_equal(frame.rgb, again.rgb)
+        np.testing.assert_array_equal(frame.masks, again.masks)
+        assert 0 in truth["mask_object"] and frame.depth_ref_m is not None
+        mask = frame.masks[list(truth["mask_object"]).index(0)]
+        if material != "transparent" or mask.sum() < 300:
+            continue
+        d, behind = frame.depth_m[mask], truth["depth_behind"][mask]
+        tol = 3 * axial_sigma_m(behind, K.f_px, scene.noise) + 0.001
+        seen_through = (d > 0) & (np.abs(d - behind) < tol)
+        assert (d == 0).mean() == pytest.approx(model.hole_fraction, abs=0.03), (k, kind)
+        through = 1 - model.hole_fraction - model.front_fraction - model.mixed_fraction
+        assert seen_through.mean() == pytest.approx(through, abs=0.06), (k, kind)
+    assert len(cases) >= 3 and cases <= set(MATERIAL_CASES)
+    other, _ = render_scene(material_scene(rng=np.random.default_rng([12, 0]), intrinsics=K), rng=0)
+    assert not np.array_equal(other.depth_m, frame.depth_m)
+    with pytest.raises(ValueError, match="no material case"):
+        material_scene("carton", "transparent", rng=0)

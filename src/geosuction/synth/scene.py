@@ -14,6 +14,16 @@ piled deep (the paper's clutter protocol: "heavy occlusion and deep piles
 were avoided, with cartons mostly visible from above"). Objects that overlap
 a little simply interpenetrate there (no physics); the camera sees the upper
 surface of the union.
+
+An object may be marked ``material="transparent"`` (clear PET: the sensor
+sees the surface behind it over most of its silhouette, with holes, a few
+returns from its own surface and mixed depths) or ``"specular"`` (holes and
+noisy patches where it reflects the scene's light into the camera), as
+:class:`~geosuction.synth.camera.MaterialModel` describes. Its mask stays its
+true silhouette, and ``truth["depth_ref"]`` (and ``Frame.depth_ref_m`` on such
+scenes) keeps the depth of its real front surface, the surface a cup meets.
+Objects are ``"opaque"`` by default, and scenes of opaque objects render as
+before the materials existed.
 """
 
 from __future__ import annotations
@@ -24,11 +34,20 @@ from typing import Any
 import numpy as np
 
 from ..frame import Frame, Intrinsics
-from .camera import DepthNoiseModel, apply_depth_noise, d455_intrinsics, shade_rgb
+from .camera import (
+    DepthNoiseModel,
+    apply_depth_noise,
+    d455_intrinsics,
+    see_through_depth,
+    shade_rgb,
+    specular_depth,
+)
 from .cartons import LEVELS, CartonSpec, make_carton, make_distractor, rest_on_conveyor
-from .mesh import Mesh, rotation_about
+from .mesh import Mesh, rotation_about, vertex_normals
 
 __all__ = [
+    "DEFAULT_LIGHT_M",
+    "MATERIALS",
     "CleanRender",
     "Scene",
     "SceneObject",
@@ -38,12 +57,19 @@ __all__ = [
     "noisy_frame",
     "render_clean",
     "render_scene",
+    "sensed_depth",
     "single_carton_scene",
 ]
 
 #: Belt colour (dark grey rubber) and its size, metres.
 BELT_ALBEDO = (0.16, 0.17, 0.18)
 BELT_SIZE_M = 1.6
+#: Surface materials of scene objects (see :class:`~geosuction.synth.camera.MaterialModel`).
+MATERIALS = ("opaque", "transparent", "specular")
+#: The light a scene uses when it names none: 1.5 m above the support's origin (world, metres).
+DEFAULT_LIGHT_M = (0.0, 0.0, 1.5)
+#: The colour image saturates within this angle of the mirror direction on specular objects, degrees.
+HIGHLIGHT_RGB_DEG = 8.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,11 +85,19 @@ class SceneObject:
     com_m : (3,) float64
         Centre of mass in world coordinates (volume centroid for closed
         meshes, liquid assumed spread through the volume; surface centroid for film).
+    material : {"opaque", "transparent", "specular"}
+        How the depth sensor sees it (:data:`MATERIALS`); ``"opaque"`` keeps
+        the sensor model's dark/specular dropout blobs (``spec.specular``).
     """
 
     mesh: Mesh
     spec: CartonSpec
     com_m: np.ndarray
+    material: str = "opaque"
+
+    def __post_init__(self) -> None:
+        if self.material not in MATERIALS:
+            raise ValueError(f"material must be one of {MATERIALS}, got {self.material!r}")
 
     @property
     def is_carton(self) -> bool:
@@ -87,7 +121,8 @@ class Scene:
     ``objects[i]`` is index ``i + 1``. ``support`` replaces the default dark
     conveyor belt; ``noise`` is the scene's depth sensor (default: the D455
     model), used by :func:`render_clean` and :func:`noisy_frame` when they are
-    given none.
+    given none; ``light_m`` the point light (world, metres) that specular
+    objects reflect.
     """
 
     objects: tuple[SceneObject, ...]
@@ -97,6 +132,18 @@ class Scene:
     meta: dict = field(default_factory=dict)
     support: Mesh | None = None
     noise: DepthNoiseModel | None = None
+    light_m: tuple[float, float, float] | None = None
+
+    @property
+    def light_position_m(self) -> np.ndarray:
+        """(3,) float64, world metres: the point light specular objects reflect (:data:`DEFAULT_LIGHT_M` if unset)."""
+        return np.asarray(self.light_m if self.light_m is not None else DEFAULT_LIGHT_M, dtype=np.float64)
+
+    def indices(self, material: str) -> list[int]:
+        """Indices of the objects of ``material``."""
+        if material not in MATERIALS:
+            raise ValueError(f"material must be one of {MATERIALS}, got {material!r}")
+        return [i for i, o in enumerate(self.objects) if o.material == material]
 
     @property
     def belt(self) -> Mesh:
@@ -331,8 +378,22 @@ class CleanRender:
     index : (H, W) int32, -1 nothing, 0 belt, i + 1 object i
     incidence_cos : (H, W) float32, |cos| between the ray and the surface normal
     albedo : (H, W, 3) float32
-    dropout : (H, W) bool, pixels prone to depth holes (dark, specular)
+        What the colour camera sees; on a transparent object, 0.25 of its own
+        colour and 0.75 of the surface behind it.
+    dropout : (H, W) bool, pixels prone to depth holes (dark, specular; opaque-material objects only)
     specular : (H, W) bool
+    behind_depth_m : (H, W) float32, metres, or None
+        Depth of the first surface that is not a transparent object (inf where
+        none); equal to ``depth_m`` off transparent objects. None when no
+        transparent object is in view.
+    behind_incidence_cos : (H, W) float32 or None
+        As ``incidence_cos``, for that surface.
+    transparent : (H, W) int32 or None
+        The transparent object each pixel sees first (object index), -1 elsewhere.
+    highlight_deg : (H, W) float32, degrees, or None
+        On specular-material objects, the angle between the (interpolated)
+        surface normal and the half-vector of the directions to the camera and
+        to the scene's light; 180 elsewhere. None when no specular object is in view.
     """
 
     depth_m: np.ndarray
@@ -341,10 +402,70 @@ class CleanRender:
     albedo: np.ndarray
     dropout: np.ndarray
     specular: np.ndarray
+    behind_depth_m: np.ndarray | None = None
+    behind_incidence_cos: np.ndarray | None = None
+    transparent: np.ndarray | None = None
+    highlight_deg: np.ndarray | None = None
+
+
+def _surface_albedo(meshes: list[Mesh], ans: dict[str, np.ndarray], cols: np.ndarray,
+                    rows: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 albedo of N ray hits (``ans`` flat), the belt's fabric texture included."""
+    index = ans["index"]
+    albedo = np.zeros(index.shape + (3,), np.float32)
+    for i, m in enumerate(meshes):
+        sel = index == i
+        if not sel.any():
+            continue
+        tri = m.triangles[ans["triangle"][sel]]
+        uv = ans["uv"][sel]
+        w0 = 1 - uv[:, 0] - uv[:, 1]
+        col = (w0[:, None] * m.colors[tri[:, 0]] + uv[:, 0:1] * m.colors[tri[:, 1]]
+               + uv[:, 1:2] * m.colors[tri[:, 2]])
+        albedo[sel] = col
+    # belt texture: faint fabric noise so the RGB is not flat
+    belt = index == 0
+    albedo[belt] *= (1 + 0.06 * np.sin(cols[belt] * 0.9) * np.sin(rows[belt] * 0.7))[:, None]
+    return albedo
+
+
+def _incidence(rays: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    d = rays[..., 3:]
+    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.abs(np.einsum("...c,...c->...", dn, normal)).astype(np.float32)
+
+
+def _highlight_deg(scene: Scene, meshes: list[Mesh], rays: np.ndarray, ans: dict[str, np.ndarray],
+                   objects: list[int]) -> np.ndarray:
+    """(H, W) float32 degrees between the normal and the camera/light half-vector on ``objects``; 180 elsewhere."""
+    out = np.full(ans["index"].shape, 180.0, np.float32)
+    light = scene.light_position_m
+    for k in objects:
+        sel = ans["index"] == k + 1
+        if not sel.any():
+            continue
+        m = meshes[k + 1]
+        vn = vertex_normals(m.vertices, m.triangles)
+        tri = m.triangles[ans["triangle"][sel]]
+        uv = ans["uv"][sel].astype(np.float64)
+        n = ((1 - uv[:, 0] - uv[:, 1])[:, None] * vn[tri[:, 0]] + uv[:, 0:1] * vn[tri[:, 1]]
+             + uv[:, 1:2] * vn[tri[:, 2]])
+        r = rays[sel].astype(np.float64)
+        p = r[:, :3] + ans["t_hit"][sel][:, None] * r[:, 3:]
+        to_cam = r[:, :3] - p
+        to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+        to_light = light - p
+        to_light /= np.linalg.norm(to_light, axis=1, keepdims=True)
+        half = to_cam + to_light
+        half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        n *= np.where(np.einsum("ij,ij->i", n, to_cam) < 0, -1.0, 1.0)[:, None]  # the side facing the camera
+        out[sel] = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, half), -1, 1)))
+    return out
 
 
 def render_clean(scene: Scene, noise: DepthNoiseModel | None = None) -> CleanRender:
-    """Ray-cast every pixel once with Open3D's ``RaycastingScene``."""
+    """Ray-cast every pixel once with Open3D's ``RaycastingScene`` (twice where a transparent object is seen)."""
     from .raycast import MeshRaycaster
 
     noise = noise or scene.noise or DepthNoiseModel()
@@ -356,34 +477,79 @@ def render_clean(scene: Scene, noise: DepthNoiseModel | None = None) -> CleanRen
     ans = caster.cast_rays(rays)
     hit = ans["index"] >= 0
     depth = np.where(hit, ans["t_hit"], np.inf).astype(np.float32)
-    d = rays[..., 3:]
-    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    inc = np.abs(np.einsum("hwc,hwc->hw", dn, ans["normal"])).astype(np.float32)
-    albedo = np.zeros(depth.shape + (3,), np.float32)
-    specular = np.zeros(depth.shape, bool)
-    for i, m in enumerate(meshes):
-        sel = ans["index"] == i
-        if not sel.any():
-            continue
-        tri = m.triangles[ans["triangle"][sel]]
-        uv = ans["uv"][sel]
-        w0 = 1 - uv[:, 0] - uv[:, 1]
-        col = (w0[:, None] * m.colors[tri[:, 0]] + uv[:, 0:1] * m.colors[tri[:, 1]]
-               + uv[:, 1:2] * m.colors[tri[:, 2]])
-        albedo[sel] = col
-        if i > 0 and scene.objects[i - 1].spec.specular:
-            specular[sel] = True
-    # belt texture: faint fabric noise so the RGB is not flat
+    inc = _incidence(rays, ans["normal"])
     yy, xx = np.mgrid[: K.height, : K.width]
-    belt = ans["index"] == 0
-    albedo[belt] *= (1 + 0.06 * np.sin(xx[belt] * 0.9) * np.sin(yy[belt] * 0.7))[:, None]
+    albedo = _surface_albedo(meshes, ans, xx, yy)
+    specular = np.zeros(depth.shape, bool)
+    for i in range(1, len(meshes)):
+        if scene.objects[i - 1].spec.specular:
+            specular[ans["index"] == i] = True
     dark = albedo.mean(axis=-1) < noise.dark_albedo
     dropout = (specular | dark) & hit & (ans["index"] > 0)
-    return CleanRender(depth, ans["index"], inc, albedo, dropout, specular)
+    special = [i for i, o in enumerate(scene.objects) if o.material != "opaque"]
+    if not special:
+        return CleanRender(depth, ans["index"], inc, albedo, dropout, specular)
+    obj = ans["index"] - 1
+    dropout &= ~np.isin(obj, special)  # the material model replaces the dropout blobs there
+    behind = behind_inc = transparent = highlight = None
+    see_through = scene.indices("transparent")
+    if np.isin(obj, see_through).any():
+        transparent = np.where(np.isin(obj, see_through), obj, -1).astype(np.int32)
+        sel = transparent >= 0
+        back = MeshRaycaster(scene.meshes(exclude=set(see_through))).cast_rays(rays[sel])
+        behind = depth.copy()
+        behind[sel] = np.where(back["index"] >= 0, back["t_hit"], np.inf)
+        behind_inc = inc.copy()
+        behind_inc[sel] = _incidence(rays[sel], back["normal"])
+        albedo[sel] = 0.25 * albedo[sel] + 0.75 * _surface_albedo(meshes, back, xx[sel], yy[sel])
+    shiny = scene.indices("specular")
+    if np.isin(obj, shiny).any():
+        highlight = _highlight_deg(scene, meshes, rays, ans, shiny)
+    return CleanRender(depth, ans["index"], inc, albedo, dropout, specular, behind, behind_inc,
+                       transparent, highlight)
+
+
+def sensed_depth(scene: Scene, clean: CleanRender, noise: DepthNoiseModel | None = None, *,
+                 rng=None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The surface the depth sensor measures, before its noise: see-through and specular objects applied.
+
+    Parameters
+    ----------
+    scene : Scene
+    clean : CleanRender
+    noise : DepthNoiseModel, optional
+        Its ``materials`` decide; default: the scene's sensor, else the D455 model.
+    rng : seed or Generator
+        Drawn from only when a transparent or specular object is in view.
+
+    Returns
+    -------
+    depth_m : (H, W) float32, metres, inf where nothing is measured
+    incidence_cos : (H, W) float32, of the surface measured
+    exempt : (H, W) bool or None
+        The transparent objects' pixels, whose fractions were measured after
+        everything the sensor does (``exempt`` of :func:`~geosuction.synth.camera.apply_depth_noise`).
+    """
+    noise = noise or scene.noise or DepthNoiseModel()
+    materials = noise.materials
+    depth, inc = clean.depth_m, clean.incidence_cos
+    exempt = None
+    if clean.transparent is not None and clean.behind_depth_m is not None and materials.see_through:
+        exempt = clean.transparent >= 0
+        rng = np.random.default_rng(rng)
+        depth = see_through_depth(depth, clean.behind_depth_m, clean.transparent, scene.intrinsics,
+                                  materials, rng=rng)
+        behind_inc = clean.behind_incidence_cos if clean.behind_incidence_cos is not None else inc
+        inc = np.where((clean.transparent >= 0) & (depth == clean.behind_depth_m), behind_inc, inc)
+    if clean.highlight_deg is not None and materials.specular:
+        rng = np.random.default_rng(rng)
+        depth = specular_depth(depth, clean.highlight_deg, materials, rng=rng)
+    return depth, inc, exempt
 
 
 def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | None = None,
-                carton_masks: bool = True, min_visible_px: int = 1, rng=None) -> tuple[Frame, dict]:
+                carton_masks: bool = True, min_visible_px: int = 1, mask_objects=None,
+                rng=None) -> tuple[Frame, dict]:
     """One sensor frame of a rendered scene: noisy depth, RGB, masks, ground truth.
 
     Parameters
@@ -394,29 +560,42 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     noise : DepthNoiseModel, optional
         Default: the scene's sensor (``scene.noise``), else the D455 model.
     carton_masks : bool
-        Put the visible cartons' masks in ``frame.masks`` (labels ``"carton"``),
-        as a detector prompted for cartons would; False leaves masks None (the
-        pipeline then segments offline).
+        Put the visible objects' masks in ``frame.masks``, as a detector
+        prompted for them would; False leaves masks None (the pipeline then
+        segments offline).
     min_visible_px : int
-        Cartons with fewer visible pixels get no mask (they count as present but hidden).
+        Objects with fewer visible pixels get no mask (they count as present but hidden).
+    mask_objects : sequence of int, optional
+        The objects that get masks (when visible). Default: the cartons and
+        every transparent or specular object. Labels are ``"carton"`` for
+        cartons, the object's kind otherwise.
     rng : seed or Generator
 
     Returns
     -------
     frame : Frame
-        ``depth_m`` float32 metres with 0 where invalid; ``cam2base`` = cam2world.
+        ``depth_m`` float32 metres with 0 where invalid; ``cam2base`` = cam2world;
+        ``depth_ref_m`` = ``truth["depth_ref"]`` when the scene has a
+        transparent or specular object (None otherwise).
     truth : dict
         ``instance`` (H, W) int16 (-1 belt/background, else object index),
-        ``depth_clean`` (H, W) float32, ``mask_object`` (N,) int (object of each mask),
-        ``kinds``, ``levels``, ``mass_kg``, ``com_cam_m`` (M, 3), ``visible_px`` (M,),
+        ``depth_clean`` (H, W) float32, ``depth_ref`` (H, W) float32 (the same:
+        the true front surface, 0 where nothing is hit), ``depth_behind`` (H, W)
+        float32 (the first non-transparent surface, 0 where none),
+        ``mask_object`` (N,) int (object of each mask), ``kinds``, ``levels``,
+        ``materials``, ``mass_kg``, ``com_cam_m`` (M, 3), ``visible_px`` (M,),
         ``is_carton`` (M,) bool, and ``scene`` (the :class:`Scene`, meshes included).
     """
     rng = np.random.default_rng(rng)
     K = scene.intrinsics
     noise = noise or scene.noise or DepthNoiseModel()
-    depth = apply_depth_noise(clean.depth_m, clean.incidence_cos, clean.dropout, K, noise, rng=rng)
+    depth_in, inc_in, exempt = sensed_depth(scene, clean, noise, rng=rng)
+    depth = apply_depth_noise(depth_in, inc_in, clean.dropout, K, noise, exempt=exempt, rng=rng)
     hit = clean.index >= 0
     rgb = shade_rgb(clean.albedo, clean.incidence_cos, clean.specular, hit=hit, rng=rng)
+    if clean.highlight_deg is not None:
+        glare = clean.highlight_deg <= HIGHLIGHT_RGB_DEG
+        rgb[glare] = 255
     instance = (clean.index - 1).astype(np.int16)
     instance[instance < 0] = -1
     n = len(scene.objects)
@@ -424,22 +603,35 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     world2cam = np.linalg.inv(scene.cam2world)
     com = np.array([o.com_m for o in scene.objects]).reshape(-1, 3)
     com_cam = com @ world2cam[:3, :3].T + world2cam[:3, 3]
-    mask_object = [i for i in scene.carton_indices if visible[i] >= max(min_visible_px, 1)]
+    if mask_objects is None:
+        wanted = [i for i, o in enumerate(scene.objects) if o.is_carton or o.material != "opaque"]
+    else:
+        wanted = [int(i) for i in mask_objects]
+        if any(not 0 <= i < n for i in wanted):
+            raise ValueError(f"mask_objects must index the scene's {n} objects, got {list(mask_objects)}")
+    mask_object = [i for i in wanted if visible[i] >= max(min_visible_px, 1)]
     masks = None
     labels = None
     if carton_masks:
         masks = np.stack([instance == i for i in mask_object]) if mask_object else np.zeros((0,) + depth.shape, bool)
-        labels = ("carton",) * len(mask_object)
+        labels = tuple("carton" if scene.objects[i].is_carton else scene.objects[i].spec.kind for i in mask_object)
     meta = {"source": "geosuction.synth", "scene_seed": None if scene.seed is None else int(scene.seed),
             "camera": f"synthetic {noise.name}", **scene.meta}
+    depth_ref = np.where(np.isfinite(clean.depth_m), clean.depth_m, 0).astype(np.float32)
+    behind = clean.behind_depth_m if clean.behind_depth_m is not None else clean.depth_m
+    special = any(o.material != "opaque" for o in scene.objects)
+    reference = {"depth_ref_m": depth_ref} if special else {}
     frame = Frame(rgb=rgb, depth_m=depth, intrinsics=K, masks=masks, labels=labels,
-                  cam2base=scene.cam2world, meta=meta)
+                  cam2base=scene.cam2world, meta=meta, **reference)
     truth = {
         "instance": instance,
-        "depth_clean": np.where(np.isfinite(clean.depth_m), clean.depth_m, 0).astype(np.float32),
+        "depth_clean": depth_ref,
+        "depth_ref": depth_ref,
+        "depth_behind": np.where(np.isfinite(behind), behind, 0).astype(np.float32),
         "mask_object": np.asarray(mask_object, dtype=np.int32),
         "kinds": np.asarray([o.spec.kind for o in scene.objects], dtype=str),
         "levels": np.asarray([o.spec.level for o in scene.objects], dtype=np.int8),
+        "materials": np.asarray([o.material for o in scene.objects], dtype=str),
         "mass_kg": np.asarray([o.spec.mass_kg for o in scene.objects], dtype=np.float64),
         "com_cam_m": com_cam,
         "visible_px": visible.astype(np.int64),
@@ -450,7 +642,8 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
 
 
 def render_scene(scene: Scene, *, noise: DepthNoiseModel | None = None, carton_masks: bool = True,
-                 rng=None) -> tuple[Frame, dict]:
-    """Render ``scene`` once and return one noisy frame and its ground truth."""
+                 mask_objects=None, rng=None) -> tuple[Frame, dict]:
+    """Render ``scene`` once and return one noisy frame and its ground truth (see :func:`noisy_frame`)."""
     clean = render_clean(scene, noise)
-    return noisy_frame(scene, clean, noise=noise, carton_masks=carton_masks, rng=rng)
+    return noisy_frame(scene, clean, noise=noise, carton_masks=carton_masks, mask_objects=mask_objects,
+                       rng=rng)
