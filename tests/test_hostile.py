@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 import os
 import struct
 import tracemalloc
@@ -1097,3 +1098,51 @@ def test_write_frame_misuse_raises_documented_types(tmp_path):
         write_frame(f"{tmp_path}/new/", frame)
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing left behind
     assert read_frame(write_frame(tmp_path / "a.npz", frame)).shape == (H, W)
+
+
+# ---------------------------------------------------------------- dataset URIs (defect 8)
+
+@pytest.mark.parametrize("text, shown", [
+    ("0-100000000", "'0-100000000'"),
+    ("0-" + "9" * 5000, "'0-9999999999"),  # a number of 5000 digits, never converted
+    ("100000000-100000001", "'100000000-100000001'"),
+    ("189,190", "190"),
+])
+def test_id_ranges_are_checked_before_expansion(text, shown):
+    """Defect 8: ``scenes=0-100000000`` reached 4.75 GB and 51 s before 'must be in 0-189'."""
+    from geosuction.datasets import parse_ids
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=r"^scenes must be in 0-189, got " + re.escape(shown)):
+            parse_ids(text, "scenes", lo=0, hi=189)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20
+
+
+def test_a_long_repeated_selection_stays_small():
+    from geosuction.datasets import parse_ids
+
+    text = ",".join(["0-189"] * 20000)
+    tracemalloc.start()
+    try:
+        assert parse_ids(text, "scenes", lo=0, hi=189) == tuple(range(190))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20
+
+
+def test_a_graspnet_uri_with_a_huge_range_is_one_line(tmp_path):
+    from geosuction.datasets import open_source
+
+    from .graspnet_layout import write_scene
+
+    write_scene(tmp_path, 100, views=(0,))
+    with pytest.raises(ValueError, match=r"^scenes must be in 0-189, got '0-100000000'$"):
+        open_source(f"graspnet:{tmp_path}?scenes=0-100000000")
+    r = _cli("score", f"graspnet:{tmp_path}?scenes=0-{10**12}")
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1, r.output
+    assert "scenes must be in 0-189" in r.stderr

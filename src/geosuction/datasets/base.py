@@ -14,6 +14,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from ..frame import Frame
 
 __all__ = ["Source", "parse_ids", "format_ids"]
@@ -100,36 +102,49 @@ _RANGE = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
 def parse_ids(text: str | int | Iterable[int], name: str, *, lo: int, hi: int) -> tuple[int, ...]:
     """Sorted unique integers from ``"100-129,140"`` (inclusive ranges), an int or ints.
 
+    Every bound is checked before a range is expanded, so the work and memory
+    are those of at most ``hi - lo + 1`` values whatever the text asks for
+    (``"0-100000000"`` is refused at once, naming the range).
+
     Raises ``ValueError`` naming ``name`` for bad syntax, an empty selection or a
     value outside ``[lo, hi]``.
     """
-    values: list[int] = []
+    values: set[int] = set()
+
+    def check(v: int, what: object) -> int:
+        if not lo <= v <= hi:
+            shown = repr(what) if isinstance(what, str) else str(what)
+            raise ValueError(f"{name} must be in {lo}-{hi}, got {shown}")
+        return v
+
     if isinstance(text, bool):
         raise ValueError(f"{name} must be integers or ranges like '100-129', got {text!r}")
     if isinstance(text, int):
-        values = [text]
+        values.add(check(text, text))
     elif isinstance(text, str):
         for part in text.split(","):
             m = _RANGE.match(part)
             if m is None:
+                shown = text if len(text) <= 80 else text[:77] + "..."
                 raise ValueError(f"{name} must be integers or ranges like '100-129,140', "
-                                 f"got {text!r}")
-            a = int(m.group(1))
-            b = int(m.group(2)) if m.group(2) is not None else a
+                                 f"got {shown!r}")
+            digits = (m.group(1), m.group(2) if m.group(2) is not None else m.group(1))
+            if any(len(d) > 9 for d in digits):  # past any bound; int() of 10^4 digits is slow
+                raise ValueError(f"{name} must be in {lo}-{hi}, got {part.strip()[:40]!r}")
+            a, b = int(digits[0]), int(digits[1])
             if b < a:
                 raise ValueError(f"{name}: range {part.strip()!r} runs backwards")
-            values.extend(range(a, b + 1))
+            check(a, part.strip() if a != b else a)
+            check(b, part.strip())
+            values.update(range(a, b + 1))
     else:
         for v in text:
-            if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ValueError(f"{name} must be integers, got {v!r}")
-            values.append(int(v))
+            values.add(check(int(v), v))
     if not values:
         raise ValueError(f"{name}: empty selection {text!r}")
-    bad = [v for v in values if not lo <= v <= hi]
-    if bad:
-        raise ValueError(f"{name} must be in {lo}-{hi}, got {bad[0]}")
-    return tuple(sorted(set(values)))
+    return tuple(sorted(values))
 
 
 def format_ids(values: Iterable[int]) -> str:
