@@ -655,7 +655,8 @@ def contact_sheet(images: Sequence[np.ndarray], captions: Sequence[str], *,
     cap_h = max(len(w) for w in wrapped) * st.line_h_px
     title_lines = _wrap([title], sheet_w - 2 * gap, st) if title else []
     title_h = len(title_lines) * st.line_h_px
-    legend_h = 3 * st.line_h_px + st.pad_px
+    legend_rows = _legend_rows(sheet_w, st, s_min)
+    legend_h = _legend_height(legend_rows, st)
     cell_h = tile_h + cap_h
     sheet_h = title_h + rows * cell_h + (rows + 1) * gap + legend_h
     sheet = np.full((sheet_h, sheet_w, 3), 24, np.uint8)
@@ -671,6 +672,6 @@ def contact_sheet(images: Sequence[np.ndarray], captions: Sequence[str], *,
             _put(sheet, line, x, y + tile_h + i * st.line_h_px, WHITE, st)
     # The legend strip along the bottom, at the caption size.
     strip = np.zeros((legend_h, sheet_w, 3), np.uint8)
-    _draw_legend(strip, st, s_min, 0)
+    _draw_legend(strip, st, s_min, 0, legend_rows)
     sheet[sheet_h - legend_h:] = strip
     return sheet

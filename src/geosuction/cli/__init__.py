@@ -75,6 +75,14 @@ HELP = {
 #: The distributions ``--version`` reports beside geosuction's.
 VERSION_OF = ("numpy", "scipy", "opencv-python-headless", "click", "numba", "zlib-ng")
 
+#: How ``--version``'s help names them (``opencv-python-headless`` is OpenCV).
+_VERSION_NAMES = {"opencv-python-headless": "OpenCV"}
+
+#: ``--version``'s help, naming every distribution it prints (from :data:`VERSION_OF`).
+VERSION_HELP = ("Show the version, and those of Python, "
+                + ", ".join(_VERSION_NAMES.get(d, d) for d in VERSION_OF[:-1])
+                + f" and {_VERSION_NAMES.get(VERSION_OF[-1], VERSION_OF[-1])}.")
+
 LOGGER = "geosuction"
 _VERBOSITY_LEVELS = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}
 
@@ -298,7 +306,7 @@ Shell completion (bash; zsh_source / fish_source likewise):
              context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--version", is_flag=True, expose_value=False, is_eager=True,
               callback=_print_version,
-              help="Show the version, and those of Python, numpy, scipy, OpenCV and click.")
+              help=VERSION_HELP)
 @click.option("-q", "--quiet", is_flag=True, help="Errors only on stderr.")
 @click.option("-v", "--verbose", count=True, help="More diagnostics on stderr (-v, -vv).")
 @click.pass_context

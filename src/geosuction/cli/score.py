@@ -13,7 +13,9 @@ from __future__ import annotations
 import inspect
 import json
 import logging
+import os
 import sys
+from pathlib import Path
 from typing import Any
 
 import click
@@ -24,6 +26,7 @@ from ..params import PRESETS, ScoringParams, preset
 from ..pipeline import METHODS, score_frame
 from ..result import FrameResult
 from . import EXIT, Progress, _common, verbosity_options
+from ._table import ResultTable
 
 #: CLI option -> parameter key in user units (converted by params_from_mapping)
 OVERRIDES = {
@@ -68,27 +71,13 @@ def _parse_vector(text: str | None) -> np.ndarray | None:
     return check_support_approach(np.array(values), "--approach")
 
 
-def _table_rows(name: str, result: FrameResult) -> list[str]:
-    rows = []
-    for o in result.objects:
-        label = o.label or "-"
-        g = o.grasp
-        if g is None:
-            rows.append(f"{name:<24} {o.index:>3} {label:<12} {result.method:<6} {'-':>11} "
-                        f"{'-':>22} {'-':>5} {'-':>5} {'-':>5}  no grasp: {o.reason}")
-            continue
-        x, y, z = (1e3 * g.point_m).tolist()
-        flag = "fallback" if g.fallback else ""
-        rows.append(
-            f"{name:<24} {o.index:>3} {label:<12} {result.method:<6} "
-            f"{g.pixel_uv[0]:>5},{g.pixel_uv[1]:<5} {x:>7.1f},{y:>6.1f},{z:>7.1f} "
-            f"{g.score:>5.2f} {g.flatness:>5.2f} {g.tilt_deg:>5.1f}  {flag}"
-        )
-    return rows
+def _table_rows(name: str, result: FrameResult, table: ResultTable | None = None) -> list[str]:
+    """The table rows of one result (``table`` sizes the frame column; default: ``name``)."""
+    return (table or ResultTable([name])).rows(name, result)
 
 
-HEADER = (f"{'frame':<24} {'obj':>3} {'label':<12} {'method':<6} {'pixel u,v':>11} "
-          f"{'point x,y,z (mm)':>22} {'score':>5} {'flat':>5} {'tilt':>5}  note")
+#: The header of a table whose frame names fit the default width.
+HEADER = ResultTable().header()
 
 
 def _add_override_options(func):
@@ -170,6 +159,9 @@ Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
 @click.option("--overlay",
               help="Heatmap PNG (several frames/methods: suffixed _<frame>_<method>; a "
                    "directory with a trailing /: <frame>_<method>.png inside).")
+@click.option("--contact-sheet", "contact_sheet", type=click.Path(dir_okay=False),
+              help="One PNG with every overlay of the run as a captioned tile (with or "
+                   "without --overlay).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
               help="Frames scored in parallel, local processes [default: all cores].")
 @click.option("--scheduler", metavar="ADDRESS",
@@ -197,7 +189,8 @@ Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
 @_maybe_workers_option
 @verbosity_options
 @_add_override_options
-def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_progress, config,
+def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, scheduler,
+          no_progress, config,
           preset_name, params_kv, approach, seed, profile, prompt, prompt_file, detector,
           segmenter, frame_workers, **overrides):
     from ..service import expand_inputs, score_files
@@ -216,9 +209,12 @@ def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_pro
     if prompt is not None or prompt_file is not None or detector is not None:
         detect = {"prompt": prompt, "prompt_file": prompt_file, "detector": detector,
                   "segmenter": segmenter, "rng": seed}
-    client = executor = None
+    client = executor = sheet = None
     try:
         pairs = expand_inputs(list(frames))
+        if contact_sheet is not None:
+            sheet = _contact_sheet(contact_sheet, pairs, out, overlay)
+            overlay = sheet.overlay_target
         if scheduler is not None:
             client, executor = _dask_executor(scheduler)
         reports = score_files(pairs, params, methods=methods, approach=approach_vec, rng=seed,
@@ -228,6 +224,8 @@ def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_pro
     except (ValueError, ImportError) as exc:
         if client is not None:
             client.close()
+        if sheet is not None:
+            sheet.close()
         _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     total = count_frames(pairs)
     quiet = logging.getLogger("geosuction").getEffectiveLevel() >= logging.ERROR
@@ -235,7 +233,10 @@ def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_pro
                                         and _isatty(sys.stderr)))
     tally = {"bad": 0, "confident": 0, "grasps": 0, "scored": 0}
     try:
-        _report_all(reports, progress, tally, as_json=as_json, profile=profile)
+        _report_all(reports, progress, tally, as_json=as_json, profile=profile,
+                    table=_table_for(pairs), sheet=sheet)
+        if sheet is not None:
+            _write_sheet(sheet, tally)
     except KeyboardInterrupt:
         progress.close()
         kept = f"; the finished ones are in {out}" if out else ""
@@ -245,6 +246,8 @@ def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_pro
         progress.close()
         if client is not None:
             client.close()
+        if sheet is not None:
+            sheet.close()
     if tally["bad"]:
         sys.exit(EXIT["bad_input"])
     if tally["confident"]:
@@ -252,10 +255,64 @@ def score(frames, method, as_json, out, resume, overlay, jobs, scheduler, no_pro
     sys.exit(EXIT["fallback_only"] if tally["grasps"] else EXIT["nothing"])
 
 
-def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, profile: bool) -> None:
+def _table_for(pairs) -> ResultTable:
+    """A table whose frame column fits every frame name of the run (a recording's frames
+    get ``#<k>``: five digits are allowed for)."""
+    from ..batch import RECORDING_SUFFIXES, frame_name
+
+    names = []
+    for fid, item in pairs:
+        name = frame_name(fid)
+        if isinstance(item, Path) and item.suffix.lower() in RECORDING_SUFFIXES:
+            name += "#00000"
+        names.append(name)
+    return ResultTable(names)
+
+
+def _write_sheet(sheet, tally: dict) -> None:
+    """Write the contact sheet; a failure is one line on stderr and exit 2."""
+    try:
+        written = sheet.write()
+    except (OSError, ValueError) as exc:
+        tally["bad"] += 1
+        click.echo(f"geosuction score: cannot write the contact sheet {sheet.path}: {exc}",
+                   err=True)
+        return
+    if written is None:
+        click.echo(f"geosuction score: no overlay to put on the contact sheet {sheet.path}",
+                   err=True)
+
+
+def _contact_sheet(path: str, pairs, out: str | None, overlay: str | None):
+    """The :class:`~geosuction.cli._sheet.ContactSheet` for ``path``, after the checks
+    every output gets: not an input, not ``--out``, its directory creatable."""
+    from ._sheet import ContactSheet
+
+    target = Path(path)
+    if target.is_dir() or path.endswith(("/", os.sep)):
+        raise ValueError(f"--contact-sheet {path} is a directory: give a .png file name")
+    for _, item in pairs:
+        if isinstance(item, Path) and item.exists() and target.exists() \
+                and os.path.samefile(item, target):
+            raise ValueError(f"refusing to write the contact sheet {path} over the input {item}")
+    for other, what in ((out, "--out"), (overlay, "--overlay")):
+        if other and Path(other).absolute() == target.absolute():
+            raise ValueError(f"--contact-sheet and {what} are the same file: give different paths")
+    try:
+        target.absolute().parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the contact sheet directory {target.parent}: "
+                         f"{exc.strerror or exc}") from None
+    return ContactSheet(target, overlay)
+
+
+def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, profile: bool,
+                table: ResultTable | None = None, sheet=None) -> None:
     """Format each report as it arrives: table rows or JSON lines, errors, profiles."""
     printed_header = False
     for rep in reports:
+        if sheet is not None:
+            sheet.add(rep)
         progress.advance(scored=not rep.resumed)
         tally["confident"] += rep.n_confident
         tally["grasps"] += rep.n_grasps
@@ -277,9 +334,9 @@ def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, prof
                 click.echo(json.dumps(record))
             else:
                 if not printed_header:
-                    click.echo(HEADER)
+                    click.echo((table or ResultTable([rep.name])).header())
                     printed_header = True
-                for row in _table_rows(rep.name, res):
+                for row in _table_rows(rep.name, res, table):
                     click.echo(row)
 
 
