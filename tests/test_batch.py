@@ -74,6 +74,11 @@ def test_dask_local_cluster_equals_serial(frame_dir, serial):
                                     executor=client.get_executor()))
         # both workers took part
         assert len(cluster.workers) == 2
+        # the scheduler, the workers and the dashboard listen on loopback only (issue 22)
+        info = client.scheduler_info()
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        assert info["workers"] and all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
+        assert "://127.0.0.1:" in cluster.dashboard_link
     assert {r.frame_id: _strip(r) for r in reports} == serial
 
 

@@ -471,8 +471,15 @@ MAPPING_CASES = [
     ({"cup_diameter_mm": 1e9}, ValueError, "between 2 mm and 200 mm"),
     ({"cup_diameter_mm": 0.0001}, ValueError, "between 2 mm and 200 mm"),
     ({"cup_diameter_mm": 10000}, ValueError, "between 2 mm and 200 mm"),
-    ({"cup_diameter_mm": "abc"}, TypeError, "cup_diameter_mm must be a number"),
-    ({"cup_diameter_mm": True}, TypeError, "must be a number"),
+    # issue 22 defect 3: a wrong type is a ValueError naming the key, as a wrong value is
+    ({"cup_diameter_mm": "abc"}, ValueError, "'cup_diameter_mm': must be a number, got 'abc'"),
+    ({"cup_diameter_mm": True}, ValueError, "'cup_diameter_mm': must be a number"),
+    ({"cup_diameter_mm": [1, 2]}, ValueError, "'cup_diameter_mm': must be a number"),
+    ({"s_min": True}, ValueError, "'s_min': ScoringParams.s_min must be a number"),
+    ({"knn_k": 1.5}, ValueError, "'knn_k': KnnParams.k must be an integer"),
+    ({"knn": {"k": "x"}}, ValueError, "'knn.k': KnnParams.k must be an integer"),
+    ({"approach": 3}, ValueError, "'approach': ScoringParams.approach must be one of"),
+    ({"preset": 3}, ValueError, "preset must be one of"),
     ({"cup_diamter_mm": 20}, ValueError, "unknown scoring parameter 'cup_diamter_mm'"),
     ({"cup_diameter_mm": 20, "cup_diameter_m": 0.02}, ValueError, "given twice"),
     ({"max_tilt_deg": 1e6}, ValueError, "max_tilt_rad must be in"),
@@ -1146,3 +1153,66 @@ def test_a_graspnet_uri_with_a_huge_range_is_one_line(tmp_path):
     r = _cli("score", f"graspnet:{tmp_path}?scenes=0-{10**12}")
     assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1, r.output
     assert "scenes must be in 0-189" in r.stderr
+
+
+# ---------------------------------------------------------------- Dask (defects 9, 10)
+
+def test_a_tls_scheduler_without_tls_configuration_is_one_line(tmp_path, monkeypatch):
+    """Defect 9: ``--scheduler tls://127.0.0.1:18786`` was a TypeError traceback."""
+    pytest.importorskip("distributed")
+    from geosuction.batch import check_scheduler_address
+
+    for var in [v for v in os.environ if v.startswith("DASK_DISTRIBUTED__COMM__TLS")]:
+        monkeypatch.delenv(var)
+    with pytest.raises(ValueError, match=r"^tls://127\.0\.0\.1:18786: a tls:// scheduler needs a "
+                       r"TLS configuration .*none is set$"):
+        check_scheduler_address("tls://127.0.0.1:18786")
+    assert check_scheduler_address("127.0.0.1:8786") == "127.0.0.1:8786"  # tcp: Dask's to judge
+    r = _cli("score", _one_frame(tmp_path), "--scheduler", "tls://127.0.0.1:18786")
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    (line,) = r.stderr.strip().splitlines()
+    assert "tls://127.0.0.1:18786" in line and "TLS configuration" in line
+
+
+def test_a_tls_configuration_that_cannot_load_is_one_line():
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("distributed")
+    from geosuction.batch import check_scheduler_address
+
+    with dask.config.set({"distributed.comm.tls.ca-file": "/no/such/ca.pem",
+                          "distributed.comm.tls.client.cert": "/no/such/cert.pem"}):
+        with pytest.raises(ValueError, match=r"TLS configuration cannot be loaded: .*No such file"):
+            check_scheduler_address("tls://127.0.0.1:18786")
+
+
+def _doc_commands(prefix: str) -> list[tuple[str, str]]:
+    """Every command line starting with ``prefix`` in a fenced block of README.md or docs/, and
+    every inline ```prefix ...``` with arguments in their prose."""
+    root = Path(__file__).resolve().parents[1]
+    found = []
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        fenced = False
+        for line in doc.read_text(encoding="utf-8").splitlines():
+            if line.lstrip().startswith("```"):
+                fenced = not fenced
+                continue
+            if fenced and line.strip().startswith(prefix):
+                found.append((doc.name, line.split("#")[0].strip()))
+            elif not fenced:
+                found += [(doc.name, m.group(1)) for m in re.finditer(rf"`({prefix} [^`]+)`", line)]
+    return found
+
+
+def test_every_dask_process_the_docs_start_listens_on_loopback():
+    """Defect 10: ``dask worker`` without ``--host`` listens on every interface, and a scheduler
+    runs whatever pickled code any client sends; the docs start them on 127.0.0.1 only."""
+    schedulers, workers = _doc_commands("dask scheduler"), _doc_commands("dask worker")
+    assert schedulers and workers
+    for doc, cmd in schedulers:
+        assert "--host 127.0.0.1" in cmd and "--dashboard-address 127.0.0.1:" in cmd, (doc, cmd)
+    for doc, cmd in workers:
+        assert "--host 127.0.0.1" in cmd, (doc, cmd)
+        assert "--no-dashboard" in cmd or "--dashboard-address 127.0.0.1:" in cmd, (doc, cmd)
+        assert re.search(r"(tcp|tls)://127\.0\.0\.1:\d+", cmd), (doc, cmd)
+    text = (Path(__file__).resolve().parents[1] / "docs" / "datasets.md").read_text()
+    assert "trusted" in text and "TLS" in text and "docs.dask.org" in text

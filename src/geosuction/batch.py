@@ -67,7 +67,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from .frame import Frame
-from .io import read_frame
+from .io import RECORDING_SUFFIXES, read_frame
 from .params import ScoringParams
 from .pipeline import METHODS, score_frame
 from .result import FrameResult
@@ -76,6 +76,7 @@ __all__ = [
     "FRAME_SUFFIXES",
     "RECORDING_SUFFIXES",
     "FrameReport",
+    "check_scheduler_address",
     "count_frames",
     "default_workers",
     "expand_sources",
@@ -90,9 +91,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 FRAME_SUFFIXES = (".npz",)
-#: RealSense recordings (the same list as ``geosuction.adapters.realsense.RECORDING_SUFFIXES``,
-#: written here so that listing sources never imports the adapter).
-RECORDING_SUFFIXES = (".db3", ".bag")
 #: Frames in flight per worker: enough to keep every worker busy, few enough to bound memory.
 PENDING_PER_WORKER = 2
 #: In-flight tasks on an executor we did not create (its size is unknown).
@@ -272,6 +270,50 @@ def prepare_resume(path: str | os.PathLike) -> dict[str, dict[str, dict]]:
         finally:
             os.close(fd)
     return done
+
+
+#: Dask address schemes that encrypt, and so need a TLS configuration on the client.
+_TLS_SCHEMES = ("tls", "wss")
+
+
+def check_scheduler_address(address: str) -> str:
+    """Check a Dask scheduler address before connecting; returns it.
+
+    A ``tls://`` (or ``wss://``) address needs the client's TLS configuration
+    (``distributed.comm.tls.ca-file`` and ``distributed.comm.tls.client.cert``
+    / ``.key`` in Dask's configuration, e.g. ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE``):
+    without it Dask raises a ``TypeError`` deep inside its connect. An
+    address with any other scheme, or none (``HOST:8786`` is ``tcp://``), is
+    left to Dask. See docs/datasets.md for the trust model: a scheduler runs
+    whatever code any client sends it.
+
+    Raises
+    ------
+    ImportError
+        Dask is not installed (``pip install 'geosuction[dask]'``).
+    ValueError
+        One line: an empty address, or an encrypted scheme without a TLS
+        configuration.
+    """
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"the Dask scheduler address must be a non-empty string, got {address!r}")
+    scheme = address.partition("://")[0].lower() if "://" in address else "tcp"
+    if scheme in _TLS_SCHEMES:
+        try:
+            from distributed.security import Security
+        except ImportError:
+            raise ImportError("--scheduler needs Dask: pip install 'geosuction[dask]'") from None
+        try:
+            context = Security().get_connection_args("client").get("ssl_context")
+        except (OSError, ValueError) as exc:  # ssl.SSLError is an OSError
+            raise ValueError(f"{address}: Dask's TLS configuration cannot be loaded: "
+                             f"{_one_line(exc)}") from None
+        if context is None:
+            raise ValueError(
+                f"{address}: a {scheme}:// scheduler needs a TLS configuration (Dask's "
+                "distributed.comm.tls.ca-file and .client.cert/.key, e.g. "
+                "DASK_DISTRIBUTED__COMM__TLS__CA_FILE); none is set")
+    return address
 
 
 def default_workers() -> int:

@@ -112,6 +112,9 @@ def _dask_executor(address: str):
         from dask.distributed import Client
     except ImportError:
         raise ImportError("--scheduler needs Dask: pip install 'geosuction[dask]'") from None
+    from ..batch import check_scheduler_address  # tls:// without a TLS configuration: one line
+
+    check_scheduler_address(address)
     try:
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError, ValueError) as exc:
