@@ -24,7 +24,7 @@ from .methods import METHODS
 from .methods.base import check_fields
 
 __all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS", "PRESETS", "preset",
-           "APPROACH_POLICIES", "SELECTION_RULES", "SUPPORT_RULES"]
+           "APPROACH_POLICIES", "SELECTION_RULES", "SUPPORT_RULES", "VISIBILITY_MODELS"]
 
 #: Flatness normalisations for the normal-window methods: the paper's absolute
 #: rule, or the ARC / SuctionNet rule ``1 - sigma / max(sigma)`` (comparison only).
@@ -35,6 +35,8 @@ APPROACH_POLICIES = ("support", "normal", "cone")
 SELECTION_RULES = ("centroid", "balanced", "best")
 #: What counts as the cup resting on the object (see :mod:`geosuction.footprint`).
 SUPPORT_RULES = ("cup", "fraction", "none")
+#: Whether depth that cannot be the object's surface is unmeasured (see :mod:`geosuction.stages`).
+VISIBILITY_MODELS = ("model", "none")
 #: Named parameter sets.
 PRESETS = ("default", "paper")
 
@@ -107,6 +109,27 @@ class ScoringParams:
         Ranked candidates per object (the selected grasp first).
     min_object_pixels : int
         Objects with fewer valid masked pixels are reported and skipped.
+    visibility : {"model", "none"}
+        ``"model"``: depth that cannot be the object's surface is unmeasured
+        (:func:`geosuction.stages.visibility`): mask pixels on or behind the
+        support (the sensor sees through a transparent object), pixels at
+        depth discontinuities (flying pixels), holes. The methods see only the
+        measured surface; a cup over unmeasured depth scores lower; an object
+        whose depth mostly shows the support gets no confident grasp.
+        ``"none"``: every valid depth pixel of the mask is the object (the paper).
+    gap_bridge_m : float
+        Widest gap between depth samples that the lip bridges: a mask pixel
+        without depth counts as measured when a sample of the object's
+        surface lies within this distance (grid-sparse depth projected from
+        another camera measures the surface; a wider hole does not).
+    max_unmeasured_fraction : float
+        Share of the cup disk that may be unmeasured in a confident grasp:
+        the score is capped by ``1 - (1 - s_min) * u / max_unmeasured_fraction``
+        for an unmeasured share ``u``, so beyond it the grasp falls below ``s_min``.
+    max_see_through_fraction : float
+        An object whose valid depth lies on or behind the support for more
+        than this share gets no confident grasp ("depth shows the surface
+        behind this object").
     method_params : mapping of method name to its parameter dataclass
         Per-method parameters; a method not named uses its defaults
         (:meth:`for_method`).
@@ -133,15 +156,21 @@ class ScoringParams:
     flatness_norm: str = "absolute"
     n_candidates: int = 5
     min_object_pixels: int = 50
+    visibility: str = "model"
+    gap_bridge_m: float = 0.0015
+    max_unmeasured_fraction: float = 0.05
+    max_see_through_fraction: float = 0.5
     method_params: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_fields(
             self,
             positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m",
-                      "plane_tol_m"),
+                      "plane_tol_m", "gap_bridge_m", "max_unmeasured_fraction",
+                      "max_see_through_fraction"),
             choices={"approach": APPROACH_POLICIES, "selection": SELECTION_RULES,
                      "support": SUPPORT_RULES, "noise": ("estimate", "none"),
+                     "visibility": VISIBILITY_MODELS,
                      "flatness_norm": FLATNESS_NORMS},
             ints={"n_candidates": 1, "min_object_pixels": 3},
             bools=("fill_holes",),
@@ -169,6 +198,9 @@ class ScoringParams:
             "window_scale": (0.1, 10.0, "[0.1, 10]"),
             "step_tol_m": (0.0, 0.1, "(0, 100] mm"),
             "plane_tol_m": (0.0, 0.1, "(0, 100] mm"),
+            "gap_bridge_m": (0.0, 0.05, "(0, 50] mm"),
+            "max_unmeasured_fraction": (0.0, 1.0, "(0, 1]"),
+            "max_see_through_fraction": (0.0, 1.0, "(0, 1]"),
         }
         for name, (lo, hi, what) in bounds.items():
             v = getattr(self, name)
@@ -212,7 +244,7 @@ class ScoringParams:
         """
         return cls(
             approach="support", selection="centroid", support="fraction", mask_margin_px=0.0,
-            fill_holes=False, noise="none",
+            fill_holes=False, noise="none", visibility="none",
             method_params={name: m.params_type.paper() if hasattr(m.params_type, "paper")
                            else m.params_type() for name, m in METHODS.items()},
         )

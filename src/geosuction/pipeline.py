@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -31,7 +32,7 @@ from .stages import object_context
 from .workspace import Workspace
 
 __all__ = ["METHODS", "score_frame", "score_object", "object_context", "object_rng",
-           "estimate_approach"]
+           "frame_seed", "estimate_approach"]
 
 
 def _ms(t: float) -> float:
@@ -47,7 +48,21 @@ def object_rng(base: np.random.SeedSequence, key: tuple[int, ...]) -> np.random.
     return np.random.default_rng(np.random.SeedSequence(base.entropy, spawn_key=tuple(key)))
 
 
-def _seed_sequence(rng: Any) -> np.random.SeedSequence:
+def frame_seed(frame: Frame) -> int:
+    """The seed ``rng=None`` stands for: a checksum of the frame's depth and masks.
+
+    The same frame gives the same result by default; pass ``rng`` to draw
+    other random streams.
+    """
+    seed = zlib.crc32(np.ascontiguousarray(frame.depth_m).view(np.uint8).reshape(-1))
+    if frame.masks is not None:
+        seed = zlib.crc32(np.packbits(frame.masks, axis=None), seed)
+    return int(seed)
+
+
+def _seed_sequence(rng: Any, frame: Frame | None = None) -> np.random.SeedSequence:
+    if rng is None and frame is not None:
+        return np.random.SeedSequence(frame_seed(frame))
     if isinstance(rng, np.random.SeedSequence):
         return rng
     if isinstance(rng, np.random.Generator):
@@ -116,8 +131,9 @@ def score_object(
         The object's index in the frame (reported).
     label : str, optional
         The object's label (reported).
-    rng : seed, SeedSequence or Generator
-        This object's random stream (see :func:`object_rng`).
+    rng : seed, SeedSequence or Generator, optional
+        This object's random stream (see :func:`object_rng`); ``None`` seeds
+        it from the frame and the mask, so the same input gives the same result.
     score_map : (H, W) float32, optional
         Receives the footprint-averaged scores of the object's pixels.
     others : (H, W) bool, optional
@@ -136,6 +152,8 @@ def score_object(
     if mask.shape != (h, w):
         raise ValueError(f"mask has shape {mask.shape} but the frame is {h}x{w}")
     mask = np.ascontiguousarray(check_masks(mask[None], (h, w), name="mask")[0])
+    if rng is None:
+        rng = zlib.crc32(np.packbits(mask, axis=None), frame_seed(frame))
     result, patch = _score_one(frame, mask, a_s, params, method, index=index, label=label,
                                rng=rng, others=others, plane=plane, box=None)
     if score_map is not None and patch is not None:
@@ -182,7 +200,8 @@ def score_frame(
         support plane fitted on non-object pixels, else the optical axis.
     rng : None, int, SeedSequence or Generator
         Seeds every random stage; each object gets its own stream
-        (:func:`object_rng`).
+        (:func:`object_rng`). ``None`` seeds from the frame itself
+        (:func:`frame_seed`): the same frame always gives the same result.
     workers : int, optional
         Threads scoring the objects in parallel (numpy and OpenCV release the
         GIL in their kernels). Default: every core this process may use;
@@ -204,7 +223,7 @@ def score_frame(
     params = ScoringParams() if params is None else params
     if not isinstance(params, ScoringParams):
         raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
-    seq = _seed_sequence(rng)
+    seq = _seed_sequence(rng, frame)
     scene_rng = np.random.default_rng(seq.spawn(1)[0])
     t0 = time.perf_counter()
     timings: dict[str, float] = {}

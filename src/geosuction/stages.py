@@ -12,6 +12,9 @@ The stages, in order (the names are also the keys of the object's
 ``crop``
     Size the cup for the object (:func:`object_context`), cut the object's
     bounding box plus the largest window's margin, back-project it.
+``visibility``
+    Which mask pixels show the object's own surface: depth on or behind the
+    support, flying pixels and holes are unmeasured (``params.visibility``).
 ``surface``
     The method's normals and flatness statistic (:data:`geosuction.methods.METHODS`).
 ``support``
@@ -104,7 +107,10 @@ class ObjectState:
     points: np.ndarray | None = None  # (h, w, 3) float32 metres
     crop_valid: np.ndarray | None = None  # (h, w) bool: any valid depth in the crop
     crop_mask: np.ndarray | None = None  # (h, w) bool: the mask in the crop
-    valid: np.ndarray | None = None  # (h, w) bool: the mask's valid depth
+    valid: np.ndarray | None = None  # (h, w) bool: the mask's depth of the object's surface
+    # visibility
+    measured: np.ndarray | None = None  # (h, w) bool: mask pixels whose surface is measured
+    see_through: float = 0.0  # share of the mask's valid depth on or behind the support
     # surface
     est: SurfaceEstimate | None = None
     ok: np.ndarray | None = None  # (h, w) bool: valid and estimated
@@ -120,6 +126,7 @@ class ObjectState:
     cup_normals: np.ndarray | None = None  # (h, w, 3) float32 or None
     plane_floor: float = 0.0
     plane_term: np.ndarray | None = None  # (n_eligible,) float32 or None
+    measured_term: np.ndarray | None = None  # (n_eligible,) float32 or None
     # tilt
     a_field: np.ndarray | None = None  # (h, w, 3) float32 unit
     theta: np.ndarray | None = None  # (h, w) float32 radians
@@ -204,6 +211,106 @@ def crop(st: ObjectState) -> str | None:
     return None
 
 
+#: Support pixels beside the object within this distance of the support plane
+#: measure the support's own noise and offset there.
+SUPPORT_BAND_M = 0.01
+#: The band of "on the support" is at least this (metres): below it no depth
+#: sensor in a suction cell tells an object's surface from the support's.
+MIN_SUPPORT_BAND_M = 0.0015
+#: A jump between neighbouring depth pixels is a discontinuity when it exceeds
+#: what a surface seen at ``max_view_rad`` gives, plus this many noise sigmas.
+JUMP_NOISE_SIGMAS = 4.0
+
+
+def _support_noise(st: ObjectState, distance: np.ndarray, objects: np.ndarray
+                   ) -> tuple[float, float]:
+    """Offset (median) and robust sigma (MAD) of the support beside the object, metres."""
+    assert st.plane is not None and st.crop_valid is not None
+    near = st.crop_valid & ~objects & (np.abs(distance) < SUPPORT_BAND_M)
+    d = distance[near]
+    if d.size >= MIN_FLOOR_PIXELS:
+        off = float(np.median(d))
+        return off, float(1.4826 * np.median(np.abs(d - off)))
+    return 0.0, float(st.plane.rms_m)
+
+
+def _discontinuities(z: np.ndarray, valid: np.ndarray, pitch: np.float32, noise: np.float32
+                     ) -> np.ndarray:
+    """(h, w) bool: pixels with a depth jump to an 8-neighbour beyond ``z * pitch + noise``.
+
+    ``pitch`` is the depth step per metre of depth that a surface seen at the
+    steepest measurable angle makes between neighbouring pixels (diagonal
+    neighbours are one step further apart, which the sqrt(2) allows for).
+    """
+    h, w = z.shape
+    edge = np.zeros((h, w), dtype=bool)
+    for dr, dc, scale in ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0))):
+        # Pixel (r, c) of ``a`` and its neighbour (r + dr, c + dc) of ``b``.
+        a = (slice(0, h - dr), slice(max(-dc, 0), w - max(dc, 0)))
+        b = (slice(dr, h), slice(max(dc, 0), w - max(-dc, 0)))
+        za, zb = z[a], z[b]
+        jump = valid[a] & valid[b] & (
+            np.abs(za - zb) > np.minimum(za, zb) * np.float32(pitch * scale) + noise)
+        edge[a] |= jump
+        edge[b] |= jump
+    return edge
+
+
+def visibility(st: ObjectState) -> str | None:
+    """Which of the mask's pixels show the object's own surface (``params.visibility``).
+
+    Depth that cannot be the object is not the object. Of the mask's valid
+    depth pixels, those on or behind the support plane (within the band the
+    support's own noise beside the object gives: the sensor sees the
+    support through a transparent object, or the mask overlaps it) and those
+    at depth discontinuities (flying pixels between a front surface and what
+    lies behind it) are removed from ``valid``; the rest is the measured
+    surface the methods see. ``measured`` is every mask pixel within
+    ``gap_bridge_m`` (at the object's depth) of such a sample, whatever made
+    it unmeasured: grid-sparse depth measures the surface between its
+    samples, a wider hole does not.
+    ``see_through`` is the share of the valid depth on or behind the support.
+    """
+    assert st.points is not None and st.valid is not None and st.crop_valid is not None
+    assert st.crop_mask is not None and st.ctx is not None
+    params = st.params
+    if params.visibility == "none":
+        st.measured = st.valid
+        return None
+    points, valid = st.points, st.valid
+    z = points[..., 2]
+    sigma = 0.0
+    through = np.zeros_like(valid)
+    if st.plane is not None:
+        r0, r1, c0, c1 = st.crop
+        objects = st.crop_mask if st.others is None else (st.others[r0:r1, c0:c1] | st.crop_mask)
+        distance = st.plane.distance(points).astype(np.float32)
+        offset, sigma = _support_noise(st, distance, objects)
+        band = offset + max(3.0 * sigma, MIN_SUPPORT_BAND_M)
+        through = valid & (distance < np.float32(band))
+        n_valid = int(np.count_nonzero(valid))
+        st.see_through = float(np.count_nonzero(through)) / max(n_valid, 1)
+    # Depth discontinuities between 8-neighbours with depth (any, not only the mask's).
+    pitch = np.float32(math.tan(params.max_view_rad) / st.ctx.f_px)
+    noise = np.float32(JUMP_NOISE_SIGMAS * max(sigma, MIN_SUPPORT_BAND_M / 3.0))
+    edge = _discontinuities(z, st.crop_valid, pitch, noise)
+    seen = valid & ~through & ~edge
+    gap_px = radius_to_pixels(params.gap_bridge_m, st.ctx.depth_m, st.ctx.f_px)
+    dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    st.measured = st.crop_mask & (dist <= np.float32(gap_px))
+    st.valid = seen
+    st.diagnostics.update(see_through_fraction=st.see_through,
+                          flying_pixels=int(np.count_nonzero(valid & edge & ~through)))
+    if st.see_through > params.max_see_through_fraction:
+        st.notes.append(f"depth shows the surface behind this object (transparent or "
+                        f"specular?): {st.see_through:.0%} of its depth lies on or behind the "
+                        "support; no confident grasp")
+    if not seen.any():
+        return ("no measured surface: every depth pixel of the mask lies on or behind the "
+                "support or at a depth discontinuity")
+    return None
+
+
 def surface(st: ObjectState) -> str | None:
     """The method's normals and raw flatness statistic on the object's valid pixels."""
     assert st.points is not None and st.valid is not None
@@ -223,7 +330,9 @@ def support(st: ObjectState) -> str | None:
     if params.support == "cup":
         region = (fill_small_holes(st.crop_mask, math.pi * cup_px * cup_px) if params.fill_holes
                   else st.valid)
-        eligible, clearance = cup_support(region, st.valid, cup_px,
+        # The disk's share of measured surface (holes the lip bridges included).
+        assert st.measured is not None
+        eligible, clearance = cup_support(region, st.measured, cup_px,
                                           margin_px=params.mask_margin_px,
                                           min_valid_fraction=params.min_valid_fraction)
         eligible &= ok
@@ -401,8 +510,26 @@ def footprint(st: ObjectState) -> str | None:
         # method's (a product would count a gentle curvature twice).
         assert st.eligible is not None
         smooth[st.eligible] = np.minimum(smooth[st.eligible], st.plane_term)
+    if st.params.visibility == "model":
+        _visibility_caps(st, smooth)
     st.smooth = smooth
     return None
+
+
+def _visibility_caps(st: ObjectState, smooth: np.ndarray) -> None:
+    """Cap the averaged score by the cup's unmeasured share, and below ``s_min`` on a see-through object."""
+    assert st.eligible is not None and st.measured is not None and st.ctx is not None
+    params = st.params
+    share, _ = footprint_average(st.measured.astype(np.float32),
+                                 np.ones(st.measured.shape, dtype=bool), st.ctx.cup_radius_px,
+                                 where=st.eligible)
+    unmeasured = 1.0 - share[st.eligible]
+    cap = 1.0 - (1.0 - params.s_min) * unmeasured / np.float32(params.max_unmeasured_fraction)
+    st.measured_term = np.clip(cap, 0.0, 1.0).astype(np.float32)
+    smooth[st.eligible] = np.minimum(smooth[st.eligible], st.measured_term)
+    if st.see_through > params.max_see_through_fraction:
+        # Every grasp of the object stays below s_min, in the same order.
+        smooth *= np.float32(0.99 * params.s_min)
 
 
 def select(st: ObjectState) -> str | None:
@@ -452,6 +579,7 @@ def select(st: ObjectState) -> str | None:
 #: The stages in the order :func:`geosuction.pipeline.score_object` runs them.
 STAGES: tuple[tuple[str, Callable[[ObjectState], str | None]], ...] = (
     ("backproject", crop),
+    ("visibility", visibility),
     ("surface", surface),
     ("support", support),
     ("flatness", flatness),
