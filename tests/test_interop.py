@@ -365,6 +365,13 @@ def test_an_open3d_depth_scale_is_named_as_the_inverse(scene):
         Frame.from_arrays(depth=mm, K=K)  # no scale: both spellings are offered
 
 
+def test_ros_depth_units_per_m_overrides_the_encoding(scene):
+    mm = np.rint(scene.depth_m * 1000).astype(np.uint16)
+    msg = _image_msg(mm, "16UC1")
+    f = frame_from_ros(None, msg, _camera_info(K), depth_units_per_m=2000)  # half-millimetres
+    np.testing.assert_allclose(f.depth_m, mm / 2000, rtol=1e-6)
+
+
 def test_npz_depth_raw_with_either_scale_key(scene, tmp_path):
     mm = np.rint(scene.depth_m * 1000).astype(np.uint16)
     base = {"rgb": scene.rgb, "depth_raw": mm, "K": K.K}

@@ -194,6 +194,7 @@ def frame_from_ros(
     labels: Sequence[str] | None = None,
     cam2base: Any = None,
     depth_scale: float | None = None,
+    depth_units_per_m: float | None = None,
 ) -> Frame:
     """A :class:`~geosuction.Frame` from ROS 2 ``sensor_msgs`` messages.
 
@@ -215,12 +216,17 @@ def frame_from_ros(
         As for :class:`~geosuction.Frame`.
     depth_scale : float, optional
         Metres per unit, overriding the encoding's (16UC1: 0.001).
+    depth_units_per_m : float, optional
+        The same as units per metre (Open3D's ``depth_scale``: 1000 for
+        millimetres), instead of ``depth_scale``.
 
     Returns
     -------
     Frame
         ``timestamp_s`` from the depth header's stamp, ``meta`` with the
-        ``frame_id`` and encodings.
+        ``frame_id`` and encodings (pass ``meta["frame_id"]`` as
+        :func:`geosuction.pose.to_ros_pose`'s ``camera_frame`` to publish grasps
+        in the camera's TF frame).
     """
     if depth_msg is None:
         raise TypeError("frame_from_ros() needs depth_msg (a sensor_msgs/Image)")
@@ -260,7 +266,8 @@ def frame_from_ros(
         depth,
         k,
         masks,
-        depth_scale=scale if depth_scale is None else depth_scale,
+        depth_scale=scale if depth_scale is None and depth_units_per_m is None else depth_scale,
+        depth_units_per_m=depth_units_per_m,
         encoding=encoding,
         labels=labels,
         cam2base=cam2base,
