@@ -210,3 +210,48 @@ def test_parameters_from_a_mapping_with_method_tables():
     assert ScoringParams(cup_diameter_m=np.float32(0.02)).cup_diameter_m == pytest.approx(0.02)
     with pytest.raises(TypeError, match="must be a mapping"):
         params_from_mapping(None)
+
+
+# ------------------------------------------------ see-through objects in the simulator (issue 18)
+
+
+def _see_through_bottles(n, seed=18):
+    """``n`` field-suite frames of a clear PET bottle (object 0, masked) among opaque neighbours, 424x240."""
+    pytest.importorskip("open3d")
+    from geosuction.synth.camera import d435_intrinsics
+    from geosuction.synth.field import material_suite
+    from geosuction.synth.scene import render_scene
+
+    K = d435_intrinsics(424, 240)
+    for k, scene in enumerate(material_suite(n, seed=seed, kind="bottle", material="transparent",
+                                             intrinsics=K)):
+        frame, _ = render_scene(scene, mask_objects=[0], rng=k)
+        if len(frame.masks):
+            yield k, frame
+
+
+@pytest.mark.parametrize("method", ALL)
+def test_a_see_through_bottle_gets_no_confident_pick_off_its_surface(method):
+    """The depth shows the table through the bottle; a confident pick must lie on the bottle itself.
+
+    Without the scorer's visibility model (before 35f5983) each method made
+    confident picks 67-97 mm behind three or four of these four bottles, as on
+    the real ClearGrasp pair.
+
+    The judge is the frame's reference depth (the bottle's true front surface,
+    ``Frame.depth_ref_m``), which the scorer never reads: a confident pick's
+    reported point lies within 5 mm of it along its ray, or the pick is a
+    fallback or no grasp at all.
+    """
+    bad = []
+    for k, frame in _see_through_bottles(4):
+        g = score_frame(frame, method=method, rng=0).objects[0].grasp
+        if g is None or g.fallback:
+            continue
+        u, v = g.pixel_uv
+        ref = float(frame.depth_ref_m[v, u])
+        p = np.asarray(g.point_m, dtype=np.float64)
+        behind_mm = 1e3 * np.linalg.norm(p) * (1 - ref / p[2])  # along the ray, + behind the surface
+        if not abs(behind_mm) <= 5.0:
+            bad.append(f"case {k}: score {g.score:.2f}, {behind_mm:.0f} mm behind the bottle")
+    assert not bad, "; ".join(bad)
