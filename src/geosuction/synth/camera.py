@@ -73,7 +73,8 @@ figure and 1 mm depth unit. At 0.45 m its axial noise is ~0.35 mm, so the
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -230,7 +231,7 @@ class DepthNoiseModel:
     grazing_end_deg: float = 85.0
     dark_albedo: float = 0.08
     dropout_fraction: float = 0.35
-    materials: MaterialModel = field(default_factory=MaterialModel)
+    materials: MaterialModel = dataclasses.field(default_factory=MaterialModel)
 
     @classmethod
     def clean(cls) -> DepthNoiseModel:

@@ -202,7 +202,7 @@ def _material_target(kind: str, rng: np.random.Generator):
     mesh, spec = make_distractor(kind, rng=rng)
     if kind == "bottle" and rng.random() < 0.5:  # upright, as the standing ClearGrasp bottles
         T = np.eye(4)
-        T[:3, :3] = rotation_about([0, 0, 1.0], rng.uniform(0, 2 * np.pi))
+        T[:3, :3] = rotation_about(np.array([0.0, 0.0, 1.0]), rng.uniform(0, 2 * np.pi))
         moved = mesh.transformed(T)
         lo, hi = moved.vertices.min(axis=0), moved.vertices.max(axis=0)
         T[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]
@@ -258,8 +258,10 @@ def material_scene(kind: str | None = None, material: str | None = None, *,
     support = support or SUPPORTS[int(rng.integers(2))]
     mesh, spec, standing = _material_target(kind, rng)
     occupied = np.zeros((GRID_N,) * 2, bool)
-    target = place_object(mesh, spec, occupied, lambda: np.zeros(2), max_overlap=0.0, attempts=1)
-    target = replace(target, material=material)
+    placed = place_object(mesh, spec, occupied, lambda: np.zeros(2), max_overlap=0.0, attempts=1)
+    if placed is None:  # cannot happen on the empty support; a clear error if it ever does
+        raise RuntimeError(f"the {kind} target did not fit on the empty support")
+    target = replace(placed, material=material)
     objects, plane, cam2world, meta = _surround(target, occupied, support, K, rng)
     light = (float(rng.uniform(*LIGHT_XY_M)), float(rng.uniform(*LIGHT_XY_M)),
              float(rng.uniform(*LIGHT_HEIGHT_M)))

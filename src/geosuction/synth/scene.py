@@ -620,7 +620,7 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     depth_ref = np.where(np.isfinite(clean.depth_m), clean.depth_m, 0).astype(np.float32)
     behind = clean.behind_depth_m if clean.behind_depth_m is not None else clean.depth_m
     special = any(o.material != "opaque" for o in scene.objects)
-    reference = {"depth_ref_m": depth_ref} if special else {}
+    reference: dict[str, Any] = {"depth_ref_m": depth_ref} if special else {}
     frame = Frame(rgb=rgb, depth_m=depth, intrinsics=K, masks=masks, labels=labels,
                   cam2base=scene.cam2world, meta=meta, **reference)
     truth = {
