@@ -448,3 +448,78 @@ def test_thinking_budget_instead_of_level(server, client, rgb):
     with pytest.raises(ValueError, match="thinking_level must be one of"):
         vlm.detect_boxes(rgb, client=client, thinking_level="turbo")
     assert len(server.requests) == 1
+
+
+# ------------------------------------------------- the key never leaves the process (issue 22, 12)
+
+LEAK = f"bad request for key {KEY}: try again"
+
+
+@pytest.mark.parametrize("status, kind", [(400, "INVALID_ARGUMENT"), (404, "NOT_FOUND"),
+                                          (500, "INTERNAL")])
+def test_a_server_that_quotes_the_key_does_not_leak_it(server, client, rgb, status, kind, caplog):
+    server.script.extend([(status, error(status, kind, LEAK), 0.0)] * 2)
+    with caplog.at_level(logging.DEBUG, logger="geosuction"):
+        with pytest.raises(vlm.GeminiError) as info:
+            vlm.detect_boxes(rgb, "x", client=client, retries=1, backoff_s=0, jitter_s=0)
+    msg = str(info.value)
+    assert KEY not in msg and vlm.REDACTED in msg and f"HTTP {status}" in msg
+    assert KEY not in caplog.text
+
+
+def test_a_reply_that_echoes_the_key_does_not_leak_it(server, client, rgb, caplog):
+    text = json.dumps([{"label": f"carton {KEY}", "box_2d": [100, 100, 500, 500]}]) + f" {KEY}"
+    server.script.append((200, reply(text), 0.0))
+    with caplog.at_level(logging.DEBUG, logger="geosuction"):
+        det = vlm.detect_boxes(rgb, "x", client=client)
+    assert det.labels == (f"carton {vlm.REDACTED}",)
+    assert KEY not in json.dumps(det.meta) and KEY not in " ".join(det.notes)
+    assert KEY not in caplog.text and vlm.REDACTED in det.meta["reply"]
+
+
+def test_the_environment_key_is_redacted_for_any_client(server, monkeypatch, rgb):
+    monkeypatch.setenv("GEMINI_API_KEY", "env-key-4242-4242")
+    server.script.append((500, error(500, "INTERNAL", "saw env-key-4242-4242"), 0.0))
+    client = vlm.make_client(base_url=server.url)
+    with pytest.raises(vlm.GeminiError, match=r"saw \[redacted\]$"):
+        vlm.detect_boxes(rgb, "x", client=client, retries=0)
+
+
+def test_the_key_reaches_no_output_of_detect_or_score(server, monkeypatch, tmp_path):
+    """``geosuction detect`` and ``score --prompt``: stdout, stderr, masks.npz and results."""
+    from click.testing import CliRunner
+
+    from geosuction.cli import cli
+    from geosuction.io import read_frame, write_frame
+
+    from .test_grabcut import make_scene
+
+    monkeypatch.setenv("GEMINI_API_KEY", KEY)
+    monkeypatch.delenv("GOOGLE_API_KEY", raising=False)
+    monkeypatch.setenv("GOOGLE_GEMINI_BASE_URL", server.url)
+    frame, _, boxes = make_scene(seed=4)
+    path = write_frame(tmp_path / "scene.npz", frame)
+    h, w = frame.shape
+    x0, y0, x1, y1 = boxes[1]
+    entries = [{"label": f"milk {KEY}", "box_2d": [round(y0 / h * 1000), round(x0 / w * 1000),
+                                                   round(y1 / h * 1000), round(x1 / w * 1000)]}]
+    server.script.append((200, reply("```json\n" + json.dumps(entries) + f"\n``` {KEY}"), 0.0))
+    out = tmp_path / "m.npz"
+    res = CliRunner().invoke(cli, ["detect", str(path), "--prompt", "milk", "--segmenter",
+                                   "grabcut", "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    assert KEY not in res.stdout + res.stderr and vlm.REDACTED in res.stdout
+    assert KEY.encode() not in out.read_bytes()  # the arrays, labels and meta of masks.npz
+    written = read_frame(out)
+    assert KEY not in json.dumps(written.meta, default=str)
+    for status in (400, 404):  # (500 is retried: its redaction is tested on the API above)
+        server.script.append((status, error(status, "X", LEAK), 0.0))
+        res = CliRunner().invoke(cli, ["detect", str(path), "--prompt", "milk",
+                                       "--out", str(tmp_path / f"e{status}.npz")])
+        assert res.exit_code == 2 and KEY not in res.output, res.output
+        results = tmp_path / f"r{status}.jsonl"
+        server.script.append((status, error(status, "X", LEAK), 0.0))
+        res = CliRunner().invoke(cli, ["score", str(path), "--prompt", "milk", "--out",
+                                       str(results), "--jobs", "1"])
+        assert KEY not in res.output and "Traceback" not in res.output, res.output
+        assert KEY not in results.read_text() and vlm.REDACTED in results.read_text()

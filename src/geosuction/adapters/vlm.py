@@ -66,8 +66,10 @@ __all__ = [
     "GeminiAuthError",
     "GeminiTimeoutError",
     "GeminiRequest",
+    "REDACTED",
     "RETRY_CODES",
     "build_prompt",
+    "redact",
     "build_request",
     "detect_boxes",
     "make_client",
@@ -158,6 +160,32 @@ def _api_key(api_key: str | None) -> str:
             "--detector local|plane, which need none"
         )
     return key
+
+
+#: What a secret is replaced by in every string that leaves :func:`detect_boxes`.
+REDACTED = "[redacted]"
+
+
+def _secrets(client: Any = None, api_key: str | None = None) -> tuple[str, ...]:
+    """The API keys this call may hold: the argument, the environment's, the client's."""
+    found = {api_key, os.environ.get("GEMINI_API_KEY"), os.environ.get("GOOGLE_API_KEY"),
+             getattr(getattr(client, "_api_client", None), "api_key", None)}
+    # longest first, so a key that contains another is replaced whole
+    return tuple(sorted((k for k in found if isinstance(k, str) and len(k) >= 4),
+                        key=len, reverse=True))
+
+
+def redact(text: str, secrets: tuple[str, ...]) -> str:
+    """``text`` with every occurrence of each secret replaced by :data:`REDACTED`.
+
+    The Gemini adapter passes every string that leaves it through this (error
+    messages, which quote the server; the model's reply, labels and notes), so
+    a server or a model that echoes the API key cannot put it on stdout,
+    stderr, a results file or a ``masks.npz``.
+    """
+    for secret in secrets:
+        text = text.replace(secret, REDACTED)
+    return text
 
 
 #: The HTTP requests (and their status codes) of the current :func:`detect_boxes`
@@ -588,12 +616,17 @@ def send_request(
             model=model, contents=request.contents, config=request.config
         )
     except Exception as exc:  # the client's API errors and its HTTP library's transport errors
+        secrets = _secrets(client)
         error = _gemini_error(exc, model, timeout_s, attempts)
         if error is None:
+            text = str(exc)
+            if any(k in text for k in secrets):  # not ours, but it quotes the key: never raise it
+                first = redact(text, secrets).splitlines()[0]
+                raise GeminiError(f"Gemini client failed: {type(exc).__name__}: {first}") from None
             raise
         for note in _retry_notes(attempts):
             logger.warning(note)
-        raise error from None
+        raise type(error)(redact(str(error), secrets)) from None
     finally:
         _ATTEMPTS.reset(token)
     return response, attempts
@@ -674,6 +707,12 @@ def detect_boxes(
         No reply within ``timeout_s`` on the last attempt.
     GeminiError
         Any other HTTP error (other 4xx are not retried), or retries exhausted.
+
+    Notes
+    -----
+    The API key (``api_key``, ``GEMINI_API_KEY``, ``GOOGLE_API_KEY`` and the
+    client's own) is redacted (:func:`redact`) from every string this returns
+    or raises: the server's error text, the model's reply, labels and notes.
     """
     t_start = time.perf_counter()
     rgb = check_rgb(rgb)
@@ -689,7 +728,10 @@ def detect_boxes(
     response, attempts = send_request(client, model, request, timeout_s=timeout_s)
     t_replied = time.perf_counter()
     boxes, labels, parse_notes, text = _parse_reply(response, rgb.shape[:2])
-    notes = (*_retry_notes(attempts), *parse_notes)
+    secrets = _secrets(client, api_key)  # a reply that echoes the key leaves without it
+    labels = tuple(redact(label, secrets) for label in labels)
+    notes = tuple(redact(n, secrets) for n in (*_retry_notes(attempts), *parse_notes))
+    text = None if text is None else redact(text, secrets)
     for note in notes:
         logger.warning(note)
     t_end = time.perf_counter()
@@ -717,7 +759,7 @@ def detect_boxes(
             "max_attempts": retries + 1,
             "upload_size": [int(request.upload_shape[1]), int(request.upload_shape[0])],
             "upload_bytes": request.upload_bytes,
-            "prompt": request.prompt,
+            "prompt": redact(request.prompt, secrets),
             "reply": text,
         },
     )
