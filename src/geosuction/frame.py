@@ -652,6 +652,11 @@ class Frame:
         Capture time in seconds (any epoch; used by conveyor tracking).
     meta : dict
         Free-form provenance (source, ignored file keys, ...); copied.
+    depth_ref_m : (H, W) float32, metres, optional
+        Reference depth of the same view: ground truth for the evaluation
+        judge (``geosuction.evaluate.realframes``), e.g. ClearGrasp's capture
+        with the transparent objects replaced by opaque copies; 0, NaN or inf
+        where it was not measured. The scorer never reads it.
     """
 
     rgb: UInt8Array
@@ -662,6 +667,7 @@ class Frame:
     cam2base: Float64Array | None = None
     timestamp_s: float | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    depth_ref_m: Float32Array | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.meta, Mapping):
@@ -720,6 +726,14 @@ class Frame:
             if not math.isfinite(ts):
                 raise ValueError(f"timestamp_s must be finite, got {self.timestamp_s}")
             object.__setattr__(self, "timestamp_s", ts)
+        if self.depth_ref_m is not None:
+            ref = check_depth(self.depth_ref_m, "depth_ref_m")
+            if ref.shape != depth.shape:
+                raise ValueError(
+                    f"depth_ref_m is {ref.shape[1]}x{ref.shape[0]} but the depth is "
+                    f"{depth.shape[1]}x{depth.shape[0]}: they must share one grid"
+                )
+            object.__setattr__(self, "depth_ref_m", ref)
 
     @classmethod
     def from_arrays(
