@@ -186,8 +186,8 @@ def segment_objects(
     noise_k: float = 4.0,
     min_area_m2: float = 3e-4,
     min_area_px: int = 40,
-    jump_m: float = 0.005,
-    jump_slope: float = 4.0,
+    jump_m: float = 0.003,
+    jump_slope: float = 3.0,
     jump_rel: float | None = None,
     crease_deg: float = 40.0,
     max_walls: int = 4,
@@ -273,8 +273,8 @@ def segment_objects(
         return empty, plane
     z = pts[..., 2]
     f_px = _focal_px(pts, ok)
-    if plane is None:  # a tote floor may be a fifth of the view: the walls take the rest
-        plane = support_plane_from_points(pts, ok, min_inlier_fraction=0.15, rng=rng)
+    if plane is None:
+        plane = _find_floor(pts, ok, rng)
     if plane is None:
         edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
                             jump_rel)
@@ -302,14 +302,15 @@ def segment_objects(
             break
         support |= on
         above &= ~on
-    step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * sigma * z * z)
+    pixel_sigma = _pixel_sigma(z, ok)
+    step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
     cut = _step_edges(z, ok, step, f_px, jump_slope, jump_rel)
     if crease_deg < 180:
         cut |= _concave_creases(pts, above, f_px, crease_deg)
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
     labels, keep = _components(fg, z, f_px, min_area_m2, min_area_px)
-    floor = _support_region(support & (np.abs(height) <= thr) & ~cut)
+    floor = _support_region(support & (np.abs(height) <= thr))
     hull = None if floor is None else _support_hull(pts, floor, plane)
     near_floor = (np.zeros(ok.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
@@ -329,6 +330,41 @@ def segment_objects(
     objects = _stacked(labels, candidates, standing)
     labels = _grow(labels, objects, above)
     return _masks(labels, objects), plane
+
+
+def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
+                n_planes: int = 4, min_fraction: float = 0.1, behind_m: float = 0.02,
+                behind_slack: float = 0.05) -> Plane | None:
+    """The support under everything: of the few dominant planes, the one with least behind it.
+
+    Up to ``n_planes`` planes are peeled off one after the other (each
+    holding at least ``min_fraction`` of the pixels; a tote floor may be a
+    fifth of the view, the walls take the rest). The top of a heap or a large
+    box face is a plane too, but much of the scene lies behind it; the floor
+    has (almost) nothing more than ``behind_m`` behind it. Of the planes
+    within ``behind_slack`` of the least such fraction, the largest wins.
+    """
+    cand = ok.copy()
+    n_ok = max(int(ok.sum()), 1)
+    found: list[tuple[float, int, Plane]] = []
+    for _ in range(n_planes):
+        if cand.sum() < min_fraction * n_ok:
+            break
+        plane = support_plane_from_points(points, cand, min_inlier_fraction=0.0, rng=rng)
+        if plane is None:
+            break
+        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
+        inliers = cand & (np.abs(height) < 0.01)
+        n_in = int(inliers.sum())
+        if n_in < min_fraction * n_ok:
+            break
+        behind = np.count_nonzero(ok & (height < -behind_m)) / n_ok
+        found.append((behind, n_in, plane))
+        cand &= ~inliers
+    if not found:
+        return None
+    least = min(b for b, _, _ in found)
+    return max((f for f in found if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
 
 
 def _masks(labels: np.ndarray, keep: list[int]) -> np.ndarray:
@@ -367,6 +403,25 @@ def _focal_px(points: np.ndarray, ok: np.ndarray) -> float:
     if not good.any():
         return 500.0
     return float(np.median(zz[good] / np.abs(dx[good])))
+
+
+def _pixel_sigma(z: np.ndarray, ok: np.ndarray, max_jump_m: float = 0.01) -> np.float32:
+    """``c`` of the pixel-to-pixel depth noise ``sigma(z) = c z**2``: robust second differences.
+
+    ``d2 = z[i-1] - 2 z[i] + z[i+1]`` along rows and columns has variance
+    ``6 sigma**2`` for independent noise; triplets across a jump above
+    ``max_jump_m`` are left out.
+    """
+    vals = []
+    for zz, good in ((z, ok), (z.T, ok.T)):
+        a, b, c = zz[:, :-2], zz[:, 1:-1], zz[:, 2:]
+        m = good[:, :-2] & good[:, 1:-1] & good[:, 2:]
+        m &= (np.abs(a - b) < max_jump_m) & (np.abs(c - b) < max_jump_m)
+        vals.append((np.abs(a - 2 * b + c) / np.maximum(b, 1e-3) ** 2)[m])
+    v = np.concatenate(vals)
+    if v.size < 50:
+        return np.float32(0.0)
+    return np.float32(1.4826 * np.median(v) / math.sqrt(6.0))
 
 
 def _plane_sigma(height: np.ndarray, z: np.ndarray, ok: np.ndarray) -> np.float32:
@@ -492,14 +547,17 @@ def _plane_axes(plane: Plane) -> np.ndarray:
 
 
 def _support_region(support: np.ndarray) -> np.ndarray | None:
-    """(H, W) bool: the largest connected part of the support (the floor itself)."""
+    """(H, W) bool: the large connected parts of the support (the floor itself)."""
     # Thin bridges (a row of pixels along a table's edge) do not join the
     # support to the background beside it: eroded first.
     core = cv2.erode(support.astype(np.uint8), np.ones((7, 7), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=4)
     if n <= 1:
         return None
-    floor: np.ndarray = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    # The floor seen around a heap may be broken into pieces: every large one.
+    area = stats[:, cv2.CC_STAT_AREA].copy()
+    area[0] = 0
+    floor: np.ndarray = (area >= 0.2 * area.max())[lab]
     if floor.sum() < 50:
         return None
     return floor
