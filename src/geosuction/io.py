@@ -19,6 +19,8 @@ key             shape, dtype      meaning
 ``cam2base``    (4, 4) float      optional camera pose in the robot base
 ``timestamp_s`` () float          optional capture time, seconds
 ``meta``        () str            optional JSON provenance
+``depth_ref``   (H, W) float      optional reference depth, metres, 0 = not
+                                  measured (``depth_opaque_ref`` also read)
 =============== ================= ==========================================
 
 Any other key is kept out of the frame and named in ``frame.meta["ignored_keys"]``.
@@ -66,8 +68,10 @@ __all__ = [
 
 FRAME_KEYS = (
     "rgb", "depth", "depth_raw", "depth_scale", "depth_units_per_m", "K", "masks", "labels",
-    "cam2base", "timestamp_s", "meta",
+    "cam2base", "timestamp_s", "meta", "depth_ref", "depth_opaque_ref",
 )
+#: Keys read as ``Frame.depth_ref_m`` (the second is ClearGrasp's name for it).
+DEPTH_REF_KEYS = ("depth_ref", "depth_opaque_ref")
 
 #: Largest image grid :func:`read_frame` accepts by default (pixels): a 50 MP
 #: frame is larger than any RGB-D sensor's; a header declaring more is refused
@@ -438,6 +442,14 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int,
         raise ValueError(f"{d.key} is empty: shape {d.shape}")
     if rgb.shape[:2] != (h, w):
         raise ValueError(f"rgb is {rgb.shape[0]}x{rgb.shape[1]} but depth is {h}x{w}")
+    refs = [members[k] for k in DEPTH_REF_KEYS if k in members]
+    if len(refs) > 1:
+        raise ValueError("both 'depth_ref' and 'depth_opaque_ref' given: keep one")
+    for ref in refs:
+        if ref.shape != (h, w):
+            raise ValueError(f"{ref.key} must have the depth's shape ({h}, {w}), got {ref.shape}")
+        if ref.dtype.kind != "f":
+            raise ValueError(f"{ref.key} must be float metres, got {ref.dtype}")
     fixed = {"K": ((3, 3), "fi"), "cam2base": ((4, 4), "fi"), "depth_scale": ((), "fiu"),
              "depth_units_per_m": ((), "fiu"),
              "timestamp_s": ((), "fiu"), "meta": ((), "USfiub")}
@@ -808,6 +820,7 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
         meta["ignored_keys"] = sorted(others)
     if not rgb:
         meta["rgb_skipped"] = True
+    ref = next((arrays[k] for k in DEPTH_REF_KEYS if k in arrays), None)
     return Frame(
         rgb=arrays["rgb"] if rgb else cast(Any, None),  # None: a depth-only frame
         depth_m=depth,
@@ -817,6 +830,7 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
         cam2base=arrays.get("cam2base"),
         timestamp_s=timestamp,
         meta=meta,
+        depth_ref_m=None if ref is None else ref.astype(np.float32, copy=False),
     )
 
 
@@ -835,6 +849,8 @@ def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray | np.float64]:
         arrays["cam2base"] = frame.cam2base
     if frame.timestamp_s is not None:
         arrays["timestamp_s"] = np.float64(frame.timestamp_s)
+    if frame.depth_ref_m is not None:
+        arrays["depth_ref"] = frame.depth_ref_m.astype(np.float32, copy=False)
     meta = {k: v for k, v in frame.meta.items() if k not in ("source", "ignored_keys")}
     if meta:
         arrays["meta"] = np.asarray(json.dumps(meta, default=str))
