@@ -169,10 +169,10 @@ def test_exit_codes_are_documented_the_same_everywhere():
     readme = " ".join((ROOT / "README.md").read_text().split())
     for text in (cli_module.__doc__, run("--help").stdout, run("score", "--help").stdout, readme):
         flat = " ".join(text.split())
-        assert "fallback" in flat and "130" in flat
+        assert "fallback" in flat and "130" in flat and "141" in flat
         assert all(f"{code}" in flat for code in (0, 1, 2, 3))
     assert cli_module.EXIT == {"ok": 0, "nothing": 1, "bad_input": 2, "fallback_only": 3,
-                               "interrupted": 130}
+                               "interrupted": 130, "stdout_closed": 141}
 
 
 def test_usage_errors_exit_two_in_a_real_process(frame_path):

@@ -264,8 +264,7 @@ def test_outputs_never_overwrite_an_input(frame_path):
         r = run("score", frame_path, *args)
         assert r.exit_code == 2
         assert r.stderr.strip().splitlines() == [
-            f"geosuction score: refusing to write the {'results file' if args[0] == '--out' else 'overlay'} "
-            f"{frame_path} over the input frame {frame_path}"]
+            f"geosuction score: {args[0]}: {frame_path} is an input file; refusing to write over it"]
     assert frame_path.read_bytes() == before
 
 
@@ -294,10 +293,10 @@ def test_an_unusable_output_fails_before_scoring(frame_path, tmp_path, monkeypat
     r = run("score", frame_path, "--out", tmp_path / "file" / "r.jsonl")
     assert r.exit_code == 2 and "Traceback" not in r.output
     assert r.stderr.strip().splitlines() == [
-        f"geosuction score: cannot create the results directory {tmp_path / 'file'}: "
-        "a file of that name exists"]
+        f"geosuction score: --out: cannot create directory {tmp_path / 'file'}: "
+        "a file of that name is in the way"]
     r = run("score", frame_path, "--overlay", tmp_path / "file" / "o.png")
-    assert r.exit_code == 2 and "overlay directory" in r.stderr
+    assert r.exit_code == 2 and "--overlay: cannot create directory" in r.stderr
     r = run("score", frame_path, "--resume", "--out", tmp_path / "r.json")
     assert r.exit_code == 2 and "resume needs a JSON-lines results file" in r.stderr
 

@@ -164,12 +164,13 @@ def test_missing_extras_name_their_pip_commands():
         assert f"pip install 'geosuction[{extra}]'" in out.stdout, out.stdout + out.stderr
 
 
-def test_old_import_path_re_exports_the_perception_objects():
+def test_old_import_path_re_exports_the_perception_objects_and_warns():
     import geosuction.detection as old
     import geosuction.perception as new
 
-    for name in old.__all__:
-        assert getattr(old, name) is getattr(new, name), name
+    for name in new.__all__:
+        with pytest.warns(DeprecationWarning, match=f"use geosuction.perception.{name}"):
+            assert getattr(old, name) is getattr(new, name), name
 
 
 def test_mask_boxes_against_hand_built_masks():

@@ -193,7 +193,7 @@ def test_the_paper_preset_is_the_paper():
 
 
 def test_parameters_from_a_mapping_with_method_tables():
-    p = params_from_mapping({"knn": {"k": 12}, "ransac_seal_tol_mm": 2.5, "sigma_tol_sobel": 0.3,
+    p = params_from_mapping({"knn": {"k": 12}, "ransac_seal_tol_mm": 2.5, "sobel_sigma_tol": 0.3,
                              "cone_deg": 45})
     assert p.for_method("knn").k == 12
     assert p.for_method("ransac").seal_tol_m == pytest.approx(0.0025)

@@ -57,7 +57,7 @@ def test_one_bad_file_does_not_stop_the_others(frames, tmp_path):
     assert "no such frame file" in reports[0].error and reports[0].detection is None
     assert reports[1].error is None and outs[1].exists()
     # the output directory is checked before the detector runs
-    assert reports[2].error.startswith("output directory does not exist")
+    assert reports[2].error.startswith("out: output directory does not exist")
     assert reports[2].detection is None and reports[2].n_objects == 0
     assert not outs[0].exists() and not outs[2].parent.exists()
     assert reports[0].to_dict() == {"frame": str(missing), "out": str(outs[0]),

@@ -296,8 +296,10 @@ def test_old_import_path_still_works():
     import geosuction.evaluate.export as old
     from geosuction.evaluate import export_suctionnet as from_package
 
-    assert old.export_suctionnet is new.export_suctionnet is from_package
-    assert old.suction_array is new.suction_array
+    with pytest.warns(DeprecationWarning, match="use geosuction.datasets.suctionnet.export_suc"):
+        assert old.export_suctionnet is new.export_suctionnet is from_package
+    with pytest.warns(DeprecationWarning, match="geosuction.evaluate.export is deprecated"):
+        assert old.suction_array is new.suction_array
 
 
 def test_export_accepts_a_source_and_seeds_each_view_on_its_own(tmp_path):

@@ -266,12 +266,14 @@ def test_successful_pick_sequence():
     obj = make_object([[0.0, 0.0, 0.5]])
     out = ur.pick_object(obj, *interfaces(robot), cfg, cam2base=CAM2BASE, sleep=slept.append)
     assert out.status == "picked" and [a.status for a in out.attempts] == ["picked"]
+    # the seal sensor is read before the vacuum goes on (it must say "open"), after the
+    # dwell and after the lift
     assert robot.names() == [
-        "moveL", "moveL", "setStandardDigitalOut", "getDigitalInState", "moveL",
-        "getDigitalInState", "moveL", "setStandardDigitalOut", "moveL",
+        "moveL", "moveL", "getDigitalInState", "setStandardDigitalOut", "getDigitalInState",
+        "moveL", "getDigitalInState", "moveL", "setStandardDigitalOut", "moveL",
     ]
-    assert robot.calls[2][2] == (3, True) and robot.calls[7][2] == (3, False)
-    assert robot.calls[3][2] == (2,)
+    assert robot.calls[3][2] == (3, True) and robot.calls[8][2] == (3, False)
+    assert robot.calls[2][2] == (2,) and robot.calls[4][2] == (2,)
     assert slept == [0.4, 0.3]
     plan = ur.plan_pick(obj.grasp, cfg, cam2base=CAM2BASE)
     sent = [c[2][0] for c in robot.moves()]
@@ -296,7 +298,7 @@ def test_no_seal_retreats_and_tries_next_candidate():
     # pregrasp, contact, (no seal) vacuum off, retreat to pregrasp, then candidate 1
     np.testing.assert_allclose(moves[2], p0.step("pregrasp").pose)
     np.testing.assert_allclose(moves[3], p1.step("pregrasp").pose)
-    i_off = robot.names().index("setStandardDigitalOut", 3)
+    i_off = robot.names().index("setStandardDigitalOut", 4)
     assert robot.calls[i_off][2] == (3, False)
     assert robot.names()[i_off + 1] == "moveL"
 
@@ -781,3 +783,103 @@ def test_lost_connection_at_vacuum_off_is_reported():
                        base_config(), cam2base=CAM2BASE, sleep=lambda s: None)
     assert robot.moves()[-1][2][0] == list(
         ur.plan_pick(make_grasp([0, 0, 0.5]), base_config(), cam2base=CAM2BASE).step("contact").pose)
+
+
+# ----------------------------------------------------------------------------- issue 22 defect 11
+
+EXAMPLE_CELL = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
+# Every cell value bounded by what the UR's IO and the executor allow; a seal reading that
+# cannot be true (sealed before the vacuum is on, inf, NaN) is a fault: stop, vacuum off.
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": -math.inf},
+     "seal_threshold_v must be a voltage in"),
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": -5.0},
+     "seal_threshold_v must be a voltage in"),
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": 0.0},
+     "every reading would count as sealed"),
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": math.nan},
+     "seal_threshold_v"),
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": math.inf},
+     "seal_threshold_v"),
+    ({"seal_input_kind": "analog", "seal_input": 0, "seal_threshold_v": 11.0},
+     "seal_threshold_v"),
+    ({"vacuum_output": 1_000_000_000}, "a UR standard digital output is 0-7"),
+    ({"vacuum_output": 8}, "a UR standard digital output is 0-7"),
+    ({"vacuum_output": 2, "vacuum_output_kind": "tool"}, "a UR tool digital output is 0-1"),
+    ({"seal_input": 99}, "a UR digital input is 0-17"),
+    ({"seal_input_kind": "analog", "seal_input": 2}, "analog seal_input must be 0 or 1"),
+    ({"dwell_s": 1e9}, "exceeds the executor's longest wait"),
+    ({"dwell_s": 61.0}, "exceeds the executor's longest wait"),
+    ({"release_s": 1e9}, "exceeds the executor's longest wait"),
+    ({"lift_m": 5.0}, "exceeds the UR10e's reach"),
+    ({"max_attempts": 10**6}, "max_attempts must be an integer in"),
+    ({"conveyor": Conveyor([1, 0, 0], speed_mps=50.0)}, "the arm could not follow the belt"),
+    ({"conveyor": Conveyor([1, 0, 0], speed_mps=0.1, lead_time_s=1e9)}, "lead_time_s"),
+])
+def test_cell_values_beyond_the_io_and_the_executor_are_refused(changes, match):
+    with pytest.raises(ValueError, match=match):
+        base_config(**changes)
+
+
+def test_the_cell_file_names_the_bad_value(tmp_path):
+    text = EXAMPLE_CELL.read_text()
+    for old, new, match in [
+        ('seal_threshold_v = 2.5', 'seal_threshold_v = -inf', "seal_threshold_v"),
+        ('seal_input = 0', 'seal_input = 99', "seal_input = 99"),
+        ('vacuum_output = 0', 'vacuum_output = 1000000000', "vacuum_output = 1000000000"),
+        ('dwell_s = 0.4 ', 'dwell_s = 1e9 ', "dwell_s = 1e\\+09 s exceeds"),
+    ]:
+        assert old in text
+        path = tmp_path / "cell.toml"
+        path.write_text(text.replace(old, new, 1))
+        with pytest.raises(ValueError, match=f"cell.toml: .*{match}"):
+            load_cell_config(path)
+
+
+def test_the_edges_of_the_io_ranges_are_accepted():
+    base_config(vacuum_output=7, seal_input=17)
+    base_config(vacuum_output=1, vacuum_output_kind="tool")
+    base_config(seal_input_kind="analog", seal_input=1, seal_threshold_v=10.0)
+    base_config(dwell_s=60.0, release_s=0.0)
+
+
+def _stuck_digital(robot, receive):
+    def stuck(input_id):
+        robot.enter("receive", "getDigitalInState", input_id)
+        return True  # "sealed" whatever the vacuum does
+
+    receive.getDigitalInState = stuck
+
+
+@pytest.mark.parametrize("fault", ["stuck_digital", "stuck_analog", "inf_open", "inf_sealed",
+                                   "nan_sealed"])
+def test_an_implausible_seal_reading_stops_the_pick_with_the_vacuum_off(fault):
+    if fault == "stuck_digital":
+        robot = FakeRobot()
+        cfg = base_config()
+    else:
+        sealed_v, open_v = {"stuck_analog": (4.0, 4.0), "inf_open": (4.0, math.inf),
+                            "inf_sealed": (math.inf, 0.5), "nan_sealed": (math.nan, 0.5)}[fault]
+        robot = FakeRobot(analog_sealed_v=sealed_v, analog_open_v=open_v)
+        cfg = base_config(seal_input_kind="analog", seal_input=0, seal_threshold_v=2.5)
+    control, receive, io = interfaces(robot)
+    if fault == "stuck_digital":
+        _stuck_digital(robot, receive)
+    obj = make_object([[0.0, 0.0, 0.5], [0.03, 0.0, 0.5]])
+    with pytest.raises(ur.RobotError, match="seal sensor (stuck|fault)") as info:
+        ur.pick_object(obj, control, receive, io, cfg, cam2base=CAM2BASE, sleep=lambda s: None)
+    assert info.value.made_safe and "vacuum off" in str(info.value)
+    assert info.value.outcome is not None and info.value.outcome.status == "aborted"
+    assert robot.vacuum is False and not robot.moving
+    if fault in ("stuck_digital", "stuck_analog", "inf_open"):  # caught before the vacuum went on
+        assert ("io", "setStandardDigitalOut", (3, True)) not in robot.log
+
+
+def test_a_sensor_that_reads_open_then_sealed_still_picks():
+    robot = FakeRobot(analog_sealed_v=10.3, analog_open_v=-0.2)  # within the input's margin
+    cfg = base_config(seal_input_kind="analog", seal_input=1, seal_threshold_v=2.5)
+    out = ur.pick_object(make_object([[0.0, 0.0, 0.5]]), *interfaces(robot), cfg,
+                         cam2base=CAM2BASE, sleep=lambda s: None)
+    assert out.status == "picked"

@@ -66,6 +66,10 @@ __all__ = [
     "WORK_FLOOR_BYTES",
 ]
 
+#: RealSense recordings (rosbag2 ``.db3``, ROS 1 ``.bag``): the one list every reader,
+#: lister and command uses.
+RECORDING_SUFFIXES = (".db3", ".bag")
+
 FRAME_KEYS = (
     "rgb", "depth", "depth_raw", "depth_scale", "depth_units_per_m", "K", "masks", "labels",
     "cam2base", "timestamp_s", "meta", "depth_ref", "depth_opaque_ref",
@@ -241,7 +245,9 @@ def check_output_paths(
         links included).
     default_names : mapping of name -> file name, optional
         The file written inside an output given as a directory: a path ending
-        in ``/`` (created if missing) or an existing directory.
+        in ``/`` (created if missing) or an existing directory. ``""``: the
+        output is the directory itself (its files are named later); it is
+        created and checked writable, and returned as it is.
     create_dirs : bool
         Create missing parent directories (default); else refuse them.
 
@@ -264,6 +270,7 @@ def check_output_paths(
     default_names = dict(default_names or {})
     input_paths = [Path(p) for p in inputs if p is not None and os.fspath(p) != "-"]
     final: dict[str, Path] = {}
+    whole_dirs: set[str] = set()
     stdout_user: str | None = None
     for name, raw in outputs.items():
         if raw is None:
@@ -282,6 +289,12 @@ def check_output_paths(
         if is_dir:
             if name not in default_names:
                 raise ValueError(f"{name}: {text} is a directory; give a file name")
+            if not default_names[name]:  # "": the output is the directory itself
+                if path.exists() and not path.is_dir():
+                    raise ValueError(f"{name}: {path} exists and is not a directory")
+                final[name] = path
+                whole_dirs.add(name)
+                continue
             path = path / default_names[name]
         if path.is_symlink() or path.exists():
             path = Path(os.path.realpath(path))
@@ -298,12 +311,15 @@ def check_output_paths(
     for name, path in final.items():
         if path == Path("-"):
             continue
-        directory = path.parent if str(path.parent) else Path(".")
+        directory = path if name in whole_dirs else path.parent if str(path.parent) else Path(".")
         if not directory.is_dir():
             if not create_dirs:
                 raise ValueError(f"{name}: output directory does not exist: {directory}")
             try:
                 directory.mkdir(parents=True, exist_ok=True)
+            except (FileExistsError, NotADirectoryError):
+                raise ValueError(f"{name}: cannot create directory {directory}: a file of "
+                                 "that name is in the way") from None
             except OSError as exc:
                 raise ValueError(f"{name}: cannot create directory {directory} "
                                  f"({exc.strerror or exc})") from None

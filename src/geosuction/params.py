@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -271,14 +272,14 @@ def preset(name: str) -> ScoringParams:
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(ScoringParams) if f.name != "method_params"}
-#: Flat spellings kept from 0.1 for per-method fields.
+#: Flat spellings kept from 0.1 for per-method fields: deprecated (a ``DeprecationWarning``
+#: names the ``<method>_<field>`` key that replaces each).
 _ALIASES = {
     "sigma_tol": ("knn", "sigma_tol"),
     "sigma_tol_sobel": ("sobel", "sigma_tol"),
     "seal_tol_m": ("ransac", "seal_tol_m"),
     "inlier_tol_m": ("ransac", "inlier_tol_m"),
     "edge_penalty": ("ransac", "edge_penalty"),
-    "ransac_hypotheses": ("ransac", "hypotheses"),
 }
 
 
@@ -290,7 +291,7 @@ def _to_si(key: str, value: Any, known: Any) -> tuple[str, Any] | None:
         if key.endswith(suffix) and key[: -len(suffix)] + si_suffix in known:
             if isinstance(value, (bool, np.bool_)) or not isinstance(
                     value, (int, float, np.integer, np.floating)):
-                raise TypeError(f"{key} must be a number, got {value!r}")
+                raise ValueError(f"must be a number, got {value!r}")
             return key[: -len(suffix)] + si_suffix, float(value) * scale
     return None
 
@@ -307,10 +308,13 @@ def _coerce(ftype: Any, value: Any) -> Any:
 
 
 def _method_key(key: str) -> tuple[str, str] | None:
-    """``(method, field)`` for ``knn_k``-style keys and the 0.1 aliases."""
-    for alias, target in _ALIASES.items():
+    """``(method, field)`` for ``knn_k``-style keys and the deprecated 0.1 aliases."""
+    for alias, (method, name) in _ALIASES.items():
         if _to_si(key, 0.0, {alias}) is not None:
-            return target
+            new = f"{method}_{key}" if name == alias else f"{method}_{name}"
+            warnings.warn(f"scoring parameter {key!r} is deprecated; use {new!r}",
+                          DeprecationWarning, stacklevel=4)
+            return method, key if name == alias else name
     for name in METHODS:
         if key.startswith(name + "_"):
             return name, key[len(name) + 1 :]
@@ -339,15 +343,20 @@ def params_from_mapping(
         raise TypeError(f"scoring parameters must be a mapping, got {type(values).__name__}")
     values = dict(values)
     if "preset" in values:
-        base = preset(str(values.pop("preset")))
+        name = values.pop("preset")
+        if not isinstance(name, str) or name not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+        base = preset(name)
     base = ScoringParams() if base is None else base
     shared: dict[str, Any] = {}
     per_method: dict[str, dict[str, Any]] = {}
+    labels: dict[tuple[str, str], str] = {}  # (method or "", field) -> the key as given
 
-    def put(target: dict[str, Any], name: str, value: Any, key: str) -> None:
+    def put(target: dict[str, Any], name: str, value: Any, key: str, method: str = "") -> None:
         if name in target:
             raise ValueError(f"scoring parameter {name!r} given twice (as {key!r})")
         target[name] = value
+        labels[method, name] = key
 
     for key, value in values.items():
         key = str(key)
@@ -355,24 +364,45 @@ def params_from_mapping(
             for sub, v in value.items():
                 _put_method(per_method, key, str(sub), v, f"{key}.{sub}", put)
             continue
-        hit = _to_si(key, value, _FIELDS)
-        if hit is not None:
-            name, v = hit
-            put(shared, name, _coerce(_FIELDS[name].type, v), key)
-            continue
-        mk = _method_key(key)
+        try:
+            hit = _to_si(key, value, _FIELDS)
+            if hit is not None:
+                name, v = hit
+                put(shared, name, _coerce(_FIELDS[name].type, v), key)
+                continue
+            mk = _method_key(key)
+        except ValueError as exc:
+            raise ValueError(f"scoring parameter {key!r}: {exc}") from None
         if mk is not None:
             _put_method(per_method, mk[0], mk[1], value, key, put)
             continue
-        known = sorted(_FIELDS) + sorted(_ALIASES) + [f"{m}_<field>" for m in METHODS]
+        known = sorted(_FIELDS) + [f"{m}_<field>" for m in METHODS]
         raise ValueError(
             f"unknown scoring parameter {key!r}; known: {', '.join(known)} "
             "(any *_m may be given as *_mm, any *_rad as *_deg)"
         )
+    return _apply(base, shared, per_method, labels)
+
+
+def _apply(base: ScoringParams, shared: dict[str, Any], per_method: dict[str, dict[str, Any]],
+           labels: dict[tuple[str, str], str]) -> ScoringParams:
+    """``base`` with the changes; a value the dataclasses refuse (wrong type or range) raises
+    ``ValueError`` naming the key as the user gave it."""
+    for name, value in shared.items():  # one at a time first, so the message names the key
+        try:
+            base.replace(**{name: value})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"scoring parameter {labels['', name]!r}: {exc}") from None
+    mps = dict(base.method_params)
+    for method, changes in per_method.items():
+        current = base.for_method(method)
+        for name, value in changes.items():
+            try:
+                current = dataclasses.replace(current, **{name: value})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"scoring parameter {labels[method, name]!r}: {exc}") from None
+        mps[method] = current
     if per_method:
-        mps = dict(base.method_params)
-        for name, changes in per_method.items():
-            mps[name] = dataclasses.replace(base.for_method(name), **changes)
         shared["method_params"] = mps
     return base.replace(**shared) if shared else base
 
@@ -381,9 +411,12 @@ def _put_method(per_method: dict[str, dict[str, Any]], method: str, key: str, va
                 label: str, put: Any) -> None:
     ptype = METHODS[method].params_type
     fields = {f.name: f for f in dataclasses.fields(ptype)}
-    hit = _to_si(key, value, fields)
+    try:
+        hit = _to_si(key, value, fields)
+    except ValueError as exc:
+        raise ValueError(f"scoring parameter {label!r}: {exc}") from None
     if hit is None:
         raise ValueError(f"unknown parameter {label!r} of method {method!r}; "
                          f"known: {', '.join(sorted(fields))}")
     name, v = hit
-    put(per_method.setdefault(method, {}), name, _coerce(fields[name].type, v), label)
+    put(per_method.setdefault(method, {}), name, _coerce(fields[name].type, v), label, method)

@@ -37,7 +37,6 @@ new file gets under the umask (0644 typically), not ``mkstemp``'s 0600.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -49,7 +48,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from .io import read_frame, write_bytes, write_frame, write_png
+from .batch import _one_line
+from .io import check_output_paths, read_frame, write_bytes, write_frame, write_png
 
 __all__ = ["DetectReport", "ScoreReport", "detect_files", "expand_inputs", "score_files",
            "STREAM_SUFFIXES", "DEFAULT_RESULTS_NAME"]
@@ -105,17 +105,10 @@ class DetectReport:
         return summary
 
 
-def _one_line(exc: BaseException) -> str:
-    text = str(exc)
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _check_out_dir(path: Path) -> None:
-    """The same check :func:`geosuction.io.atomic_path` makes, before the detector runs
-    (a failed write would otherwise waste a paid VLM call)."""
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise ValueError(f"output directory does not exist: {directory}")
+def _check_detect_outputs(out: Path, overlay: Path | None) -> None:
+    """The checks of :func:`geosuction.io.check_output_paths` before the detector runs (a
+    failed write would otherwise waste a paid VLM call); the output may be the input."""
+    check_output_paths({"out": out, "overlay": overlay}, create_dirs=False)
 
 
 # The detection keywords repeat detect_frame's: they are this service's public options,
@@ -199,9 +192,7 @@ client, segmenter_model
     for path, out, overlay in zip(paths, outs, overlays):
         detection = None
         try:
-            _check_out_dir(out)
-            if overlay is not None:
-                _check_out_dir(overlay)
+            _check_detect_outputs(out, overlay)
             frame = read_frame(path)
             detection = detect_frame(
                 frame,
@@ -346,28 +337,6 @@ def _key(path: Path) -> Path:
     return Path(os.path.realpath(path))
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    if _key(a) == _key(b):
-        return True
-    with contextlib.suppress(OSError):
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    return False
-
-
-def _ensure_dir(directory: Path, what: str) -> None:
-    directory = directory if str(directory) else Path(".")
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise ValueError(f"cannot create the {what} directory {directory}: "
-                         "a file of that name exists") from None
-    except OSError as exc:
-        raise ValueError(f"cannot create the {what} directory {directory}: "
-                         f"{exc.strerror or exc}") from None
-    if not os.access(directory, os.W_OK | os.X_OK):
-        raise ValueError(f"the {what} directory {directory} is not writable")
-
-
 class _OverlayPlan:
     """Where each (frame, method) overlay goes: one file, a directory, or suffixed names."""
 
@@ -475,42 +444,11 @@ def score_files(
               and not (isinstance(pairs[0][1], Path) and pairs[0][1].suffix.lower()
                        in RECORDING_SUFFIXES))
 
-    out_path, stream = None, False
-    if out is not None:
-        if _is_dir_target(out):
-            out_path, stream = Path(out) / DEFAULT_RESULTS_NAME, True
-        else:
-            out_path = Path(out)
-            stream = out_path.suffix.lower() in STREAM_SUFFIXES
+    out_path, stream = _check_score_outputs(out, overlay, inputs, methods, file_names, pairs,
+                                            single)
     if resume and not stream:
         raise ValueError("resume needs a JSON-lines results file (--out results.jsonl)")
     plan = None if overlay is None else _OverlayPlan(overlay, single)
-
-    from .batch import frame_name
-
-    targets: dict[Path, str] = {}
-    if out_path is not None:
-        targets[_key(out_path)] = f"the results file {out_path}"
-    if plan is not None:
-        named = [(frame_name(fid), m) for fid, _ in file_names for m in methods] if not single \
-            else [(frame_name(pairs[0][0]), methods[0])]
-        for name, m in named:
-            t = plan.target(name, m)
-            what = f"the overlay {t}"
-            if _key(t) in targets:
-                other = targets[_key(t)]
-                raise ValueError(f"{other} and {what} are the same file: give different paths")
-            targets[_key(t)] = what
-    for p in inputs:
-        for t, what in targets.items():
-            if _same_file(t, p):
-                raise ValueError(f"refusing to write {what} over the input frame {p}")
-    if out_path is not None:
-        _ensure_dir(out_path.parent, "results")
-        if out_path.is_dir():
-            raise ValueError(f"the results file {out_path} is a directory")
-    if plan is not None:
-        _ensure_dir(plan.parent, "overlay")
 
     done: dict[str, dict[str, dict]] = {}
     if resume:  # refuses a file that is not our results file; never truncates
@@ -527,6 +465,35 @@ def score_files(
     input_keys = {_key(p) for p in inputs}
     return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
                       frame_workers, out_path, stream, plan, done, resume, ordered, input_keys)
+
+
+def _check_score_outputs(out, overlay, inputs, methods, file_names, pairs, single
+                         ) -> tuple[Path | None, bool]:
+    """Every output path of a scoring run, checked by :func:`geosuction.io.check_output_paths`
+    before any frame is read: ``(results path or None, whether it streams JSON lines)``."""
+    from .batch import frame_name
+
+    outputs: dict[str, Any] = {}
+    if out is not None:
+        outputs["--out"] = out
+    if overlay is not None:
+        if not os.fspath(overlay):
+            raise ValueError("--overlay: empty output path")
+        plan = _OverlayPlan(overlay, single)
+        named = [(frame_name(pairs[0][0]), methods[0])] if single else \
+            [(frame_name(fid), m) for fid, _ in file_names for m in methods]
+        if not named:  # only recordings: their frames are named as they are read
+            outputs["--overlay"] = os.fspath(plan.parent) + os.sep
+        for name, m in named:
+            outputs["--overlay" if single else f"--overlay ({name}, {m})"] = plan.target(name, m)
+    final = check_output_paths(outputs, inputs, default_names={
+        "--out": DEFAULT_RESULTS_NAME, "--overlay": "overlay.png"})
+    if "--out" not in final:
+        return None, False
+    out_path = final["--out"]
+    if os.fspath(out) == "-" or out_path == Path("-"):
+        raise ValueError("--out -: standard output is the CLI's (score_files writes files)")
+    return out_path, out_path.suffix.lower() in STREAM_SUFFIXES
 
 
 def _open_stream(path: Path, *, append: bool):

@@ -19,6 +19,8 @@ limits (:mod:`geosuction.cell.limits`).
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -28,10 +30,23 @@ from typing import Any
 import numpy as np
 
 from ..frame import check_transform
-from .limits import UR10E, ArmLimits
+from .limits import MAX_WAIT_S, UR10E, UR_IO, ArmLimits
 from .poses import check_pose, pose_to_matrix
 
-__all__ = ["CellConfig", "Conveyor", "cell_config_from_mapping", "load_cell_config"]
+__all__ = [
+    "CELL_TABLES",
+    "MAX_CONFIG_BYTES",
+    "CellConfig",
+    "Conveyor",
+    "cell_config_from_mapping",
+    "load_cell_config",
+    "read_toml",
+]
+
+#: The largest config file read (a cell file is a few kB; anything bigger is not one).
+MAX_CONFIG_BYTES = 1 << 20
+#: The most candidates a pick tries per object.
+MAX_ATTEMPTS = 100
 
 
 def _vec3(value: Any, name: str, *, unit: bool = False) -> np.ndarray:
@@ -243,13 +258,30 @@ class CellConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value}")
+        for name in ("standoff_m", "press_m", "lift_m"):
+            if getattr(self, name) > self.arm.reach_m:
+                raise ValueError(f"{name} = {getattr(self, name):g} m exceeds the {self.arm.name}'s "
+                                 f"reach ({self.arm.reach_m:g} m)")
+        for name in ("dwell_s", "release_s"):
+            if getattr(self, name) > MAX_WAIT_S:
+                raise ValueError(f"{name} = {getattr(self, name):g} s exceeds the executor's "
+                                 f"longest wait ({MAX_WAIT_S:g} s)")
+        if self.conveyor is not None:
+            if self.conveyor.speed_mps > self.arm.tcp_speed_mps:
+                raise ValueError(f"conveyor speed_mps = {self.conveyor.speed_mps:g} exceeds the "
+                                 f"{self.arm.name}'s TCP speed ({self.arm.tcp_speed_mps:g} m/s): "
+                                 "the arm could not follow the belt")
+            if self.conveyor.lead_time_s > MAX_WAIT_S:
+                raise ValueError(f"conveyor lead_time_s = {self.conveyor.lead_time_s:g} s exceeds "
+                                 f"{MAX_WAIT_S:g} s")
         if self.standoff_m <= self.press_m:
             raise ValueError(f"standoff_m ({self.standoff_m}) must exceed press_m ({self.press_m})")
         if self.overtravel_m > 0.1:
             raise ValueError(f"overtravel_m must be at most 0.1 m, got {self.overtravel_m}")
         if isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int) \
-                or self.max_attempts < 1:
-            raise ValueError(f"max_attempts must be a positive integer, got {self.max_attempts!r}")
+                or not 1 <= self.max_attempts <= MAX_ATTEMPTS:
+            raise ValueError(f"max_attempts must be an integer in [1, {MAX_ATTEMPTS}], "
+                             f"got {self.max_attempts!r}")
         if self.fallback_min_score is not None and not (0.0 <= self.fallback_min_score <= 1.0):
             raise ValueError(f"fallback_min_score must lie in [0, 1], got {self.fallback_min_score}")
 
@@ -258,8 +290,25 @@ class CellConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-        if self.seal_input_kind == "analog" and self.seal_input not in (0, 1):
+        outputs = UR_IO.tool_outputs if self.vacuum_output_kind == "tool" else UR_IO.standard_outputs
+        if self.vacuum_output not in outputs:
+            raise ValueError(f"vacuum_output = {self.vacuum_output}: a UR {self.vacuum_output_kind} "
+                             f"digital output is {outputs.start}-{outputs.stop - 1}")
+        if self.seal_input_kind == "analog" and self.seal_input not in UR_IO.analog_inputs:
             raise ValueError(f"analog seal_input must be 0 or 1, got {self.seal_input}")
+        if self.seal_input not in UR_IO.digital_inputs:
+            raise ValueError(f"seal_input = {self.seal_input}: a UR digital input is "
+                             f"0-{UR_IO.digital_inputs.stop - 1} (0-7 standard, 8-15 "
+                             "configurable, 16-17 tool)")
+        v = self.seal_threshold_v
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or not UR_IO.analog_min_v < v <= UR_IO.analog_max_v:
+            raise ValueError(f"seal_threshold_v must be a voltage in ({UR_IO.analog_min_v:g}, "
+                             f"{UR_IO.analog_max_v:g}] (the UR analog input's range; at or below "
+                             f"{UR_IO.analog_min_v:g} V every reading would count as sealed), "
+                             f"got {v!r}")
+        if not isinstance(self.seal_sealed_when, bool):
+            raise TypeError(f"seal_sealed_when must be true or false, got {self.seal_sealed_when!r}")
         if self.seal_check == "sensor" and self.seal_input_kind == "none":
             raise ValueError(
                 "a seal sensor is required: set [io] seal_input_kind = 'digital' or 'analog' "
@@ -414,6 +463,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "poses": {"capture": ("capture_pose", _array), "dropoff": ("dropoff_pose", _array)},
 }
 _CONVEYOR_KEYS = {"enabled", "direction", "speed_mps", "lead_time_s"}
+#: The tables of a cell file (a ``[scoring]`` table may sit beside them).
+CELL_TABLES = (*_SCHEMA, "conveyor")
 
 
 def _conveyor(values: Any) -> Conveyor | None:
@@ -444,6 +495,8 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
         raise TypeError(f"a cell config is a mapping of tables, got {type(data).__name__}")
     kwargs: dict[str, Any] = {}
     for table, values in data.items():
+        if table == "scoring":  # the cell's scoring parameters: read by the scoring commands
+            continue
         if table == "conveyor":
             kwargs["conveyor"] = _conveyor(values)
             continue
@@ -470,18 +523,52 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
         raise ValueError(str(exc)) from None
 
 
-def load_cell_config(path: str | Path) -> CellConfig:
-    """Read a cell config TOML file; ``ValueError`` names the file and the problem."""
+def read_toml(path: str | os.PathLike[str], what: str = "config file") -> dict[str, Any]:
+    """Parse a TOML file; ``ValueError`` naming the file for anything that is not one.
+
+    The file must be a regular file (a FIFO or a device is refused, never read
+    or waited on: it is opened non-blocking and checked before the first read)
+    of at most :data:`MAX_CONFIG_BYTES`, UTF-8 text, valid TOML.
+    """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
-        raise ValueError(f"cell config not found: {path}") from None
-    except (UnicodeDecodeError, IsADirectoryError) as exc:
-        raise ValueError(f"{path.name}: not a text file ({exc})") from None
+        raise ValueError(f"{what} not found: {path}") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot open the {what} ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        info = os.fstat(fh.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            kind = ("a directory" if stat.S_ISDIR(info.st_mode) else "a FIFO"
+                    if stat.S_ISFIFO(info.st_mode) else "not a regular file")
+            raise ValueError(f"{path}: the {what} is {kind}; give a TOML file")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise ValueError(f"{path}: the {what} is {info.st_size} bytes; at most "
+                             f"{MAX_CONFIG_BYTES} are read")
+        data = fh.read(MAX_CONFIG_BYTES + 1)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ValueError(f"{path}: the {what} is over {MAX_CONFIG_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a text file (byte {exc.start} is not UTF-8); "
+                         f"the {what} must be TOML") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path.name}: not valid TOML ({exc})") from None
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+
+
+def load_cell_config(path: str | Path) -> CellConfig:
+    """Read a cell config TOML file; ``ValueError`` names the file and the problem.
+
+    A ``[scoring]`` table is allowed (the scoring parameters of this cell, read
+    by ``score``, ``evaluate`` and ``pick``) and not part of the cell.
+    """
+    data = read_toml(path, "cell config")
+    data.pop("scoring", None)
     try:
         return cell_config_from_mapping(data)
     except ValueError as exc:
-        raise ValueError(f"{path.name}: {exc}") from None
+        raise ValueError(f"{Path(path).name}: {exc}") from None

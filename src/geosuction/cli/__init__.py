@@ -21,6 +21,11 @@ Exit codes, the same for every command:
 3    ``score`` only: grasps, but every one a below-threshold *fallback*
      (a robot should not act on them without asking)
 130  interrupted (Ctrl-C); every finished frame of ``score --out *.jsonl`` is kept
+141  ``score`` only: standard output was closed by its reader (``| head``) and
+     there is no ``--out``, so the run stopped (141 = 128 + SIGPIPE, what a shell
+     reports for a process the closed pipe killed). With ``--out`` the run goes
+     on, the file gets every frame, nothing more is printed, and the exit code
+     is that of the whole run (0, 1, 2 or 3); one line on stderr says so.
 ==== =====================================================================
 
 Credentials: only the Gemini detector needs one, read from the environment
@@ -47,7 +52,8 @@ from .. import __version__
 __all__ = ["main", "cli", "configure_logging", "verbosity_options", "Progress", "EXIT"]
 
 #: Exit codes (see the module docstring).
-EXIT = {"ok": 0, "nothing": 1, "bad_input": 2, "fallback_only": 3, "interrupted": 130}
+EXIT = {"ok": 0, "nothing": 1, "bad_input": 2, "fallback_only": 3, "interrupted": 130,
+        "stdout_closed": 141}
 
 #: command name -> "module:attribute" below geosuction.cli
 COMMANDS = {
@@ -256,8 +262,9 @@ class LazyGroup(click.Group):
 def _unavailable(name: str, why: str) -> click.Command:
     @click.command(name=name, help=f"({why})")
     def command() -> None:
-        click.echo(f"geosuction {name}: {why}", err=True)
-        sys.exit(2)
+        from ._common import fail
+
+        fail(name, why)
 
     return command
 
@@ -289,7 +296,8 @@ GROUP_HELP = """Training-free suction grasp detection on RGB-D frames.
 
 \b
 Exit codes (every command): 0 success, 1 nothing found, 2 bad input or
-usage (one line on stderr), 3 score: only fallback grasps, 130 interrupted.
+usage (one line on stderr), 3 score: only fallback grasps, 130 interrupted,
+141 score: stdout closed (| head) and no --out to finish.
 
 \b
 Credentials: only the Gemini detector needs one, from the environment

@@ -11,10 +11,12 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from typing import NoReturn
 
 import click
 
 from . import verbosity_options
+from ._common import RegistryChoice, detectors, fail, segmenters
 
 logger = logging.getLogger(__name__)
 
@@ -48,9 +50,8 @@ meanings for every command ('geosuction --help').
 """
 
 
-def _fail(message: str) -> None:
-    click.echo(f"geosuction detect: {message}", err=True)
-    sys.exit(2)
+def _fail(message: BaseException | str) -> NoReturn:
+    fail("detect", message)
 
 
 def _detector_options(chosen: str, flags: dict, model, device, threshold) -> dict:
@@ -95,14 +96,14 @@ def _echo_table(summary: dict, detection, out: str) -> None:
 )
 @click.option(
     "--detector",
-    type=click.Choice(["gemini", "local", "plane"]),
+    type=RegistryChoice(detectors),
     default=None,
     help="Default: gemini with a prompt (key from $GEMINI_API_KEY or $GOOGLE_API_KEY), "
     "else plane (offline, ignores prompts).",
 )
 @click.option(
     "--segmenter",
-    type=click.Choice(["sam2", "grabcut"]),
+    type=RegistryChoice(segmenters),
     default=None,
     help="Box-to-mask stage. Default: grabcut for boxes; the plane detector keeps its masks.",
 )
@@ -185,7 +186,7 @@ def detect(
             segmenter_options=seg_options, rng=seed,
         )
     except (ValueError, ImportError, DetectionError) as exc:
-        _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        _fail(exc)
     if report.detection is not None:
         for note in report.detection.notes:
             logger.warning("%s: %s", frame_path, note)

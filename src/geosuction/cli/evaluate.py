@@ -2,9 +2,12 @@
 
 Each frame with instance masks is scored with every requested method and
 parameter set; every pick is judged by :mod:`geosuction.evaluate.realframes`
-(a seal check that shares no code with the scorer), beside a grid search for a
-passing point on the object and a random-pixel baseline. Tables on stdout (or
-JSON with ``--json``), progress and notes on stderr.
+(a seal check that shares no code with the scorer, on the frame's reference
+depth when it carries one: ``depth_ref``, or ClearGrasp's ``depth_opaque_ref``),
+beside a grid search for a passing point on the object and a random-pixel
+baseline. Tables on stdout (per preset and method: picks passing, confident
+picks against fallbacks, confident picks off the surface, a reliability table
+of pass rate by score; or JSON with ``--json``), progress and notes on stderr.
 
 Exit codes: 0 it ran (whatever the pass rates), 2 bad input (one line on stderr
 naming the file; the other frames are still evaluated).
@@ -19,31 +22,26 @@ from pathlib import Path
 import click
 
 from ..io import read_frame, write_json, write_png
-from ..params import PRESETS, ScoringParams, params_from_mapping, preset
-from ..pipeline import METHODS
-from ._common import config_table
+from ..params import PRESETS, ScoringParams, preset
+from ._common import check_outputs, fail, load_params, method_choice, method_list
 
 
 def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
-    table = config_table(config)
+    """Each preset asked for, with the ``--config`` file's parameters (a scoring file or a
+    cell file's ``[scoring]`` table) over it."""
     names = list(PRESETS) if which == "both" else [which]
-    out = {}
-    for name in names:
-        try:
-            out[name] = params_from_mapping(table, preset(name)) if table else preset(name)
-        except ValueError as exc:
-            raise ValueError(f"{config}: {exc}") from None
-    return out
+    return {name: load_params(preset(name), config) for name in names}
 
 
 @click.command()
 @click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--method", type=click.Choice(sorted(METHODS) + ["all"]), default="all",
-              show_default=True, help="Scoring method; 'all' runs the three.")
+@click.option("--method", type=method_choice(with_all=True), default="all",
+              show_default=True, help="Scoring method; 'all' runs every registered one.")
 @click.option("--preset", "which", type=click.Choice(list(PRESETS) + ["both"]), default="both",
               show_default=True, help="Scoring parameter set(s).")
 @click.option("--config", type=click.Path(dir_okay=False),
-              help="TOML file with scoring parameters, applied over each preset.")
+              help="TOML file with scoring parameters (or a cell file's [scoring] table), "
+                   "applied over each preset.")
 @click.option("--json", "as_json", is_flag=True, help="Print the rows and tables as JSON instead.")
 @click.option("--out", type=click.Path(dir_okay=False),
               help="Also write rows and tables to this JSON file.")
@@ -61,12 +59,12 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed):
 
     try:
         param_sets = _param_sets(which, config)
+        check_outputs({"--out": out, "--overlay-failures":
+                       None if overlay_dir is None else f"{overlay_dir}/" if overlay_dir else ""},
+                      list(frames), default_names={"--overlay-failures": ""})
     except ValueError as exc:
-        click.echo(f"geosuction evaluate: {exc}", err=True)
-        sys.exit(2)
-    if overlay_dir:
-        Path(overlay_dir).mkdir(parents=True, exist_ok=True)
-    methods = sorted(METHODS) if method == "all" else [method]
+        fail("evaluate", exc)
+    methods = list(method_list(method))
     total = Evaluation((), (), ())
     bad = 0
     bar = None

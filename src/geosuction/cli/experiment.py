@@ -1,10 +1,11 @@
-"""``geosuction experiment consistency|grasp|clutter`` and ``geosuction export``.
+"""``geosuction experiment consistency|grasp|clutter``: the paper's experiments, simulated.
 
-Thin commands: parse (user units to SI, ``KEY=VALUE`` to a mapping), call one
-library function (:mod:`geosuction.evaluate`), format. Tables go to stdout
-(``--json`` for machine output), the progress bar and diagnostics to stderr.
-Exit codes: 0 done, 1 ran but produced nothing (export: no grasp in any
-frame), 2 bad input or a missing extra (one line on stderr).
+Thin commands: parse (user units to SI, ``KEY=VALUE`` in TOML value syntax, as
+every command reads ``--param``), call one library function
+(:mod:`geosuction.evaluate`), format. Tables go to stdout (``--json`` for
+machine output), the progress bar and diagnostics to stderr. Methods are the
+registered ones (:data:`geosuction.methods.METHODS`). Exit codes: 0 done,
+2 bad input or a missing extra (one line on stderr).
 """
 
 from __future__ import annotations
@@ -14,17 +15,17 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import click
 
-__all__ = ["experiment", "export"]
+from ._common import check_outputs, fail, method_choice, param_mapping
 
-_METHODS = ("knn", "sobel", "ransac")
+__all__ = ["experiment"]
 
 
-def _fail(message: str) -> None:
-    click.echo(f"error: {message}", err=True)
-    sys.exit(2)
+def _fail(message: BaseException | str) -> NoReturn:
+    fail("experiment", message)
 
 
 class _Bar:
@@ -59,10 +60,13 @@ def _run(name: str, runner: Callable, kwargs: dict, out: Path | None, as_json: b
 
     bar = _Bar(name, progress)
     try:
+        if out is not None:
+            out = check_outputs({"--out": f"{out}/" if str(out) else ""},
+                                default_names={"--out": ""})["--out"]
         result = runner(**kwargs, progress=bar)
     except (ValueError, ImportError) as exc:
         bar.close()
-        _fail(str(exc).splitlines()[0])
+        _fail(exc)
     finally:
         bar.close()
     table = format_table(result)
@@ -77,28 +81,23 @@ def _run(name: str, runner: Callable, kwargs: dict, out: Path | None, as_json: b
             click.echo(f"wrote {p}", err=True)
 
 
-def _overrides(pairs: tuple[str, ...]) -> dict:
-    """``KEY=VALUE`` pairs as a mapping (values JSON-decoded where they parse); bad syntax exits 2."""
-    values: dict = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key.strip():
-            _fail(f"--param must be KEY=VALUE, got {pair!r}")
-        try:
-            values[key.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            values[key.strip()] = raw
-    return values
-
-
 def _scoring(preset: str, pairs: tuple[str, ...]) -> dict:
-    """``{preset: ScoringParams}`` from ``--preset`` and ``--param``; an unknown key exits 2."""
+    """``{preset: ScoringParams}`` from ``--preset`` and ``--param``; a bad one exits 2."""
     from ..evaluate import preset_params
 
     try:
-        return preset_params(preset, _overrides(pairs))
+        overrides = param_mapping(pairs)
     except ValueError as exc:
-        _fail(str(exc).splitlines()[0])
+        _fail(exc)
+    for key, value in overrides.items():  # each alone first, so the message names it
+        try:
+            preset_params(preset, {key: value})
+        except (TypeError, ValueError) as exc:
+            _fail(f"--param {key}={value}: {exc}")
+    try:
+        return preset_params(preset, overrides)
+    except (TypeError, ValueError) as exc:
+        _fail(exc)
 
 
 def _judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa) -> dict:
@@ -134,7 +133,7 @@ _common = _options(
     click.option("--detection", type=click.Choice(["gt", "offline"]), default="gt", show_default=True,
                  help="Ground-truth masks, or the offline depth segmenter."),
     click.option("--seed", type=int, default=0, show_default=True, help="Everything is a function of it."),
-    click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
+    click.option("--out", "out", type=click.Path(file_okay=False), default=None,
                  help="Directory for <stem>.csv/.json/.txt/.png and _records.csv."),
     click.option("--param", "param", multiple=True, metavar="KEY=VALUE",
                  help="Override a scoring parameter (repeatable), e.g. cup_diameter_mm=20."),
@@ -143,8 +142,8 @@ _common = _options(
 )
 _resolution = click.option("--resolution", type=click.Choice(["848x480", "1280x720"]), default="848x480",
                            show_default=True, help="Camera resolution (D455 depth modes).")
-_methods = click.option("--method", "methods", type=click.Choice(_METHODS), multiple=True,
-                        help="Scoring method (repeat; default all three).")
+_methods = click.option("--method", "methods", type=method_choice(), multiple=True,
+                        help="Scoring method (repeat; default every registered one).")
 _judge_options = _options(
     click.option("--lip-compliance-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
                  help="Seal model: largest lip deviation from a plane (default 1.0 mm)."),
@@ -185,7 +184,7 @@ def consistency_cmd(methods, frames, preset, resolution, scale, detection, seed,
     from ..evaluate import run_consistency
 
     _run("consistency", run_consistency,
-         dict(scale=scale, methods=methods or _METHODS, detection=detection, frames=frames, seed=seed,
+         dict(scale=scale, methods=methods or None, detection=detection, frames=frames, seed=seed,
               resolution=_res(resolution), params=_scoring(preset, param)),
          out, as_json, progress)
 
@@ -207,14 +206,14 @@ def grasp_cmd(methods, suite, preset, resolution, lip_compliance_mm, cup_tilt_de
     from ..evaluate import run_grasp
 
     _run("grasp", run_grasp,
-         dict(scale=scale, methods=methods or _METHODS, detection=detection, seed=seed, suite=suite,
+         dict(scale=scale, methods=methods or None, detection=detection, seed=seed, suite=suite,
               resolution=_res(resolution), params=_scoring(preset, param),
               **_judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)),
          out, as_json, progress)
 
 
 @experiment.command("clutter")
-@click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True,
+@click.option("--method", type=method_choice(), default="sobel", show_default=True,
               help="Scoring method (the paper's final system uses Sobel).")
 @_preset(("default", "paper"))
 @_resolution
@@ -229,44 +228,3 @@ def clutter_cmd(method, preset, resolution, lip_compliance_mm, cup_tilt_deg, vac
          dict(scale=scale, method=method, detection=detection, seed=seed, resolution=_res(resolution),
               params=_scoring(preset, param), **_judge(lip_compliance_mm, cup_tilt_deg, vacuum_kpa)),
          out, as_json, progress)
-
-
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="SuctionNet dump directory.")
-@click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True)
-@click.option("--scene-id", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Scene number; frames become views 0, 1, ... (or from --first-view).")
-@click.option("--first-view", type=click.IntRange(min=0), default=0, show_default=True)
-@click.option("--camera", default="realsense", show_default=True, help="SuctionNet camera folder name.")
-@click.option("--split", default="test_seen", show_default=True, help="SuctionNet split folder name.")
-@click.option("--direction", type=click.Choice(["outward", "approach"]), default="outward", show_default=True,
-              help="outward = -approach (SuctionNet's convention), or the approach itself.")
-@click.option("--selected-only", is_flag=True, help="Only each object's selected grasp, not all candidates.")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
-def export(frames, out, method, scene_id, first_view, camera, split, direction, selected_only, as_json) -> None:
-    """Score FRAMES and write SuctionNet-1Billion result files (N x 7 per view).
-
-    Layout: OUT/SPLIT/scene_%04d/CAMERA/suction/%04d.npz, key arr_0, rows
-    [score, direction(3), point(3)] in the camera frame, metres.
-    """
-    from ..evaluate import export_suctionnet
-
-    def report(view: dict) -> None:
-        click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}", err=True)
-
-    try:
-        summary = export_suctionnet(frames, out, method=method, scene_id=scene_id, first_view=first_view,
-                                    camera=camera, split=split, direction=direction,
-                                    candidates=not selected_only, on_view=report)
-    except ValueError as exc:
-        _fail(str(exc).splitlines()[0])
-    if as_json:
-        click.echo(json.dumps({"out": str(out), "views": summary}, indent=2))
-    else:
-        for s in summary:
-            click.echo(f"view {s['view']:04d}  {s['rows']:4d} rows  {s['grasps']}/{s['objects']} objects  {s['path']}")
-    if not any(s["rows"] for s in summary):
-        click.echo("no grasp in any frame", err=True)
-        sys.exit(1)

@@ -16,18 +16,12 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import click
 
+from ._common import check_outputs, fail, method_choice
+
 __all__ = ["export"]
-
-_METHODS = ("knn", "sobel", "ransac")
-
-
-def _fail(message: str) -> None:
-    click.echo(f"error: {message}", err=True)
-    sys.exit(2)
 
 
 def _params(preset_name: str, config: str | None, cup_diameter_mm: float | None,
@@ -40,7 +34,7 @@ def _params(preset_name: str, config: str | None, cup_diameter_mm: float | None,
     from ._common import load_params
 
     return load_params(suctionnet_params(preset(preset_name)), config, pairs,
-                       {"cup_diameter_mm": cup_diameter_mm})
+                       {"cup_diameter_mm": ("--cup-diameter-mm", cup_diameter_mm)})
 
 
 def _source(args: tuple[str, ...], scenes, camera, views):
@@ -56,18 +50,19 @@ def _source(args: tuple[str, ...], scenes, camera, views):
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("sources", nargs=-1, required=True)
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
               help="SuctionNet dump directory (OUT/SPLIT/scene_%04d/CAMERA/suction/%04d.npz).")
 @click.option("--scenes", default=None, help="GraspNet scene ids, e.g. 100-129 or 100,105 "
                                               "[default: every scene in the folder].")
 @click.option("--camera", type=click.Choice(["kinect", "realsense"]), default=None,
               help="GraspNet camera folder [default: realsense].")
 @click.option("--views", default=None, help="GraspNet views, e.g. 0-255 [default: those on disk].")
-@click.option("--method", type=click.Choice(_METHODS), default="sobel", show_default=True)
+@click.option("--method", type=method_choice(), default="sobel", show_default=True,
+              help="Scoring method (any registered one).")
 @click.option("--cup-diameter-mm", type=click.FloatRange(min=2.0, max=200.0), default=None,
               help="Suction cup diameter [default: 20, the benchmark's cup].")
 @click.option("--config", type=click.Path(dir_okay=False), default=None,
-              help="TOML file with scoring parameters ([scoring] table or top level).")
+              help="TOML file: scoring parameters, or a cell file (its [scoring] table).")
 @click.option("--preset", "preset_name", type=click.Choice(["default", "paper"]), default="default",
               show_default=True, help="Scoring preset under the export's cup and approach.")
 @click.option("--param", "pairs", multiple=True, metavar="KEY=VALUE",
@@ -98,13 +93,14 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
 
     def report(view: dict) -> None:
         if "error" in view:
-            click.echo(f"error: {view['frame']}: {view['error']} (skipped)", err=True)
+            click.echo(f"geosuction export: {view['frame']}: {view['error']} (skipped)", err=True)
         else:
             extra = " (placeholder: no grasp)" if view["placeholder"] else ""
             click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}",
                        err=True)
 
     try:
+        out = check_outputs({"--out": f"{out}/" if out else ""}, default_names={"--out": ""})["--out"]
         params = _params(preset_name, config, cup_diameter_mm, pairs)
         source = _source(sources, scenes, camera, views)
         summary = export_suctionnet(source, out, params=params, method=method, scene_id=scene_id,
@@ -112,7 +108,7 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
                                     direction=direction, candidates=not selected_only, rng=seed,
                                     on_view=report)
     except ValueError as exc:
-        _fail(str(exc).splitlines()[0])
+        fail("export", exc)
     done = [s for s in summary if "error" not in s]
     problems = []
     if check:

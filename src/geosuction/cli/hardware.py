@@ -25,15 +25,13 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Any
 
 import click
 import numpy as np
 
+from ._common import RegistryChoice, check_outputs, detectors, fail, method_choice, segmenters
 
-def _fail(command: str, message: Any, code: int = 2) -> None:
-    click.echo(f"geosuction {command}: {message}", err=True)
-    sys.exit(code)
+_fail = fail
 
 
 def _interrupted(command: str, exc: KeyboardInterrupt) -> None:
@@ -74,12 +72,15 @@ def _load_cell(path: str | None, *, dry_run_defaults: bool = False):
     return CellConfig(**DRY_RUN_DEFAULTS) if dry_run_defaults else None
 
 
-def _scoring_params(path: str | None):
-    if path is None:
-        return None
-    from .score import load_params
+def _scoring_params(cell_path: str | None, path: str | None):
+    """The cell file's ``[scoring]`` table, then the ``--params`` file, over the defaults
+    (None when neither gives any: the service's defaults)."""
+    from ..params import ScoringParams
+    from ._common import config_table, load_params
 
-    return load_params(path, {})
+    if path is None and not (cell_path and config_table(cell_path)):
+        return None
+    return load_params(load_params(ScoringParams(), cell_path), path)
 
 
 # ----------------------------------------------------------------------------- capture
@@ -109,6 +110,7 @@ def capture(out, n_frames, record, seconds, from_recording, config, serial, widt
     except ImportError as exc:
         _fail("capture", exc)
     try:
+        check_outputs({"--out": out, "--record": record}, [from_recording])
         settings = _settings(serial, width, height, fps, average, spatial, temporal, hole_filling)
         with click.progressbar(length=1000, label="recording", file=sys.stderr,
                                hidden=record is None) as bar:
@@ -166,10 +168,10 @@ def _dry_run_output(report, cell, frame_path, method, as_json: bool) -> None:
 @click.option("--dry-run", is_flag=True, help="Print the full plan; do not connect.")
 @click.option("--config", type=click.Path(dir_okay=False),
               help="Cell config (TOML); required to move the robot.")
-@click.option("--method", type=click.Choice(["knn", "ransac", "sobel"]), default="sobel",
-              show_default=True)
+@click.option("--method", type=method_choice(), default="sobel", show_default=True)
 @click.option("--params", "params_path", type=click.Path(dir_okay=False),
-              help="Scoring parameters (TOML, as for 'geosuction score --config').")
+              help="Scoring parameters (TOML, as for 'geosuction score --config'), applied "
+                   "over the cell file's [scoring] table.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="JSON on stdout.")
 def pick(frame_path, host, dry_run, config, method, params_path, seed, as_json):
@@ -196,7 +198,7 @@ def pick(frame_path, host, dry_run, config, method, params_path, seed, as_json):
         cell = _load_cell(config, dry_run_defaults=True)
         report = service.pick(
             frame_path, cell, host=host, dry_run=dry_run, method=method,
-            params=_scoring_params(params_path), seed=seed,
+            params=_scoring_params(config, params_path), seed=seed,
             on_outcome=lambda outcome: _report(outcome, as_json),
             on_skip=lambda o: click.echo(f"object {o.index}: skipped: {o.reason}", err=True))
     except ur.RobotError as exc:
@@ -220,14 +222,13 @@ def pick(frame_path, host, dry_run, config, method, params_path, seed, as_json):
               help="Camera serial number, or a .db3/.bag recording to replay as the camera.")
 @click.option("--prompt", help="Text naming the targets, e.g. 'aseptic cartons'.")
 @click.option("--prompt-file", type=click.Path(dir_okay=False))
-@click.option("--detector", type=click.Choice(["gemini", "local", "plane"]), default=None,
+@click.option("--detector", type=RegistryChoice(detectors), default=None,
               help="Default: gemini with a prompt, else plane (offline).")
-@click.option("--segmenter", type=click.Choice(["sam2", "grabcut"]), default=None)
+@click.option("--segmenter", type=RegistryChoice(segmenters), default=None)
 @click.option("--config", required=True, type=click.Path(dir_okay=False), help="Cell config (TOML).")
-@click.option("--method", type=click.Choice(["knn", "ransac", "sobel"]), default="sobel",
-              show_default=True)
+@click.option("--method", type=method_choice(), default="sobel", show_default=True)
 @click.option("--params", "params_path", type=click.Path(dir_okay=False),
-              help="Scoring parameters (TOML).")
+              help="Scoring parameters (TOML), over the cell file's [scoring] table.")
 @click.option("--max-cycles", type=int, default=10, show_default=True,
               help="Detection cycles before stopping.")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -252,7 +253,7 @@ def run(host, camera, prompt, prompt_file, detector, segmenter, config, method, 
         _fail("run", exc)
     try:
         cell = _load_cell(config)
-        params = _scoring_params(params_path)
+        params = _scoring_params(config, params_path)
         settings = _settings(serial, width, height, fps, average, spatial, temporal, hole_filling)
         outcomes = service.run(host, camera, cell, settings=settings, prompt=prompt,
                                prompt_file=prompt_file, detector=detector, segmenter=segmenter,

@@ -16,14 +16,14 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import click
 import numpy as np
 
 from ..batch import count_frames
 from ..params import PRESETS, ScoringParams, preset
-from ..pipeline import METHODS, score_frame
+from ..pipeline import score_frame
 from ..result import FrameResult
 from . import EXIT, Progress, _common, verbosity_options
 from ._table import ResultTable
@@ -33,13 +33,14 @@ OVERRIDES = {
     "cup_diameter_mm": ("--cup-diameter-mm", float, "Suction cup diameter (mm)."),
     "max_tilt_deg": ("--max-tilt-deg", float, "theta_max: the cup's maximum tilt (degrees)."),
     "tilt_band_deg": ("--tilt-band-deg", float, "beta: half-width of the tilt band (degrees)."),
-    "sigma_tol": ("--sigma-tol", float, "Normal spread at which KNN flatness is 0."),
-    "sigma_tol_sobel": ("--sigma-tol-sobel", float, "Normal spread at which Sobel flatness is 0."),
+    "knn_sigma_tol": ("--sigma-tol", float, "Normal spread at which KNN flatness is 0."),
+    "sobel_sigma_tol": ("--sigma-tol-sobel", float, "Normal spread at which Sobel flatness is 0."),
     "flatness_norm": ("--flatness-norm", click.Choice(["absolute", "object_max"]),
                       "absolute (paper) or object_max (ARC convention)."),
     "window_scale": ("--window-scale", float, "Normal window side / cup diameter."),
-    "seal_tol_mm": ("--seal-tol-mm", float, "tau_seal: RMS at which RANSAC flatness is 0 (mm)."),
-    "inlier_tol_mm": ("--inlier-tol-mm", float, "d_thr: RANSAC inlier distance (mm)."),
+    "ransac_seal_tol_mm": ("--seal-tol-mm", float,
+                           "tau_seal: RMS at which RANSAC flatness is 0 (mm)."),
+    "ransac_inlier_tol_mm": ("--inlier-tol-mm", float, "d_thr: RANSAC inlier distance (mm)."),
     "ransac_hypotheses": ("--ransac-hypotheses", int, "Plane hypotheses per point."),
     "ransac_stride": ("--ransac-stride", int, "Evaluate RANSAC on every n-th pixel."),
     "knn_k": ("--knn-k", int, "Neighbours for KNN normals."),
@@ -52,9 +53,11 @@ OVERRIDES = {
 
 def load_params(config: str | None, overrides: dict[str, Any], preset_name: str = "default",
                 params_kv: tuple[str, ...] = ()) -> ScoringParams:
-    """Parameters: the preset, then an optional TOML file (table ``[scoring]`` or top
-    level), then ``--param KEY=VALUE`` and the named overrides, in user units."""
-    return _common.load_params(preset(preset_name), config, params_kv, overrides)
+    """Parameters: the preset, then an optional TOML file (a scoring file, or a cell file's
+    ``[scoring]`` table), then ``--param KEY=VALUE`` and the named overrides (the keys of
+    :data:`OVERRIDES`), in user units."""
+    named = {k: (OVERRIDES[k][0] if k in OVERRIDES else k, v) for k, v in overrides.items()}
+    return _common.load_params(preset(preset_name), config, params_kv, named)
 
 
 def _parse_vector(text: str | None) -> np.ndarray | None:
@@ -101,9 +104,8 @@ def _maybe_workers_option(func):
                         expose_value=True, type=click.IntRange(min=1))(func)
 
 
-def _fail(message: str) -> None:
-    click.echo(f"geosuction score: {message}", err=True)
-    sys.exit(EXIT["bad_input"])
+def _fail(message: Any) -> NoReturn:
+    _common.fail("score", message, EXIT["bad_input"])
 
 
 def _dask_executor(address: str):
@@ -147,14 +149,16 @@ A TLS --scheduler takes its certificates from Dask's configuration.
 \b
 Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
 2 bad input (one line on stderr per bad file; the others are still scored),
-3 grasps, but only below-threshold fallbacks, 130 interrupted.
+3 grasps, but only below-threshold fallbacks, 130 interrupted, 141 stdout
+closed by its reader (| head) without --out; with --out the run finishes,
+the file is complete, and the code is the whole run's.
 """
 
 
 @click.command(help=HELP)
 @click.argument("frames", nargs=-1, required=True)
-@click.option("--method", type=click.Choice(sorted(METHODS) + ["all"]), default="sobel",
-              show_default=True, help="Flatness method; 'all' runs the three.")
+@click.option("--method", type=_common.method_choice(with_all=True), default="sobel",
+              show_default=True, help="Flatness method; 'all' runs every registered one.")
 @click.option("--json", "as_json", is_flag=True, help="JSON lines on stdout, one per frame and method.")
 @click.option("--out", help="Also write the results here: .jsonl streams (a directory gets "
                             "results.jsonl; - is stdout), any other name one JSON document.")
@@ -171,7 +175,8 @@ Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
               help="Run on a Dask cluster, e.g. tcp://HOST:8786 (extra [dask]).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (it is off when stderr "
                                                    "is not a terminal).")
-@click.option("--config", type=click.Path(dir_okay=False), help="TOML file with scoring parameters.")
+@click.option("--config", type=click.Path(dir_okay=False),
+              help="TOML file: scoring parameters, or a cell file (its [scoring] table).")
 @click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="default",
               show_default=True, help="Parameter set: the robust defaults or the paper's rules.")
 @click.option("--param", "params_kv", multiple=True, metavar="KEY=VALUE",
@@ -185,9 +190,9 @@ Exit codes: 0 a confident grasp for at least one object, 1 no grasp,
 @click.option("--prompt", help="Detect objects from this text first (see 'geosuction detect'; "
                                "Gemini key from $GEMINI_API_KEY or $GOOGLE_API_KEY).")
 @click.option("--prompt-file", type=click.Path(dir_okay=False), help="A full custom detection prompt.")
-@click.option("--detector", type=click.Choice(["gemini", "local", "plane"]), default=None,
+@click.option("--detector", type=_common.RegistryChoice(_common.detectors), default=None,
               help="Detector: gemini (default with a prompt), local, or plane (offline).")
-@click.option("--segmenter", type=click.Choice(["sam2", "grabcut"]), default=None,
+@click.option("--segmenter", type=_common.RegistryChoice(_common.segmenters), default=None,
               help="Box-to-mask segmenter for detected boxes (default grabcut).")
 @_maybe_workers_option
 @verbosity_options
@@ -203,7 +208,7 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
         approach_vec = _parse_vector(approach)
     except ValueError as exc:
         _fail(str(exc))
-    methods = sorted(METHODS) if method == "all" else [method]
+    methods = list(_common.method_list(method))
     if out == "-":
         if resume:
             _fail("--resume needs --out FILE.jsonl, not -")
@@ -229,17 +234,20 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
             client.close()
         if sheet is not None:
             sheet.close()
-        _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        _fail(exc)
     total = count_frames(pairs)
     quiet = logging.getLogger("geosuction").getEffectiveLevel() >= logging.ERROR
     progress = Progress(total, enabled=(not no_progress and not quiet and total != 1
                                         and _isatty(sys.stderr)))
     tally = {"bad": 0, "confident": 0, "grasps": 0, "scored": 0}
+    stdout = _Stdout(keep_going=out is not None, out=out)
     try:
-        _report_all(reports, progress, tally, as_json=as_json, profile=profile,
+        _report_all(reports, progress, tally, as_json=as_json, profile=profile, echo=stdout.echo,
                     table=_table_for(pairs), sheet=sheet)
         if sheet is not None:
             _write_sheet(sheet, tally)
+    except _StdoutClosed:
+        sys.exit(EXIT["stdout_closed"])
     except KeyboardInterrupt:
         progress.close()
         kept = f"; the finished ones are in {out}" if out else ""
@@ -247,15 +255,59 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
         sys.exit(EXIT["interrupted"])
     finally:
         progress.close()
+        reports.close()  # a run cut short still writes its --out document now
         if client is not None:
             client.close()
         if sheet is not None:
             sheet.close()
+    sys.exit(_exit_code(tally))
+
+
+def _exit_code(tally: dict) -> int:
     if tally["bad"]:
-        sys.exit(EXIT["bad_input"])
+        return EXIT["bad_input"]
     if tally["confident"]:
-        sys.exit(EXIT["ok"])
-    sys.exit(EXIT["fallback_only"] if tally["grasps"] else EXIT["nothing"])
+        return EXIT["ok"]
+    return EXIT["fallback_only"] if tally["grasps"] else EXIT["nothing"]
+
+
+class _StdoutClosed(Exception):
+    """Standard output was closed by its reader and no --out file needs the rest of the run."""
+
+
+class _Stdout:
+    """Results to stdout until its reader goes away (``| head``); then, with ``--out``,
+    the run goes on (the file gets every frame) and nothing more is printed; without
+    one, the run stops (exit 141, as a shell reports SIGPIPE)."""
+
+    def __init__(self, *, keep_going: bool, out: str | None) -> None:
+        self.keep_going, self.out, self.closed = keep_going, out, False
+
+    def echo(self, text: str) -> None:
+        if self.closed:
+            return
+        try:
+            click.echo(text)
+        except BrokenPipeError:
+            self.closed = True
+            _silence_stdout()
+            if not self.keep_going:
+                click.echo("geosuction score: standard output closed; stopped", err=True)
+                raise _StdoutClosed from None
+            click.echo(f"geosuction score: standard output closed; scoring goes on, every "
+                       f"result is written to {self.out}", err=True)
+
+
+def _silence_stdout() -> None:
+    """Point file descriptor 1 at /dev/null, so no later write or the interpreter's final
+    flush meets the closed pipe again (which would print a traceback and exit 120)."""
+    try:
+        fd = sys.stdout.fileno()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except (OSError, ValueError, AttributeError):  # not a real file (CliRunner)
+        return
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 def _table_for(pairs) -> ResultTable:
@@ -310,7 +362,7 @@ def _contact_sheet(path: str, pairs, out: str | None, overlay: str | None):
 
 
 def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, profile: bool,
-                table: ResultTable | None = None, sheet=None) -> None:
+                echo=click.echo, table: ResultTable | None = None, sheet=None) -> None:
     """Format each report as it arrives: table rows or JSON lines, errors, profiles."""
     printed_header = False
     for rep in reports:
@@ -334,13 +386,13 @@ def _report_all(reports, progress: Progress, tally: dict, *, as_json: bool, prof
                 click.echo(f"{rep.name} [{res.method}] "
                            + "  ".join(f"{k}={v:.2f}ms" for k, v in stages.items()), err=True)
             if as_json:
-                click.echo(json.dumps(record))
+                echo(json.dumps(record))
             else:
                 if not printed_header:
-                    click.echo((table or ResultTable([rep.name])).header())
+                    echo((table or ResultTable([rep.name])).header())
                     printed_header = True
                 for row in _table_rows(rep.name, res, table):
-                    click.echo(row)
+                    echo(row)
 
 
 def _stage_summary(res: FrameResult) -> dict[str, float]:

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from ..frame import Frame
+from ..io import RECORDING_SUFFIXES
 from .base import Source
 
 __all__ = ["RECORDING_SUFFIXES", "recording_source"]
 
-#: File suffixes read as RealSense recordings.
-RECORDING_SUFFIXES = (".db3", ".bag")
 
 
 def _play(path: str, options: dict[str, Any]) -> Iterator[tuple[str, Frame]]:

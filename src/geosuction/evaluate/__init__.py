@@ -19,7 +19,12 @@ and without open3d that raises ``ImportError`` naming the extra (as
 
 from typing import Any
 
-from .export import export_suctionnet, suction_array, suctionnet_path, write_suctionnet_view
+from ..datasets.suctionnet import (
+    export_suctionnet,
+    suction_array,
+    suctionnet_path,
+    write_suctionnet_view,
+)
 from .report import write_outputs
 from .seal import SealParams, SealResult, evaluate_seal
 from .stats import Rate, clutter_rates, consistency, point_spread, rate, wilson_interval

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ...frame import Frame, Intrinsics
+from ...io import RECORDING_SUFFIXES
 from .. import require
 
 __all__ = [
@@ -21,8 +22,6 @@ __all__ = [
     "average_frames",
     "frameset_to_frame",
 ]
-
-RECORDING_SUFFIXES = (".db3", ".bag")
 
 
 class RealSenseError(RuntimeError):

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ...cell import CellConfig, check_pose
+from ...cell.limits import MAX_WAIT_S, UR_IO
 from ...result import ObjectResult
 from .. import require
 from .failsafe import Link, PlanRefused, RobotError, abort
@@ -39,8 +40,6 @@ __all__ = [
 
 #: Seconds between polls of an until-contact descent (the RTDE data rate is 500 Hz).
 POLL_S = 0.008
-#: Longest ``wait`` step a plan may hold.
-MAX_WAIT_S = 60.0
 
 
 def connect(host: str) -> tuple[Any, Any, Any]:
@@ -180,7 +179,12 @@ def _vacuum(link: Link, on: bool) -> None:
 
 
 def _sealed(link: Link) -> bool | None:
-    """The seal sensor's verdict, or None on a cell without one (``seal_check = "none"``)."""
+    """The seal sensor's verdict, or None on a cell without one (``seal_check = "none"``).
+
+    A reading that cannot be a vacuum transducer's (not finite, or outside the
+    analog input's range by more than its margin) is a sensor fault: ``RobotError``
+    (the caller's handler stops the arm and switches the vacuum off).
+    """
     config = link.config
     if not config.seal_verified:
         return None
@@ -189,7 +193,20 @@ def _sealed(link: Link) -> bool | None:
         return bool(link.receive.getDigitalInState(config.seal_input)) == config.seal_sealed_when
     read = (link.receive.getStandardAnalogInput0 if config.seal_input == 0
             else link.receive.getStandardAnalogInput1)
-    return float(read()) >= config.seal_threshold_v
+    volts = float(read())
+    lo, hi = UR_IO.analog_min_v - UR_IO.analog_margin_v, UR_IO.analog_max_v + UR_IO.analog_margin_v
+    if not (math.isfinite(volts) and lo <= volts <= hi):
+        raise RobotError(f"seal sensor fault: analog input {config.seal_input} reads {volts!r} V, "
+                         f"outside [{lo:g}, {hi:g}] V ({link.where})")
+    return volts >= config.seal_threshold_v
+
+
+def _check_sensor_open(link: Link) -> None:
+    """Before the vacuum goes on, the seal sensor must read "not sealed": a sensor that says
+    sealed with no vacuum is stuck (or wired wrong), and every pick would be reported made."""
+    if _sealed(link) is True:
+        raise RobotError(f"seal sensor stuck: it reads sealed before the vacuum is on "
+                         f"({link.where}); check the sensor and its wiring")
 
 
 # ----------------------------------------------------------------------------- plans
@@ -241,6 +258,8 @@ def _execute(link: Link, plan: PickPlan) -> Attempt:
                         _move(link, s)
                 return Attempt(plan.candidate, "lost", "seal broke during the lift")
         elif step.action == "vacuum":
+            if step.value and not held:
+                _check_sensor_open(link)
             _vacuum(link, bool(step.value))
             held = bool(step.value)
         elif step.action == "wait":

@@ -19,7 +19,7 @@ paper's own numbers (``PAPER_TABLE_*``).
 
 from ... import synth as _synth  # noqa: F401  (the sim extra's gate: ImportError without open3d)
 from .clutter import clutter_plan, run_clutter
-from .common import METHODS_ALL, ExperimentResult, preset_params
+from .common import ExperimentResult, preset_params
 from .consistency import run_consistency
 from .detections import MATCH_IOU, MIN_VISIBLE_PX, detect
 from .grasp import SUITES, run_grasp
@@ -33,7 +33,6 @@ EXPERIMENTS = {"consistency": run_consistency, "grasp": run_grasp, "clutter": ru
 __all__ = [
     "EXPERIMENTS",
     "MATCH_IOU",
-    "METHODS_ALL",
     "MIN_VISIBLE_PX",
     "PAPER_CLUTTER_COUNTS",
     "PAPER_TABLE_I",

@@ -10,10 +10,10 @@ import numpy as np
 
 __all__ = [
     "DETECTIONS",
-    "METHODS_ALL",
     "ExperimentResult",
     "Progress",
     "check_common",
+    "method_key",
     "intrinsics_for",
     "params_meta",
     "preset_params",
@@ -26,7 +26,6 @@ __all__ = [
     "tick",
 ]
 
-METHODS_ALL = ("knn", "sobel", "ransac")
 DETECTIONS = ("gt", "offline")
 
 #: ``progress(done, total)``, called as work completes.
@@ -59,16 +58,28 @@ class ExperimentResult:
 
 
 def check_common(scale: float, methods, detection: str) -> tuple[str, ...]:
-    """Validate the arguments every runner takes; returns ``methods`` as a tuple."""
+    """Validate the arguments every runner takes; returns ``methods`` as a tuple
+    (None: every registered method, :data:`geosuction.methods.METHODS`)."""
+    from ...methods import METHODS
+
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and 0 < scale <= 1):
         raise ValueError(f"scale must be in (0, 1], got {scale!r}")
-    methods = tuple(methods)
-    bad = [m for m in methods if m not in METHODS_ALL]
+    methods = tuple(METHODS) if methods is None else tuple(methods)
+    bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
-        raise ValueError(f"methods must be a non-empty subset of {METHODS_ALL}, got {methods}")
+        raise ValueError(f"methods must be a non-empty subset of the registered methods "
+                         f"{tuple(METHODS)}, got {methods}")
     if detection not in DETECTIONS:
         raise ValueError(f"detection must be one of {DETECTIONS}, got {detection!r}")
     return methods
+
+
+def method_key(method: str) -> int:
+    """A method's seed key: its place in the registry (knn 0, sobel 1, ransac 2, then any
+    registered later), so a run of one method sees the frames a full run gives it."""
+    from ...methods import METHODS
+
+    return list(METHODS).index(method)
 
 
 def scaled(n: int, scale: float) -> int:

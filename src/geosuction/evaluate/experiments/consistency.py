@@ -14,7 +14,6 @@ import numpy as np
 
 from ..stats import consistency, point_spread, rate
 from .common import (
-    METHODS_ALL,
     ExperimentResult,
     Progress,
     check_common,
@@ -89,7 +88,7 @@ def _rows(records: list[dict], methods) -> list[dict]:
             recs = [r for r in records if r["method"] == m and (lv == "all" or r["level"] == lv)]
             c = consistency([np.array(r["points_m"]).reshape(-1, 3) for r in recs])
             t = [x for r in recs for x in r["times_ms"]]
-            pn, psd, pt, pts_ = PAPER_TABLE_I[lv][m]
+            pn, psd, pt, pts_ = PAPER_TABLE_I[lv].get(m, (None,) * 4)  # a method the paper lacks
             rows.append({
                 "level": lv, "method": m, "n": c["n"],
                 "sd_mm": None if not c["n"] else round(1e3 * c["sd_mean_m"], 2),
@@ -103,7 +102,7 @@ def _rows(records: list[dict], methods) -> list[dict]:
     return rows
 
 
-def run_consistency(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt", frames: int = 15,
+def run_consistency(*, scale: float = 1.0, methods=None, detection: str = "gt", frames: int = 15,
                     seed: int = 0, params=None, resolution: tuple[int, int] = (848, 480),
                     progress: Progress | None = None) -> ExperimentResult:
     """Table I: scoring consistency and runtime under sensor noise.

@@ -29,7 +29,7 @@ from typing import Any
 
 from ..stats import rate
 from .common import (
-    METHODS_ALL,
+    method_key,
     ExperimentResult,
     Progress,
     check_common,
@@ -112,7 +112,7 @@ def _pose_records(scene, key, *, methods, detection, suite, seed, sets, seal, va
     for m in methods:
         # Keyed by the method's name, not its place in ``methods``: a run of
         # one method sees the same noisy frames as that method in a full run.
-        mi = METHODS_ALL.index(m)
+        mi = method_key(m)
         frame, mask, mask_info = _capture(scene, clean, detection, suite, seeded(seed, 21, lv, pose, mi),
                                           seeded(seed, 23, lv, pose, mi))
         for label, params in sets.items():
@@ -155,7 +155,8 @@ def _rows(records: list[dict], methods, labels, suite: str) -> list[dict]:
                         and (lv == "all" or r["level"] == lv)]
                 row["sim"][label][m], row["failures"][label][m], row["fallbacks"][label][m] = _cell(recs)
         if suite == "paper":
-            row["robot"] = {m: rate(*PAPER_TABLE_II[lv][m]).to_dict() for m in methods}
+            row["robot"] = {m: rate(*PAPER_TABLE_II[lv][m]).to_dict() for m in methods
+                            if m in PAPER_TABLE_II[lv]}  # the paper ran knn, sobel, ransac
         rows.append(row)
     return rows
 
@@ -172,7 +173,7 @@ def _breakdown(records: list[dict], methods, labels) -> list[dict]:
     return rows
 
 
-def run_grasp(*, scale: float = 1.0, methods=METHODS_ALL, detection: str = "gt", seed: int = 0,
+def run_grasp(*, scale: float = 1.0, methods=None, detection: str = "gt", seed: int = 0,
               suite: str = "paper", params=None, seal=None, vacuum=None, resolution=None,
               progress: Progress | None = None) -> ExperimentResult:
     """Table II: single-object grasp success per method, deformation level and parameter set.

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import math
 
+from ...methods import label as _label
 from ..stats import Rate
 from .common import ExperimentResult
 
 __all__ = ["format_table"]
 
-_NAMES = {"knn": "KNN", "sobel": "Sobel", "ransac": "RANSAC"}
 
-
-def _fmt_rate(d: dict, ci: bool = True) -> str:
+def _fmt_rate(d: dict | None, ci: bool = True) -> str:
+    if d is None:  # no number (the paper did not run this method)
+        return "-"
     if not d["n"]:
         return f"{d['k']}/{d['n']} (-)"
     text = str(Rate(d["k"], d["n"], d["ci95"][0], d["ci95"][1]))
@@ -33,6 +34,12 @@ def _num(x, fmt="{:.1f}") -> str:
 
 def _overrides(over: dict) -> str:
     return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in over.items())
+
+
+def _paper_time(r: dict) -> str:
+    if r["paper_time_ms_mean"] is None:
+        return "-"
+    return f"{r['paper_time_ms_mean']} +/- {r['paper_time_ms_sd']}"
 
 
 def _head(result: ExperimentResult) -> str:
@@ -62,15 +69,15 @@ def _consistency(result: ExperimentResult) -> str:
               "| paper N", "SD (mm)", "Time (ms)"]
     body = [[str(r["level"]), r["method"], str(r["n"]), _num(r["sd_mm"]), _num(r["max_dev_mm"]),
              f"{_num(r['time_ms_mean'], '{:.0f}')} +/- {_num(r['time_ms_sd'], '{:.0f}')}",
-             _fmt_rate(r["sealed"], ci=False), f"| {r['paper_n']}", f"{r['paper_sd_mm']:.1f}",
-             f"{r['paper_time_ms_mean']} +/- {r['paper_time_ms_sd']}"] for r in result.rows]
+             _fmt_rate(r["sealed"], ci=False), f"| {_num(r['paper_n'], '{}')}", _num(r["paper_sd_mm"]),
+             _paper_time(r)] for r in result.rows]
     return "Table I: consistency (mean 3-D SD of the selected point) and scoring time\n" + _grid(header, body)
 
 
 def _grasp(result: ExperimentResult) -> str:
     m = result.meta
     methods, labels = m["methods"], m["presets"]
-    header = ["Lvl", "source"] + [_NAMES[x] for x in methods]
+    header = ["Lvl", "source"] + [_label(x) for x in methods]
     body = []
     for r in result.rows:
         first = str(r["level"])
@@ -78,7 +85,7 @@ def _grasp(result: ExperimentResult) -> str:
             body.append([first, f"sim:{label}"] + [_fmt_rate(r["sim"][label][x]) for x in methods])
             first = ""
         if "robot" in r:
-            body.append(["", "robot"] + [_fmt_rate(r["robot"][x]) for x in methods])
+            body.append(["", "robot"] + [_fmt_rate(r["robot"].get(x)) for x in methods])
     text = ("Table II: single-object grasp success, successes/attempts (rate) [Wilson 95% CI]\n"
             "sim:<preset> = this simulator scored with geosuction.params.preset(<preset>)"
             + ("; robot = the paper's UR10e" if m.get("suite", "paper") == "paper" else "") + "\n")
@@ -100,7 +107,7 @@ def _grasp(result: ExperimentResult) -> str:
 
 
 def _breakdown(rows: list[dict], methods, labels) -> str:
-    header = ["condition", "bin"] + [f"{_NAMES[x]}:{label}" for label in labels for x in methods]
+    header = ["condition", "bin"] + [f"{_label(x)}:{label}" for label in labels for x in methods]
     body, last = [], None
     for r in rows:
         body.append([r["condition"] if r["condition"] != last else "", r["bin"]]
