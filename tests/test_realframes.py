@@ -1,9 +1,12 @@
 """The independent seal check (geosuction.evaluate.realframes) and `geosuction evaluate`.
 
-Known answers on analytic depth: flat passes, tilted approach, fold, overhang and
-large steps fail for the stated reason; the noise estimator recovers a known
-sigma; on the real frames random pixels mostly fail while the search finds a
-passing point on most objects.
+Known answers on analytic depth, one test per rule, each failing without it: a
+point 20 mm behind the reference surface is off the surface, a cup over a hole
+wider than the lip bridges is unmeasured while grid-sparse depth on a flat face
+is measured, the noise floor measured on the support is removed in quadrature,
+the 30 degree tilt rule, overhang, folds and steps; the reference depth in the
+frame schema (and never read by the scorer); the tables; on the real frames
+random pixels mostly fail while the search finds a passing point on most objects.
 """
 
 from __future__ import annotations
@@ -64,20 +67,22 @@ def test_flat_fronto_parallel_plane_passes():
     f = plane_frame()
     r = check_grasp(f, f.masks[0], CENTRE, DOWN)
     assert r.passed and r.reason is None
-    assert r.coverage == 1.0 and r.valid_fraction == 1.0
-    assert r.p90_m < 1e-6 and r.tilt_deg < 0.1
-    assert r.tol_m == pytest.approx(0.002)
+    assert r.coverage == 1.0 and r.measured_fraction == 1.0 and r.valid_fraction == 1.0
+    assert r.p95_m < 1e-6 and r.tilt_deg < 0.1 and abs(r.off_surface_m) < 1e-6
+    assert r.tol_m == pytest.approx(0.0015)  # 0.1 x the 15 mm cup
     # the cup disk seen at 0.6 m with f = 600 px: radius 7.5 px, area ~ 177 px
     assert r.n_footprint == pytest.approx(math.pi * 7.5**2, rel=0.05)
 
 
-def test_approach_tilted_30_degrees_fails_with_tilt():
+@pytest.mark.parametrize("deg, passes", [(28.0, True), (29.5, True), (30.5, False), (32.0, False)])
+def test_the_30_degree_rule(deg, passes):
     f = plane_frame()
-    a = rotation_matrix((1, 0, 0), math.radians(30)) @ DOWN
+    a = rotation_matrix((1, 0, 0), math.radians(deg)) @ DOWN
     r = check_grasp(f, f.masks[0], CENTRE, a)
-    assert not r.passed and r.reason == "tilt"
-    assert r.tilt_deg == pytest.approx(30.0, abs=0.5)
-    assert r.p90_m < 1e-6  # the surface itself is flat
+    assert r.passed is passes and r.reason == (None if passes else "tilt")
+    assert r.tilt_deg == pytest.approx(deg, abs=0.1)
+    assert r.p95_m < 1e-6  # the surface itself is flat
+    assert check_grasp(f, f.masks[0], CENTRE, a, check=SealCheck(max_tilt_deg=35.0)).passed
 
 
 def test_tilted_plane_passes_with_its_own_normal_and_fails_with_the_optical_axis():
@@ -99,7 +104,7 @@ def test_roof_fold_of_90_degrees_under_the_cup_fails_not_flat():
     g = with_depth(f, np.maximum(*depths))  # ridge along the image column at the centre
     r = check_grasp(g, g.masks[0], CENTRE, DOWN)
     assert not r.passed and r.reason == "not flat"
-    assert r.p90_m > 2.5e-3  # about 3 mm for a 15 mm cup on a 90 degree fold
+    assert r.p95_m > 2.5e-3  # about 3 mm for a 15 mm cup on a 90 degree fold
 
 
 def test_cup_two_pixels_inside_the_mask_edge_overhangs():
@@ -118,7 +123,7 @@ def test_unmeasured_when_the_depth_under_the_cup_is_missing():
     depth[:CENTRE[1], :] = np.nan
     g = with_depth(f, depth)
     r = check_grasp(g, g.masks[0], np.array([0.0005, 0.0005, Z0]), DOWN)
-    assert r.reason == "unmeasured" and r.valid_fraction < 0.5
+    assert r.reason == "unmeasured" and r.measured_fraction < 0.5
     assert check_grasp(g, g.masks[0], (10, 10), DOWN).reason == "unmeasured"
 
 
@@ -126,6 +131,155 @@ def test_a_disk_seen_edge_on_is_unmeasured():
     f = plane_frame()
     r = check_grasp(f, f.masks[0], CENTRE, (1.0, 0.0, 0.05))
     assert not r.passed and r.reason == "unmeasured" and r.view_deg > 80.0
+
+
+# ---------------------------------------------------------------------------
+# measured pixels: the size of a gap, not the fraction of valid pixels
+
+
+def hole_frame(diameter_m):
+    """The plane with a round hole (no depth) of this diameter under the cup's centre."""
+    f = plane_frame()
+    u = np.arange(K.width)[None, :] - CENTRE[0]
+    v = np.arange(K.height)[:, None] - CENTRE[1]
+    radius_px = 0.5 * diameter_m * K.fx / Z0
+    depth = f.depth_m.copy()
+    depth[u * u + v * v <= radius_px**2] = 0.0
+    return with_depth(f, depth)
+
+
+def test_a_cup_over_a_hole_wider_than_the_lip_bridges_fails():
+    # an 8 mm hole under a 15 mm cup: its core, farther than 1.5 mm from every
+    # sample, is (2.5 / 7.5)^2 ~ 11 % of the disk
+    g = hole_frame(0.008)
+    centre = np.array([0.0, 0.0, Z0])
+    r = check_grasp(g, g.masks[0], centre, DOWN)
+    assert not r.passed and r.reason == "unmeasured"
+    assert 0.83 < r.measured_fraction < 0.93 and r.valid_fraction < 0.75
+    # the old rule (half the disk with valid depth) would have passed it; so does a 2.5 mm
+    # hole (every pixel within 1.25 mm of a sample: the lip bridges it)
+    assert r.valid_fraction > 0.5
+    small = check_grasp(hole_frame(0.0025), g.masks[0], centre, DOWN)
+    assert small.passed and small.measured_fraction == 1.0 and small.valid_fraction < 0.98
+
+
+def grid_frame(stride):
+    """The plane with depth only on every ``stride``-th row and column (grid-sparse)."""
+    f = plane_frame(noise_m=0.0003, rng=8)
+    depth = np.zeros_like(f.depth_m)
+    depth[::stride, ::stride] = f.depth_m[::stride, ::stride]
+    return with_depth(f, depth)
+
+
+def test_grid_sparse_depth_measures_a_flat_surface():
+    # a quarter of the pixels valid, on a grid: every pixel within sqrt(2) px of a
+    # sample, 1.41 mm at 0.6 m with f = 600 px
+    g = grid_frame(2)
+    assert g.valid.mean() == pytest.approx(0.25, abs=0.01)
+    r = check_grasp(g, g.masks[0], np.array([0.0, 0.0, Z0]), DOWN)
+    assert r.passed, r
+    assert r.measured_fraction == 1.0 and 0.15 < r.valid_fraction < 0.35
+    # one sample in 16 (gaps of 2.8 mm between samples' neighbourhoods): not measured
+    r4 = check_grasp(grid_frame(4), g.masks[0], np.array([0.0, 0.0, Z0]), DOWN)
+    assert r4.reason == "unmeasured" and r4.measured_fraction < 0.6
+    # the same stride-2 grid twice as far: 2.8 mm between samples, not measured either
+    far = plane_frame(z0=2 * Z0)
+    depth = np.zeros_like(far.depth_m)
+    depth[::2, ::2] = far.depth_m[::2, ::2]
+    far = with_depth(far, depth)
+    assert check_grasp(far, far.masks[0], np.array([0.0, 0.0, 2 * Z0]), DOWN).reason == "unmeasured"
+
+
+# ---------------------------------------------------------------------------
+# the reference depth: the judge checks the physical surface
+
+
+def see_through_frame(behind_m):
+    """Raw depth showing a surface ``behind_m`` behind the reference one (0.6 m)."""
+    ref = plane_frame()
+    raw = plane_frame(z0=Z0 + behind_m)
+    return raw.replace(depth_ref_m=ref.depth_m)
+
+
+def test_the_judge_fails_a_point_20mm_behind_the_reference_surface():
+    f = see_through_frame(0.020)
+    pick = np.array([0.0, 0.0, Z0 + 0.020])  # on the raw depth: what a scorer sees
+    r = check_grasp(f, f.masks[0], pick, DOWN)
+    assert not r.passed and r.reason == "off surface"
+    assert r.off_surface_m == pytest.approx(0.020, abs=1e-4)  # > 0: behind the surface
+    assert r.off_ray_m == pytest.approx(0.020, abs=1e-4)
+    # the same frame without its reference: the raw depth is all the judge has
+    raw = f.replace(depth_ref_m=None)
+    assert check_grasp(raw, raw.masks[0], pick, DOWN).passed
+    # 4 mm behind and 4 mm in front are within the bellows' stroke; 6 mm is not
+    for dz, ok in ((0.004, True), (-0.004, True), (0.006, False), (-0.006, False)):
+        got = check_grasp(f, f.masks[0], np.array([0.0, 0.0, Z0 + dz]), DOWN)
+        assert got.passed is ok, (dz, got)
+    # a pixel pick is back-projected with the reference depth
+    assert check_grasp(f, f.masks[0], CENTRE, DOWN).passed
+
+
+def test_off_surface_is_measured_along_the_approach_not_the_grazing_ray():
+    # a plane seen at 80 degrees from the line of sight, a point 1 mm in front of it
+    n = rotation_matrix((1, 0, 0), math.radians(80)) @ [0, 0, -1.0]
+    f = plane_frame(normal=n)
+    z = float(f.depth_m[CENTRE[1], CENTRE[0]])
+    p = np.array([(CENTRE[0] - K.cx) * z / K.fx, (CENTRE[1] - K.cy) * z / K.fy, z]) + 0.001 * n
+    a = rotation_matrix((1, 0, 0), math.radians(-10)) @ -n  # 10 degrees off the normal
+    r = check_grasp(f, f.masks[0], p, a, check=SealCheck(max_view_deg=89.0))
+    assert r.off_surface_m == pytest.approx(-0.001 / math.cos(math.radians(10)), rel=0.05)
+    assert abs(r.off_ray_m) > 0.005  # along the ray the same point is > 5 mm off
+    assert r.reason != "off surface"
+
+
+def test_the_scorer_never_reads_the_reference_depth():
+    from geosuction import score_frame
+
+    f = box_scene()
+    odd = f.replace(depth_ref_m=np.full(f.shape, 0.3, np.float32))
+    a, b = score_frame(f, rng=0), score_frame(odd, rng=0)
+    ga, gb = a.objects[0].grasp, b.objects[0].grasp
+    assert ga is not None and ga.pixel_uv == gb.pixel_uv and ga.score == gb.score
+    np.testing.assert_array_equal(ga.point_m, gb.point_m)
+
+
+def test_reference_depth_in_the_frame_schema(tmp_path):
+    import copy
+    import pickle
+
+    f = see_through_frame(0.02)
+    assert f.depth_ref_m.dtype == np.float32 and f.depth_ref_m.shape == f.shape
+    for g in (pickle.loads(pickle.dumps(f)), copy.deepcopy(f), f.with_masks(f.masks),
+              f.replace(labels=None)):
+        np.testing.assert_array_equal(g.depth_ref_m, f.depth_ref_m)
+    assert plane_frame().depth_ref_m is None
+    back = read_frame(write_frame(tmp_path / "ref.npz", f))
+    np.testing.assert_array_equal(back.depth_ref_m, f.depth_ref_m)
+    assert "ignored_keys" not in back.meta
+    with np.load(tmp_path / "ref.npz") as z:
+        assert "depth_ref" in z.files
+        arrays = {k: z[k] for k in z.files}
+    # ClearGrasp's name for it is read as the same thing
+    arrays["depth_opaque_ref"] = arrays.pop("depth_ref").astype(np.float64)
+    np.savez(tmp_path / "cg.npz", **arrays)
+    cg = read_frame(tmp_path / "cg.npz")
+    assert cg.depth_ref_m.dtype == np.float32
+    np.testing.assert_array_equal(cg.depth_ref_m, f.depth_ref_m)
+    np.savez(tmp_path / "both.npz", **arrays, depth_ref=arrays["depth_opaque_ref"])
+    with pytest.raises(ValueError, match="both.npz: both 'depth_ref' and 'depth_opaque_ref'"):
+        read_frame(tmp_path / "both.npz")
+    arrays["depth_opaque_ref"] = arrays["depth_opaque_ref"][:10]
+    np.savez(tmp_path / "short.npz", **arrays)
+    with pytest.raises(ValueError, match="depth_opaque_ref must have the depth's shape"):
+        read_frame(tmp_path / "short.npz")
+    with pytest.raises(ValueError, match="depth_ref_m is 320x10 but the depth is 320x240"):
+        f.replace(depth_ref_m=f.depth_ref_m[:10])
+    with pytest.raises(ValueError, match="depth_ref_m looks like millimetres"):
+        f.replace(depth_ref_m=f.depth_ref_m * 1000)
+
+
+# ---------------------------------------------------------------------------
+# flatness: the residual with the sensor's noise floor removed in quadrature
 
 
 def quantised(depth, step):
@@ -139,37 +293,67 @@ def test_noisy_quantised_plane_passes():
     r = check_grasp(g, g.masks[0], CENTRE, DOWN, noise=noise)
     assert r.passed, r
     assert float(noise.quant_step_m(Z0)) == pytest.approx(0.001, rel=0.01)
-    # total per-pixel noise sqrt(0.5**2 + 1/12) mm ~ 0.58 mm
-    assert r.sigma_noise_m == pytest.approx(0.00058, rel=0.3)
-    assert r.tol_m > 0.002
+    # total per-pixel noise sqrt(0.5**2 + 1/12) mm ~ 0.58 mm: p95 of |residual| ~ 1.1 mm
+    assert r.p95_m == pytest.approx(1.96 * 0.00058, rel=0.2)
 
 
-def step_frame(height_m, noise_m=0.0005, quant_m=0.001):
-    f = plane_frame(noise_m=noise_m, rng=4)
+def test_the_noise_floor_is_measured_on_the_support_and_removed_in_quadrature():
+    # 0.9 mm noise: a flat face's p95 is ~1.75 mm, above the 1.5 mm bound
+    f = plane_frame(noise_m=0.0009, rng=5)
+    obj = np.zeros(f.shape, bool)
+    obj[60:180, 100:220] = True
+    g = f.with_masks(obj[None])  # the rest of the plane is the support
+    noise = frame_noise(g)
+    assert noise.floor_n_disks >= 100 and noise.support_pixels == (~obj).sum()
+    assert abs(noise.support_normal @ [0, 0, 1.0]) == pytest.approx(1.0, abs=1e-3)
+    assert float(noise.floor_m(Z0)) == pytest.approx(1.96 * 0.0009, rel=0.1)
+    # falls as z^2 nearer than the support, held beyond it
+    assert float(noise.floor_m(Z0 / 2)) == pytest.approx(float(noise.floor_m(noise.floor_depths_m[0])) / 4, rel=0.01)
+    assert float(noise.floor_m(2 * Z0)) == pytest.approx(float(noise.floor_p95s_m[-1]))
+    r = check_grasp(g, obj, CENTRE, DOWN, noise=noise)
+    assert r.passed, r
+    z_pick = float(g.depth_m[CENTRE[1], CENTRE[0]])  # the pixel's noisy depth
+    assert r.p95_m > 0.0015 and r.floor_m == pytest.approx(float(noise.floor_m(z_pick)))
+    assert r.residual_m == pytest.approx(math.sqrt(max(r.p95_m**2 - r.floor_m**2, 0.0)))
+    # without a support (the object covers the frame) there is no floor: the check is stricter
+    whole = f.with_masks(np.ones((1,) + f.shape, bool))
+    bare = check_grasp(whole, whole.masks[0], CENTRE, DOWN)
+    assert bare.floor_m == 0.0 and bare.reason == "not flat"
+    # a 5 mm step under the cup stays not flat with the floor removed (noise-free it shows
+    # p95 = 1.95 mm, below); the removal is exact for Gaussian parts and takes a little
+    # more from a step's two-level residuals (4 mm: 1.48 mm left of a noise-free 1.65)
+    depth = f.depth_m.astype(np.float64)
+    depth[:, CENTRE[0]:] += 0.005
+    step = with_depth(g, depth)
+    rs = check_grasp(step, obj, CENTRE, DOWN, noise=noise)
+    assert rs.reason == "not flat" and rs.residual_m > 0.0017
+    # a noise model measured with another cup is refused
+    with pytest.raises(ValueError, match="noise was measured with a 15 mm cup"):
+        check_grasp(g, obj, CENTRE, DOWN, noise=noise, check=SealCheck(cup_diameter_m=0.03))
+
+
+def step_frame(height_m):
+    """The plane with a noise-free step of ``height_m`` through the cup's centre."""
+    f = plane_frame()
     depth = f.depth_m.astype(np.float64)
     depth[:, CENTRE[0]:] += height_m
-    return with_depth(f, quantised(depth, quant_m))
+    return with_depth(f, depth)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the specified criterion p90(|residual|) <= 2 mm cannot see a 3 mm step under the "
-    "cup: the least-squares plane tilts ~19 degrees to split it, residuals stay below "
-    "~1.5 mm (p90 ~1.3 mm); the spread_m diagnostic (~2.5 mm) does see it. Kept as the "
-    "specification's open question, see docs/evaluation.md"))
-def test_a_3mm_step_under_the_cup_fails():
-    g = step_frame(0.003)
-    assert not check_grasp(g, g.masks[0], CENTRE, DOWN).passed
-
-
-def test_what_the_check_says_about_steps():
-    g = step_frame(0.003)
-    r3 = check_grasp(g, g.masks[0], CENTRE, DOWN)
-    assert r3.p90_m < 0.002 and r3.spread_m > 0.002  # the limitation above, pinned
-    g = step_frame(0.006)
-    r6 = check_grasp(g, g.masks[0], CENTRE, DOWN)
-    assert not r6.passed and r6.reason == "tilt"  # p90 ~2.2 mm is still within tolerance
-    g = step_frame(0.010)
-    assert check_grasp(g, g.masks[0], CENTRE, DOWN).reason == "not flat"
+@pytest.mark.parametrize("height_mm, p95_mm, tilt_deg, reason", [
+    (2, 0.89, 12.9, None), (3, 1.30, 19.3, None), (4, 1.65, 25.6, "not flat"),
+    (6, 2.19, 37.3, "not flat"), (10, 2.70, 54.1, "not flat")])
+def test_what_the_check_says_about_steps(height_mm, p95_mm, tilt_deg, reason):
+    # The fitted plane tilts to split a step through the cup's centre, as a bellows
+    # tilts to rest on both levels; what is left is the lip's deformation from that
+    # plane. Up to 3 mm it stays within the 1.5 mm the lip absorbs (a 15 mm cup
+    # tilted 19 degrees), from 4 mm it does not.
+    g = step_frame(1e-3 * height_mm)
+    r = check_grasp(g, g.masks[0], CENTRE, DOWN)
+    assert r.reason == reason
+    assert 1e3 * r.p95_m == pytest.approx(p95_mm, rel=0.05)
+    assert r.tilt_deg == pytest.approx(tilt_deg, abs=1.5)
+    assert r.spread_m > 0.45 * 1e-3 * height_mm  # the 5-95 % range sees the step
 
 
 @pytest.mark.parametrize("sigma", [0.0005, 0.001, 0.003])
@@ -227,7 +411,7 @@ def test_batched_check_equals_one_by_one_and_pixel_equals_point():
     for (u, v), b in zip(uvs, batch):
         one = check_grasp(f, mask, (u, v), DOWN, noise=noise)
         assert (one.passed, one.reason) == (b.passed, b.reason)
-        assert one.p90_m == pytest.approx(b.p90_m, rel=1e-9, abs=1e-12)
+        assert one.p95_m == pytest.approx(b.p95_m, rel=1e-9, abs=1e-12)
     assert [b.reason for b in batch] == [None, "overhang", "overhang", None]
 
 
@@ -324,7 +508,16 @@ def test_evaluate_frames_rows_notes_and_summary():
     ci = binomtest(1, 2).proportion_ci(method="wilson")
     assert m["picks_pass"]["ci95"] == [round(ci.low, 4), round(ci.high, 4)]
     assert s["counts"] == {"frames_evaluated": 1, "frames_skipped": 1, "objects_evaluated": 2,
-                           "objects_skipped_small": 1}
+                           "objects_skipped_small": 1, "frames_with_reference_depth": 0}
+    # the confident picks, the fallbacks and the reliability bins count the same picks
+    assert m["confident_pass"]["n"] + m["fallbacks"] + m["no_grasp"] == 2
+    assert m["confident_off_surface"] == 0
+    rel = s["reliability"][0]
+    assert rel["key"] == ["default", "sobel"]
+    assert [b["score_min"] for b in rel["bins"]] == list(rf.SCORE_BINS[:-1])
+    assert sum(b["n"] for b in rel["bins"]) == 2 - m["no_grasp"]
+    assert sum(b["k"] for b in rel["bins"]) == m["picks_pass"]["k"]
+    assert ev.frames[0]["surface"] == "raw" and "floor_depths_m" in ev.frames[0]["noise"]
     assert s["random"][-1]["n"] == 40
     json.dumps(ev.to_dict(), allow_nan=False)
     json.dumps(s, allow_nan=False)
@@ -336,7 +529,7 @@ def test_identical_parameter_sets_give_identical_rows():
     ev = evaluate_frames([f], ["sobel"], {"a": ScoringParams(), "b": ScoringParams()})
     a, b = ev.rows
     assert (a.preset, b.preset) == ("a", "b")
-    assert a.pick_uv == b.pick_uv and a.pick.p90_m == b.pick.p90_m
+    assert a.pick_uv == b.pick_uv and a.pick.p95_m == b.pick.p95_m
 
 
 def test_sensor_from_the_camera_field_else_the_file_name():

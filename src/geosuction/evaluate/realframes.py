@@ -1,47 +1,114 @@
 """An independent seal check for suction grasps on real RGB-D frames.
 
 The scorer (``geosuction.score_frame``) and this judge share no code and no
-terms: the judge back-projects depth itself, fits its own planes and estimates
-the sensor noise from the frame itself. It imports from geosuction only the
-frame reader, the frame and parameter types, :func:`~geosuction.score_frame`
-(to get the picks it judges) and :func:`~geosuction.params.preset`.
+terms: the judge back-projects depth itself, fits its own planes, finds the
+frame's support itself and measures the sensor's noise floor on it. It imports
+from geosuction only the frame reader, the frame and parameter types,
+:func:`~geosuction.score_frame` (to get the picks it judges) and
+:func:`~geosuction.params.preset`.
 
-The check (:class:`SealCheck`, thresholds fixed by the cup, not tuned). For a
-grasp at contact point ``p`` with approach ``a`` (unit, the way the cup travels)
-on an object mask ``M``, cup lip radius ``r = D / 2``:
+**The judged surface** is the best geometry the frame has: its reference depth
+(``Frame.depth_ref_m``: the ``depth_ref`` key of the ``.npz``, or ClearGrasp's
+``depth_opaque_ref``, the same view captured with the transparent objects
+replaced by opaque copies) when it carries one, its raw depth otherwise. The
+scorer never reads the reference, so a pick made on depth that shows the table
+through a bottle is judged against the bottle. Everything below (points,
+footprint, measured pixels, planes, the support and its noise floor) is read
+from the judged surface.
 
-1. **Footprint.** (Seen at most ``max_view_deg`` from the line of sight, else
-   "unmeasured".) The lip disk of radius ``r`` centred at ``p`` in the plane
+The check (:class:`SealCheck`), for a grasp at contact point ``p`` with
+approach ``a`` (unit, the way the cup travels) on an object mask ``M``, cup
+lip diameter ``D`` (the scoring parameters' ``cup_diameter_m``, 15 mm by
+default) and radius ``r = D / 2``. The thresholds are those of a 15 mm
+silicone bellows cup (1.5 folds), fixed from its physics before any result was
+seen, and never tuned to one:
+
+1. **Footprint.** The lip disk of radius ``r`` centred at ``p`` in the plane
    perpendicular to ``a``, seen by the camera: a pixel is in the footprint when
    its ray meets that plane inside the disk (the exact filled ellipse; the
-   64-gon of the lip circle projected and filled with ``cv2.fillPoly`` gives the
-   same pixels up to the boundary, which a test pins).
-2. **Coverage.** At least ``min_on_mask`` of the footprint pixels are in ``M``
-   ("overhang" otherwise), and at least ``min_valid`` of them are in ``M`` with
-   a finite, positive depth ("unmeasured" otherwise).
-3. **Flatness.** A least-squares plane (SVD, as the eigenvectors of the
-   covariance) through the valid on-mask footprint points (at least 6,
-   spanning two directions, else "unmeasured"); the 90th percentile of the
-   absolute residuals must not exceed
-   ``tol = sqrt(lip_compliance_m**2 + (noise_z * sigma(z_p))**2)`` ("not flat").
-   This is lenient with steps: for a step through the cup's centre the plane
-   tilts to split it, and a 3 mm step leaves p90 = 1.3 mm (``spread_m``, the
-   5-95 % range of the signed residuals, reports 2.5 mm; it is not a criterion).
-4. **Tilt.** The angle between that plane's normal and ``a`` (sign-insensitive)
-   must not exceed ``max_tilt_deg`` ("tilt").
+   64-gon of the lip circle filled with ``cv2.fillPoly`` gives the same pixels
+   up to the boundary, which a test pins). A disk seen more than
+   ``max_view_deg`` (80) from the line of sight is "unmeasured": a limit of
+   the judge, whose sliver of a footprint would show the surface far off the
+   disk, not of the cup.
+2. **On the surface** ("off surface"). A least-squares plane (the smallest
+   eigenvector of the covariance) is fitted to the judged points of the
+   footprint pixels on ``M`` (at least 6, spanning two directions, else
+   "unmeasured"). Going from ``p`` along the approach, the plane must be met
+   within ``max_off_surface_m`` = 5 mm (the tilt taken at most
+   ``max_tilt_deg``: ``|n . (p - c)| / max(|n . a|, cos 30 deg)`` for the
+   plane through ``c`` with normal ``n``). The robot drives the cup to ``p``;
+   the bellows' stroke (a few millimetres for a 15 mm 1.5-fold bellows) takes
+   up a surface that is a little nearer or farther. A point more than that
+   behind the surface drives the cup into the object, a point more than that
+   in front never touches it. A point seen through a transparent object (the
+   depth shows the table 5-11 cm behind the bottle's face) lies behind the
+   object's surface along the approach as along the camera ray. The distance
+   is taken along the approach, the way the cup travels, and not along the
+   ray: on a face seen at grazing incidence (a table top 80 degrees from the
+   line of sight) a point 1 mm above the surface is 6-8 mm from it along the
+   ray while the cup travels 1 mm. The ray distance is reported
+   (``off_ray_m``) as a diagnostic.
+3. **On the object and measured.** At least ``min_on_mask`` = 95 % of the
+   footprint pixels lie in ``M`` ("overhang" otherwise: a lip over the edge
+   leaks), and at least ``min_measured`` = 95 % lie in ``M`` *and* are
+   measured ("unmeasured" otherwise). A pixel is measured when a valid depth
+   sample lies within ``max_gap_m`` = 1.5 mm of it (the image-plane distance
+   between pixel centres, in metres at the footprint's depth: a distance
+   transform of the invalid pixels). The lip is a ring of silicone a few
+   millimetres wide: it bridges an unmeasured strip up to about 3 mm wide
+   between samples (grid-sparse depth projected from another camera, as in
+   the ``apc2016_shelf_*`` frames, leaves one-pixel gaps, about 1 mm at
+   0.6 m), and the surface there is as well known as anywhere; a hole wider
+   than that has a core farther than 1.5 mm from every sample, which could be
+   a hole in the object the lip sinks into or a transparent face the sensor
+   did not see. The 5 % slack is the pixelated boundary of the disk (a 15 mm
+   disk at 0.6 m with a 600 px focal length covers about 177 pixels, a fifth
+   of them on its rim).
+4. **Flat** ("not flat"). The ``residual_quantile`` (95th percentile) of the
+   absolute residuals of that plane, with the sensor's own noise floor removed
+   in quadrature, ``sqrt(max(p95**2 - floor(z)**2, 0))``, is at most
+   ``residual_per_diameter * D`` = 1.5 mm for the 15 mm cup. The lip must
+   deform to meet the surface's departure from a plane before the vacuum
+   holds; the silicone of a 15 mm lip gives about 1.5 mm. The bound scales
+   with ``D`` (``residual_per_diameter`` = 0.1): a geometrically similar cup
+   has a lip whose height, width and so the deviation it absorbs grow in
+   proportion to its size. The measured p95 is the surface's departure and the sensor's noise added
+   (independent, so their squares add); the noise part is measured on the
+   frame's flat support (below) and removed. Cross-check: SuctionNet-1Billion
+   scores the seal of a 10 mm-radius ring (a 20 mm cup) as
+   ``exp(-1e5 * mean((h - mean(h))**2))`` over the lip heights ``h``
+   (metres) in 72 sectors, no plane fitted: 0.8 at 1.5 mm RMS, 0.5 at 2.6 mm.
+   A p95 of 1.5 mm is an RMS of about 0.77 mm for Gaussian residuals: our
+   bound on a 15 mm cup is stricter than their 0.8 level on a 20 mm one,
+   as the smaller lip requires. Their ring is also required on the object in
+   every 5 degree sector, as the 95 % coverage is here.
+5. **Tilt** ("tilt"). The angle between that plane's normal and ``a``
+   (sign-insensitive) is at most ``max_tilt_deg`` = 30 degrees: the bellows'
+   folds let the lip turn to meet a surface inclined to the approach; beyond
+   that the lip touches on one side first and slides or peels. (A flat cup
+   tolerates much less; SuctionNet's labels approach along the surface normal
+   and allow no tilt.)
 
-The noise model (:func:`frame_noise`): ``sigma(z) = max(c z**2, q(z) / sqrt(12))``.
-``c`` comes from robust second differences of the depth along rows and columns,
-``d2 = z[i-1] - 2 z[i] + z[i+1]`` (variance ``6 sigma**2`` for independent
-noise; a plane contributes nothing measurable at one-pixel lags): triplets with
-an invalid pixel or a jump above ``max_jump_m`` between neighbours (edges) are
-dropped, and ``c = 1.4826 * median(|d2| / z**2) / sqrt(6)`` over every remaining
-pixel of the frame. ``q(z)`` is the depth quantisation step near ``z``: the
-median spacing of the distinct depth values within 2 cm of ``z``. Second
-differences see the pixel-to-pixel noise; noise correlated over several pixels
-(stereo matching, smoothing) is underestimated, which makes the tolerance
-stricter, never looser. The tolerance uses the axial noise as the noise
-perpendicular to the plane (an overestimate for a tilted surface).
+**The noise floor** (:func:`frame_noise`). The judge finds the frame's support
+itself: planes are fitted to cup-sized disks on a grid over the valid pixels
+outside every mask, the one with the most inliers (within ``max(3 mm,
+3 sigma)``) among those pixels is refined by least squares, and its inliers are
+the flat support. On a grid of cup-sized disks on the support, seen along its
+normal and fully measured, the same fit gives the p95 of the residuals; the
+median over at least 20 disks is the floor at the support's depth ``z_s``.
+At another depth ``floor(z) = floor_s * min(1, (z / z_s)**2)`` (axial noise of
+triangulating sensors grows with ``z**2``; never more than on the support, so
+an object in front of the support is judged more strictly, never less). A
+frame with no such support has no floor (0): the check is then stricter.
+
+A second, diagnostic noise model is reported per frame: ``sigma(z) =
+max(c z**2, q(z) / sqrt(12))``, ``c`` from robust second differences of the
+depth along rows and columns (``d2 = z[i-1] - 2 z[i] + z[i+1]``, variance
+``6 sigma**2`` for independent noise; triplets with an invalid pixel or a jump
+above ``max_jump_m`` are dropped; ``c = 1.4826 median(|d2| / z**2) /
+sqrt(6)``) and ``q(z)`` the median spacing of the distinct depth values within
+2 cm of ``z``. It sets the support's inlier tolerance; it is not a criterion.
 
 Conventions: camera frame x right, y down, z forward; pixel ``(u, v) = (col,
 row)``; metres.
@@ -73,6 +140,9 @@ __all__ = [
     "SearchResult",
     "EvalRow",
     "Evaluation",
+    "REASONS",
+    "SCORE_BINS",
+    "judged_depth",
     "check_grasp",
     "check_points",
     "frame_noise",
@@ -86,70 +156,98 @@ __all__ = [
     "failure_overlay",
 ]
 
-#: Objects with fewer valid pixels than this are not evaluated (counted in a note).
+#: Objects with fewer valid (judged) pixels than this are not evaluated (counted in a note).
 MIN_VALID_PIXELS = 200
 #: Fewest valid on-mask footprint points for a plane fit.
 MIN_FIT_POINTS = 6
 #: The fit's points must spread at least this fraction of the cup radius (standard
 #: deviation) in their narrower in-plane direction; a full disk spreads r / 2.
 MIN_SPAN_FRACTION = 0.1
-REASONS = ("overhang", "unmeasured", "not flat", "tilt")
+#: Failure reasons, in the order they are tested.
+REASONS = ("unmeasured", "off surface", "overhang", "not flat", "tilt")
+#: Edges of the grasp-score bins of the reliability table (the last bin includes 1).
+SCORE_BINS = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0)
+#: A support needs this many inlier pixels, its floor this many fully measured disks
+#: (per depth group; at most MAX_FLOOR_GROUPS groups).
+MIN_SUPPORT_PIXELS = 2000
+MIN_FLOOR_DISKS = 30
+MAX_FLOOR_GROUPS = 8
+#: The support is found with the inlier tolerance max(this, 3 sigma(z)) (metres) ...
+SUPPORT_TOL_M = 0.01
+#: ... and measured on the disks whose own plane lies within this angle of it.
+SUPPORT_MAX_ANGLE_DEG = 15.0
 #: Pixels (candidates x window) processed at once by the batched check.
 _CHUNK_PIXELS = 200_000
 
 
 @dataclass(frozen=True)
 class SealCheck:
-    """The cup's physics: fixed thresholds of the independent seal check.
+    """The cup's physics: the fixed thresholds of the independent seal check.
+
+    The module docstring gives the physical reason for each value.
 
     Attributes
     ----------
-    cup_diameter_m : float
-        Lip diameter D (metres); take it from the scoring parameters with
-        :meth:`for_params` so scorer and judge speak of the same cup.
+    cup_diameter_m : float, metres
+        Lip diameter D; take it from the scoring parameters with
+        :meth:`for_params` so scorer and judge speak of the same cup (15 mm).
+    max_off_surface_m : float, metres
+        Largest distance, along the camera ray through the reported point,
+        between that point and the judged surface under the cup (5 mm: the
+        bellows' stroke).
     min_on_mask : float
-        Fraction of footprint pixels that must lie on the object (0.95): a lip
-        hanging over the edge leaks.
-    min_valid : float
-        Fraction of footprint pixels that must be on the object *and* measured
-        (0.5): below that the judge cannot see the surface under the cup.
-    lip_compliance_m : float
-        Out-of-plane deviation a 15 mm silicone lip absorbs (2 mm).
-    max_tilt_deg : float
-        Largest angle between surface normal and approach the cup tolerates (20).
-    noise_z : float
-        One-sided 95 % normal quantile: the noise margin is ``noise_z * sigma``.
-    max_view_deg : float
-        The judge's own measurement limit, not the cup's: a lip disk seen more
-        obliquely than this (angle between approach and line of sight, 80) has
-        a sliver of a footprint whose pixels show the surface far off the disk,
-        so the check cannot be made ("unmeasured").
+        Fraction of footprint pixels that must lie on the object (0.95).
+    min_measured : float
+        Fraction of footprint pixels that must be on the object *and*
+        measured (0.95).
+    max_gap_m : float, metres
+        A pixel is measured when a valid depth sample lies within this
+        distance of it at the surface (1.5 mm: the gap the lip bridges is
+        twice this).
+    residual_quantile : float
+        Quantile of the absolute plane residuals that is bounded (0.95).
+    residual_per_diameter : float
+        Bound on that quantile, noise floor removed, as a fraction of D
+        (0.1: 1.5 mm for the 15 mm cup).
+    max_tilt_deg : float, degrees
+        Largest angle between surface normal and approach (30: the bellows).
+    max_view_deg : float, degrees
+        The judge's own measurement limit (80): a lip disk seen more obliquely
+        than this is "unmeasured".
     """
 
     cup_diameter_m: float = 0.015
+    max_off_surface_m: float = 0.005
     min_on_mask: float = 0.95
-    min_valid: float = 0.5
-    lip_compliance_m: float = 0.002
-    max_tilt_deg: float = 20.0
-    noise_z: float = 1.645
+    min_measured: float = 0.95
+    max_gap_m: float = 0.0015
+    residual_quantile: float = 0.95
+    residual_per_diameter: float = 0.1
+    max_tilt_deg: float = 30.0
     max_view_deg: float = 80.0
 
     def __post_init__(self) -> None:
         # Not evaluate._checks.check_positive_fields: the judge imports nothing of the
         # package beyond frame, io, params and pipeline (a test pins that).
-        for name in ("cup_diameter_m", "lip_compliance_m", "max_tilt_deg", "noise_z",
-                     "max_view_deg"):
+        for name in ("cup_diameter_m", "max_off_surface_m", "max_gap_m",
+                     "residual_per_diameter", "max_tilt_deg", "max_view_deg"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SealCheck.{name} must be a positive number, got {value!r}")
-        for name in ("min_on_mask", "min_valid"):
+        for name in ("min_on_mask", "min_measured", "residual_quantile"):
             value = getattr(self, name)
             if not (0.0 <= value <= 1.0):
                 raise ValueError(f"SealCheck.{name} must be in [0, 1], got {value!r}")
 
     @property
     def radius_m(self) -> float:
+        """Lip radius D / 2, metres."""
         return 0.5 * self.cup_diameter_m
+
+    @property
+    def residual_tol_m(self) -> float:
+        """Bound on the residual quantile, noise floor removed (metres)."""
+        return self.residual_per_diameter * self.cup_diameter_m
 
     @classmethod
     def for_params(cls, params: ScoringParams, **changes: Any) -> SealCheck:
@@ -165,37 +263,54 @@ class CheckResult:
     ----------
     passed : bool
     reason : str or None
-        First failed criterion: "overhang", "unmeasured", "not flat", "tilt".
+        First failed criterion (see :data:`REASONS`): "unmeasured",
+        "off surface", "overhang", "not flat", "tilt".
     coverage : float
         Fraction of footprint pixels on the mask.
+    measured_fraction : float
+        Fraction of footprint pixels on the mask and measured (a valid sample
+        within ``max_gap_m``).
     valid_fraction : float
-        Fraction of footprint pixels on the mask with valid depth.
-    p90_m, tol_m : float, metres
-        90th percentile of |plane residual| and its tolerance (NaN if unfitted).
-    tilt_deg : float
-        Angle between fitted normal and approach, degrees (NaN if unfitted).
-    sigma_noise_m : float, metres
-        Depth noise at the contact depth used in ``tol_m``.
+        Fraction of footprint pixels on the mask with a valid sample at the
+        pixel itself (diagnostic).
+    p95_m, floor_m, residual_m, tol_m : float, metres
+        Residual quantile of the fitted plane, the noise floor at the contact
+        depth, the quantile with the floor removed in quadrature, and its
+        bound (NaN if unfitted).
+    off_surface_m : float, metres
+        Signed distance from the reported point to the fitted plane along the
+        approach (with the tilt taken at most ``max_tilt_deg``): what the
+        bellows must take up; positive when the point lies behind the surface
+        (NaN if unfitted).
+    off_ray_m : float, metres
+        Diagnostic: the same distance along the camera ray through the point
+        (1 / cos(incidence) times the perpendicular one: on a surface seen at
+        grazing incidence it grows without the cup travelling farther).
+    tilt_deg : float, degrees
+        Angle between fitted normal and approach (NaN if unfitted).
     normal : (3,) float64
         Unit normal of the fitted plane, facing the camera; NaN if unfitted.
     n_footprint : int
         Footprint pixels.
-    view_deg : float
+    view_deg : float, degrees
         Angle between the approach and the line of sight to the contact.
     spread_m : float, metres
-        Diagnostic, not a criterion: 95th minus 5th percentile of the signed
-        residuals, i.e. how far the lip must deform from its first contact to
-        the last (a step under the cup's centre shows here, not in ``p90_m``).
+        Diagnostic: 95th minus 5th percentile of the signed residuals (how far
+        the lip deforms from its first contact to its last).
     """
 
     passed: bool
     reason: str | None
-    coverage: float
-    valid_fraction: float
-    p90_m: float
-    tol_m: float
-    tilt_deg: float
-    sigma_noise_m: float
+    coverage: float = math.nan
+    measured_fraction: float = math.nan
+    valid_fraction: float = math.nan
+    p95_m: float = math.nan
+    floor_m: float = math.nan
+    residual_m: float = math.nan
+    tol_m: float = math.nan
+    off_surface_m: float = math.nan
+    off_ray_m: float = math.nan
+    tilt_deg: float = math.nan
     normal: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     n_footprint: int = 0
     spread_m: float = math.nan
@@ -206,11 +321,15 @@ class CheckResult:
             "passed": bool(self.passed),
             "reason": self.reason,
             "coverage": _num(self.coverage, 4),
+            "measured_fraction": _num(self.measured_fraction, 4),
             "valid_fraction": _num(self.valid_fraction, 4),
-            "p90_mm": _num(1e3 * self.p90_m, 4),
+            "p95_mm": _num(1e3 * self.p95_m, 4),
+            "floor_mm": _num(1e3 * self.floor_m, 4),
+            "residual_mm": _num(1e3 * self.residual_m, 4),
             "tol_mm": _num(1e3 * self.tol_m, 4),
+            "off_surface_mm": _num(1e3 * self.off_surface_m, 3),
+            "off_ray_mm": _num(1e3 * self.off_ray_m, 3),
             "tilt_deg": _num(self.tilt_deg, 3),
-            "sigma_noise_mm": _num(1e3 * self.sigma_noise_m, 4),
             "n_footprint": int(self.n_footprint),
             "spread_mm": _num(1e3 * self.spread_m, 4),
             "view_deg": _num(self.view_deg, 3),
@@ -230,6 +349,22 @@ def _num(x: float, ndigits: int) -> float | None:
 # geometry (own code: nothing from the scorer)
 
 
+def judged_depth(frame: Frame) -> tuple[np.ndarray, str]:
+    """The depth the judge reads and its name.
+
+    Returns
+    -------
+    depth : (H, W) float32, metres
+        ``frame.depth_ref_m`` when the frame carries a reference depth, else
+        ``frame.depth_m``.
+    surface : str
+        ``"reference"`` or ``"raw"``.
+    """
+    if frame.depth_ref_m is not None:
+        return frame.depth_ref_m, "reference"
+    return frame.depth_m, "raw"
+
+
 def _back_project(depth: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 3) float64 camera-frame points and (H, W) bool validity."""
     z = np.asarray(depth, dtype=np.float64)
@@ -243,6 +378,36 @@ def _back_project(depth: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray
     points[..., 1] = (v - intrinsics.cy) * z / intrinsics.fy
     points[..., 2] = z
     return points, valid
+
+
+@dataclass(frozen=True, eq=False)
+class _Surface:
+    """The judged surface of one frame, computed once.
+
+    cloud (H, W, 3) float64 metres; valid (H, W) bool; gap_px (H, W) float32,
+    the distance in pixels from each pixel centre to the nearest valid one
+    (0 on valid pixels, inf when the frame has none); surface "reference" or "raw".
+    """
+
+    cloud: np.ndarray
+    valid: np.ndarray
+    gap_px: np.ndarray
+    surface: str
+
+
+def _surface(frame: Frame) -> _Surface:
+    import cv2
+
+    depth, name = judged_depth(frame)
+    cloud, valid = _back_project(depth, frame.intrinsics)
+    if valid.all():
+        gap = np.zeros(valid.shape, np.float32)
+    elif not valid.any():
+        gap = np.full(valid.shape, np.inf, np.float32)
+    else:
+        # distance of every non-zero (invalid) pixel to the nearest zero (valid) one
+        gap = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return _Surface(cloud, valid, gap, name)
 
 
 def _project(points: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -291,24 +456,38 @@ def _unit(v: Any, name: str) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------
-# noise
+# noise: the diagnostic model and the floor measured on the support
 
 
 @dataclass(frozen=True, eq=False)
 class FrameNoise:
-    """A frame's depth noise model ``sigma(z) = max(c z**2, q(z) / sqrt(12))``.
+    """A frame's noise: the floor of the residual quantile, and a diagnostic model.
 
     Attributes
     ----------
     c_per_m : float, 1/m
-        Axial noise coefficient: ``sigma = c z**2`` (z in metres).
+        Diagnostic axial noise coefficient: ``sigma = c z**2`` (z in metres).
     quant_depths_m, quant_steps_m : (B,) float64, metres
         Depth quantisation step ``q`` estimated at these depths (interpolated
         between them, held constant beyond).
     n_samples : int
         Second-difference samples ``c`` was estimated from.
-    median_depth_m : float
+    median_depth_m : float, metres
         Median valid depth of the frame (for reports).
+    floor_depths_m, floor_p95s_m : (B,) float64, metres
+        The residual quantile of cup-sized disks on the frame's flat support:
+        the disks sorted by depth in groups of at least 20, each group's
+        median depth and median quantile (empty when no support was found).
+    floor_n_disks : int
+        Disks the floor was measured on.
+    floor_radius_m : float, metres
+        Disk radius the floor was measured with (the cup's).
+    support_pixels : int
+        Inlier pixels of the support plane (0 when none was found).
+    support_normal : (3,) float64
+        Unit normal of the support, facing the camera (NaN without one).
+    surface : str
+        "reference" or "raw": the depth all of this was measured on.
     """
 
     c_per_m: float
@@ -316,6 +495,13 @@ class FrameNoise:
     quant_steps_m: np.ndarray
     n_samples: int
     median_depth_m: float
+    floor_depths_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    floor_p95s_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    floor_n_disks: int = 0
+    floor_radius_m: float = math.nan
+    support_pixels: int = 0
+    support_normal: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    surface: str = "raw"
 
     def quant_step_m(self, z: Any) -> np.ndarray:
         """Quantisation step (metres) at depth(s) ``z`` (0 when unknown)."""
@@ -325,41 +511,51 @@ class FrameNoise:
         return np.interp(z, self.quant_depths_m, self.quant_steps_m)
 
     def sigma_m(self, z: Any) -> np.ndarray:
-        """Depth noise (metres, 1 sigma) at depth(s) ``z`` (metres)."""
+        """Diagnostic depth noise (metres, 1 sigma) at depth(s) ``z`` (metres)."""
         z = np.asarray(z, dtype=np.float64)
         return np.maximum(self.c_per_m * z * z, self.quant_step_m(z) / math.sqrt(12.0))
+
+    def floor_m(self, z: Any) -> np.ndarray:
+        """Noise floor of the residual quantile (metres) at depth(s) ``z`` (metres).
+
+        Interpolated between the support's depth groups; nearer than the
+        nearest group it falls as ``z**2`` (never above the measured value),
+        farther than the farthest it is held; 0 without a support.
+        """
+        z = np.asarray(z, dtype=np.float64)
+        d, f = self.floor_depths_m, self.floor_p95s_m
+        if d.size == 0:
+            return np.zeros_like(z)
+        near = f[0] * np.minimum(1.0, (z / d[0]) ** 2)
+        return np.where(z < d[0], near, np.interp(z, d, f))
 
     def to_dict(self) -> dict[str, Any]:
         z = self.median_depth_m
         return {
+            "surface": self.surface,
             "c_per_m": _num(self.c_per_m, 6),
             "median_depth_m": _num(z, 4),
             "sigma_at_median_mm": _num(1e3 * float(self.sigma_m(z)), 4),
             "quant_step_at_median_mm": _num(1e3 * float(self.quant_step_m(z)), 4),
             "n_samples": int(self.n_samples),
+            "floor_at_median_mm": (_num(1e3 * float(self.floor_m(z)), 4)
+                                   if self.floor_n_disks else None),
+            "floor_depths_m": np.round(self.floor_depths_m, 4).tolist(),
+            "floor_p95s_mm": np.round(1e3 * self.floor_p95s_m, 4).tolist(),
+            "floor_n_disks": int(self.floor_n_disks),
+            "support_pixels": int(self.support_pixels),
+            "support_normal": (None if not np.all(np.isfinite(self.support_normal))
+                               else _vec(self.support_normal)),
         }
 
 
-def frame_noise(frame: Frame, *, max_jump_m: float = 0.01, window_m: float = 0.02) -> FrameNoise:
-    """Estimate the frame's depth noise model from its own depth (see the module docstring).
-
-    Parameters
-    ----------
-    frame : Frame
-    max_jump_m : float, metres
-        Second-difference triplets with a larger jump between neighbours are
-        edges and are dropped.
-    window_m : float, metres
-        Half-width of the depth window in which the quantisation step is measured.
-
-    Returns
-    -------
-    FrameNoise
-    """
-    z = np.asarray(frame.depth_m, dtype=np.float64)
+def _noise_model(depth: np.ndarray, max_jump_m: float,
+                 window_m: float) -> tuple[float, np.ndarray, np.ndarray, int, float]:
+    """c, quantisation depths and steps, samples and median depth of ``depth``."""
+    z = np.asarray(depth, dtype=np.float64)
     valid = np.isfinite(z) & (z > 0)
     if not valid.any():
-        return FrameNoise(0.0, np.zeros(0), np.zeros(0), 0, math.nan)
+        return 0.0, np.zeros(0), np.zeros(0), 0, math.nan
     z = np.where(valid, z, np.nan)
     ratios = []
     for zz in (z, z.T):
@@ -378,34 +574,172 @@ def frame_noise(frame: Frame, *, max_jump_m: float = 0.01, window_m: float = 0.0
         if i1 - i0 >= 3:
             depths.append(zc)
             steps.append(float(np.median(np.diff(levels[i0:i1]))))
-    return FrameNoise(c_est, np.asarray(depths), np.asarray(steps), int(ratio.size),
-                      float(np.median(z[valid])))
+    return (c_est, np.asarray(depths), np.asarray(steps), int(ratio.size),
+            float(np.median(z[valid])))
+
+
+def _plane_through(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (centroid, unit normal facing the camera) of (N, 3) points."""
+    centroid = points.mean(axis=0)
+    q = points - centroid
+    _, vecs = np.linalg.eigh(q.T @ q)
+    normal = vecs[:, 0]
+    if normal @ centroid > 0:
+        normal = -normal
+    return centroid, normal
+
+
+def _support(surf: _Surface, outside: np.ndarray, intrinsics: Intrinsics, check: SealCheck,
+             tol_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The frame's flat support, measured with cup-sized disks.
+
+    Deterministic. Disks on a grid over the valid pixels of ``outside`` (the
+    pixels of no object) are fitted; those fully on ``outside`` and measured
+    are the flat candidates, and their planes the hypotheses. The hypothesis
+    with the most valid ``outside`` pixels within ``tol_m`` is refined by least
+    squares on them (twice). The support's disks are the flat candidates
+    centred within ``tol_m`` of it whose own plane lies within
+    ``SUPPORT_MAX_ANGLE_DEG`` of it: ``tol_m`` finds the support, the disks'
+    own fits measure it, so a support that is warped over its extent (a
+    stereo camera's depth bias across a long table) is still measured
+    locally.
+
+    Returns
+    -------
+    (inliers (H, W) bool, anchor (3,), normal (3,) facing the camera,
+    disk centres (D, 3)) or None when fewer than ``MIN_SUPPORT_PIXELS``
+    inliers or ``MIN_FLOOR_DISKS`` disks are found.
+    """
+    good = outside & surf.valid
+    if int(good.sum()) < MIN_SUPPORT_PIXELS:
+        return None
+    cand, _ = _grid(outside, surf.valid, 600)
+    centres = surf.cloud[cand[:, 0], cand[:, 1]]
+    optical = np.broadcast_to(np.array([0.0, 0.0, 1.0]), centres.shape)
+    out = _check_batch(surf, outside, intrinsics, centres, optical, check, np.zeros(len(cand)))
+    flat = (out["fitted"] & (out["coverage"] >= check.min_on_mask)
+            & (out["measured_fraction"] >= check.min_measured))
+    if flat.sum() < MIN_FLOOR_DISKS:
+        return None
+    normals, anchors = out["normal"][flat], out["centroid"][flat]
+    pts = surf.cloud[good]
+    sample = pts[:: max(1, pts.shape[0] // 20000)]
+    counts = (np.abs(sample @ normals.T - np.einsum("hk,hk->h", normals, anchors)) < tol_m).sum(0)
+    best = int(np.argmax(counts))
+    normal, anchor = normals[best], anchors[best]
+    for _ in range(2):
+        inl = np.abs((pts - anchor) @ normal) < tol_m
+        if inl.sum() < 3:
+            return None
+        anchor, normal = _plane_through(pts[inl][:: max(1, int(inl.sum()) // 200000)])
+    inliers = np.zeros(outside.shape, bool)
+    inliers[good] = np.abs((pts - anchor) @ normal) < tol_m
+    if inliers.sum() < MIN_SUPPORT_PIXELS:
+        return None
+    cos_max = math.cos(math.radians(SUPPORT_MAX_ANGLE_DEG))
+    on = (flat & (np.abs((centres - anchor) @ normal) < tol_m)
+          & (np.abs(np.nan_to_num(out["normal"]) @ normal) >= cos_max))
+    if on.sum() < MIN_FLOOR_DISKS:
+        return None
+    return inliers, anchor, normal, centres[on]
+
+
+def frame_noise(frame: Frame, *, check: SealCheck | None = None, max_jump_m: float = 0.01,
+                window_m: float = 0.02) -> FrameNoise:
+    """Measure the frame's noise floor on its flat support (and the diagnostic model).
+
+    See the module docstring. Everything is read from the judged surface
+    (:func:`judged_depth`); the support is searched outside every mask of the
+    frame (over the whole frame when it has none). Deterministic.
+
+    Parameters
+    ----------
+    frame : Frame
+    check : SealCheck, optional
+        The cup whose disk the floor is measured with; default ``SealCheck()``.
+    max_jump_m : float, metres
+        Second-difference triplets with a larger jump between neighbours are
+        edges and are dropped (diagnostic model).
+    window_m : float, metres
+        Half-width of the depth window in which the quantisation step is measured.
+
+    Returns
+    -------
+    FrameNoise
+    """
+    check = SealCheck() if check is None else check
+    return _frame_noise(frame, _surface(frame), check, max_jump_m, window_m)
+
+
+def _frame_noise(frame: Frame, surf: _Surface, check: SealCheck, max_jump_m: float = 0.01,
+                 window_m: float = 0.02) -> FrameNoise:
+    depth, _ = judged_depth(frame)
+    c, qd, qs, n, zmed = _noise_model(depth, max_jump_m, window_m)
+    base = FrameNoise(c, qd, qs, n, zmed, floor_radius_m=check.radius_m, surface=surf.surface)
+    if not math.isfinite(zmed):  # no valid depth at all
+        return base
+    masks = frame.masks
+    outside = (np.ones(surf.valid.shape, bool) if masks is None or masks.shape[0] == 0
+               else ~masks.any(axis=0))
+    tol = max(SUPPORT_TOL_M, 3.0 * float(base.sigma_m(zmed)))
+    found = _support(surf, outside, frame.intrinsics, check, tol)
+    if found is None:
+        return base
+    inliers, _, normal, centres = found
+    # The floor: the same disks seen along the support's normal, as the check sees a contact.
+    into = np.broadcast_to(-normal, centres.shape)
+    out = _check_batch(surf, outside, frame.intrinsics, centres, into, check,
+                       np.zeros(len(centres)))
+    keep = (out["fitted"] & (out["coverage"] >= check.min_on_mask)
+            & (out["measured_fraction"] >= check.min_measured))
+    common = dict(c_per_m=c, quant_depths_m=qd, quant_steps_m=qs, n_samples=n,
+                  median_depth_m=zmed, floor_radius_m=check.radius_m,
+                  support_pixels=int(inliers.sum()), support_normal=normal.copy(),
+                  surface=surf.surface)
+    n_keep = int(keep.sum())
+    if n_keep < MIN_FLOOR_DISKS:
+        return FrameNoise(**common)
+    order = np.argsort(centres[keep, 2], kind="stable")
+    z_sorted, p_sorted = centres[keep, 2][order], out["p95"][keep][order]
+    groups = np.array_split(np.arange(n_keep), min(n_keep // MIN_FLOOR_DISKS, MAX_FLOOR_GROUPS))
+    return FrameNoise(**common,
+                      floor_depths_m=np.array([np.median(z_sorted[g]) for g in groups]),
+                      floor_p95s_m=np.array([np.median(p_sorted[g]) for g in groups]),
+                      floor_n_disks=n_keep)
 
 
 # ---------------------------------------------------------------------------
 # the check, batched over candidates
 
 
-def _check_batch(points: np.ndarray, valid: np.ndarray, mask: np.ndarray,
-                 intrinsics: Intrinsics, centres: np.ndarray, approaches: np.ndarray,
-                 check: SealCheck, noise: FrameNoise) -> dict[str, np.ndarray]:
-    """The seal check for N contacts at once; every output is (N,) (normals (N, 3))."""
+def _check_batch(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, centres: np.ndarray,
+                 approaches: np.ndarray, check: SealCheck,
+                 floor_m: np.ndarray) -> dict[str, np.ndarray]:
+    """The seal check's measurements for N contacts at once.
+
+    Every output is (N,) (``normal`` and ``centroid`` (N, 3)); ``floor_m`` (N,)
+    is the noise floor at each contact.
+    """
     n = centres.shape[0]
     r = check.radius_m
+    nan = np.full(n, np.nan)
     out = {
-        "coverage": np.zeros(n), "valid_fraction": np.zeros(n), "p90": np.full(n, np.nan),
-        "spread": np.full(n, np.nan),
-        "tilt": np.full(n, np.nan), "normal": np.full((n, 3), np.nan),
+        "coverage": np.zeros(n), "measured_fraction": np.zeros(n), "valid_fraction": np.zeros(n),
+        "p95": nan.copy(), "spread": nan.copy(), "off_surface": nan.copy(),
+        "off_ray": nan.copy(), "tilt": nan.copy(),
+        "normal": np.full((n, 3), np.nan), "centroid": np.full((n, 3), np.nan),
         "n_fp": np.zeros(n, np.int64), "ok_geom": np.zeros(n, bool),
-        "view_deg": np.full(n, np.nan),
+        "fitted": np.zeros(n, bool), "view_deg": nan.copy(),
+        "floor": np.asarray(floor_m, dtype=np.float64).copy(),
+        "tol": np.full(n, check.residual_tol_m),
     }
-    out["sigma"] = noise.sigma_m(centres[:, 2])
-    out["tol"] = np.sqrt(check.lip_compliance_m ** 2 + (check.noise_z * out["sigma"]) ** 2)
+    out["residual"] = nan.copy()
     if n == 0:
         return out
     ring = _circle(centres, approaches, r)
     ok = np.all(ring[..., 2] > 1e-6, axis=1) & (centres[:, 2] > 1e-6)
-    sight = np.abs(np.einsum("nk,nk->n", approaches, centres)) / np.linalg.norm(centres, axis=1)
+    dist = np.linalg.norm(centres, axis=1)
+    sight = np.abs(np.einsum("nk,nk->n", approaches, centres)) / np.maximum(dist, 1e-12)
     out["view_deg"] = np.degrees(np.arccos(np.clip(sight, 0.0, 1.0)))
     ok &= out["view_deg"] <= check.max_view_deg
     safe = np.where(ok[:, None, None], ring, 1.0)
@@ -421,6 +755,7 @@ def _check_batch(points: np.ndarray, valid: np.ndarray, mask: np.ndarray,
         return out
     h, w = mask.shape
     fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    gap_limit_px_m = check.max_gap_m * intrinsics.f_px  # gap_px * z / f <= max_gap
     # Chunks of candidates whose windows share one padded size.
     order = idx[np.argsort(wu[idx] * wv[idx], kind="stable")]
     area = (wu * wv)[order]
@@ -441,7 +776,7 @@ def _check_batch(points: np.ndarray, valid: np.ndarray, mask: np.ndarray,
         num = np.einsum("nk,nk->n", a, p)[:, None, None]
         den = np.einsum("nijk,nk->nij", rays, a)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = num / den
+            t = num / den  # the disk plane's depth z at each pixel (rays have z = 1)
         hit = rays * t[..., None] - p[:, None, None, :]
         with np.errstate(invalid="ignore"):
             fp = (t > 0) & np.isfinite(t) & (np.einsum("nijk,nijk->nij", hit, hit) <= r * r)
@@ -449,18 +784,21 @@ def _check_batch(points: np.ndarray, valid: np.ndarray, mask: np.ndarray,
         ui = np.clip(uu, 0, w - 1)
         vi = np.clip(vv, 0, h - 1)
         on = fp & inside & mask[vi, ui]
-        good = on & valid[vi, ui]
+        with np.errstate(invalid="ignore"):
+            near = surf.gap_px[vi, ui] * np.where(fp, t, 0.0) <= gap_limit_px_m
+        measured = on & near
+        good = on & surf.valid[vi, ui]
         n_fp = fp.sum(axis=(1, 2))
-        n_on = on.sum(axis=(1, 2))
         n_good = good.sum(axis=(1, 2))
         with np.errstate(divide="ignore", invalid="ignore"):
-            out["coverage"][sel] = np.where(n_fp > 0, n_on / n_fp, 0.0)
-            out["valid_fraction"][sel] = np.where(n_fp > 0, n_good / n_fp, 0.0)
+            for key, what in (("coverage", on), ("measured_fraction", measured),
+                              ("valid_fraction", good)):
+                out[key][sel] = np.where(n_fp > 0, what.sum(axis=(1, 2)) / n_fp, 0.0)
         out["n_fp"][sel] = n_fp
         fit = n_good >= MIN_FIT_POINTS
         if not fit.any():
             continue
-        q = points[vi, ui] - p[:, None, None, :]  # relative to the contact: no cancellation
+        q = surf.cloud[vi, ui] - p[:, None, None, :]  # relative to the contact: no cancellation
         wgt = good.astype(np.float64)
         cnt = np.maximum(n_good, 1).astype(np.float64)
         mean = np.einsum("nij,nijk->nk", wgt, q) / cnt[:, None]
@@ -474,15 +812,33 @@ def _check_batch(points: np.ndarray, valid: np.ndarray, mask: np.ndarray,
         normal *= np.where(np.einsum("nk,nk->n", normal, p) > 0, -1.0, 1.0)[:, None]
         signed = np.einsum("nijk,nk->nij", qc, normal).reshape(len(sel), -1)
         member = good.reshape(len(sel), -1)
-        p90 = _quantile(np.where(member, np.abs(signed), np.inf), n_good, 0.9)
+        p95 = _quantile(np.where(member, np.abs(signed), np.inf), n_good, check.residual_quantile)
         signed = np.where(member, signed, np.inf)
         spread = _quantile(signed, n_good, 0.95) - _quantile(signed, n_good, 0.05)
         cosang = np.abs(np.einsum("nk,nk->n", normal, a))
         tilt = np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0)))
-        out["p90"][sel] = np.where(fit, p90, np.nan)
+        # The plane n . (x - c) = 0, c = p + mean. Along the approach the cup travels
+        # n . (c - p) / (n . a) from p to the plane; with the tilt taken at most
+        # max_tilt_deg that is -(n . (p - c)) / max(|n . a|, cos max_tilt) (> 0: p behind).
+        centroid = p + mean
+        height = -np.einsum("nk,nk->n", normal, mean)  # n . (p - c): > 0 in front
+        off = -height / np.maximum(cosang, math.cos(math.radians(check.max_tilt_deg)))
+        # Diagnostic: along the camera ray through p the plane is met at s = n . c / (n . p / |p|).
+        along = np.einsum("nk,nk->n", normal, p) / dist[sel]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.einsum("nk,nk->n", normal, centroid) / along
+        off_ray = np.where(np.abs(along) > 1e-9, dist[sel] - s, np.nan)
+        out["fitted"][sel] = fit
+        out["p95"][sel] = np.where(fit, p95, np.nan)
         out["spread"][sel] = np.where(fit, spread, np.nan)
         out["tilt"][sel] = np.where(fit, tilt, np.nan)
+        out["off_surface"][sel] = np.where(fit, off, np.nan)
+        out["off_ray"][sel] = np.where(fit, off_ray, np.nan)
         out["normal"][sel] = np.where(fit[:, None], normal, np.nan)
+        out["centroid"][sel] = np.where(fit[:, None], centroid, np.nan)
+    with np.errstate(invalid="ignore"):
+        out["residual"] = np.sqrt(np.maximum(out["p95"] ** 2 - out["floor"] ** 2, 0.0))
+    out["residual"][~out["fitted"]] = np.nan
     return out
 
 
@@ -500,13 +856,16 @@ def _quantile(values: np.ndarray, n: np.ndarray, q: float) -> np.ndarray:
 def _verdicts(out: dict[str, np.ndarray], check: SealCheck) -> tuple[np.ndarray, list[str | None]]:
     reasons: list[str | None] = []
     for i in range(out["coverage"].shape[0]):
+        fitted = bool(out["fitted"][i])
         if not out["ok_geom"][i] or out["n_fp"][i] == 0:
             reasons.append("unmeasured")
+        elif fitted and not abs(out["off_surface"][i]) <= check.max_off_surface_m:
+            reasons.append("off surface")  # NaN (a plane along the ray) fails here too
         elif out["coverage"][i] < check.min_on_mask:
             reasons.append("overhang")
-        elif out["valid_fraction"][i] < check.min_valid or not np.isfinite(out["p90"][i]):
+        elif out["measured_fraction"][i] < check.min_measured or not fitted:
             reasons.append("unmeasured")
-        elif out["p90"][i] > out["tol"][i]:
+        elif out["residual"][i] > out["tol"][i]:
             reasons.append("not flat")
         elif out["tilt"][i] > check.max_tilt_deg:
             reasons.append("tilt")
@@ -518,9 +877,12 @@ def _verdicts(out: dict[str, np.ndarray], check: SealCheck) -> tuple[np.ndarray,
 def _result(out: dict[str, np.ndarray], i: int, passed: bool, reason: str | None) -> CheckResult:
     return CheckResult(
         passed=bool(passed), reason=reason, coverage=float(out["coverage"][i]),
-        valid_fraction=float(out["valid_fraction"][i]), p90_m=float(out["p90"][i]),
-        tol_m=float(out["tol"][i]), tilt_deg=float(out["tilt"][i]),
-        sigma_noise_m=float(out["sigma"][i]), normal=out["normal"][i].copy(),
+        measured_fraction=float(out["measured_fraction"][i]),
+        valid_fraction=float(out["valid_fraction"][i]), p95_m=float(out["p95"][i]),
+        floor_m=float(out["floor"][i]), residual_m=float(out["residual"][i]),
+        tol_m=float(out["tol"][i]), off_surface_m=float(out["off_surface"][i]),
+        off_ray_m=float(out["off_ray"][i]),
+        tilt_deg=float(out["tilt"][i]), normal=out["normal"][i].copy(),
         n_footprint=int(out["n_fp"][i]), spread_m=float(out["spread"][i]),
         view_deg=float(out["view_deg"][i]),
     )
@@ -535,6 +897,25 @@ def _check_mask(frame: Frame, mask: Any) -> np.ndarray:
     return mask
 
 
+def _noise_for(frame: Frame, surf: _Surface, check: SealCheck,
+               noise: FrameNoise | None) -> FrameNoise:
+    if noise is None:
+        return _frame_noise(frame, surf, check)
+    if noise.floor_n_disks and not math.isclose(noise.floor_radius_m, check.radius_m,
+                                                rel_tol=1e-6):
+        raise ValueError(f"noise was measured with a {2e3 * noise.floor_radius_m:g} mm cup, the "
+                         f"check is for {1e3 * check.cup_diameter_m:g} mm: "
+                         "frame_noise(frame, check=check)")
+    return noise
+
+
+def _check_points(frame: Frame, surf: _Surface, mask: np.ndarray, pts: np.ndarray,
+                  app: np.ndarray, check: SealCheck, noise: FrameNoise) -> list[CheckResult]:
+    out = _check_batch(surf, mask, frame.intrinsics, pts, app, check, noise.floor_m(pts[:, 2]))
+    passed, reasons = _verdicts(out, check)
+    return [_result(out, i, passed[i], reasons[i]) for i in range(pts.shape[0])]
+
+
 def check_points(frame: Frame, mask: np.ndarray, points_m: Any, approaches: Any, *,
                  check: SealCheck | None = None, noise: FrameNoise | None = None,
                  ) -> list[CheckResult]:
@@ -543,6 +924,7 @@ def check_points(frame: Frame, mask: np.ndarray, points_m: Any, approaches: Any,
     Parameters
     ----------
     frame : Frame
+        Judged on its reference depth when it has one (:func:`judged_depth`).
     mask : (H, W) bool
         The object's mask.
     points_m : (N, 3) float, metres
@@ -552,7 +934,8 @@ def check_points(frame: Frame, mask: np.ndarray, points_m: Any, approaches: Any,
     check : SealCheck, optional
         Default ``SealCheck()`` (a 15 mm cup).
     noise : FrameNoise, optional
-        Default ``frame_noise(frame)``.
+        Default ``frame_noise(frame, check=check)``; pass it in when checking
+        many grasps on one frame (it must be measured with the same cup).
 
     Returns
     -------
@@ -571,11 +954,9 @@ def check_points(frame: Frame, mask: np.ndarray, points_m: Any, approaches: Any,
     norm = np.linalg.norm(app, axis=1, keepdims=True)
     if np.any(norm < 1e-12):
         raise ValueError("approaches must be non-zero")
-    noise = frame_noise(frame) if noise is None else noise
-    cloud, valid = _back_project(frame.depth_m, frame.intrinsics)
-    out = _check_batch(cloud, valid, mask, frame.intrinsics, pts, app / norm, check, noise)
-    passed, reasons = _verdicts(out, check)
-    return [_result(out, i, passed[i], reasons[i]) for i in range(pts.shape[0])]
+    surf = _surface(frame)
+    noise = _noise_for(frame, surf, check, noise)
+    return _check_points(frame, surf, mask, pts, app / norm, check, noise)
 
 
 def check_grasp(frame: Frame, mask: np.ndarray, point: Any, approach: Any, *,
@@ -585,18 +966,20 @@ def check_grasp(frame: Frame, mask: np.ndarray, point: Any, approach: Any, *,
     Parameters
     ----------
     frame : Frame
+        Judged on its reference depth when it has one (:func:`judged_depth`).
     mask : (H, W) bool
         The object's mask.
     point : (3,) float metres, or (2,) int pixel (u, v)
         The contact point in the camera frame, or its pixel (back-projected
-        with the frame's depth there; an invalid depth is "unmeasured").
+        with the judged depth there; an invalid depth is "unmeasured").
     approach : (3,) float
         Direction the cup travels (into the surface), camera frame.
     check : SealCheck, optional
         Default ``SealCheck()`` (a 15 mm cup); ``SealCheck.for_params(params)``
         to judge the scorer's cup.
     noise : FrameNoise, optional
-        Default ``frame_noise(frame)`` (pass it in when checking many grasps).
+        Default ``frame_noise(frame, check=check)`` (pass it in when checking
+        many grasps).
 
     Returns
     -------
@@ -618,11 +1001,10 @@ def check_grasp(frame: Frame, mask: np.ndarray, point: Any, approach: Any, *,
         h, w = frame.shape
         if not (0 <= u < w and 0 <= v < h):
             raise ValueError(f"pixel (u, v) = ({u}, {v}) is outside the {w}x{h} image")
-        z = float(frame.depth_m[v, u])
+        z = float(judged_depth(frame)[0][v, u])
         if not (math.isfinite(z) and z > 0):
             _check_mask(frame, mask)
-            return CheckResult(False, "unmeasured", math.nan, math.nan, math.nan, math.nan,
-                               math.nan, math.nan)
+            return CheckResult(False, "unmeasured")
         K = frame.intrinsics
         p = np.array([(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z])
     elif p.shape != (3,):
@@ -648,7 +1030,7 @@ class SearchResult:
         plane's own normal as approach.
     support_n_pass, any_n_pass : int
     support_best_uv, any_best_uv : (int, int) or None
-        The passing candidate with the smallest ``p90 / tol`` (pixel (u, v)).
+        The passing candidate with the smallest ``residual / tol`` (pixel (u, v)).
     support_best, any_best : CheckResult or None
     any_best_approach : (3,) float64 or None
         The approach of that "any approach" candidate.
@@ -676,8 +1058,8 @@ def _grid(mask: np.ndarray, valid: np.ndarray, max_candidates: int) -> tuple[np.
     good = mask & valid
     n = int(good.sum())
     stride = max(1, math.ceil(math.sqrt(n / max(max_candidates, 1))))
+    rows, cols = np.nonzero(good)
     while True:
-        rows, cols = np.nonzero(good)
         keep = (rows % stride == 0) & (cols % stride == 0)
         if keep.sum() <= max_candidates:
             return np.stack([rows[keep], cols[keep]], axis=1), stride
@@ -687,19 +1069,20 @@ def _grid(mask: np.ndarray, valid: np.ndarray, max_candidates: int) -> tuple[np.
 def _best(out: dict[str, np.ndarray], passed: np.ndarray) -> int | None:
     if not passed.any():
         return None
-    ratio = np.where(passed, out["p90"] / out["tol"], np.inf)
+    ratio = np.where(passed, out["residual"] / out["tol"], np.inf)
     return int(np.argmin(ratio))
 
 
 def search_object(frame: Frame, mask: np.ndarray, approach: Any, *, check: SealCheck | None = None,
                   noise: FrameNoise | None = None, max_candidates: int = 1500) -> SearchResult:
-    """Try the seal check on a grid of candidate pixels over the object.
+    """Try the seal check on a grid of candidate points over the object.
 
-    Two modes: (a) every candidate with ``approach`` (the frame's support
-    approach); (b) "any approach": a plane is fitted under the footprint of the
-    support approach, the footprint is re-projected with that plane's normal as
-    the approach and the check is run with it (its own refit decides flatness
-    and tilt).
+    The candidates are the judged surface's points on a grid over the mask's
+    valid pixels. Two modes: (a) every candidate with ``approach`` (the
+    frame's support approach); (b) "any approach": a plane is fitted under the
+    footprint of the support approach, the footprint is re-projected with that
+    plane's normal as the approach and the check is run with it (its own refit
+    decides flatness and tilt).
 
     Parameters
     ----------
@@ -718,17 +1101,23 @@ def search_object(frame: Frame, mask: np.ndarray, approach: Any, *, check: SealC
     check = SealCheck() if check is None else check
     mask = _check_mask(frame, mask)
     a = _unit(approach, "approach")
-    noise = frame_noise(frame) if noise is None else noise
-    cloud, valid = _back_project(frame.depth_m, frame.intrinsics)
-    cand, stride = _grid(mask, valid, max_candidates)
-    centres = cloud[cand[:, 0], cand[:, 1]]
+    surf = _surface(frame)
+    noise = _noise_for(frame, surf, check, noise)
+    return _search(frame, surf, mask, a, check, noise, max_candidates)
+
+
+def _search(frame: Frame, surf: _Surface, mask: np.ndarray, a: np.ndarray, check: SealCheck,
+            noise: FrameNoise, max_candidates: int) -> SearchResult:
+    cand, stride = _grid(mask, surf.valid, max_candidates)
+    centres = surf.cloud[cand[:, 0], cand[:, 1]]
+    floor = noise.floor_m(centres[:, 2])
     app = np.broadcast_to(a, centres.shape)
-    out_s = _check_batch(cloud, valid, mask, frame.intrinsics, centres, app, check, noise)
+    out_s = _check_batch(surf, mask, frame.intrinsics, centres, app, check, floor)
     pass_s, reasons_s = _verdicts(out_s, check)
     fitted = np.all(np.isfinite(out_s["normal"]), axis=1)
     # The normal faces the camera, so -normal travels into the surface.
     app_any = np.where(fitted[:, None], -out_s["normal"], app)
-    out_a = _check_batch(cloud, valid, mask, frame.intrinsics, centres, app_any, check, noise)
+    out_a = _check_batch(surf, mask, frame.intrinsics, centres, app_any, check, floor)
     pass_a, reasons_a = _verdicts(out_a, check)
 
     def uv(i: int | None) -> tuple[int, int] | None:
@@ -758,18 +1147,26 @@ def random_baseline(frame: Frame, mask: np.ndarray, approach: Any, *, n: int = 2
                     ) -> list[CheckResult]:
     """The seal check at ``n`` random valid pixels of the mask (without replacement).
 
-    Returns one :class:`CheckResult` per sampled pixel (fewer when the mask has
-    fewer valid pixels).
+    Valid in the judged depth; returns one :class:`CheckResult` per sampled
+    pixel (fewer when the mask has fewer valid pixels).
     """
-    rng = np.random.default_rng(rng)
+    check = SealCheck() if check is None else check
     mask = _check_mask(frame, mask)
-    cloud, valid = _back_project(frame.depth_m, frame.intrinsics)
-    rows, cols = np.nonzero(mask & valid)
+    a = _unit(approach, "approach")
+    surf = _surface(frame)
+    noise = _noise_for(frame, surf, check, noise)
+    return _random(frame, surf, mask, a, n, np.random.default_rng(rng), check, noise)
+
+
+def _random(frame: Frame, surf: _Surface, mask: np.ndarray, a: np.ndarray, n: int,
+            rng: np.random.Generator, check: SealCheck, noise: FrameNoise) -> list[CheckResult]:
+    rows, cols = np.nonzero(mask & surf.valid)
     if rows.size == 0:
         return []
     pick = rng.choice(rows.size, size=min(n, rows.size), replace=False)
-    points = cloud[rows[pick], cols[pick]]
-    return check_points(frame, mask, points, approach, check=check, noise=noise)
+    points = surf.cloud[rows[pick], cols[pick]]
+    return _check_points(frame, surf, mask, points, np.broadcast_to(a, points.shape), check,
+                         noise)
 
 
 # ---------------------------------------------------------------------------
@@ -778,7 +1175,11 @@ def random_baseline(frame: Frame, mask: np.ndarray, approach: Any, *, n: int = 2
 
 @dataclass(frozen=True, eq=False)
 class EvalRow:
-    """One object, one method, one parameter set: the pick and where a passing point exists."""
+    """One object, one method, one parameter set: the pick and where a passing point exists.
+
+    ``fallback`` is None when the scorer returned no grasp; ``pick_score`` is
+    the grasp's score in [0, 1] (None without a grasp).
+    """
 
     frame: str
     sensor: str
@@ -799,6 +1200,7 @@ class EvalRow:
     random_passed: int
     random_n: int
     scorer_reason: str | None = None
+    pick_score: float | None = None
 
     @property
     def search_any_passed(self) -> bool:
@@ -808,6 +1210,11 @@ class EvalRow:
     def search_support_passed(self) -> bool:
         return self.search.support_passed
 
+    @property
+    def confident(self) -> bool:
+        """The scorer returned a grasp that is not a fallback (a robot takes it)."""
+        return self.fallback is False
+
     def to_dict(self) -> dict[str, Any]:
         s = self.search
         return {
@@ -815,6 +1222,7 @@ class EvalRow:
             "label": self.label, "method": self.method, "preset": self.preset,
             "n_valid": self.n_valid, "pick_passed": self.pick_passed,
             "pick_reason": self.pick_reason, "fallback": self.fallback,
+            "pick_score": None if self.pick_score is None else round(float(self.pick_score), 6),
             "pick_uv": None if self.pick_uv is None else list(self.pick_uv),
             "pick_point_m": _vec(self.pick_point_m),
             "pick_approach": _vec(self.pick_approach),
@@ -847,7 +1255,8 @@ class Evaluation:
     rows : tuple of EvalRow
         One per evaluated object, method and parameter set.
     frames : tuple of dict
-        Per frame: name, sensor, objects evaluated and skipped, noise model.
+        Per frame: name, sensor, judged surface, objects evaluated and
+        skipped, noise (floor and diagnostic model).
     notes : tuple of str
         One line per skipped frame or object group.
     seconds : float
@@ -914,12 +1323,15 @@ def evaluate_frames(
 ) -> Evaluation:
     """Score frames with the project's scorer and judge every pick with the seal check.
 
+    The scorer sees the frame as it is (it never reads ``depth_ref_m``); the
+    judge reads the reference depth when the frame carries one.
+
     Parameters
     ----------
     paths_or_frames : sequence of path or Frame
         Frames with instance masks; a frame without masks is skipped with a note
         (its masks would come from the scorer's own segmenter), so is every
-        object with fewer than 200 valid pixels (counted in a note).
+        object with fewer than 200 valid (judged) pixels (counted in a note).
     methods : sequence of str
         Scoring methods (``geosuction.METHODS`` keys).
     params : ScoringParams or mapping name -> ScoringParams, optional
@@ -947,6 +1359,8 @@ def evaluate_frames(
         param_sets = {"params": params}
     else:
         param_sets = dict(params)
+    if not param_sets:
+        raise ValueError("params must hold at least one parameter set")
     for name, p in param_sets.items():
         if not isinstance(p, ScoringParams):
             raise ValueError(f"params[{name!r}] must be a ScoringParams, got {type(p).__name__}")
@@ -965,20 +1379,21 @@ def evaluate_frames(
             if progress is not None:
                 progress(i + 1, total, name)
             continue
-        noise = frame_noise(frame)
-        _, valid = _back_project(frame.depth_m, frame.intrinsics)
-        n_valid = (frame.masks & valid[None]).sum(axis=(1, 2))
+        surf = _surface(frame)
+        noises: dict[SealCheck, FrameNoise] = {}
+        n_valid = (frame.masks & surf.valid[None]).sum(axis=(1, 2))
         keep = [k for k in range(frame.masks.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
         small = [k for k in range(frame.masks.shape[0]) if n_valid[k] < MIN_VALID_PIXELS]
         if small:
             notes.append(f"{name}: {len(small)} object(s) skipped with fewer than "
                          f"{MIN_VALID_PIXELS} valid pixels (indices {', '.join(map(str, small))})")
-        frames_info.append({"frame": name, "sensor": sensor, "n_objects": len(keep),
-                            "n_skipped_small": len(small), "noise": noise.to_dict()})
         scored: list[tuple[str, ScoringParams, Any]] = []  # params may hold dicts: not hashable
         searches: dict[tuple, tuple[SearchResult, int, int]] = {}
         for pname, p in param_sets.items():
             check = SealCheck.for_params(p)
+            if check not in noises:
+                noises[check] = _frame_noise(frame, surf, check)
+            noise = noises[check]
             for m in methods:
                 res = next((r for sm, sp, r in scored if sm == m and sp == p), None)
                 if res is None:  # an identical parameter set is scored once
@@ -990,10 +1405,10 @@ def evaluate_frames(
                     mask = frame.masks[k]
                     skey = (k, check, tuple(np.round(support, 9)))
                     if skey not in searches:
-                        search = search_object(frame, mask, support, check=check, noise=noise,
-                                               max_candidates=max_candidates)
-                        rnd = random_baseline(frame, mask, support, n=n_random, check=check,
-                                              noise=noise, rng=_object_rng(rng, name, k))
+                        search = _search(frame, surf, mask, _unit(support, "support approach"),
+                                         check, noise, max_candidates)
+                        rnd = _random(frame, surf, mask, _unit(support, "support approach"),
+                                      n_random, _object_rng(rng, name, k), check, noise)
                         searches[skey] = (search, sum(r.passed for r in rnd), len(rnd))
                     search, r_pass, r_n = searches[skey]
                     obj = by_index.get(k)
@@ -1005,14 +1420,19 @@ def evaluate_frames(
                             "no grasp", None, None, None, None, None, search, support, r_pass, r_n,
                             scorer_reason=why))
                         continue
-                    pick = check_grasp(frame, mask, np.asarray(g.point_m), np.asarray(g.approach),
-                                       check=check, noise=noise)
+                    point = np.asarray(g.point_m, dtype=np.float64)
+                    app = _unit(g.approach, "grasp approach")
+                    pick = _check_points(frame, surf, mask, point[None], app[None], check,
+                                         noise)[0]
                     rows.append(EvalRow(
                         name, sensor, k, _label(frame, k), m, pname, int(n_valid[k]), pick.passed,
                         pick.reason, bool(g.fallback), (int(g.pixel_uv[0]), int(g.pixel_uv[1])),
-                        np.asarray(g.point_m, dtype=np.float64).copy(),
-                        np.asarray(g.approach, dtype=np.float64).copy(), pick, search, support,
-                        r_pass, r_n))
+                        point.copy(), np.asarray(g.approach, dtype=np.float64).copy(), pick,
+                        search, support, r_pass, r_n, pick_score=float(g.score)))
+        first = noises[SealCheck.for_params(next(iter(param_sets.values())))]
+        frames_info.append({"frame": name, "sensor": sensor, "surface": surf.surface,
+                            "n_objects": len(keep), "n_skipped_small": len(small),
+                            "noise": first.to_dict()})
         if progress is not None:
             progress(i + 1, total, name)
     return Evaluation(tuple(rows), tuple(frames_info), tuple(notes), time.perf_counter() - t_start)
@@ -1043,6 +1463,8 @@ def _group_table(rows: Sequence[EvalRow], key: Callable[[EvalRow], tuple]) -> li
     table = []
     for k, rs in groups.items():
         reachable = [r for r in rs if r.search.any_passed]
+        confident = [r for r in rs if r.fallback is False]
+        fallback = [r for r in rs if r.fallback is True]
         table.append({
             "key": list(k),
             "objects": len(rs),
@@ -1051,22 +1473,55 @@ def _group_table(rows: Sequence[EvalRow], key: Callable[[EvalRow], tuple]) -> li
             "search_support": _rate(sum(r.search.support_passed for r in rs), len(rs)),
             "picks_pass_where_reachable": _rate(sum(r.pick_passed for r in reachable),
                                                 len(reachable)),
-            "fallbacks_where_reachable": sum(bool(r.fallback) for r in reachable),
-            "fallbacks": sum(bool(r.fallback) for r in rs),
+            "confident_pass": _rate(sum(r.pick_passed for r in confident), len(confident)),
+            "fallback_pass": _rate(sum(r.pick_passed for r in fallback), len(fallback)),
+            "confident_off_surface": sum(r.pick_reason == "off surface" for r in confident),
+            "fallbacks": len(fallback),
+            "fallbacks_where_reachable": _rate(sum(r.fallback is True for r in reachable),
+                                               len(reachable)),
+            "no_grasp": sum(r.fallback is None for r in rs),
             "fail_reasons": dict(Counter(r.pick_reason for r in rs if not r.pick_passed)),
         })
     return table
 
 
+def _reliability(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """Per (preset, method): picks (with a grasp) binned by score, and how many pass."""
+    groups: dict[tuple, list[EvalRow]] = defaultdict(list)
+    for r in rows:
+        if r.pick_score is not None:
+            groups[(r.preset, r.method)].append(r)
+    edges = SCORE_BINS
+    out = []
+    for key, rs in groups.items():
+        scores = np.array([r.pick_score for r in rs], dtype=np.float64)
+        # bins [lo, hi), the last one [lo, 1]
+        which = np.clip(np.searchsorted(edges, scores, side="right") - 1, 0, len(edges) - 2)
+        bins = []
+        for b in range(len(edges) - 1):
+            members = [r for r, w in zip(rs, which) if w == b]
+            bins.append({"score_min": edges[b], "score_max": edges[b + 1],
+                         **_rate(sum(r.pick_passed for r in members), len(members)),
+                         "fallbacks": sum(bool(r.fallback) for r in members)})
+        out.append({"key": list(key), "bins": bins})
+    return out
+
+
 def summarise(evaluation: Evaluation | Sequence[EvalRow]) -> dict[str, Any]:
     """Tables of an evaluation (plain dicts, JSON-ready).
 
-    ``methods``: per (preset, method), picks passing the check over all objects
-    and over the objects where the "any approach" search finds a passing point
-    (Wilson 95 % intervals), fallbacks among those; ``frames`` and ``sensors``:
-    the same per frame and per sensor; ``random``: per (preset, sensor) and in
-    total, the fraction of random valid mask pixels passing with the support
-    approach (each object counted once per preset, not once per method).
+    ``methods``: per (preset, method), picks passing the check over all
+    objects and over the objects where the "any approach" search finds a
+    passing point; confident picks (a grasp that is not a fallback) passing,
+    fallbacks passing, confident picks off the surface, fallbacks among the
+    objects where the search finds a point, objects without a grasp, failure
+    reasons (rates as k/n with Wilson 95 % intervals). ``reliability``: per
+    (preset, method), picks binned by grasp score (:data:`SCORE_BINS`) and
+    how many of each bin pass. ``frames`` and ``sensors``: the method table
+    per frame and per sensor; ``random``: per (preset, sensor) and in total,
+    the fraction of random valid mask pixels passing with the support approach
+    (each object counted once per preset, not once per method); ``noise``: per
+    frame, the judged surface, the noise floor and the diagnostic model.
     """
     if isinstance(evaluation, Evaluation):
         rows, frames, notes = evaluation.rows, evaluation.frames, evaluation.notes
@@ -1074,6 +1529,7 @@ def summarise(evaluation: Evaluation | Sequence[EvalRow]) -> dict[str, Any]:
         rows, frames, notes = tuple(evaluation), (), ()
     out: dict[str, Any] = {
         "methods": _group_table(rows, lambda r: (r.preset, r.method)),
+        "reliability": _reliability(rows),
         "frames": _group_table(rows, lambda r: (r.preset, r.method, r.frame)),
         "sensors": _group_table(rows, lambda r: (r.preset, r.method, r.sensor)),
     }
@@ -1093,6 +1549,7 @@ def summarise(evaluation: Evaluation | Sequence[EvalRow]) -> dict[str, Any]:
     out["counts"] = {
         "frames_evaluated": n_frames,
         "frames_skipped": len(frames) - n_frames,
+        "frames_with_reference_depth": sum(f.get("surface") == "reference" for f in frames),
         "objects_evaluated": sum(f.get("n_objects", 0) for f in frames),
         "objects_skipped_small": sum(f.get("n_skipped_small", 0) for f in frames),
     }
@@ -1107,54 +1564,123 @@ def _fmt_rate(r: dict[str, Any]) -> str:
     return f"{r['k']}/{r['n']} {100 * r['rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]"
 
 
+def _fmt_short(r: dict[str, Any]) -> str:
+    return "-" if not r["n"] else f"{r['k']}/{r['n']} {100 * r['rate']:.0f}%"
+
+
+def _table(header: Sequence[str], body: Sequence[Sequence[str]], n_left: int) -> list[str]:
+    """Aligned text rows: the first ``n_left`` columns left-aligned, the rest right."""
+    widths = [max([len(h)] + [len(row[i]) for row in body]) for i, h in enumerate(header)]
+
+    def line(cells: Sequence[str]) -> str:
+        return "  ".join(c.ljust(w) if i < n_left else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    return [line(header)] + [line(row) for row in body]
+
+
+def _reasons(t: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(t["fail_reasons"].items())) or "-"
+
+
 def format_summary(summary: dict[str, Any]) -> str:
-    """The tables of :func:`summarise` as plain text."""
+    """The tables of :func:`summarise` as plain text (columns sized to their contents)."""
     lines: list[str] = []
     c = summary.get("counts")
     if c and (c["frames_evaluated"] or c["frames_skipped"]):
         lines.append(f"frames: {c['frames_evaluated']} evaluated, {c['frames_skipped']} skipped; "
                      f"objects: {c['objects_evaluated']} evaluated, {c['objects_skipped_small']} "
-                     f"skipped (< {MIN_VALID_PIXELS} valid px)")
+                     f"skipped (fewer than {MIN_VALID_PIXELS} valid pixels); judged on a "
+                     f"reference depth: {c.get('frames_with_reference_depth', 0)} frame(s), on "
+                     "the raw depth: the others")
         lines.append("")
-    head = (f"{'preset':<8} {'method':<7} {'obj':>4} {'reachable (any)':>20} "
-            f"{'reach (support)':>20} {'picks pass':>20} {'picks pass | reachable':>22} "
-            f"{'fallb|reach':>11}  fail reasons")
-    lines.append("Picks judged by the seal check (k/n rate [Wilson 95%])")
-    lines.append(head)
-    for t in summary["methods"]:
-        preset_name, method = t["key"]
-        reasons = ", ".join(f"{k} {v}" for k, v in sorted(t["fail_reasons"].items()))
-        lines.append(f"{preset_name:<8} {method:<7} {t['objects']:>4} "
-                     f"{_fmt_rate(t['search_any']):>20} "
-                     f"{_fmt_rate(t['search_support']):>20} {_fmt_rate(t['picks_pass']):>20} "
-                     f"{_fmt_rate(t['picks_pass_where_reachable']):>22} "
-                     f"{t['fallbacks_where_reachable']:>11}  {reasons}")
-    for title, key, width in (("Per sensor", "sensors", 22), ("Per frame", "frames", 34)):
+    methods = sorted(summary["methods"], key=lambda t: tuple(t["key"]))
+    lines.append("Picks judged by the seal check, per preset and method "
+                 "(passing/total, rate, Wilson 95% interval)")
+    lines += _table(
+        ["preset", "method", "objects", "search finds a passing point", "picks pass",
+         "picks pass where the search finds a point", "fallbacks where the search finds a point"],
+        [[*t["key"], str(t["objects"]), _fmt_rate(t["search_any"]), _fmt_rate(t["picks_pass"]),
+          _fmt_rate(t["picks_pass_where_reachable"]), _fmt_rate(t["fallbacks_where_reachable"])]
+         for t in methods], 2)
+    lines.append("")
+    lines.append("Confident picks (a grasp that is not a fallback) against fallbacks")
+    lines += _table(
+        ["preset", "method", "confident picks pass", "confident picks off the surface",
+         "fallback picks pass", "objects with no grasp", "failure reasons"],
+        [[*t["key"], _fmt_rate(t["confident_pass"]), str(t["confident_off_surface"]),
+          _fmt_rate(t["fallback_pass"]), str(t["no_grasp"]), _reasons(t)] for t in methods], 2)
+    rel = sorted(summary.get("reliability", []), key=lambda t: tuple(t["key"]))
+    if rel:
+        lines.append("")
+        lines.append("Reliability: picks passing per grasp-score bin (passing/picks, rate)")
+        bins = rel[0]["bins"]
+        lines += _table(
+            ["preset", "method"] + [f"score {b['score_min']:.2f}-{b['score_max']:.2f}"
+                                    for b in bins],
+            [[*t["key"]] + [_fmt_short(b) for b in t["bins"]] for t in rel], 2)
+    for title, key, what in (("Per sensor", "sensors", "sensor"), ("Per frame", "frames", "frame")):
         lines.append("")
         lines.append(title)
-        lines.append(f"{'preset':<8} {'method':<7} {title.split()[1]:<{width}} {'obj':>4} "
-                     f"{'reachable (any)':>20} {'picks pass':>20} {'picks pass | reachable':>22}")
-        for t in sorted(summary[key], key=lambda t: (t["key"][0], t["key"][2], t["key"][1])):
-            preset_name, method, what = t["key"]
-            lines.append(f"{preset_name:<8} {method:<7} {what:<{width}} {t['objects']:>4} "
-                         f"{_fmt_rate(t['search_any']):>20} {_fmt_rate(t['picks_pass']):>20} "
-                         f"{_fmt_rate(t['picks_pass_where_reachable']):>22}")
+        lines += _table(
+            ["preset", "method", what, "objects", "search finds a passing point", "picks pass",
+             "confident picks pass", "fallbacks"],
+            [[*t["key"], str(t["objects"]), _fmt_rate(t["search_any"]),
+              _fmt_rate(t["picks_pass"]), _fmt_rate(t["confident_pass"]), str(t["fallbacks"])]
+             for t in sorted(summary[key], key=lambda t: (t["key"][0], t["key"][2],
+                                                          t["key"][1]))], 3)
     lines.append("")
     lines.append("Random valid mask pixels passing with the support approach (baseline)")
-    for t in summary["random"]:
-        lines.append(f"{t['key'][0]:<8} {t['key'][1]:<30} {_fmt_rate(t)}")
+    lines += _table(["preset", "sensor", "random pixels pass"],
+                    [[*t["key"], _fmt_rate(t)] for t in summary["random"]], 2)
     if summary.get("noise"):
         lines.append("")
-        lines.append("Depth noise model sigma(z) = max(c z^2, q(z)/sqrt(12)), at the median depth")
-        lines.append(f"{'frame':<34} {'c (1/m)':>9} {'z (m)':>7} {'sigma (mm)':>10} {'q (mm)':>8}")
-        for n in summary["noise"]:
-            lines.append(f"{n['frame']:<34} {n['c_per_m']:>9.5f} {n['median_depth_m']:>7.3f} "
-                         f"{n['sigma_at_median_mm']:>10.3f} {n['quant_step_at_median_mm']:>8.4f}")
+        lines.append("Noise floor: residual p95 of cup-sized disks on the flat support (over its "
+                     "depths), and at the frame's median depth; diagnostic sigma(z) = "
+                     "max(c z^2, q(z)/sqrt(12)) there")
+
+        def mm(x: float | None, fmt: str = ".3f") -> str:
+            return "-" if x is None else format(x, fmt)
+
+        def span(xs: Sequence[float], fmt: str) -> str:
+            if not xs:
+                return "none"
+            lo, hi = min(xs), max(xs)
+            return format(lo, fmt) if lo == hi else f"{lo:{fmt}}-{hi:{fmt}}"
+
+        lines += _table(
+            ["frame", "judged surface", "support (px)", "disks", "floor p95 (mm)",
+             "over depths (m)", "median depth (m)", "floor there (mm)", "sigma there (mm)",
+             "q there (mm)"],
+            [[n["frame"], n["surface"], str(n["support_pixels"]), str(n["floor_n_disks"]),
+              span(n["floor_p95s_mm"], ".2f"), span(n["floor_depths_m"], ".2f"),
+              mm(n["median_depth_m"], ".2f"), mm(n["floor_at_median_mm"], ".2f"),
+              mm(n["sigma_at_median_mm"], ".2f"), mm(n["quant_step_at_median_mm"], ".2f")]
+             for n in summary["noise"]], 2)
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------
 # failure overlays
+
+
+def _overlay_text(row: EvalRow, check: SealCheck) -> list[str]:
+    """The header lines of a failure overlay."""
+    text = [f"{row.frame} obj{row.object} {row.method}/{row.preset}: {row.pick_reason}"
+            + ("" if row.pick_score is None else f" (score {row.pick_score:.2f}"
+               + (", fallback)" if row.fallback else ", confident)"))]
+    p = row.pick
+    if p is not None:
+        text.append(f"off surface {1e3 * p.off_surface_m:+.1f} mm (max "
+                    f"{1e3 * check.max_off_surface_m:g})  on mask {p.coverage:.2f}  measured "
+                    f"{p.measured_fraction:.2f} (min {check.min_measured:g})  "
+                    f"view {p.view_deg:.0f} deg")
+        text.append(f"residual p95 {1e3 * p.p95_m:.2f} mm, floor {1e3 * p.floor_m:.2f}, "
+                    f"without it {1e3 * p.residual_m:.2f} (max {1e3 * p.tol_m:.2f})  "
+                    f"tilt {p.tilt_deg:.1f} deg (max {check.max_tilt_deg:g})")
+    elif row.scorer_reason:
+        text.append(f"scorer: {row.scorer_reason}"[:90])
+    return text
 
 
 def failure_overlay(frame: Frame, row: EvalRow, *, check: SealCheck | None = None,
@@ -1164,13 +1690,13 @@ def failure_overlay(frame: Frame, row: EvalRow, *, check: SealCheck | None = Non
     The object's crop (enlarged to at least ``min_height`` rows) with its mask
     outline (white), the pick's footprint (red), the best passing search point's
     footprint (green: with the support approach if one passes, else the
-    any-approach one) and the reason in a header.
+    any-approach one) and the reason and measurements in a header.
     """
     import cv2
 
     check = SealCheck() if check is None else check
     mask = frame.masks[row.object]
-    cloud, valid = _back_project(frame.depth_m, frame.intrinsics)
+    cloud, valid = _back_project(judged_depth(frame)[0], frame.intrinsics)
     on = mask & valid
     z = float(np.median(cloud[..., 2][on])) if on.any() else 1.0
     margin = int(max(20, 2 * check.cup_diameter_m * frame.intrinsics.f_px / z))
@@ -1212,17 +1738,12 @@ def failure_overlay(frame: Frame, row: EvalRow, *, check: SealCheck | None = Non
         draw(cloud[best_uv[1], best_uv[0]], best_app, (40, 220, 40))
     if row.pick_point_m is not None:
         draw(row.pick_point_m, row.pick_approach, (255, 40, 40))
-    p = row.pick
-    text = [f"{row.frame} obj{row.object} {row.method}/{row.preset}: {row.pick_reason}"]
-    if p is not None:
-        text.append(f"cover {p.coverage:.2f} valid {p.valid_fraction:.2f} "
-                    f"p90 {1e3 * p.p90_m:.2f}/{1e3 * p.tol_m:.2f} mm tilt {p.tilt_deg:.1f} deg "
-                    f"view {p.view_deg:.0f} deg" + (" fallback" if row.fallback else ""))
-    elif row.scorer_reason:
-        text.append(f"scorer: {row.scorer_reason}"[:90])
-    text.append("green: best passing search point" if best_uv is not None
-                else "no passing point found by the search")
-    bar = np.full((18 * len(text) + 8, max(img.shape[1], 560), 3), 30, np.uint8)
+    text = _overlay_text(row, check)
+    text.append("red: the pick's cup footprint; green: best passing search point" if
+                best_uv is not None else "red: the pick's cup footprint; no passing point found "
+                "by the search")
+    width = max(img.shape[1], 8 * max(len(t) for t in text) + 12)
+    bar = np.full((18 * len(text) + 8, width, 3), 30, np.uint8)
     for i, line in enumerate(text):
         cv2.putText(bar, line, (6, 18 * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (240, 240, 240), 1, cv2.LINE_AA)
