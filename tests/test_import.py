@@ -123,3 +123,99 @@ def test_the_fuzzer_runs_from_the_checkout():
     usage = subprocess.run([sys.executable, "-m", "tools.fuzz", "--help"], capture_output=True,
                            text=True, cwd=ROOT, timeout=120)
     assert usage.returncode == 0 and usage.stdout.startswith("usage: python -m tools.fuzz")
+
+
+# ---------------------------------------------------------------- docs/architecture.md is true
+
+#: Packages an optional extra brings: no module of a core layer imports one, anywhere in its code.
+OPTIONAL = {"open3d", "torch", "transformers", "google", "PIL", "pyrealsense2", "rtde_control",
+            "rtde_receive", "rtde_io", "matplotlib", "dask", "distributed"}
+
+
+def _documented_layers() -> tuple[list[tuple[str, list[str]]], set[str]]:
+    """The layers block of docs/architecture.md: ``[(layer, modules)]`` top to bottom, and the
+    layers it marks core."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = text.split("```text\n# layers", 1)[1].split("```", 1)[0]
+    layers, core = [], set()
+    for line in block.splitlines()[1:]:
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        name, _, mods = line.partition(":")
+        name = name.strip()
+        if name.endswith("*"):
+            name = name[:-1]
+            core.add(name)
+        layers.append((name, mods.split()))
+    return layers, core
+
+
+def _top_level_modules() -> set[str]:
+    src = ROOT / "src" / "geosuction"
+    return ({p.stem for p in src.glob("*.py")}
+            | {p.parent.name for p in src.glob("*/__init__.py")})
+
+
+def _imports() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """For each top-level module: the other top-level modules and the external top-level packages
+    it imports anywhere (function-level imports included, as import-linter counts them)."""
+    import ast
+
+    src = ROOT / "src" / "geosuction"
+    mods = _top_level_modules()
+    inner: dict[str, set[str]] = {m: set() for m in mods}
+    outer: dict[str, set[str]] = {m: set() for m in mods}
+    for path in src.rglob("*.py"):
+        parts = path.relative_to(src).parts
+        me = parts[0].removesuffix(".py")
+        package = list(parts[:-1])
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    first, _, rest = a.name.partition(".")
+                    if first == "geosuction":
+                        inner[me].add(rest.partition(".")[0] or "__init__")
+                    else:
+                        outer[me].add(first)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level == 0:
+                    first, _, rest = (node.module or "").partition(".")
+                    if first != "geosuction":
+                        outer[me].add(first)
+                        continue
+                    base = [rest.partition(".")[0]] if rest else []
+                else:
+                    base = package[:len(package) - (node.level - 1)]
+                    base += (node.module or "").split(".") if node.module else []
+                if base:
+                    inner[me].add(base[0])
+                else:  # from geosuction import X / from .. import X at the root
+                    inner[me].update(a.name if a.name in mods else "__init__" for a in node.names)
+    for m in mods:
+        inner[m].discard(m)
+    return inner, outer
+
+
+def test_architecture_lists_every_top_level_module_once():
+    layers, core = _documented_layers()
+    listed = [m for _, mods in layers for m in mods]
+    assert sorted(listed) == sorted(set(listed)), "a module is listed twice"
+    assert set(listed) == _top_level_modules(), (
+        f"not documented: {sorted(_top_level_modules() - set(listed))}; "
+        f"documented but absent: {sorted(set(listed) - _top_level_modules())}")
+    assert core and core <= {name for name, _ in layers}
+
+
+def test_every_import_follows_the_documented_layers():
+    """A module imports only modules of its own layer and of the layers below it (the rule
+    docs/architecture.md states), and no core module imports an optional package."""
+    layers, core = _documented_layers()
+    rank = {m: i for i, (_, mods) in enumerate(layers) for m in mods}
+    layer_of = {m: name for name, mods in layers for m in mods}
+    inner, outer = _imports()
+    upward = sorted(f"{a} ({layer_of[a]}) imports {b} ({layer_of[b]})"
+                    for a, targets in inner.items() for b in targets if rank[b] < rank[a])
+    assert not upward, upward
+    heavy = sorted(f"{m} imports {sorted(outer[m] & OPTIONAL)}" for m in rank
+                   if layer_of[m] in core and outer[m] & OPTIONAL)
+    assert not heavy, heavy
