@@ -220,9 +220,10 @@ def test_importing_geosuction_or_synth_does_not_import_open3d():
 
 
 def test_missing_open3d_raises_a_helpful_import_error():
+    # Without the sim extra the import itself fails politely (geosuction.synth._require).
     code = ("import sys; sys.modules['open3d'] = None\n"
-            "from geosuction.synth import render_scene, compose_scene\n"
-            "try:\n    render_scene(compose_scene(1, rng=0))\n"
+            "try:\n    from geosuction.synth import render_scene, compose_scene\n"
+            "    render_scene(compose_scene(1, rng=0))\n"
             "except ImportError as e:\n    print(e)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "pip install 'geosuction[sim]'" in out.stdout

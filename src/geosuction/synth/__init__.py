@@ -3,7 +3,10 @@
 The paper's conditions (:func:`compose_scene`, :func:`single_carton_scene`: a
 D455 looking down at a belt) and the field suite's (:func:`field_scene`:
 oblique, close-range D435 views of tabletops and belts, and
-:mod:`~geosuction.synth.mask_errors` for realistic mask errors).
+:mod:`~geosuction.synth.mask_errors` for realistic mask errors), and
+see-through or specular targets (:func:`material_scene`, :func:`material_suite`;
+objects marked ``SceneObject(..., material="transparent")`` or ``"specular"``,
+measured as :class:`MaterialModel` says).
 
 Rendering and ray casting use Open3D's ``RaycastingScene``. The package is
 importable only with the ``sim`` extra: without ``open3d`` installed,
@@ -19,6 +22,7 @@ is rendered (the import checks that it is installed, not that it loads).
 from . import _require  # noqa: F401  (first: without the sim extra this raises ImportError)
 from .camera import (
     DepthNoiseModel,
+    MaterialModel,
     apply_depth_noise,
     axial_sigma_m,
     d435_intrinsics,
@@ -33,11 +37,12 @@ from .cartons import (
     make_distractor,
     rest_on_conveyor,
 )
-from .field import field_scene
+from .field import field_scene, material_scene, material_suite
 from .mask_errors import MASK_ERRORS, bleed_mask, dilate_mask, erode_mask, jitter_mask, random_mask_error
 from .mesh import Mesh
 from .raycast import MeshRaycaster, require_open3d
 from .scene import (
+    MATERIALS,
     CleanRender,
     Scene,
     SceneObject,
@@ -55,8 +60,10 @@ __all__ = [
     "LEVELS",
     "CartonSpec",
     "MASK_ERRORS",
+    "MATERIALS",
     "CleanRender",
     "DepthNoiseModel",
+    "MaterialModel",
     "Mesh",
     "MeshRaycaster",
     "Scene",
@@ -75,6 +82,8 @@ __all__ = [
     "look_at_pose",
     "make_carton",
     "make_distractor",
+    "material_scene",
+    "material_suite",
     "noisy_frame",
     "random_mask_error",
     "render_clean",
