@@ -955,8 +955,8 @@ def test_a_file_name_that_is_not_utf8_scores(tmp_path):
 
 # ---------------------------------------------------------------- decoded size and work (defect 5)
 
-def _claimed(path: Path, h: int, w: int, masks: tuple[tuple[int, ...], Any] | None = None,
-             full_masks: int = 0) -> Path:
+def _claimed(path: Path, h: int, w: int,
+             masks: tuple[tuple[int, ...], object] | None = None) -> Path:
     """A small file whose headers claim an (h, w) frame: every member's stream holds only its
     .npy header (so it is refused before inflating, or reported truncated)."""
     entries = []

@@ -53,9 +53,9 @@ import concurrent.futures as cf
 import dataclasses
 import functools
 import glob
+import json
 import logging
 import multiprocessing
-import json
 import os
 import stat
 import zlib

@@ -69,11 +69,11 @@ __all__ = [
     "REDACTED",
     "RETRY_CODES",
     "build_prompt",
-    "redact",
     "build_request",
     "detect_boxes",
     "make_client",
     "parse_boxes",
+    "redact",
     "send_request",
 ]
 
