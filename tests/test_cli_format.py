@@ -3,17 +3,18 @@ help, detect's warnings."""
 
 from __future__ import annotations
 
+import itertools
 import re
 
 import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from tools.analytic import Box, Plane, make_frame
 
 from geosuction import Intrinsics, write_frame
 from geosuction.cli import VERSION_OF, cli, versions
 from geosuction.cli._table import MAX_NAME, ResultTable, ellipsize
-from tools.analytic import Box, Plane, make_frame
 
 from .test_overlay import scene
 
@@ -29,7 +30,7 @@ def _check_columns(table: ResultTable, lines: list[str]) -> None:
     """Every column of every line sits in its span, with spaces between the spans."""
     spans = table.spans
     for line in lines:
-        for (a, b), (c, _) in zip(spans, spans[1:]):
+        for (a, b), (c, _) in itertools.pairwise(spans):
             assert line[b:c].strip() == "", (line, b, c)  # the separator is blank
 
 

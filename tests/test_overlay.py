@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -104,7 +106,7 @@ def test_caption_and_legend_strips_with_the_colour_scale(h, w):
 
 def test_sizes_grow_with_the_resolution_and_stay_legible_when_small():
     styles = [overlay_style((h, w)) for h, w in SIZES]
-    for small, big in zip(styles, styles[1:]):
+    for small, big in itertools.pairwise(styles):
         assert big.font_scale >= small.font_scale and big.line_h_px >= small.line_h_px
         assert big.line_px >= small.line_px and big.ring_min_px >= small.ring_min_px
     assert styles[-1].font_scale > 2.5 * styles[2].font_scale > styles[0].font_scale
@@ -130,7 +132,7 @@ def test_each_object_is_labelled_in_its_colour(h, w):
 
 
 def test_the_caption_names_frame_method_preset_and_counts():
-    frame, result = scene(240, 320)
+    _frame, result = scene(240, 320)
     text = default_caption(result, "bin_frame_07")
     assert "bin_frame_07" in text and "sobel" in text and "preset default" in text
     assert "3 objects: 1 pick, 1 fallback, 1 no grasp" in text

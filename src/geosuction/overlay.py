@@ -89,16 +89,16 @@ def overlay_style(shape: tuple[int, ...]) -> OverlayStyle:
         raise ValueError(f"image must be at least 1x1, got {w}x{h}")
     short = min(h, w)
     font_scale = max(0.4, short / 1000.0)
-    text_px = max(1, int(round(font_scale * 1.4)))
+    text_px = max(1, round(font_scale * 1.4))
     (_, th), base = cv2.getTextSize("Ag", _FONT, font_scale, text_px)
-    pad = max(2, int(round(3 * font_scale)))
+    pad = max(2, round(3 * font_scale))
     return OverlayStyle(
         font_scale=font_scale,
         text_px=text_px,
-        line_px=max(2, int(round(short / 250))),
-        outline_px=max(1, int(round(short / 500))),
-        ring_min_px=max(6, int(round(short / 60))),
-        dot_px=max(2, int(round(short / 200))),
+        line_px=max(2, round(short / 250)),
+        outline_px=max(1, round(short / 500)),
+        ring_min_px=max(6, round(short / 60)),
+        dot_px=max(2, round(short / 200)),
         pad_px=pad,
         line_h_px=th + base + 2 * pad,
     )
@@ -399,7 +399,7 @@ def _draw_legend(img: np.ndarray, st: OverlayStyle, s_min: float, top: int | Non
                 if y1 > y0 and x1 > gx:
                     img[y0:y1, gx:x1] = bar[y0 - by:y1 - by, : x1 - gx]
                 # the s_min tick drawn on the bar (the next item names it)
-                tx = gx + int(round(s_min * (bar_w - 1)))
+                tx = gx + round(s_min * (bar_w - 1))
                 cv2.line(img, (tx, by - 2), (tx, by + bar.shape[0] + 1), WHITE,
                          max(1, st.line_px // 2))
             elif kind == "ring":
@@ -572,7 +572,7 @@ def draw_overlay(frame: Frame, result: FrameResult, *, alpha: float = 0.6,
             labels.append((text, colour, anchor[0], anchor[1], r))
             continue
         u, v = (int(x) for x in g.pixel_uv)
-        r_px = int(round(cup_r * f_px / max(float(g.point_m[2]), 1e-3)))
+        r_px = round(cup_r * f_px / max(float(g.point_m[2]), 1e-3))
         r = max(st.ring_min_px, r_px)
         _ring(out, (u, v), r, colour, st)
         labels.append((text, colour, u, v, r))
@@ -591,7 +591,7 @@ def shrink_to_width(image: np.ndarray, width_px: int) -> np.ndarray:
     h, w = image.shape[:2]
     if w <= width_px:
         return image
-    new_h = max(1, int(round(h * width_px / w)))
+    new_h = max(1, round(h * width_px / w))
     return cv2.resize(image, (int(width_px), new_h), interpolation=cv2.INTER_AREA)
 
 
@@ -639,7 +639,7 @@ def contact_sheet(images: Sequence[np.ndarray], captions: Sequence[str], *,
             raise ValueError(f"images must be (H, W, 3) uint8, got {a.shape} {a.dtype}")
         h, w = a.shape[:2]
         scale = tile_width_px / w
-        tiles.append(cv2.resize(a, (tile_width_px, max(1, int(round(h * scale)))),
+        tiles.append(cv2.resize(a, (tile_width_px, max(1, round(h * scale))),
                                 interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR))
     tile_h = max(t.shape[0] for t in tiles)
     gap = max(4, tile_width_px // 60)
