@@ -169,7 +169,7 @@ def test_to_ros_pose_round_trips_both_frames_and_names_them():
     assert to_ros_pose(no_base)["camera"]["header"]["frame_id"] == "camera"
 
 
-def test_ros_pose_in_the_json_result_matches_its_matrices(plane_frame):
+def test_ros_pose_in_the_json_result_matches_its_matrices(box_top_scene):
     import json
 
     from scipy.spatial.transform import Rotation
@@ -179,10 +179,10 @@ def test_ros_pose_in_the_json_result_matches_its_matrices(plane_frame):
     cam2base = np.eye(4)
     cam2base[:3, :3] = Rotation.from_euler("zyx", [90, 0, 180], degrees=True).as_matrix()
     cam2base[:3, 3] = [0.5, 0.0, 1.2]
-    frame = plane_frame.replace(cam2base=cam2base)
+    frame = box_top_scene.replace(cam2base=cam2base)
     doc = json.loads(json.dumps(gs.score_frame(frame, rng=0).to_dict()))
     grasps = [c for o in doc["objects"] for c in o["candidates"]]
-    assert grasps, "the plane frame gives at least one grasp"
+    assert grasps, "the box top gives at least one grasp"
     for g in grasps:
         for key, matrix in (("camera", g["grasp2cam"]), ("base", g["grasp2base"])):
             pose = g["ros_pose"][key]
