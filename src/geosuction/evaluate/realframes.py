@@ -1645,8 +1645,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         def span(xs: Sequence[float], fmt: str) -> str:
             if not xs:
                 return "none"
-            lo, hi = min(xs), max(xs)
-            return format(lo, fmt) if lo == hi else f"{lo:{fmt}}-{hi:{fmt}}"
+            lo, hi = format(min(xs), fmt), format(max(xs), fmt)
+            return lo if lo == hi else f"{lo}-{hi}"
 
         lines += _table(
             ["frame", "judged surface", "support (px)", "disks", "floor p95 (mm)",
