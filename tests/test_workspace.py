@@ -69,3 +69,82 @@ def test_score_frame_looks_only_inside_the_workspace():
     assert f.masks[0][v, u]
     with pytest.raises(TypeError, match="workspace must be"):
         score_frame(bare, workspace=(0, 0, 10, 10))
+
+
+def _two_boxes_file(tmp_path):
+    from geosuction.io import write_frame
+
+    prims = [Plane((0, 0, -1.0), 0.7), Box((-0.1, 0.0, 0.66), (0.06, 0.06, 0.08)),
+             Box((0.1, 0.0, 0.66), (0.06, 0.06, 0.08))]
+    f = make_frame(prims, K, noise_m=0.0003, rng=0)
+    bare = tmp_path / "bare.npz"
+    write_frame(bare, Frame(rgb=f.rgb, depth_m=f.depth_m, intrinsics=K))
+    masked = tmp_path / "masked.npz"
+    write_frame(masked, f)
+    return bare, masked
+
+
+def test_cli_score_and_detect_take_the_workspace(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from geosuction.cli import cli
+
+    bare, _ = _two_boxes_file(tmp_path)
+    run = CliRunner().invoke
+    every = run(cli, ["score", str(bare), "--json", "--jobs", "1"])
+    assert every.exit_code == 0, every.output
+    assert json.loads(every.stdout.splitlines()[0])["n_objects"] == 2
+    left = run(cli, ["score", str(bare), "--json", "--jobs", "1", "--roi", "0,0,120,180"])
+    assert left.exit_code == 0, left.output
+    assert json.loads(left.stdout.splitlines()[0])["n_objects"] == 1
+    near = run(cli, ["score", str(bare), "--json", "--jobs", "1", "--depth-range", "100,500"])
+    assert near.exit_code != 0 or json.loads(near.stdout.splitlines()[0])["n_objects"] == 0
+    box = run(cli, ["detect", str(bare), "--json", "--out", str(tmp_path / "det.npz"),
+                    "--workspace-box", "0,-300,300,300,300,800"])
+    assert box.exit_code == 0, box.output
+    assert json.loads(box.stdout)["n_objects"] == 1
+    bad = run(cli, ["score", str(bare), "--roi", "1,2,3"])
+    assert bad.exit_code == 2 and "--roi must be 4 comma-separated numbers" in bad.stderr
+
+
+def test_cli_evaluate_no_masks_judges_the_offline_grasps(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from geosuction.cli import cli
+
+    _, masked = _two_boxes_file(tmp_path)
+    res = CliRunner().invoke(cli, ["evaluate", "--no-masks", "--method", "sobel", "--preset",
+                                    "default", "--json", str(masked)])
+    assert res.exit_code == 0, res.output
+    table = json.loads(res.stdout)["no_masks"][0]["table"][-1]
+    assert table["set"] == "all" and table["objects"] == 2
+    assert table["inside"] == 2 and table["grasps"] == 2 and table["background"] == 0
+
+
+def test_cell_file_workspace_table():
+    from geosuction.cell.config import cell_config_from_mapping
+
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.0, 1.0)
+    cell = {"camera": {"cam2base": T.tolist()},
+            "io": {"seal_check": "none", "acknowledge_unverified_picks": True},
+            "workspace": {"roi_px": [10, 10, 200, 170], "depth_range_m": [0.3, 0.9],
+                          "look_min_m": [0.3, -0.2, 1.2], "look_max_m": [0.7, 0.2, 1.6]}}
+    ws = cell_config_from_mapping(cell).look_workspace()
+    assert ws.roi_px == (10, 10, 200, 170) and ws.depth_range_m == (0.3, 0.9)
+    assert ws.box_frame == "base" and np.allclose(np.asarray(ws.cam2base), T)
+    points, valid = _points(0.5)
+    inside = ws.mask(points, valid)  # the cell's cam2base, the frame needs none
+    assert inside.any() and not inside.all()
+    x = points[..., 0] + 0.5
+    expect = Workspace(roi_px=(10, 10, 200, 170)).mask(points, valid) & (x >= 0.3) & (x <= 0.7)
+    expect &= (points[..., 1] >= -0.2) & (points[..., 1] <= 0.2)
+    np.testing.assert_array_equal(inside, expect)
+    cell["workspace"]["depth_range_m"] = [0.9, 0.3]
+    with pytest.raises(ValueError, match=r"\[workspace\] depth_range_m must be"):
+        cell_config_from_mapping(cell)
+    assert cell_config_from_mapping({"io": cell["io"]}).look_workspace() is None

@@ -447,7 +447,8 @@ def _small(result: FrameResult) -> FrameResult:
 
 def _score_one(frame_id: str, item: Item, *, params: ScoringParams, methods: tuple[str, ...],
                approach: np.ndarray | None, keep_maps: bool, overlay: bool, entropy: int,
-               prepare: Callable | None, frame_workers: int | None) -> FrameReport:
+               prepare: Callable | None, frame_workers: int | None,
+               workspace: Any = None) -> FrameReport:
     """One task: read (or take) the frame, prepare it, score it with every method."""
     if isinstance(item, BaseException):
         return FrameReport(frame_id, error=_one_line(item))
@@ -471,7 +472,9 @@ def _score_one(frame_id: str, item: Item, *, params: ScoringParams, methods: tup
         except ValueError as exc:
             return FrameReport(frame_id, error=_one_line(exc), notes=tuple(notes))
         notes.extend(more_notes)
-    kwargs = {} if frame_workers is None else {"workers": frame_workers}
+    kwargs: dict[str, Any] = {} if frame_workers is None else {"workers": frame_workers}
+    if workspace is not None:
+        kwargs["workspace"] = workspace
     results: list[FrameResult] = []
     pngs: list[bytes] = []
     for m in methods:
@@ -558,6 +561,7 @@ def score_frames(
     approach: np.ndarray | None = None,
     overlay: bool = False,
     prepare: Callable[[Frame], tuple[Frame, Sequence[str], dict[str, float]]] | None = None,
+    workspace: Any = None,
     frame_workers: int | None = None,
     max_pending: int | None = None,
 ) -> Iterator[FrameReport]:
@@ -592,6 +596,9 @@ def score_frames(
     prepare : callable, optional
         A picklable ``frame -> (frame, notes, timings_ms)`` run before scoring (the
         service's detection step); a ``ValueError`` from it is the frame's error.
+    workspace : geosuction.workspace.Workspace, optional
+        Passed to ``score_frame(..., workspace=)``: where the offline
+        segmentation looks.
     frame_workers : int, optional
         Passed to ``score_frame(..., workers=)`` (objects within a frame) when given;
         on a local pool of several processes it defaults to 1 (the processes
@@ -630,7 +637,8 @@ def score_frames(
     pairs = _expand(_elements(source))  # lazy: a dataset reader is read as frames are submitted
     task = functools.partial(_score_one, params=params, methods=methods, approach=approach,
                              keep_maps=keep_maps, overlay=overlay, entropy=entropy,
-                             prepare=prepare, frame_workers=frame_workers)
+                             prepare=prepare, frame_workers=frame_workers,
+                             workspace=workspace)
     return _run(pairs, task, workers, executor, ordered, max_pending)
 
 

@@ -378,6 +378,7 @@ def score_files(
     out: str | os.PathLike | None = None,
     overlay: str | os.PathLike | None = None,
     resume: bool = False,
+    workspace: Any = None,
     ordered: bool = True,
 ) -> Iterator[ScoreReport]:
     """Score frame files, write the results as they come, and yield one report per frame.
@@ -418,6 +419,8 @@ def score_files(
         Keep ``out`` (a JSONL file) and skip every frame whose methods are all in it.
     ordered : bool
         Reports in input order (default) or as frames finish.
+    workspace : geosuction.workspace.Workspace, optional
+        Where the offline segmentation looks (frames without masks).
 
     Returns
     -------
@@ -464,7 +467,8 @@ def score_files(
         prepare = _Detect(**detect)
     input_keys = {_key(p) for p in inputs}
     return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
-                      frame_workers, out_path, stream, plan, done, resume, ordered, input_keys)
+                      frame_workers, out_path, stream, plan, done, resume, ordered, input_keys,
+                      workspace)
 
 
 def _check_score_outputs(out, overlay, inputs, methods, file_names, pairs, single
@@ -537,7 +541,8 @@ def _finish(rep, plan, input_keys) -> ScoreReport:
 
 
 def _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor, frame_workers,
-               out_path, stream, plan, done, resume, ordered, input_keys) -> Iterator[ScoreReport]:
+               out_path, stream, plan, done, resume, ordered, input_keys,
+               workspace=None) -> Iterator[ScoreReport]:
     from .batch import count_frames, default_workers, iter_sources, score_frames
 
     resumed: list[ScoreReport] = []
@@ -562,7 +567,7 @@ def _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor, f
         reports = score_frames(todo(), params, method=methods, workers=workers, executor=executor,
                                ordered=ordered, rng=rng, approach=approach,
                                overlay=plan is not None, prepare=prepare,
-                               frame_workers=frame_workers)
+                               frame_workers=frame_workers, workspace=workspace)
         for rep in reports:
             while resumed:
                 yield resumed.pop(0)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from .frame import check_transform
+
 __all__ = ["BOX_FRAMES", "Workspace"]
 
 #: Frames a workspace box may be given in.
@@ -57,6 +59,10 @@ class Workspace:
         Box corners, metres; both or neither.
     box_frame : {"camera", "base"}
         Frame of the box.
+    cam2base : (4, 4) float, optional
+        The camera pose for a base-frame box (a fixed camera's calibration,
+        e.g. from the cell file); when omitted, :meth:`mask` takes the
+        frame's.
     """
 
     roi_px: tuple[int, int, int, int] | None = None
@@ -64,6 +70,7 @@ class Workspace:
     box_min_m: tuple[float, float, float] | None = None
     box_max_m: tuple[float, float, float] | None = None
     box_frame: str = "camera"
+    cam2base: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.roi_px is not None:
@@ -94,6 +101,9 @@ class Workspace:
             object.__setattr__(self, "box_max_m", hi)
         if self.box_frame not in BOX_FRAMES:
             raise ValueError(f"box_frame must be one of {BOX_FRAMES}, got {self.box_frame!r}")
+        if self.cam2base is not None:
+            T = check_transform(np.asarray(self.cam2base, dtype=np.float64), "cam2base")
+            object.__setattr__(self, "cam2base", tuple(tuple(float(v) for v in r) for r in T))
 
     @property
     def is_empty(self) -> bool:
@@ -109,7 +119,8 @@ class Workspace:
         points : (H, W, 3) float32, metres, camera frame
         valid : (H, W) bool
         cam2base : (4, 4) float64, optional
-            Needed when ``box_frame == "base"``.
+            The frame's camera pose, for a base-frame box when the workspace
+            carries none of its own.
 
         Returns
         -------
@@ -129,6 +140,8 @@ class Workspace:
         if self.box_min_m is not None and self.box_max_m is not None:
             p = points.astype(np.float64)
             if self.box_frame == "base":
+                if self.cam2base is not None:
+                    cam2base = np.asarray(self.cam2base)
                 if cam2base is None:
                     raise ValueError("the workspace box is in the base frame but the frame "
                                      "has no cam2base (give the box in the camera frame, or "

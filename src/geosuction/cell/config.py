@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..frame import check_transform
+from ..workspace import Workspace
 from .limits import MAX_WAIT_S, UR10E, UR_IO, ArmLimits
 from .poses import check_pose, pose_to_matrix
 
@@ -190,6 +191,10 @@ class CellConfig:
     capture_pose: np.ndarray | None = None
     dropoff_pose: np.ndarray | None = None
     approach_base: np.ndarray | None = None
+    look_roi_px: np.ndarray | None = None
+    look_depth_range_m: np.ndarray | None = None
+    look_min_m: np.ndarray | None = None
+    look_max_m: np.ndarray | None = None
     conveyor: Conveyor | None = None
     arm: ArmLimits = UR10E
 
@@ -230,6 +235,10 @@ class CellConfig:
             raise ValueError(f"workspace_min_m {lo.tolist()} must be below workspace_max_m {hi.tolist()}")
         self._set("workspace_min_m", lo)
         self._set("workspace_max_m", hi)
+        try:
+            self.look_workspace()
+        except ValueError as exc:
+            raise ValueError(f"[workspace] {exc}") from None
         if self.approach_base is not None:
             self._set("approach_base", _vec3(self.approach_base, "approach_base", unit=True))
         if not (0 <= self.max_approach_tilt_rad <= math.pi / 2):
@@ -353,6 +362,26 @@ class CellConfig:
         flange2base = pose_to_matrix(pose) @ np.linalg.inv(pose_to_matrix(self.tcp_offset))
         return flange2base @ self.cam2flange
 
+    def look_workspace(self) -> Workspace | None:
+        """Where offline segmentation looks: the ``[workspace]`` table's ``roi_px``,
+        ``depth_range_m`` and the base-frame box ``look_min_m``..``look_max_m``
+        (with the cell's fixed ``cam2base`` when it has one). None when none is set.
+        """
+        if (self.look_roi_px is None and self.look_depth_range_m is None
+                and self.look_min_m is None and self.look_max_m is None):
+            return None
+        box = self.look_min_m is not None or self.look_max_m is not None
+        fixed = self.cam2base if self.mount == "fixed" else None
+        return Workspace(
+            roi_px=None if self.look_roi_px is None else tuple(self.look_roi_px.tolist()),
+            depth_range_m=(None if self.look_depth_range_m is None
+                           else tuple(self.look_depth_range_m.tolist())),
+            box_min_m=None if self.look_min_m is None else tuple(self.look_min_m.tolist()),
+            box_max_m=None if self.look_max_m is None else tuple(self.look_max_m.tolist()),
+            box_frame="base" if box else "camera",
+            cam2base=None if fixed is None or not box else tuple(map(tuple, fixed.tolist())),
+        )
+
     def choose_cam2base(self, frame_cam2base: Any = None, tcp_pose: Any = None) -> np.ndarray:
         """(4, 4) float64 camera pose to plan with: the calibration unless frames are trusted.
 
@@ -446,6 +475,10 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "min_m": ("workspace_min_m", _array),
         "max_m": ("workspace_max_m", _array),
         "max_approach_tilt_deg": ("max_approach_tilt_rad", _degrees),
+        "roi_px": ("look_roi_px", _array),
+        "depth_range_m": ("look_depth_range_m", _array),
+        "look_min_m": ("look_min_m", _array),
+        "look_max_m": ("look_max_m", _array),
     },
     "limits": {name: (name, _float) for name in (
         "max_speed_mps", "max_accel_mps2", "max_joint_speed_rad_s", "max_joint_accel_rad_s2")},

@@ -27,6 +27,7 @@ from ..batch import _one_line
 from ..params import ScoringParams, params_from_mapping
 
 __all__ = ["RegistryChoice", "check_outputs", "config_table", "detectors", "fail", "load_params",
+           "workspace_from_options", "workspace_options",
            "method_choice", "method_list", "one_line", "param_mapping", "parse_param",
            "segmenters"]
 
@@ -200,3 +201,75 @@ def check_outputs(outputs: Mapping[str, str | os.PathLike[str] | None],
 
     return check_output_paths(outputs, [p for p in inputs if p is not None],
                               default_names=default_names)
+
+
+def _numbers(text: str, n: int, option: str) -> tuple[float, ...]:
+    parts = [p for p in text.replace(" ", "").split(",") if p]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"{option} must be {n} comma-separated numbers, got {text!r}") from None
+    if len(values) != n:
+        raise ValueError(f"{option} must be {n} comma-separated numbers, got {text!r}")
+    return values
+
+
+def workspace_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--roi``, ``--depth-range``, ``--workspace-box``, ``--workspace-frame`` (offline
+    segmentation looks only there; see :func:`workspace_from_options`)."""
+    options = [
+        click.option("--workspace-frame", "ws_frame", type=click.Choice(["camera", "base"]),
+                     default=None, help="Frame of --workspace-box (default camera; base needs "
+                     "the frame's cam2base or a fixed camera's cell file)."),
+        click.option("--workspace-box", "ws_box", metavar="X0,Y0,Z0,X1,Y1,Z1",
+                     help="Offline segmentation looks only inside this box, millimetres."),
+        click.option("--depth-range", "ws_depth", metavar="NEAR,FAR",
+                     help="Offline segmentation looks only at depths NEAR..FAR, millimetres."),
+        click.option("--roi", "ws_roi", metavar="U0,V0,U1,V1",
+                     help="Offline segmentation looks only at pixel columns U0..U1-1, "
+                     "rows V0..V1-1."),
+    ]
+    for option in options:
+        func = option(func)
+    return func
+
+
+def workspace_from_options(config: str | os.PathLike[str] | None, roi: str | None,
+                           depth_range: str | None, box: str | None,
+                           box_frame: str | None) -> Any:
+    """The :class:`geosuction.workspace.Workspace` of the command line, or None.
+
+    A cell file given as ``--config`` contributes its ``[workspace]`` table
+    (``roi_px``, ``depth_range_m``, ``look_min_m``/``look_max_m``); each option
+    replaces its part. ``ValueError`` names the option.
+    """
+    from ..workspace import Workspace
+
+    base = None
+    if config is not None:
+        from ..cell.config import CELL_TABLES, cell_config_from_mapping, read_toml
+
+        data = read_toml(config, "config file")
+        cell = {k: v for k, v in data.items() if k != "scoring"}
+        if any(t in data for t in CELL_TABLES) and cell:
+            base = cell_config_from_mapping(cell).look_workspace()
+    kw: dict[str, Any] = {} if base is None else {
+        "roi_px": base.roi_px, "depth_range_m": base.depth_range_m, "box_min_m": base.box_min_m,
+        "box_max_m": base.box_max_m, "box_frame": base.box_frame, "cam2base": base.cam2base}
+    if roi is not None:
+        kw["roi_px"] = _numbers(roi, 4, "--roi")
+    if depth_range is not None:
+        kw["depth_range_m"] = tuple(v / 1000.0 for v in _numbers(depth_range, 2, "--depth-range"))
+    if box is not None:
+        v = _numbers(box, 6, "--workspace-box")
+        kw["box_min_m"] = tuple(x / 1000.0 for x in v[:3])
+        kw["box_max_m"] = tuple(x / 1000.0 for x in v[3:])
+        kw["cam2base"] = None if box_frame != "base" else kw.get("cam2base")
+    if box_frame is not None:
+        kw["box_frame"] = box_frame
+    if not kw:
+        return None
+    try:
+        return Workspace(**kw)
+    except ValueError as exc:
+        raise ValueError(f"workspace: {exc}") from None

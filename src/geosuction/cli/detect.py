@@ -15,7 +15,7 @@ from typing import NoReturn
 
 import click
 
-from . import verbosity_options
+from . import _common, verbosity_options
 from ._common import RegistryChoice, detectors, fail, segmenters
 
 logger = logging.getLogger(__name__)
@@ -146,6 +146,7 @@ def _echo_table(summary: dict, detection, out: str) -> None:
     "--seed", type=int, default=0, show_default=True, help="Seed for plane fits and GrabCut."
 )
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@_common.workspace_options
 @verbosity_options
 def detect(
     frame_path,
@@ -166,6 +167,10 @@ def detect(
     threshold,
     seed,
     as_json,
+    ws_roi,
+    ws_depth,
+    ws_box,
+    ws_frame,
 ):
     from ..perception import DetectionError
     from ..service import detect_files
@@ -174,6 +179,14 @@ def detect(
     flags = dict(zip(GEMINI_FLAGS, (base_url, timeout_s, thinking_level, thinking_budget,
                                     max_side_px)))
     options = _detector_options(chosen, flags, model, device, threshold)
+    try:
+        workspace = _common.workspace_from_options(None, ws_roi, ws_depth, ws_box, ws_frame)
+    except ValueError as exc:
+        _fail(exc)
+    if workspace is not None:
+        if chosen != "plane":
+            _fail("--roi, --depth-range and --workspace-box apply to --detector plane only")
+        options["workspace"] = workspace
     if sam2_model is not None and segmenter != "sam2":
         _fail("--sam2-model needs --segmenter sam2")
     seg_options = {}

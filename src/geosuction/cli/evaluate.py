@@ -23,7 +23,8 @@ import click
 
 from ..io import read_frame, write_json, write_png
 from ..params import PRESETS, ScoringParams, preset
-from ._common import check_outputs, fail, load_params, method_choice, method_list
+from ._common import (check_outputs, fail, load_params, method_choice, method_list,
+                      workspace_from_options, workspace_options)
 
 
 def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
@@ -49,7 +50,13 @@ def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
               help="Write one PNG per failed pick into this directory.")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the scorer and of the random-pixel baseline.")
-def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed):
+@click.option("--no-masks", is_flag=True,
+              help="Score each frame without its masks (offline segmentation) and judge the "
+                   "grasps against them: objects with a grasp inside, passing, grasps per "
+                   "object, confident grasps on the support or background.")
+@workspace_options
+def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_masks,
+             ws_roi, ws_depth, ws_box, ws_frame):
     """Judge every pick on real frames with the independent seal check.
 
     Exit codes: 0 it ran, 2 bad input.
@@ -65,6 +72,14 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed):
     except ValueError as exc:
         fail("evaluate", exc)
     methods = list(method_list(method))
+    if no_masks:
+        try:
+            workspace = workspace_from_options(config, ws_roi, ws_depth, ws_box, ws_frame)
+        except ValueError as exc:
+            fail("evaluate", exc)
+        _no_masks(frames, methods, param_sets, seed, workspace, as_json, out)
+    elif any(v is not None for v in (ws_roi, ws_depth, ws_box, ws_frame)):
+        fail("evaluate", "--roi, --depth-range and --workspace-box need --no-masks")
     total = Evaluation((), (), ())
     bad = 0
     bar = None
@@ -106,6 +121,41 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed):
     else:
         click.echo(format_summary(summary))
         click.echo(f"\n{total.seconds:.1f} s for {summary['counts']['frames_evaluated']} frames")
+    if out:
+        write_json(out, record)
+    sys.exit(2 if bad else 0)
+
+
+def _no_masks(frames, methods, param_sets, seed, workspace, as_json, out) -> None:
+    """``--no-masks``: :mod:`geosuction.evaluate.offline` per method and preset; exits."""
+    from ..evaluate.offline import evaluate_offline, format_offline, summarise_offline
+
+    loaded, bad = [], 0
+    for path in frames:
+        try:
+            loaded.append((path, read_frame(path)))
+        except ValueError as exc:
+            bad += 1
+            click.echo(f"geosuction evaluate: skipped {path}: {exc}", err=True)
+    record: dict = {"no_masks": [], "seed": seed,
+                    "workspace": None if workspace is None else workspace.to_dict()}
+    notes: list[str] = []
+    for pname, params in param_sets.items():
+        for m in methods:
+            rows, notes = evaluate_offline(loaded, method=m, params=params, workspace=workspace,
+                                           rng=seed)
+            table = summarise_offline(rows)
+            record["no_masks"].append({
+                "method": m, "preset": pname, "table": table,
+                "frames": [{**{k: v for k, v in r.__dict__.items() if k != "objects"},
+                            "objects": [o.__dict__ for o in r.objects]} for r in rows]})
+            if not as_json:
+                click.echo(f"\n{m} / {pname}")
+                click.echo(format_offline(table))
+    for note in notes:
+        click.echo(f"note: {note}", err=True)
+    if as_json:
+        click.echo(json.dumps(record))
     if out:
         write_json(out, record)
     sys.exit(2 if bad else 0)

@@ -194,18 +194,20 @@ the file is complete, and the code is the whole run's.
               help="Detector: gemini (default with a prompt), local, or plane (offline).")
 @click.option("--segmenter", type=_common.RegistryChoice(_common.segmenters), default=None,
               help="Box-to-mask segmenter for detected boxes (default grabcut).")
+@_common.workspace_options
 @_maybe_workers_option
 @verbosity_options
 @_add_override_options
 def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, scheduler,
           no_progress, config,
           preset_name, params_kv, approach, seed, profile, prompt, prompt_file, detector,
-          segmenter, frame_workers, **overrides):
+          segmenter, frame_workers, ws_roi, ws_depth, ws_box, ws_frame, **overrides):
     from ..service import expand_inputs, score_files
 
     try:
         params = load_params(config, overrides, preset_name, params_kv)
         approach_vec = _parse_vector(approach)
+        workspace = _common.workspace_from_options(config, ws_roi, ws_depth, ws_box, ws_frame)
     except ValueError as exc:
         _fail(str(exc))
     methods = list(_common.method_list(method))
@@ -228,7 +230,7 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
         reports = score_files(pairs, params, methods=methods, approach=approach_vec, rng=seed,
                               detect=detect, jobs=jobs, executor=executor,
                               frame_workers=frame_workers, out=out, overlay=overlay,
-                              resume=resume)
+                              resume=resume, workspace=workspace)
     except (ValueError, ImportError) as exc:
         if client is not None:
             client.close()

@@ -169,7 +169,7 @@ def _detect_plane(
 
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    masks, plane = segment_objects(points, valid, rng=rng, **options)
+    masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base, **options)
     notes = []
     if prompt is not None or template is not None:
         notes.append(
