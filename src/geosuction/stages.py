@@ -110,6 +110,7 @@ class ObjectState:
     valid: np.ndarray | None = None  # (h, w) bool: the mask's depth of the object's surface
     # visibility
     measured: np.ndarray | None = None  # (h, w) bool: mask pixels whose surface is measured
+    seen: np.ndarray | None = None  # (h, w) bool: mask pixels with a sample of that surface
     see_through: float = 0.0  # share of the mask's valid depth on or behind the support
     # surface
     est: SurfaceEstimate | None = None
@@ -256,6 +257,27 @@ def _discontinuities(z: np.ndarray, valid: np.ndarray, pitch: np.float32, noise:
     return edge
 
 
+def _bridge(points: np.ndarray, seen: np.ndarray, region: np.ndarray, gap_px: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The pixels of ``region`` within ``gap_px`` of a ``seen`` sample, and the points there.
+
+    The gaps get the mean of the ``seen`` points in the ``2 ceil(gap_px) + 1``
+    square around them (a copy of ``points`` when any is filled).
+    """
+    dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    measured = region & (dist <= np.float32(gap_px))
+    fill = measured & ~seen
+    if fill.any():
+        side = 2 * int(math.ceil(gap_px)) + 1
+        weight = cv2.boxFilter(seen.view(np.uint8).astype(np.float32), -1, (side, side),
+                               normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sums = cv2.boxFilter(points * seen[..., None], -1, (side, side), normalize=False,
+                             borderType=cv2.BORDER_CONSTANT)
+        points = points.copy()
+        points[fill] = sums[fill] / weight[fill][:, None]
+    return measured, points
+
+
 def visibility(st: ObjectState) -> str | None:
     """Which of the mask's pixels show the object's own surface (``params.visibility``).
 
@@ -264,18 +286,21 @@ def visibility(st: ObjectState) -> str | None:
     support's own noise beside the object gives: the sensor sees the
     support through a transparent object, or the mask overlaps it) and those
     at depth discontinuities (flying pixels between a front surface and what
-    lies behind it) are removed from ``valid``; the rest is the measured
-    surface the methods see. ``measured`` is every mask pixel within
+    lies behind it) are removed from ``valid``. ``measured`` is every mask pixel within
     ``gap_bridge_m`` (at the object's depth) of such a sample, whatever made
     it unmeasured: grid-sparse depth measures the surface between its
-    samples, a wider hole does not.
+    samples, a wider hole does not. Those bridged pixels get the mean of the
+    samples around them, and ``valid`` becomes ``measured``: the surface
+    the methods see (a grasp's own pixel is always a sample: ``seen``). The
+    depth around the object (``crop_valid``, where the noise floor is
+    measured) is bridged the same way, from its own samples.
     ``see_through`` is the share of the valid depth on or behind the support.
     """
     assert st.points is not None and st.valid is not None and st.crop_valid is not None
     assert st.crop_mask is not None and st.ctx is not None
     params = st.params
     if params.visibility == "none":
-        st.measured = st.valid
+        st.measured = st.seen = st.valid
         return None
     points, valid = st.points, st.valid
     z = points[..., 2]
@@ -296,9 +321,13 @@ def visibility(st: ObjectState) -> str | None:
     edge = _discontinuities(z, st.crop_valid, pitch, noise)
     seen = valid & ~through & ~edge
     gap_px = radius_to_pixels(params.gap_bridge_m, st.ctx.depth_m, st.ctx.f_px)
-    dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    st.measured = st.crop_mask & (dist <= np.float32(gap_px))
-    st.valid = seen
+    # The object and what lies around it are bridged apart: no gap of the mask is
+    # filled from the support's samples, nor the other way round.
+    st.measured, points = _bridge(points, seen, st.crop_mask, gap_px)
+    around, points = _bridge(points, st.crop_valid & ~st.crop_mask & ~edge, ~st.crop_mask,
+                             gap_px)
+    st.points, st.valid, st.crop_valid = points, st.measured, st.measured | around
+    st.seen = seen
     st.diagnostics.update(see_through_fraction=st.see_through,
                           flying_pixels=int(np.count_nonzero(valid & edge & ~through)))
     if st.see_through > params.max_see_through_fraction:
@@ -350,7 +379,11 @@ def support(st: ObjectState) -> str | None:
                             "the object; support requirement relaxed")
     else:
         eligible = ok
-    st.eligible = eligible
+    # A grasp's own pixel is a sample of the surface, never a bridged gap.
+    assert st.seen is not None
+    st.eligible = eligible & st.seen
+    if not st.eligible.any():
+        return f"{st.method_name}: no pixel with its own depth sample where the cup may rest"
     return None
 
 
