@@ -86,7 +86,8 @@ def run_clutter(*, scale: float = 1.0, method: str = "sobel", detection: str = "
     ----------
     scale : float in (0, 1]
         Shrinks the 15 sparse and 20 dense scenes (at least one of each).
-    method : {"knn", "sobel", "ransac"}
+    method : str
+        A key of :data:`geosuction.methods.METHODS`.
         The paper's Sobel by default.
     detection : {"gt", "offline"}
     seed : int

@@ -111,7 +111,8 @@ def run_consistency(*, scale: float = 1.0, methods=None, detection: str = "gt", 
     ----------
     scale : float in (0, 1]
         Fraction of the paper's 20 / 30 / 34 trials per level (at least 1 each).
-    methods : iterable of {"knn", "sobel", "ransac"}
+    methods : iterable of str, optional
+        Keys of :data:`geosuction.methods.METHODS` (default: every registered method).
     detection : {"gt", "offline"}
     frames : int, >= 2
         Noisy frames per trial (the paper: 15).

@@ -182,7 +182,8 @@ def run_grasp(*, scale: float = 1.0, methods=None, detection: str = "gt", seed: 
     ----------
     scale : float in (0, 1]
         Shrinks the paper's 30 / 30 / 33 poses per level (at least 1 each).
-    methods : iterable of {"knn", "sobel", "ransac"}
+    methods : iterable of str, optional
+        Keys of :data:`geosuction.methods.METHODS` (default: every registered method).
     detection : {"gt", "offline"}
     seed : int
     suite : {"paper", "field"}
