@@ -2,8 +2,9 @@
 
 The support plane (conveyor, table, tote floor) is fitted by RANSAC on pixels
 outside every object; minus its normal is the paper's approach. Without a
-detector, objects are cut out of the depth alone: above the plane and between
-depth discontinuities.
+detector, objects are cut out of the depth alone (:func:`segment_objects`):
+what stands on the support (floor and walls), between depth discontinuities
+and concave creases, inside an optional workspace.
 """
 
 from __future__ import annotations
@@ -204,16 +205,19 @@ def segment_objects(
 
     1. **Where to look**: the valid pixels inside ``workspace``; one-pixel
        gaps of grid-sparse depth are closed (``fill_px``).
-    2. **The support**: the dominant plane (floor, table, belt), its noise
-       ``sigma(z) = c z**2`` measured on its own inliers; then up to
+    2. **The support**: of up to four dominant planes, the one with least
+       of the scene behind it (floor, table, belt; not a heap's top), its
+       noise ``sigma(z) = c z**2`` measured on its own inliers; then up to
        ``max_walls`` further planes that are walls: steeper than 45 degrees to
        the floor, at least ``wall_min_fraction`` of the pixels, and reaching
        the edge of the region looked at. Pixels within
        ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind
        one, are support.
     3. **Cuts**: depth discontinuities (a 4-neighbour step above
-       ``max(jump_m, jump_slope z / f) + noise``: ``jump_slope z / f`` is the
-       step of a surface seen at ``atan(jump_slope)`` from the line of sight)
+       ``max(s, jump_slope z / f) + s / 2``, ``s = max(jump_m, 2 noise_k
+       sigma_px(z))`` with ``sigma_px`` the pixel-to-pixel noise from robust
+       second differences; ``jump_slope z / f`` is the step of a surface seen
+       at ``atan(jump_slope)`` from the line of sight)
        and concave creases (two neighbouring normals turning toward each
        other by more than ``crease_deg``, the valley between touching
        objects; convex edges, a box's own faces, are kept together).
@@ -221,8 +225,10 @@ def segment_objects(
        ``min_area_m2`` (metric area) and ``min_area_px``, that rise above the
        support by more than its noise and whose centroid stands over the
        support (inside the floor's extent seen from above): the far
-       background beyond a table's edge is not an object. The cut pixels are
-       given back to the nearest object within 2 pixels.
+       background beyond a table's edge is not an object; whose foot is on
+       the floor (or that rests on such an object: a heap); and that are not
+       cut off by the edge of the region looked at (``keep_cut_off``). The
+       cut pixels are given back to the nearest object within 2 pixels.
 
     Parameters
     ----------
@@ -243,8 +249,8 @@ def segment_objects(
     jump_m, jump_slope : float
         Depth-discontinuity threshold (see above).
     jump_rel : float, optional
-        Deprecated spelling: when given, the old threshold
-        ``jump_m + jump_rel z`` is used instead.
+        When given, 0.1's threshold ``jump_m + jump_rel z`` is used instead
+        (for comparison).
     crease_deg : float
         Concave crease threshold, degrees.
     max_walls : int
@@ -256,6 +262,11 @@ def segment_objects(
     max_background_fraction : float
         Without a support plane, components larger than this fraction of the
         valid pixels are taken as background.
+    stand_m : float
+        A component whose lowest 2 % lie within this height of the floor
+        stands on it (as does one seen touching the floor).
+    keep_cut_off : bool
+        Keep components touching the edge of the region looked at.
     rng : seed or Generator
 
     Returns

@@ -1,0 +1,96 @@
+"""Draw docs/img/segmentation_tote.png: offline segmentation in a tote, and a workspace.
+
+An analytic tote (floor 0.70 m below a top-down camera, four walls flaring
+outward by 20 degrees) holds two touching boxes of different heights with a
+ball against the taller one, a box tilted 30 degrees (seen on two faces) and a
+12 mm slab; one more box stands near the tote's edge. Four panels, 0.4 mm
+depth noise, seed 5:
+
+1. the depth;
+2. the 0.1 rule (one support plane, every component above it, no walls,
+   nothing about the view's edge): the walls come back as "objects";
+3. :func:`geosuction.scene.segment_objects` now: floor and walls are support,
+   the touching objects are split at the depth steps, the box on two faces
+   stays one object (a convex edge is not a cut);
+4. the same with a workspace (a pixel ROI, drawn): the box outside it is
+   not looked at.
+
+    python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from geosuction import Intrinsics, depth_to_points
+from geosuction.scene import segment_objects
+from geosuction.workspace import Workspace
+from tools.analytic import Box, Plane, Sphere, make_frame, rotation_matrix
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "segmentation_tote.png"
+
+
+def scene() -> list:
+    t = np.tan(np.radians(20.0))
+    floor_z = 0.70
+    walls = [Plane((1.0, 0.0, t), -(0.2 + floor_z * t)), Plane((-1.0, 0.0, t), -(0.2 + floor_z * t)),
+             Plane((0.0, 1.0, t), -(0.14 + floor_z * t)), Plane((0.0, -1.0, t), -(0.14 + floor_z * t))]
+    return [
+        Plane((0.0, 0.0, -1.0), floor_z),
+        Box((-0.09, -0.04, floor_z - 0.04), (0.08, 0.07, 0.08)),   # two touching boxes,
+        Box((-0.01, -0.04, floor_z - 0.06), (0.08, 0.07, 0.12)),   # the second taller
+        Box((0.09, 0.05, floor_z - 0.035), (0.07, 0.08, 0.07),
+            rotation_matrix((1, 0, 0), np.radians(30))),            # seen on two faces
+        Sphere((0.065, -0.04, floor_z - 0.035), 0.035),             # touching the tall box
+        Box((-0.07, 0.07, floor_z - 0.006), (0.09, 0.06, 0.012)),  # a flat slab, 12 mm
+        Box((0.175, -0.03, floor_z - 0.03), (0.04, 0.05, 0.06)),   # by the tote's edge
+        *walls,
+    ]
+
+
+def colour(masks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    rng = np.random.default_rng(3)
+    img = np.full(shape + (3,), 0.15)
+    for m in masks:
+        img[m] = rng.uniform(0.35, 1.0, 3)
+    return img
+
+
+def main() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    K = Intrinsics(fx=380.0, fy=380.0, cx=199.5, cy=149.5, width=400, height=300)
+    frame = make_frame(scene(), K, object_ids=[1, 2, 3, 4, 5, 6], noise_m=0.0004, rng=5)
+    points, valid = depth_to_points(frame.depth_m, K)
+    old, _ = segment_objects(points, valid, rng=0, max_walls=0, crease_deg=180.0,
+                             keep_cut_off=True, jump_m=0.01, jump_rel=0.02,
+                             min_height_m=0.006, noise_k=0.0)
+    new, _ = segment_objects(points, valid, rng=0)
+    roi = (0, 0, 300, 300)
+    inside, _ = segment_objects(points, valid, rng=0, workspace=Workspace(roi_px=roi))
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), constrained_layout=True)
+    axes[0].imshow(np.where(valid, frame.depth_m, np.nan), cmap="viridis")
+    axes[0].set_title("depth (0.4 mm noise)")
+    axes[1].imshow(colour(old, frame.shape))
+    axes[1].set_title(f"0.1 rule: one plane, every component: {old.shape[0]}")
+    axes[2].imshow(colour(new, frame.shape))
+    axes[2].set_title(f"now: floor + walls are support: {new.shape[0]} objects")
+    axes[3].imshow(colour(inside, frame.shape))
+    axes[3].add_patch(Rectangle((roi[0] - 0.5, roi[1] - 0.5), roi[2] - roi[0], roi[3] - roi[1],
+                                fill=False, edgecolor="white", linestyle="--", linewidth=1.5))
+    axes[3].set_title(f"workspace roi_px={roi}: {inside.shape[0]} objects")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(OUT, dpi=80)
+    print(f"wrote {OUT}: 0.1 rule {old.shape[0]}, now {new.shape[0]}, "
+          f"in the workspace {inside.shape[0]} (truth: {frame.masks.shape[0]} objects)")
+
+
+if __name__ == "__main__":
+    main()
