@@ -225,6 +225,38 @@ def summary_lines() -> list[str]:
         k = f"process/cli_score/{m}"
         lines.append(f"  {'geosuction score m2t2_real_00 --json, ' + m:40s} {_cell(k):>18s}")
     lines.append("")
+    lines.append("One-shot path (issue 20; test_bench_oneshot.py), medians; verdict against the target:")
+    floor = _get("oneshot/import_floor")
+    warm = {m: _get(f"oneshot/cli/warm/{m}") for m in ("auto", "numpy", "numba")}
+    for m in ("auto", "numpy", "numba"):
+        lines.append(f"  {'score m2t2_real_00 --json, warm cache, GEOSUCTION_KERNELS=' + m:58s} "
+                     f"{_cell(f'oneshot/cli/warm/{m}'):>18s}")
+    for m in ("auto", "numba"):
+        lines.append(f"  {'the same, empty numba cache, ' + m:58s} "
+                     f"{_cell(f'oneshot/cli/cold/{m}'):>18s}")
+    label = 'python -c "import numpy, scipy, cv2, click" (the floor)'
+    lines.append(f"  {label:58s} {_cell('oneshot/import_floor'):>18s}")
+    target("score, warm cache: default (auto) / numpy backend", _ratio(warm["auto"], warm["numpy"]),
+           1.0, unit="x")
+    target("score, empty cache: default (auto) / numpy backend (warm)",
+           _ratio(_get("oneshot/cli/cold/auto"), warm["numpy"]), 1.0, unit="x")
+    target("score, warm cache, default: / 2x the import floor",
+           _ratio(warm["auto"], None if floor is None else 2.0 * floor), 1.0, unit="x")
+    frames = {k: v for k, v in RESULTS.items() if k.startswith("oneshot/cli/frame/")}
+    if frames:
+        worst = max(frames.items(), key=lambda kv: kv[1]["ratio"])
+        slower = sum(v["ratio"] > 1.0 for v in frames.values())
+        target(f"score, every real frame ({len(frames)}): worst auto / numpy",
+               None if worst[1].get("median_ms") is None else worst[1]["ratio"], 1.0, unit="x",
+               note=f"  [{worst[0].split('/')[-1]}; {slower} frame(s) above 1.0]")
+    for k in sorted(k for k in RESULTS if k.startswith("oneshot/first_call/")):
+        v = RESULTS[k]
+        _, _, method, mode = k.split("/")
+        target(f"{method}, {mode}: first score_frame / later calls",
+               None if v.get("median_ms") is None else v["ratio"], 1.5, unit="x",
+               note=(f"  [first {v['first_ms']:.0f} ms, later {v['later_ms']:.0f} ms, "
+                     f"kernels stage {v['kernels_stage_ms']}]"))
+    lines.append("")
     comp = RESULTS.get("kernels/compile") or {}
     lines.append("Compiled kernels (geosuction.kernels, numba "
                  f"{comp.get('numba', '?')}): first use with an empty cache "

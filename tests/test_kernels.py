@@ -26,8 +26,8 @@ def reference(monkeypatch):
         monkeypatch.setenv(kernels.ENV, "numpy")
         assert kernels.backend() == "numpy"
 
-    def use_compiled():
-        monkeypatch.delenv(kernels.ENV, raising=False)
+    def use_compiled():  # every call compiled, whatever its size
+        monkeypatch.setenv(kernels.ENV, "numba")
         assert kernels.backend() == "numba", kernels.failure()
     return use_reference, use_compiled
 
@@ -95,15 +95,34 @@ def test_score_frame_gives_the_reference_grasps(reference, method, box_top_scene
         np.testing.assert_allclose(b.grasp.approach, a.grasp.approach, atol=1e-5)
 
 
+def _same_pick_or_a_tie(a, b, map_a, map_b, tol=1e-5):
+    """Whether two backends' grasps of one object agree on what is defined.
+
+    The same pixel; or, when the pixels differ, a tie to rounding: each
+    backend's score map gives the other's pick the score of its own (within
+    ``tol``), with the same fallback flag. Which of two pixels whose scores
+    differ by float rounding wins is not defined (it depends on the order of
+    the sums, which differs between the backends and between machines).
+    """
+    if a.pixel_uv == b.pixel_uv:
+        return True
+    if a.fallback != b.fallback:
+        return False
+    (ua, va), (ub, vb) = a.pixel_uv, b.pixel_uv
+    return (abs(float(map_a[vb, ub]) - a.score) <= tol
+            and abs(float(map_b[va, ua]) - b.score) <= tol)
+
+
 @pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
 @pytest.mark.parametrize("preset", ["default", "paper"])
 @pytest.mark.parametrize("method", ["sobel", "knn", "ransac"])
 def test_real_frames_give_the_reference_grasps(reference, method, preset):
-    """Every real frame, every object: the same pick pixel, score to 1e-4, both backends.
+    """Every real frame, every object: the same pick, score to 1e-4, both backends.
 
-    One exception: an object whose every score is 0 (the paper preset's
-    fallback on a tilted object) has no best pixel; the reference's
-    DFT-based disk filter leaves ~1e-8 noise there, which decides its pick.
+    "The same pick" is what is defined: the same pixel, or a tie to rounding
+    (see :func:`_same_pick_or_a_tie`; issue 22, defect 16: m2t2_real_01
+    object 1 under the paper preset, two pixels of score 4.47e-4, picked one
+    way here and the other on another machine).
     """
     from geosuction.params import ScoringParams
 
@@ -121,11 +140,26 @@ def test_real_frames_give_the_reference_grasps(reference, method, preset):
                 moved.append((path.stem, a.index, "grasp vs none"))
             elif a.grasp is None:
                 continue
-            elif abs(a.grasp.score - b.grasp.score) > 1e-4 or (
-                    a.grasp.pixel_uv != b.grasp.pixel_uv and max(a.grasp.score, b.grasp.score) > 1e-6):
+            elif abs(a.grasp.score - b.grasp.score) > 1e-4 or not _same_pick_or_a_tie(
+                    a.grasp, b.grasp, ref.score_map, got.score_map):
                 moved.append((path.stem, a.index, a.grasp.pixel_uv, b.grasp.pixel_uv,
                               a.grasp.score, b.grasp.score))
     assert not moved
+
+
+def test_a_tie_is_accepted_and_a_real_difference_is_not():
+    """The real-frame check's rule on made-up grasps: a tie passes, a better pixel does not."""
+    from types import SimpleNamespace as G
+
+    m = np.zeros((4, 4), dtype=np.float32)
+    m[1, 2] = m[3, 0] = np.float32(4.47e-4)
+    a = G(pixel_uv=(2, 1), score=float(m[1, 2]), fallback=True)
+    b = G(pixel_uv=(0, 3), score=float(m[3, 0]), fallback=True)
+    assert _same_pick_or_a_tie(a, b, m, m)
+    m2 = m.copy()
+    m2[3, 0] = 0.5  # the other backend's pick is much better under this map: not a tie
+    assert not _same_pick_or_a_tie(a, G(pixel_uv=(0, 3), score=0.5, fallback=True), m2, m2)
+    assert not _same_pick_or_a_tie(a, G(pixel_uv=(0, 3), score=a.score, fallback=False), m, m)
 
 
 def test_import_does_not_import_numba():
@@ -137,7 +171,7 @@ def test_import_does_not_import_numba():
 
 def test_a_bad_backend_name_is_refused(monkeypatch):
     monkeypatch.setenv(kernels.ENV, "fortran")
-    with pytest.raises(ValueError, match="GEOSUCTION_KERNELS must be 'numba' or 'numpy'"):
+    with pytest.raises(ValueError, match="GEOSUCTION_KERNELS must be 'auto', 'numba' or 'numpy'"):
         kernels.backend()
 
 
@@ -248,9 +282,9 @@ def test_a_numba_that_fails_warns_once_and_the_reference_runs():
     the failure, then the numpy reference, and scoring still works."""
     code = ("import warnings\n"
             "import geosuction.kernels._numba as nb\n"
-            "def broken():\n"
+            "def broken(name):\n"
             "    raise RuntimeError('LLVM says no\\nsecond line')\n"
-            "nb.warm_up = broken\n"
+            "nb.load = broken\n"
             "import geosuction as gs\n"
             "from geosuction import kernels\n"
             "from tools.analytic import Box, Plane, make_frame\n"
@@ -278,7 +312,7 @@ def test_a_cold_cache_is_announced_before_the_compile(tmp_path, monkeypatch):
     assert kernels._cache_is_warm()
     code = ("import logging, geosuction.kernels as k\n"
             "logging.basicConfig(level=logging.WARNING, format='%(name)s: %(message)s')\n"
-            "k._cache_is_warm = lambda: False\n"
+            "k._cache_is_warm = lambda name='*': False\n"
             "print(k.backend())\n")
     import os
 
@@ -286,4 +320,202 @@ def test_a_cold_cache_is_announced_before_the_compile(tmp_path, monkeypatch):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env=env)
     assert out.stdout.strip() == "numba"
-    assert "geosuction.kernels: compiling geosuction's numba kernels: once" in out.stderr
+    assert "geosuction.kernels: compiling geosuction's numba kernel cone_approaches: once" in out.stderr
+
+
+def test_the_choice_follows_the_setting_and_the_size(monkeypatch):
+    """One decision: the setting first, then (auto) the work against the break-even size."""
+    monkeypatch.delenv(kernels.ENV, raising=False)
+    sobel = ("sobel_normals", "spread_at")
+    need = kernels.break_even_px(sobel)
+    small, big = kernels.choose(1000, sobel), kernels.choose(need, sobel)
+    assert (small.backend, big.backend) == ("numpy", "numba")
+    assert f"1000 object pixels < {need}" in small.reason and "cost more" in small.reason
+    # RANSAC's kernel saves the most per pixel: it pays from a smaller frame.
+    assert kernels.break_even_px(("ransac_planes",)) < need < kernels.break_even_px()
+    assert kernels.choose().backend == "numba"  # unsized (outside score_frame)
+    monkeypatch.setenv(kernels.ENV, "numpy")
+    assert kernels.choose(10**9) == kernels.Choice("numpy", "GEOSUCTION_KERNELS=numpy")
+    monkeypatch.setenv(kernels.ENV, "numba")
+    assert kernels.choose(1).backend == "numba"
+
+
+def test_a_small_session_loads_nothing_compiled():
+    """A frame too small to repay loading runs the references: numba is never imported."""
+    code = ("import sys, numpy as np\n"
+            "from geosuction import kernels\n"
+            "from geosuction.footprint import footprint_average\n"
+            "from geosuction.moments import local_planes\n"
+            "t = {}\n"
+            "with kernels.session(work_px=5000, timings=t) as c:\n"
+            "    pts = np.random.default_rng(0).random((40, 50, 3), dtype=np.float32) + [0, 0, 1]\n"
+            "    ok = np.ones((40, 50), bool)\n"
+            "    local_planes(pts, ok, 5)\n"
+            "    footprint_average(pts[..., 0], ok, 3.0)\n"
+            "print(c.backend, 'numba' in sys.modules, t['kernels'] < 50)\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != kernels.ENV}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=env)
+    assert out.stdout.split() == ["numpy", "False", "True"]
+
+
+def test_a_call_loads_only_the_kernels_it_uses():
+    """Per-kernel loading: a footprint average loads disk_average and nothing else."""
+    code = ("import numpy as np\n"
+            "from geosuction import kernels\n"
+            "from geosuction.footprint import footprint_average\n"
+            "footprint_average(np.zeros((30, 30), np.float32), np.ones((30, 30), bool), 3.0)\n"
+            "print(' '.join(sorted(kernels.load_seconds())))\n")
+    env = dict(__import__("os").environ, **{kernels.ENV: "numba"})
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=env)
+    assert out.stdout.split() == ["disk_average", "import"]
+
+
+def test_a_session_books_the_loading_and_threads_in_its_context_see_it(monkeypatch):
+    import contextvars
+    from concurrent.futures import ThreadPoolExecutor
+
+    monkeypatch.setenv(kernels.ENV, "numba")
+    timings = {}
+    with kernels.session(work_px=10, also=("spread_at",), timings=timings) as choice:
+        assert choice.backend == "numba"
+        with ThreadPoolExecutor(2) as pool:
+            seen = pool.submit(contextvars.copy_context().run, kernels.backend).result()
+    assert seen == "numba" and timings["kernels"] >= 0.0
+    assert {"spread_at", *kernels.FRAME_KERNELS} <= set(kernels.load_seconds())
+    monkeypatch.setenv(kernels.ENV, "auto")
+    with kernels.session(work_px=10) as choice, ThreadPoolExecutor(1) as pool:
+        assert pool.submit(contextvars.copy_context().run, kernels.backend).result() == "numpy"
+
+
+def _both(reference, fn):
+    use_reference, use_compiled = reference
+    use_reference()
+    ref = fn()
+    use_compiled()
+    return ref, fn()
+
+
+def test_sobel_normals_and_spread_equal_the_reference(reference):
+    from geosuction.methods.base import normal_spread
+    from geosuction.methods.sobel import normals_sobel
+
+    points, valid, rng = _rough_cloud(6)
+    (n0, ok0), (n1, ok1) = _both(reference, lambda: normals_sobel(points, valid, 3))
+    np.testing.assert_array_equal(ok0, ok1)
+    assert ok0.sum() > 1000
+    np.testing.assert_allclose(n1[ok1], n0[ok0], atol=2e-5)
+    where = rng.random(valid.shape) < 0.5
+    s0, s1 = _both(reference, lambda: normal_spread(n0, ok0, 7, min_fraction=0.5, where=where))
+    np.testing.assert_array_equal(np.isinf(s0), np.isinf(s1))
+    fin = np.isfinite(s0)
+    assert fin.sum() > 300
+    np.testing.assert_allclose(s1[fin], s0[fin], atol=2e-5)
+
+
+def test_ransac_planes_equal_the_reference(reference):
+    """The same random draws, the same winning plane: normals and RMS to rounding."""
+    from geosuction.methods.ransac import local_ransac
+
+    points, valid, _ = _rough_cloud(7, 40, 50)
+    for eval_points in (0, 12):
+        r0, r1 = _both(reference, lambda: local_ransac(
+            points, valid, radius_m=0.01, window_radius_px=6.0, inlier_tol_m=0.002,
+            n_hypotheses=16, eval_points=eval_points, rng=3))
+        np.testing.assert_array_equal(r0[2], r1[2])
+        assert r0[2].sum() > 500
+        np.testing.assert_allclose(r1[0][r1[2]], r0[0][r0[2]], atol=1e-5)
+        np.testing.assert_allclose(r1[1][r1[2]], r0[1][r0[2]], rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("policy", ["support", "normal", "cone"])
+def test_tilt_scores_equal_the_reference(reference, policy):
+    rng = np.random.default_rng(8)
+    h, w = 30, 40
+    method = rng.standard_normal((h, w, 3)).astype(np.float32)
+    method /= np.linalg.norm(method, axis=-1, keepdims=True)
+    method[method[..., 2] > 0] *= -1
+    cup = method + np.float32(0.1) * rng.standard_normal((h, w, 3)).astype(np.float32)
+    cup /= np.linalg.norm(cup, axis=-1, keepdims=True)
+    eligible = rng.random((h, w)) < 0.5
+    cup[~eligible] = 0.0
+    ok = rng.random((h, w)) < 0.8
+    flat = rng.random((h, w)).astype(np.float32)
+    a_s = np.array([0.05, -0.1, 0.99]) / np.linalg.norm([0.05, -0.1, 0.99])
+
+    def run():
+        return kernels.tilt_scores(method, flat, ok, a_s, policy=policy, cone_rad=0.6,
+                                   max_tilt_rad=0.5, tilt_band_rad=0.1, cup_normals=cup,
+                                   eligible=eligible)
+    (a0, t0, s0), (a1, t1, s1) = _both(reference, run)
+    np.testing.assert_allclose(a1, a0, atol=1e-6)
+    np.testing.assert_allclose(t1, t0, atol=1e-6)
+    np.testing.assert_allclose(s1, s0, atol=1e-6)
+    assert s0[ok].std() > 0.05 and not s0[~ok].any()
+
+
+def test_coverage_of_another_support_equals_the_reference(reference):
+    """The paper preset's fraction support (coverage of another mask) runs compiled too."""
+    from geosuction.footprint import cup_support, footprint_average
+
+    rng = np.random.default_rng(9)
+    score = rng.random((50, 60)).astype(np.float32)
+    valid = rng.random(score.shape) < 0.8
+    support = rng.random(score.shape) < 0.6
+    (v0, c0), (v1, c1) = _both(reference, lambda: footprint_average(score, valid, 4.2,
+                                                                  support=support))
+    np.testing.assert_allclose(v1, v0, atol=2e-6)
+    np.testing.assert_allclose(c1, c0, atol=2e-6)
+    region = np.zeros(score.shape, bool)
+    region[5:45, 8:55] = True
+    (e0, d0), (e1, d1) = _both(reference, lambda: cup_support(
+        region, valid & region, 3.5, margin_px=1.0, min_valid_fraction=0.75))
+    np.testing.assert_array_equal(e0, e1)
+    assert e0.any() and not e0.all()
+
+
+def test_window_sums_equal_the_reference(reference):
+    """The moment sums the plane kernels hand to LAPACK for a degenerate window."""
+    points, valid, rng = _rough_cloud(10)
+    lo, hi = kernels.row_spans(disk_kernel(4.5))
+    rows = rng.integers(0, 60, 50).astype(np.int64)
+    cols = rng.integers(0, 80, 50).astype(np.int64)
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    use_reference, use_compiled = reference
+    use_reference()
+    c0, s0 = kernels._impl("window_sums_at")(points, valid, origin, lo, hi, rows, cols)
+    use_compiled()
+    c1, s1 = kernels._impl("window_sums_at")(points, valid, origin, lo, hi, rows, cols)
+    np.testing.assert_array_equal(c0, c1)
+    np.testing.assert_allclose(s1, s0, rtol=1e-9, atol=1e-12)
+
+
+def test_both_backends_have_every_kernel_with_one_signature():
+    import inspect
+
+    from geosuction.kernels import _numba, _numpy
+
+    assert set(_numba.KERNELS) == set(kernels.KERNEL_NAMES)
+    for name in kernels.KERNEL_NAMES:
+        a = list(inspect.signature(getattr(_numba, name)).parameters)
+        b = list(inspect.signature(getattr(_numpy, name)).parameters)
+        assert a == b, name
+
+
+@pytest.mark.parametrize("kernel", [5, "disk"])
+def test_a_window_of_copies_of_one_point_has_no_plane(reference, kernel):
+    """Copies of one point (a filled gap) have a covariance of rounding noise: no plane, in both
+    backends (the closed form would return an arbitrary normal, differently in each)."""
+    points, valid, _ = _rough_cloud(11)
+    points = points.copy()
+    points[10:30, 10:30] = points[20, 20]  # 400 pixels, one point
+    valid = valid.copy()
+    valid[10:30, 10:30] = True
+    k = disk_kernel(3.0) if kernel == "disk" else kernel
+    use_reference, use_compiled = reference
+    for use in (use_reference, use_compiled):
+        use()
+        _, _, _, ok = local_planes(points, valid, k)
+        assert not ok[14:26, 14:26].any()
+        assert ok[40:55, 10:30].sum() > 100  # the rough surface still has planes

@@ -88,33 +88,9 @@ def approach_field(normals: np.ndarray, support_approach: np.ndarray, policy: st
         return out
     if policy not in ("normal", "cone"):
         raise ValueError(f"policy must be 'support', 'normal' or 'cone', got {policy!r}")
-    fast = kernels.compiled()
-    if fast is not None and n.size:
-        flat = fast.cone_approaches(np.ascontiguousarray(n.reshape(-1, 3)),
-                                    np.ascontiguousarray(a_s), float(np.cos(cone_rad)),
-                                    float(np.sin(cone_rad)), policy == "normal")
-        shaped: np.ndarray = flat.reshape(n.shape)
-        return shaped
-    d = -n
-    has = np.einsum("...i,...i->...", d, d) > 0.5
-    if policy == "normal":
-        out[has] = d[has]
-        return out
-    cos_phi = np.einsum("...i,i->...", d, a_s)
-    cos_cone = np.float32(np.cos(cone_rad))
-    inside = has & (cos_phi >= cos_cone)
-    out[inside] = d[inside]
-    lean = has & ~inside
-    if lean.any():
-        dl, cl = d[lean], cos_phi[lean]
-        perp = dl - cl[:, None] * a_s[None, :]
-        norm = np.linalg.norm(perp, axis=1)
-        ok = norm > 1e-6
-        perp[ok] /= norm[ok, None]
-        a = np.cos(cone_rad) * a_s[None, :] + np.sin(cone_rad) * perp
-        a[~ok] = a_s  # a normal exactly opposite the support approach
-        out[lean] = a.astype(np.float32)
-    return out
+    shaped: np.ndarray = kernels.cone_approaches(n.reshape(-1, 3), a_s, policy,
+                                                 cone_rad=cone_rad).reshape(n.shape)
+    return shaped
 
 
 def tilt_angle(normals: np.ndarray, approach: np.ndarray) -> np.ndarray:

@@ -7,7 +7,6 @@ import numpy as np
 
 from . import kernels
 from .cloud import disk_offsets
-from .moments import disk_spans
 
 __all__ = ["disk_kernel", "footprint_average", "cup_support", "fill_small_holes"]
 
@@ -42,6 +41,7 @@ def footprint_average(
     where : (H, W) bool, optional
         The pixels whose average is wanted (default: all). Elsewhere the
         compiled backend leaves 0 (the reference computes every pixel anyway).
+        The backend is :mod:`geosuction.kernels`' choice, with or without ``support``.
 
     Returns
     -------
@@ -50,26 +50,8 @@ def footprint_average(
     coverage : (H, W) float32
         Fraction of the disk's pixels in ``support``.
     """
-    k = disk_kernel(radius_px)
-    fast = kernels.compiled() if support is None else None
-    if fast is not None:  # row prefix sums in float64: exact counts, the same means to rounding
-        lo, hi = disk_spans(k)
-        every = np.ones(valid.shape, dtype=bool) if where is None else where
-        return fast.disk_average(np.ascontiguousarray(score, dtype=np.float32),
-                                 np.ascontiguousarray(valid, dtype=bool),
-                                 np.ascontiguousarray(every, dtype=bool), lo, hi,
-                                 np.float32(k.sum()))
-    m = valid.astype(np.float32)
-    sup = m if support is None else support.astype(np.float32)
-    stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
-    out = cv2.filter2D(stack, cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
-    num, den, cov = out[..., 0], out[..., 1], out[..., 2]
-    avg = np.zeros(num.shape, dtype=np.float32)
-    np.divide(num, den, out=avg, where=den > 1e-6)
-    np.clip(avg, 0.0, 1.0, out=avg)
-    coverage = cov * np.float32(1.0 / k.sum())
-    np.clip(coverage, 0.0, 1.0, out=coverage)
-    return avg, coverage
+    return kernels.disk_average(score, valid, disk_kernel(radius_px), support=support,
+                                where=where)
 
 
 def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
@@ -120,14 +102,6 @@ def cup_support(region: np.ndarray, valid: np.ndarray, radius_px: float, *, marg
     clearance = dist - np.float32(radius_px)
     k = disk_kernel(radius_px)
     inside = valid & (clearance > margin_px)
-    fast = kernels.compiled()
-    if fast is not None:  # exact counts, at the pixels that can still be eligible
-        lo, hi = disk_spans(k)
-        _, have = fast.disk_average(np.zeros(valid.shape, dtype=np.float32),
-                                    np.ascontiguousarray(valid, dtype=bool),
-                                    np.ascontiguousarray(inside), lo, hi, np.float32(k.sum()))
-    else:
-        have = cv2.filter2D(valid.astype(np.float32), cv2.CV_32F, k,
-                            borderType=cv2.BORDER_CONSTANT) / np.float32(k.sum())
+    have = kernels.disk_coverage(valid, k, where=inside)  # at the pixels that can be eligible
     eligible = inside & (have >= min_valid_fraction)
     return eligible, clearance

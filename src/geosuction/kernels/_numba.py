@@ -1,37 +1,36 @@
-"""The numba kernels (imported only through :func:`geosuction.kernels.compiled`).
+"""The numba kernels, each compiled (or loaded from numba's cache) on first use.
 
-Each is compiled once for one explicit signature (any memory layout), cached
-on disk, and releases the GIL, so the worker threads of ``score_frame`` run
-them in parallel.
+Only :func:`load` compiles: it turns one of the plain functions below into a
+numba function for its one explicit signature (any memory layout), cached on
+disk and releasing the GIL, so the worker threads of ``score_frame`` run them
+in parallel. A process loads only the kernels its calls use (each costs a
+cache load, see docs/performance.md); :mod:`geosuction.kernels` decides when
+and says why. The helpers (``_row_prefix``, ``_solve_window``, ...) are
+typed by their callers and compiled into them, so loading a kernel from the
+cache compiles nothing else.
+
+Each function here has a numpy/OpenCV reference of the same name and
+signature in :mod:`geosuction.kernels._numpy`.
 """
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 import numpy as np
 from numba import njit
 
-__all__ = [
-    "box_planes_at",
-    "cone_approaches",
-    "disk_average",
-    "disk_planes_at",
-    "plane_counts",
-    "plane_refine",
-    "ransac_planes",
-    "sobel_normals",
-    "spread_at",
-    "tilt_scores",
-    "warm_up",
-    "window_sums_at",
-]
+from ._numpy import MIN_SPREAD_M2  # a constant, frozen into the kernels when they compile
+
+__all__ = ["KERNELS", "load"]
 
 _SIG = ("Tuple((float64[::1], float64[:, ::1]))"
         "(float32[:, :, ::1], boolean[:, ::1], float64[::1], int64[::1], int64[::1], int64[::1],"
         " int64[::1])")
 
 
-@njit("float64[:, :, ::1](float32[:, :, ::1], boolean[:, ::1], float64, float64, float64)",
-      cache=True, nogil=True)
+@njit(nogil=True)
 def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     """Per-row prefix sums (h, w + 1, 10) of count, x, y, z and their six products, centred."""
     h, w = valid.shape
@@ -67,25 +66,6 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     return prefix
 
 
-@njit("UniTuple(float64, 3)(float32[:, :, ::1], boolean[:, ::1])", cache=True, nogil=True)
-def _valid_mean(points, valid):  # pragma: no cover - compiled
-    """The mean (float64) of the valid points: the origin the moment sums are centred on."""
-    h, w = valid.shape
-    ox = oy = oz = 0.0
-    nv = 0.0
-    for r in range(h):
-        for c in range(w):
-            if valid[r, c]:
-                ox += np.float64(points[r, c, 0])
-                oy += np.float64(points[r, c, 1])
-                oz += np.float64(points[r, c, 2])
-                nv += 1.0
-    if nv > 0:
-        return ox / nv, oy / nv, oz / nv
-    return ox, oy, oz
-
-
-@njit(_SIG, cache=True, nogil=True, fastmath=False)
 def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
     """Count and raw moment sums of the valid points in a row-convex window at given pixels.
 
@@ -125,19 +105,18 @@ def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma
     return count, sums
 
 
-_TOO_FEW, _DEGENERATE, _NOT_FINITE, _SOLVED = 0, 1, 2, 3
+_TOO_FEW, _DEGENERATE, _NOT_FINITE, _SOLVED, _NO_SPREAD = 0, 1, 2, 3, 4
 
 
-@njit("Tuple((int64, float32, float32, float32, float32))"
-      "(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64,"
-      " float64, float64, float64, float64)", cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, ox, oy, oz,
                   min_count):  # pragma: no cover - compiled
     """The plane of a window from its count and centred moment sums (see disk_planes_at).
 
     Returns ``(status, nx, ny, nz, rms)``: status ``_TOO_FEW`` (count below
-    ``min_count``), ``_DEGENERATE`` (no unique normal), ``_NOT_FINITE`` or
-    ``_SOLVED``; the normal faces the camera, the rms is metres.
+    ``min_count``), ``_NO_SPREAD`` (points spread less than ``MIN_SPREAD_M2``),
+    ``_DEGENERATE`` (no unique normal), ``_NOT_FINITE`` or ``_SOLVED``; the
+    normal faces the camera, the rms is metres.
     """
     zero = np.float32(0.0)
     if s0 < min_count:
@@ -150,6 +129,8 @@ def _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, ox, oy, oz,
     d = s7 * inv - my * my
     e = s8 * inv - my * mz
     f = s9 * inv - mz * mz
+    if not a + d + f > MIN_SPREAD_M2:
+        return _NO_SPREAD, zero, zero, zero, zero
     s = abs(a) + abs(d) + abs(f) + 2.0 * (abs(b) + abs(c) + abs(e))
     if not s > 0:
         s = 1.0
@@ -190,8 +171,7 @@ def _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, ox, oy, oz,
             np.float32(np.sqrt(max(lam, 0.0) * s)))
 
 
-@njit("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
-      " float32[:, ::1]))(int64, int64)", cache=True, nogil=True)
+@njit(nogil=True)
 def _plane_outputs(h, w):  # pragma: no cover - compiled
     """Empty plane outputs on an (h, w) grid: normals, rms (inf), ok, degenerate, count."""
     return (np.zeros((h, w, 3), dtype=np.float32), np.full((h, w), np.inf, dtype=np.float32),
@@ -212,19 +192,19 @@ def _store(status, x, y, z, r, r0, c0, normals, rms, ok, degenerate):  # pragma:
 
 _BOX_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
             " float32[:, ::1]))"
-            "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)")
+            "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64,"
+            " float64[::1])")
 
 
-@njit(_BOX_SIG, cache=True, nogil=True, fastmath=False)
-def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - compiled
+def box_planes_at(points, valid, where, half, min_count, origin):  # pragma: no cover - compiled
     """:func:`disk_planes_at` for a ``2 half + 1`` square window, from a summed-area table.
 
     Four reads per moment whatever the window's size (cost independent of the
-    neighbourhood); the table is float64 on coordinates centred on the mean of
-    the valid points. The same outputs as :func:`disk_planes_at`.
+    neighbourhood); the table is float64 on coordinates centred on ``origin``.
+    The same outputs as :func:`disk_planes_at`.
     """
     h, w = valid.shape
-    ox, oy, oz = _valid_mean(points, valid)
+    ox, oy, oz = origin[0], origin[1], origin[2]
     table = np.zeros((h + 1, w + 1, 10))
     row = np.zeros(10)
     for r in range(h):
@@ -269,15 +249,14 @@ def box_planes_at(points, valid, where, half, min_count):  # pragma: no cover - 
 _PLANES_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
                " float32[:, ::1]))"
                "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1],"
-               " float64)")
+               " float64, float64[::1])")
 
 
-@njit(_PLANES_SIG, cache=True, nogil=True, fastmath=False)
-def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: no cover
+def disk_planes_at(points, valid, where, col_lo, col_hi, min_count, origin):  # pragma: no cover
     """The least-squares plane of the valid points in a row-convex window at the ``where`` pixels.
 
-    The window is that of :func:`window_sums_at`; the sums are centred on the
-    mean of all valid points (float64). The normal is the smallest
+    The window is that of :func:`window_sums_at`; the sums are centred on
+    ``origin`` (3,) float64 metres (the caller passes the valid points' mean). The normal is the smallest
     eigenvector of the window's covariance in the closed form of
     :func:`geosuction.moments.smallest_eigenvectors` (same operations, same
     scaling), turned to face the camera at the window's mean.
@@ -290,7 +269,7 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count):  # pragma: 
     float32`` (0 outside ``where``).
     """
     h, w = valid.shape
-    ox, oy, oz = _valid_mean(points, valid)
+    ox, oy, oz = origin[0], origin[1], origin[2]
     prefix = _row_prefix(points, valid, ox, oy, oz)
     normals, rms, ok, degenerate, count = _plane_outputs(h, w)
     reach = col_lo.shape[0] // 2
@@ -354,7 +333,6 @@ _RANSAC_SIG = ("Tuple((float32[:, ::1], float32[::1], boolean[::1]))"
                " int64, int64, float32[:, ::1])")
 
 
-@njit(_RANSAC_SIG, cache=True, nogil=True, fastmath=False)
 def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # pragma: no cover
     """Local RANSAC planes of :func:`geosuction.methods.ransac.local_ransac` for a batch of pixels.
 
@@ -499,8 +477,6 @@ def _approach_of(nx, ny, nz, ax, ay, az, cos_cone, sin_cone, free):  # pragma: n
             np.float32(cos_cone * np.float64(az) + sin_cone * np.float64(pz)))
 
 
-@njit("float32[:, ::1](float32[:, ::1], float32[::1], float64, float64, boolean)",
-      cache=True, nogil=True)
 def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no cover - compiled
     """The approach of :func:`geosuction.approach.approach_field` for (N, 3) normals.
 
@@ -518,28 +494,30 @@ def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no c
     return out
 
 
-@njit("Tuple((float32[:, ::1], float32[:, ::1]))"
-      "(float32[:, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1], float32)",
-      cache=True, nogil=True)
-def disk_average(score, valid, where, col_lo, col_hi, size):  # pragma: no cover - compiled
+def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma: no cover
     """Masked mean of ``score`` over a row-convex window at the ``where`` pixels, clipped to [0, 1].
 
     ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
     pixel, and outside ``where``), the sums from float64 row prefix sums
-    (exact counts); and the coverage ``sum(valid) / size`` clipped to [0, 1].
+    (exact counts); and the coverage ``sum(support) / size`` clipped to [0, 1].
     """
     h, w = valid.shape
     num = np.zeros((h, w + 1))
     den = np.zeros((h, w + 1))
+    sup = np.zeros((h, w + 1))
     for r in range(h):
         a = 0.0
         b = 0.0
+        e = 0.0
         for c in range(w):
             if valid[r, c]:
                 a += np.float64(score[r, c])
                 b += 1.0
+            if support[r, c]:
+                e += 1.0
             num[r, c + 1] = a
             den[r, c + 1] = b
+            sup[r, c + 1] = e
     out = np.zeros((h, w), dtype=np.float32)
     cover = np.zeros((h, w), dtype=np.float32)
     reach = col_lo.shape[0] // 2
@@ -549,6 +527,7 @@ def disk_average(score, valid, where, col_lo, col_hi, size):  # pragma: no cover
                 continue
             sn = 0.0
             sd = 0.0
+            ss = 0.0
             for d in range(col_lo.shape[0]):
                 rr = r + d - reach
                 if rr < 0 or rr >= h:
@@ -559,14 +538,15 @@ def disk_average(score, valid, where, col_lo, col_hi, size):  # pragma: no cover
                     continue
                 sn += num[rr, hi + 1] - num[rr, lo]
                 sd += den[rr, hi + 1] - den[rr, lo]
+                ss += sup[rr, hi + 1] - sup[rr, lo]
             if sd > 0.5:
                 v = np.float32(sn) / np.float32(sd)
                 out[r, c] = min(max(v, np.float32(0.0)), np.float32(1.0))
-                cover[r, c] = min(np.float32(sd) / size, np.float32(1.0))
+            cover[r, c] = min(np.float32(ss) / size, np.float32(1.0))
     return out, cover
 
 
-@njit("float64[:, :, ::1](float32[:, :, ::1], boolean[:, ::1], boolean)", cache=True, nogil=True)
+@njit(nogil=True)
 def _integral(values, valid, squares):  # pragma: no cover - compiled
     """Summed-area table (h + 1, w + 1, 1 + C [+ C]) of valid count, values [and their squares]."""
     h, w = valid.shape
@@ -589,8 +569,6 @@ def _integral(values, valid, squares):  # pragma: no cover - compiled
     return table
 
 
-@njit("Tuple((float32[:, :, ::1], boolean[:, ::1]))(float32[:, :, ::1], boolean[:, ::1], int64)",
-      cache=True, nogil=True)
 def sobel_normals(points, valid, b):  # pragma: no cover - compiled
     """:func:`geosuction.methods.sobel.normals_sobel`: tangents of the masked box mean over ``b``.
 
@@ -643,8 +621,6 @@ def sobel_normals(points, valid, b):  # pragma: no cover - compiled
     return normals, ok
 
 
-@njit("float32[:, ::1](float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)",
-      cache=True, nogil=True)
 def spread_at(normals, valid, where, size, min_count):  # pragma: no cover - compiled
     """:func:`geosuction.methods.base.normal_spread` at the ``where`` pixels (inf elsewhere).
 
@@ -681,8 +657,6 @@ def spread_at(normals, valid, where, size, min_count):  # pragma: no cover - com
     return sigma
 
 
-@njit("int64[::1](float32[:, ::1], float32[::1], float32[:, ::1], float32)", cache=True,
-      nogil=True)
 def plane_counts(normals, offsets, points_t, tol):  # pragma: no cover - compiled
     """Inliers of every plane hypothesis: ``|n . p + d| < tol`` over (3, S) points, float32."""
     n_h = normals.shape[0]
@@ -699,8 +673,6 @@ def plane_counts(normals, offsets, points_t, tol):  # pragma: no cover - compile
     return counts
 
 
-@njit("Tuple((float64[::1], float64, float64, float64, boolean))"
-      "(float64[:, ::1], float64[::1], float64, float64, int64)", cache=True, nogil=True)
 def plane_refine(points, normal, offset, tol, iters):  # pragma: no cover - compiled
     """Least-squares refinement of a plane on its inliers, as ``scene.fit_support_plane`` does.
 
@@ -774,7 +746,6 @@ _TILT_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], float32[:, ::1]))"
              " float32, float32)")
 
 
-@njit(_TILT_SIG, cache=True, nogil=True)
 def tilt_scores(ok, eligible, solved, method_normals, cup_normals, flat, support, policy,
                 cos_cone, sin_cone, tilt_lo, tilt_span):  # pragma: no cover - compiled
     """The approach field, the tilt and the point score ``s = f g`` of ``score_object``.
@@ -817,25 +788,31 @@ def tilt_scores(ok, eligible, solved, method_normals, cup_normals, flat, support
     return approach, theta, score
 
 
-def warm_up() -> None:
-    """Load (or compile) every kernel once, on a tiny input."""
-    pts = np.zeros((3, 3, 3), dtype=np.float32)
-    ok = np.ones((3, 3), dtype=bool)
-    one = np.zeros(1, dtype=np.int64)
-    window_sums_at(pts, ok, np.zeros(3), one, one, one + 1, one + 1)
-    disk_planes_at(pts, ok, ok, one, one, 1.0)
-    box_planes_at(pts, ok, ok, 1, 1.0)
-    flat = np.zeros(9, dtype=np.float32)
-    plane_counts(np.ones((1, 3), dtype=np.float32), np.zeros(1, dtype=np.float32),
-                 np.ones((3, 4), dtype=np.float32), np.float32(0.1))
-    cube = np.array([[0.0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1.01]])
-    plane_refine(cube, np.array([0.0, 0.0, -1.0]), 1.0, 0.1, 1)
-    tilt_scores(ok, ok, ok, pts, pts, np.zeros((3, 3), dtype=np.float32),
-                np.ones(3, dtype=np.float32), 2, 0.5, 0.8, np.float32(0.1), np.float32(0.2))
-    sobel_normals(pts, ok, 1)
-    spread_at(pts, ok, ok, 3, 2.0)
-    cone_approaches(np.zeros((1, 3), dtype=np.float32), np.ones(3, dtype=np.float32), 0.5, 0.5,
-                    False)
-    disk_average(np.zeros((3, 3), dtype=np.float32), ok, ok, one, one, np.float32(1.0))
-    ransac_planes(flat, flat, flat, one + 4, one, np.float32(1.0), np.float32(0.1), 1, 1,
-                  np.zeros((1, 4), dtype=np.float32))
+_DISK_AVG_SIG = ("Tuple((float32[:, ::1], float32[:, ::1]))"
+                 "(float32[:, ::1], boolean[:, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1],"
+                 " int64[::1], float32)")
+
+#: Every kernel's numba signature (the only types it is compiled for).
+KERNELS: dict[str, str] = {
+    "box_planes_at": _BOX_SIG,
+    "cone_approaches": "float32[:, ::1](float32[:, ::1], float32[::1], float64, float64, boolean)",
+    "disk_average": _DISK_AVG_SIG,
+    "disk_planes_at": _PLANES_SIG,
+    "plane_counts": "int64[::1](float32[:, ::1], float32[::1], float32[:, ::1], float32)",
+    "plane_refine": ("Tuple((float64[::1], float64, float64, float64, boolean))"
+                     "(float64[:, ::1], float64[::1], float64, float64, int64)"),
+    "ransac_planes": _RANSAC_SIG,
+    "sobel_normals": ("Tuple((float32[:, :, ::1], boolean[:, ::1]))"
+                      "(float32[:, :, ::1], boolean[:, ::1], int64)"),
+    "spread_at": ("float32[:, ::1]"
+                  "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64, float64)"),
+    "tilt_scores": _TILT_SIG,
+    "window_sums_at": _SIG,
+}
+
+
+def load(name: str) -> tuple[Any, float]:
+    """The numba function ``name`` (compiled, or loaded from the cache) and the seconds it took."""
+    t = time.perf_counter()
+    fn = njit(KERNELS[name], cache=True, nogil=True)(globals()[name])
+    return fn, time.perf_counter() - t

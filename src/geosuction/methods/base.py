@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-import cv2
 import numpy as np
 
 from .. import kernels
@@ -83,7 +82,9 @@ class Method:
     (``query``: evaluate only these pixels, neighbours still from ``valid``) and
     ``flatness(statistic, floor, *, ctx, params) -> f (h, w) float32 in [0, 1]``
     where ``floor`` is the statistic a flat surface of this sensor shows at
-    this scale (0 when the noise is not estimated).
+    this scale (0 when the noise is not estimated). ``kernels`` names the
+    compiled kernels its ``estimate`` calls (:data:`geosuction.kernels.KERNEL_NAMES`),
+    which :func:`geosuction.kernels.session` loads up front with the frame's.
     """
 
     name: str
@@ -91,6 +92,7 @@ class Method:
     estimate: Callable[..., SurfaceEstimate]
     flatness: Callable[..., np.ndarray]
     summary: str = ""
+    kernels: tuple[str, ...] = ()
 
 
 def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None = None,
@@ -131,11 +133,6 @@ def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None 
             raise TypeError(f"{name}.{f} must be true or false, got {v!r}")
 
 
-def _box(image: np.ndarray, size: int) -> np.ndarray:
-    return cv2.boxFilter(image, cv2.CV_32F, (size, size), normalize=False,
-                         borderType=cv2.BORDER_CONSTANT)
-
-
 def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
                   min_fraction: float = 0.0, where: np.ndarray | None = None) -> np.ndarray:
     """Mean per-channel standard deviation of unit normals in a square window.
@@ -163,33 +160,7 @@ def normal_spread(normals: np.ndarray, valid: np.ndarray, window_px: int, *,
     """
     size = int(window_px) | 1
     min_count = max(2.0, min_fraction * size * size - 1e-3)
-    fast = kernels.compiled()
-    if fast is not None:
-        every = np.ones(valid.shape, dtype=bool) if where is None else where
-        return fast.spread_at(np.ascontiguousarray(normals, dtype=np.float32),
-                              np.ascontiguousarray(valid, dtype=bool),
-                              np.ascontiguousarray(every, dtype=bool), size, float(min_count))
-    m = valid.astype(np.float32)
-    m3 = cv2.merge([m, m, m])
-    nm = np.multiply(normals, m3, dtype=np.float32)
-    count = _box(m, size)
-    s1 = _box(nm, size)
-    s2 = _box(np.multiply(nm, nm, out=nm), size)
-    inv = np.float32(1.0) / np.maximum(count, np.float32(1.0))
-    inv3 = cv2.merge([inv, inv, inv])
-    s1 *= inv3
-    s2 *= inv3
-    s2 -= s1 * s1
-    np.maximum(s2, np.float32(0.0), out=s2)
-    np.sqrt(s2, out=s2)
-    sigma = s2[..., 0] + s2[..., 1]
-    sigma += s2[..., 2]
-    sigma *= np.float32(1.0 / 3.0)
-    enough = count >= min_count
-    sigma[~(valid & enough)] = np.inf
-    if where is not None:
-        sigma[~where] = np.inf
-    return sigma
+    return kernels.normal_spread(normals, valid, size, min_count=min_count, where=where)
 
 
 def spread_flatness(sigma: np.ndarray, floor: float, sigma_tol: float, *,

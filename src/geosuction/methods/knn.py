@@ -122,7 +122,8 @@ def flatness(statistic, floor: float, *, ctx: ObjectContext, params: KnnParams,
 
 
 METHOD = Method("knn", KnnParams, estimate, flatness,
-                "PCA normals over a metric neighbourhood; normal spread over the cup")
+                "PCA normals over a metric neighbourhood; normal spread over the cup",
+                kernels=("box_planes_at", "spread_at"))
 
 
 #: Extra radius (pixels) of the retry disk for pixels the first disk could not certify.

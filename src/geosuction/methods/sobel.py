@@ -80,40 +80,7 @@ def normals_sobel(points: np.ndarray, valid: np.ndarray, baseline_px: int
     normals : (H, W, 3) float32 (unit, facing the camera; zeros where not ok)
     ok : (H, W) bool: valid pixels whose four tangent samples exist
     """
-    b = max(int(baseline_px), 1)
-    fast = kernels.compiled()
-    if fast is not None:
-        return fast.sobel_normals(np.ascontiguousarray(points, dtype=np.float32),
-                                  np.ascontiguousarray(valid, dtype=bool), b)
-    size = 2 * b + 1
-    h, w = valid.shape
-    m = valid.astype(np.float32)
-    pts = np.where(valid[..., None], points, 0.0).astype(np.float32)
-    box = lambda img: cv2.boxFilter(img, cv2.CV_32F, (size, size), normalize=False,  # noqa: E731
-                                    borderType=cv2.BORDER_CONSTANT)
-    count = box(m)
-    sums = box(pts)
-    good = count >= 0.5 * size * size
-    mean = sums / np.maximum(count, 1.0)[..., None]
-    # Shifted samples with a zero border; 'good' travels with them.
-    def shift(a, dr, dc):
-        out = np.zeros_like(a)
-        rs = slice(max(dr, 0), h + min(dr, 0))
-        rd = slice(max(-dr, 0), h + min(-dr, 0))
-        cs = slice(max(dc, 0), w + min(dc, 0))
-        cd = slice(max(-dc, 0), w + min(-dc, 0))
-        out[rd, cd] = a[rs, cs]
-        return out
-    tu = shift(mean, 0, b) - shift(mean, 0, -b)
-    tv = shift(mean, b, 0) - shift(mean, -b, 0)
-    ok = valid & shift(good, 0, b) & shift(good, 0, -b) & shift(good, b, 0) & shift(good, -b, 0)
-    n = np.cross(tu, tv).astype(np.float32)
-    norm = np.sqrt(np.einsum("...i,...i->...", n, n))
-    ok &= norm > _TINY
-    n /= np.where(ok, norm, 1.0)[..., None]
-    n[~ok] = 0.0
-    orient_to_camera(n, points, out=n)
-    return n, ok
+    return kernels.sobel_normals(points, valid, baseline_px)
 
 
 def estimate(points, valid, *, ctx: ObjectContext, params: SobelParams, rng=None,
@@ -135,7 +102,8 @@ def flatness(statistic, floor: float, *, ctx: ObjectContext, params: SobelParams
 
 
 METHOD = Method("sobel", SobelParams, estimate, flatness,
-                "tangents over a metric baseline; normal spread over the cup")
+                "tangents over a metric baseline; normal spread over the cup",
+                kernels=("sobel_normals", "spread_at"))
 
 
 def normals_sobel_pixel(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,681 @@
+"""The numpy/OpenCV references of the compiled kernels: the same names, signatures and results.
+
+Each function here answers the call of the numba function of the same name
+in :mod:`geosuction.kernels._numba` (the code that ran before that kernel
+existed): the same float32 steps, the sums in another order where the kernel
+uses prefix sums (the results agree to rounding; ``tests/test_kernels.py``
+holds each kernel to its reference). They run when numba is not installed,
+fails to load, ``GEOSUCTION_KERNELS=numpy`` is set, or a call is too small to
+repay loading the compiled kernels (:func:`geosuction.kernels.choose`).
+
+Also here, because both backends use them: :func:`smallest_eigenvectors`
+(the closed-form 3x3 solve the plane kernels repeat) and
+:func:`window_moments` (box-filtered coordinate moments), re-exported by
+:mod:`geosuction.moments`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "box_planes_at",
+    "cone_approaches",
+    "disk_average",
+    "disk_coverage",
+    "disk_planes_at",
+    "kernel_from_spans",
+    "plane_counts",
+    "plane_refine",
+    "ransac_planes",
+    "smallest_eigenvectors",
+    "sobel_normals",
+    "spread_at",
+    "tilt_scores",
+    "window_moments",
+    "window_planes",
+    "window_sums_at",
+]
+
+_TINY = np.float32(1e-12)
+
+#: A window whose points spread less than this (the trace of their covariance,
+#: m^2: a micrometre RMS) has no plane: copies of one point, whose covariance
+#: is rounding noise and whose "normal" would be arbitrary.
+MIN_SPREAD_M2 = 1e-12
+
+
+def smallest_eigenvectors(
+    cxx: np.ndarray, cxy: np.ndarray, cxz: np.ndarray,
+    cyy: np.ndarray, cyz: np.ndarray, czz: np.ndarray,
+    *, return_eigenvalue: bool = False,
+) -> Any:
+    """Unit eigenvectors of the smallest eigenvalue of batched symmetric 3x3 matrices.
+
+    Closed form (no LAPACK call): the smallest eigenvalue from the
+    trigonometric solution of the characteristic cubic, the eigenvector as the
+    longest cross product of two rows of ``C - lambda I``. Where the smallest
+    eigenvalue is (numerically) not simple the direction is arbitrary within
+    its eigenspace, as with :func:`numpy.linalg.eigh`.
+
+    Parameters
+    ----------
+    cxx, cxy, cxz, cyy, cyz, czz : (N,) float
+        The six distinct entries of each matrix (any consistent unit).
+    return_eigenvalue : bool
+        Also return the smallest eigenvalues.
+
+    Returns
+    -------
+    (N, 3) float64 unit vectors (sign arbitrary), and with
+    ``return_eigenvalue`` the (N,) float64 smallest eigenvalues (>= 0 up to
+    rounding, in the unit of the entries).
+    """
+    a, b, c, d, e, f = (np.asarray(v, dtype=np.float64) for v in (cxx, cxy, cxz, cyy, cyz, czz))
+    # Scale each matrix to unit magnitude for a well-conditioned cubic.
+    s = np.abs(a) + np.abs(d) + np.abs(f) + 2.0 * (np.abs(b) + np.abs(c) + np.abs(e))
+    s = np.where(s > 0, s, 1.0)
+    a, b, c, d, e, f = a / s, b / s, c / s, d / s, e / s, f / s
+    q = (a + d + f) / 3.0
+    aq, dq, fq = a - q, d - q, f - q
+    p1 = b * b + c * c + e * e
+    p = np.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * p1) / 6.0)
+    ps = np.where(p > 0, p, 1.0)
+    det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+    r = np.clip(det / (2.0 * ps ** 3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    a0, d0, f0 = a - lam, d - lam, f - lam
+    # Rows (a0, b, c), (b, d0, e), (c, e, f0); their pairwise cross products,
+    # component by component (1-D arrays: no stacking, no broadcasting).
+    be, bb, cc, ee = b * e, b * b, c * c, e * e
+    v1 = (be - c * d0, c * b - a0 * e, a0 * d0 - bb)
+    v2 = (b * f0 - c * e, cc - a0 * f0, a0 * e - b * c)
+    v3 = (d0 * f0 - ee, e * c - b * f0, be - d0 * c)
+    n1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
+    n2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
+    n3 = v3[0] * v3[0] + v3[1] * v3[1] + v3[2] * v3[2]
+    use1 = (n1 >= n2) & (n1 >= n3)
+    use2 = ~use1 & (n2 >= n3)
+    nv = np.sqrt(np.maximum(np.maximum(n1, n2), n3))
+    degenerate = ~(nv > 1e-30)
+    inv = 1.0 / np.where(degenerate, 1.0, nv)
+    v = np.empty((a.shape[0], 3))
+    for i in range(3):
+        v[:, i] = np.where(use1, v1[i], np.where(use2, v2[i], v3[i])) * inv
+    if degenerate.any():
+        # Isotropic or rank <= 1 matrices: every direction (or a plane of them)
+        # is an eigenvector; fall back to LAPACK for those few.
+        cov = np.stack([np.stack([a, b, c], 1), np.stack([b, d, e], 1), np.stack([c, e, f], 1)], 1)
+        w, vec = np.linalg.eigh(cov[degenerate])
+        v[degenerate] = vec[:, :, 0]
+        lam = lam.copy()
+        lam[degenerate] = w[:, 0]
+    if return_eigenvalue:
+        return v, np.maximum(lam, 0.0) * s
+    return v
+
+
+def _filter(image: np.ndarray, kernel: np.ndarray | int) -> np.ndarray:
+    out: np.ndarray
+    if isinstance(kernel, (int, np.integer)):
+        size = int(kernel)
+        out = cv2.boxFilter(image, cv2.CV_64F, (size, size), normalize=False,
+                            borderType=cv2.BORDER_CONSTANT)
+    else:
+        out = cv2.filter2D(image, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+def window_moments(
+    points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int, *,
+    origin: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Count, mean and covariance of the valid points in a window around every pixel.
+
+    Parameters
+    ----------
+    points : (H, W, 3) float, metres
+    valid : (H, W) bool
+        Pixels that enter the windows.
+    kernel : int or (k, k) array
+        An odd side for a square window, or a 0/1 footprint (e.g. a disk from
+        :func:`geosuction.footprint.disk_kernel`).
+    origin : (3,) float, optional
+        The point the sums are centred on (default: the mean of the valid
+        points); the covariance does not depend on it, its rounding does.
+
+    Returns
+    -------
+    count : (H, W) float64, the valid pixels in each window
+    mean : (H, W, 3) float64, metres (undefined where count is 0)
+    cov : (6, H, W) float64, m^2: xx, xy, xz, yy, yz, zz of the population
+        covariance (divided by count).
+    """
+    h, w = valid.shape
+    if not valid.any():
+        z = np.zeros(valid.shape)
+        return z, np.zeros(valid.shape + (3,)), np.zeros((6,) + valid.shape)
+    if origin is None:
+        origin = points[valid].astype(np.float64).mean(axis=0)
+    # The ten moment layers, written straight into channel-last groups of
+    # four (cv2 filters at most 4 channels per call in some builds): no
+    # cv2.merge / cv2.split copies.
+    groups = [np.empty((h, w, 4)), np.empty((h, w, 4)), np.empty((h, w, 2))]
+    layer = [g[..., i] for g in groups for i in range(g.shape[2])]
+    np.copyto(layer[0], valid)
+    for i in range(3):
+        np.subtract(points[..., i], origin[i], out=layer[1 + i], dtype=np.float64)
+        layer[1 + i][~valid] = 0.0
+    c0, c1, c2 = layer[1], layer[2], layer[3]
+    for j, (a, b) in enumerate(((c0, c0), (c0, c1), (c0, c2), (c1, c1), (c1, c2), (c2, c2))):
+        np.multiply(a, b, out=layer[4 + j])
+    out: list[np.ndarray] = []
+    for g in groups:
+        res = _filter(g, kernel)
+        out.extend(res[..., i] for i in range(res.shape[2]))
+    count = out[0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    mx, my, mz = out[1] * inv, out[2] * inv, out[3] * inv
+    cov = np.empty((6,) + valid.shape)
+    for j, (a, b) in enumerate(((mx, mx), (mx, my), (mx, mz), (my, my), (my, mz), (mz, mz))):
+        np.multiply(out[4 + j], inv, out=cov[j])
+        cov[j] -= a * b
+    mean = np.empty((h, w, 3))
+    np.add(mx, origin[0], out=mean[..., 0])
+    np.add(my, origin[1], out=mean[..., 1])
+    np.add(mz, origin[2], out=mean[..., 2])
+    return count, mean, cov
+
+
+def _orient(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``normals`` flipped so that ``n . p <= 0`` (the steps of ``cloud.orient_to_camera``)."""
+    facing = normals[..., 0] * points[..., 0]
+    facing += normals[..., 1] * points[..., 1]
+    facing += normals[..., 2] * points[..., 2]
+    sign = np.where(facing > 0, -1.0, 1.0).astype(normals.dtype)
+    flipped: np.ndarray = normals * sign[..., None]
+    return flipped
+
+
+def kernel_from_spans(col_lo: np.ndarray, col_hi: np.ndarray) -> np.ndarray:
+    """The (k, k) float32 0/1 window whose row ``d`` holds columns ``col_lo[d] .. col_hi[d]``."""
+    k = col_lo.shape[0]
+    half = k // 2
+    kernel = np.zeros((k, k), dtype=np.float32)
+    for d in range(k):
+        if col_lo[d] <= col_hi[d]:
+            kernel[d, col_lo[d] + half : col_hi[d] + half + 1] = 1.0
+    return kernel
+
+
+def window_planes(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
+                  kernel: np.ndarray | int, min_count: float, origin: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The planes of :func:`disk_planes_at` for any window (an odd side, or any 0/1 footprint).
+
+    Filtered moments of every pixel (:func:`window_moments`), solved at the
+    ``where`` pixels whose window holds ``min_count`` valid pixels spread
+    more than ``MIN_SPREAD_M2`` (the trace of their covariance). The same
+    outputs as :func:`disk_planes_at`; ``degenerate`` is all False (the few
+    windows without a simple smallest eigenvalue are solved with LAPACK here)
+    and ``count`` holds every pixel's count.
+    """
+    h, w = valid.shape
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    rms = np.full((h, w), np.inf, dtype=np.float32)
+    ok = np.zeros((h, w), dtype=bool)
+    count, mean, cov = window_moments(points, valid, kernel, origin=origin)
+    # A window of copies of one point has no plane (its covariance is rounding noise).
+    solve = where & (count >= min_count) & (cov[0] + cov[3] + cov[5] > MIN_SPREAD_M2)
+    if solve.any():
+        n, lam = smallest_eigenvectors(*(cv[solve] for cv in cov), return_eigenvalue=True)
+        n = _orient(n, mean[solve])
+        good = np.all(np.isfinite(n), axis=1)
+        rr, cc = np.nonzero(solve)
+        rr, cc = rr[good], cc[good]
+        normals[rr, cc] = n[good]
+        rms[rr, cc] = np.sqrt(lam[good])
+        ok[rr, cc] = True
+    return normals, rms, ok, np.zeros((h, w), dtype=bool), count.astype(np.float32)
+
+
+def box_planes_at(points: np.ndarray, valid: np.ndarray, where: np.ndarray, half: int,
+                  min_count: float, origin: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`window_planes` for a ``2 half + 1`` square window (OpenCV's box filter)."""
+    return window_planes(points, valid, where, 2 * int(half) + 1, min_count, origin)
+
+
+def disk_planes_at(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
+                   col_lo: np.ndarray, col_hi: np.ndarray, min_count: float, origin: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares plane of the valid points in a row-convex window at the ``where`` pixels.
+
+    Parameters
+    ----------
+    points : (h, w, 3) float32, metres
+    valid, where : (h, w) bool
+        Pixels that enter the windows; pixels to solve.
+    col_lo, col_hi : (k,) int64
+        Window row ``d`` (offset ``d - k // 2``) spans columns ``c + col_lo[d]
+        .. c + col_hi[d]`` (``lo > hi``: an empty row).
+    min_count : float
+        Fewer valid pixels in a window give no plane.
+    origin : (3,) float64, metres
+        The point the moment sums are centred on (sets only their rounding).
+
+    Returns
+    -------
+    normals : (h, w, 3) float32, unit, facing the camera (zeros where not ok)
+    rms : (h, w) float32, metres (inf where not ok)
+    ok : (h, w) bool
+    degenerate : (h, w) bool, windows left to the caller's LAPACK solve
+    count : (h, w) float32, valid pixels in the window
+    """
+    return window_planes(points, valid, where, kernel_from_spans(col_lo, col_hi), min_count,
+                         origin)
+
+
+def window_sums_at(points: np.ndarray, valid: np.ndarray, origin: np.ndarray,
+                   col_lo: np.ndarray, col_hi: np.ndarray, rows: np.ndarray, cols: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Count ``(N,)`` and moment sums ``(N, 9)`` (x, y, z, xx, xy, xz, yy, yz, zz) at given pixels.
+
+    The valid points of the row-convex window (see :func:`disk_planes_at`)
+    around each ``(rows[i], cols[i])``, minus ``origin``, summed in float64.
+    """
+    h, w = valid.shape
+    reach = col_lo.shape[0] // 2
+    p = points.astype(np.float64) - np.asarray(origin, dtype=np.float64)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    layers = np.stack([np.ones((h, w)), x, y, z, x * x, x * y, x * z, y * y, y * z, z * z], -1)
+    layers[~valid] = 0.0
+    prefix = np.zeros((h, w + 1, 10))
+    np.cumsum(layers, axis=1, out=prefix[:, 1:])
+    acc = np.zeros((rows.shape[0], 10))
+    for d in range(col_lo.shape[0]):
+        rr = rows + d - reach
+        lo = np.maximum(cols + col_lo[d], 0)
+        hi = np.minimum(cols + col_hi[d], w - 1)
+        use = (rr >= 0) & (rr < h) & (hi >= lo)
+        acc[use] += prefix[rr[use], hi[use] + 1] - prefix[rr[use], lo[use]]
+    return acc[:, 0].copy(), np.ascontiguousarray(acc[:, 1:])
+
+
+def _gather_relative(channels: list[np.ndarray], centre: np.ndarray, offsets: np.ndarray
+                     ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Neighbour coordinates relative to each centre (n, M) float32, and their squared distances."""
+    idx = centre[:, None] + offsets[None, :]
+    rel = []
+    for plane in channels:
+        v = np.take(plane, idx)
+        v -= np.take(plane, centre)[:, None]
+        rel.append(v)
+    d2 = rel[0] * rel[0]
+    d2 += rel[1] * rel[1]
+    d2 += rel[2] * rel[2]
+    return rel, d2
+
+
+def ransac_planes(px: np.ndarray, py: np.ndarray, pz: np.ndarray, centre: np.ndarray,
+                  off: np.ndarray, r2: np.float32, tol: np.float32, n_hyp: int, n_eval: int,
+                  uniform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local RANSAC planes for a batch of pixels (the reference of the compiled batch).
+
+    Parameters
+    ----------
+    px, py, pz : (P,) float32, metres
+        The padded flat channels (``cloud.padded_channels``).
+    centre : (n,) int64
+        The pixels' flat indices into them.
+    off : (M,) int64
+        The window's flat offsets.
+    r2, tol : float32
+        Squared sphere radius (m^2) and inlier tolerance (m).
+    n_hyp, n_eval : int
+        Hypotheses per pixel; evaluation points (0: count over the whole sphere).
+    uniform : (n, 3 n_hyp + n_eval) float32 in [0, 1)
+        The random numbers that pick the samples from each in-sphere list.
+
+    Returns
+    -------
+    normals : (n, 3) float32, facing the camera; rms : (n,) float32 metres; good : (n,) bool
+    """
+    H, E = int(n_hyp), int(n_eval)
+    planes = [px, py, pz]
+    n = centre.shape[0]
+    rel, d2 = _gather_relative(planes, centre, off)  # each (n, M)
+    inside = d2 <= r2  # (n, M); the centre itself is always inside
+    count = np.count_nonzero(inside, axis=1)
+    # Uniform samples (with replacement) from each pixel's in-sphere list.
+    flat = np.flatnonzero(inside)
+    first = np.cumsum(count) - count
+    pick = uniform * count[:, None].astype(np.float32)
+    pick = pick.astype(np.intp)
+    np.minimum(pick, (count - 1)[:, None], out=pick)
+    pick += first[:, None]
+    pos = np.take(flat, pick)  # (n, n_samp) into the (n, M) grid
+    sx, sy, sz = (np.take(v, pos) for v in rel)  # (n, n_samp)
+    p0x, p1x, p2x = sx[:, :H], sx[:, H : 2 * H], sx[:, 2 * H : 3 * H]
+    p0y, p1y, p2y = sy[:, :H], sy[:, H : 2 * H], sy[:, 2 * H : 3 * H]
+    p0z, p1z, p2z = sz[:, :H], sz[:, H : 2 * H], sz[:, 2 * H : 3 * H]
+    ax, ay, az = p1x - p0x, p1y - p0y, p1z - p0z
+    bx, by, bz = p2x - p0x, p2y - p0y, p2z - p0z
+    hyp = np.empty((n, 4, H), dtype=np.float32)  # rows: normal x, y, z, offset
+    hx, hy, hz, hd = hyp[:, 0], hyp[:, 1], hyp[:, 2], hyp[:, 3]
+    np.subtract(ay * bz, az * by, out=hx)
+    np.subtract(az * bx, ax * bz, out=hy)
+    np.subtract(ax * by, ay * bx, out=hz)
+    hnorm = np.sqrt(hx * hx + hy * hy + hz * hz)
+    e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+    # Near-collinear triplets give unreliable normals: require sin(angle) > 0.1.
+    degenerate = hnorm <= np.float32(0.1) * e1e2 + np.float32(1e-15)
+    inv = np.float32(1.0) / np.maximum(hnorm, np.float32(1e-12))
+    hx *= inv
+    hy *= inv
+    hz *= inv
+    np.negative(hx * p0x + hy * p0y + hz * p0z, out=hd)
+    inl: np.ndarray
+    if E:
+        ev = np.empty((n, E, 4), dtype=np.float32)  # homogeneous eval points
+        ev[:, :, 0] = sx[:, 3 * H :]
+        ev[:, :, 1] = sy[:, 3 * H :]
+        ev[:, :, 2] = sz[:, 3 * H :]
+        ev[:, :, 3] = 1.0
+        dist = np.matmul(ev, hyp)  # (n, E, H) signed distances
+        np.abs(dist, out=dist)
+        inside_e = np.less(dist, tol)
+        if E < 256:  # count along E with a uint8 accumulator (no overflow)
+            inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
+        else:
+            inl = inside_e.sum(axis=1, dtype=np.int32)
+    else:
+        inl = np.zeros((n, H), dtype=np.int32)
+        for j in range(H):
+            dj = rel[0] * hx[:, j, None]
+            dj += rel[1] * hy[:, j, None]
+            dj += rel[2] * hz[:, j, None]
+            dj += hd[:, j, None]
+            np.abs(dj, out=dj)
+            inl[:, j] = np.count_nonzero((dj < tol) & inside, axis=1)
+    inl[degenerate] = -1
+    best = np.argmax(inl, axis=1)  # first maximum
+    rows_n = np.arange(n)  # one row per pixel of the batch
+    bn = np.stack([hx[rows_n, best], hy[rows_n, best], hz[rows_n, best]], axis=1)
+    bd = hd[rows_n, best]
+    full = rel[0] * bn[:, 0, None]
+    full += rel[1] * bn[:, 1, None]
+    full += rel[2] * bn[:, 2, None]
+    full += bd[:, None]
+    np.abs(full, out=full)
+    full_in = (full < tol) & inside
+    n_in = np.count_nonzero(full_in, axis=1)
+    full *= full_in
+    r = np.sqrt(np.einsum("ij,ij->i", full, full) / np.maximum(n_in, 1).astype(np.float32))
+    good = (count >= 3) & ~degenerate[rows_n, best] & (n_in >= 3)
+    centre_pts = np.stack([np.take(p, centre) for p in planes], axis=1)
+    bn = _orient(bn, centre_pts)
+    normals = np.where(good[:, None], bn, np.float32(0.0)).astype(np.float32)
+    rms = np.where(good, r, np.float32(np.inf)).astype(np.float32)
+    return normals, rms, good
+
+
+def cone_approaches(normals: np.ndarray, support: np.ndarray, cos_cone: float, sin_cone: float,
+                    free: bool) -> np.ndarray:
+    """Per-normal approaches: minus the normal (``free``, or inside the cone), else the cone's edge.
+
+    Parameters
+    ----------
+    normals : (N, 3) float32, unit, facing the camera (zero: no normal)
+    support : (3,) float32, unit, the support approach
+    cos_cone, sin_cone : float
+        The cone's half-angle.
+    free : bool
+        The ``"normal"`` policy (no cone).
+
+    Returns
+    -------
+    (N, 3) float32 unit approaches (the support approach for a zero normal,
+    or one exactly opposite it).
+    """
+    a_s = np.asarray(support, dtype=np.float32)
+    n = np.asarray(normals, dtype=np.float32)
+    out = np.empty(n.shape, dtype=np.float32)
+    out[...] = a_s
+    d = -n
+    has = np.einsum("...i,...i->...", d, d) > 0.5
+    if free:
+        out[has] = d[has]
+        return out
+    cos_phi = np.einsum("...i,i->...", d, a_s)
+    inside = has & (cos_phi >= np.float32(cos_cone))
+    out[inside] = d[inside]
+    lean = has & ~inside
+    if lean.any():
+        dl, cl = d[lean], cos_phi[lean]
+        perp = dl - cl[:, None] * a_s[None, :]
+        norm = np.linalg.norm(perp, axis=1)
+        ok = norm > 1e-6
+        perp[ok] /= norm[ok, None]
+        a = np.float64(cos_cone) * a_s[None, :] + np.float64(sin_cone) * perp
+        a[~ok] = a_s  # a normal exactly opposite the support approach
+        out[lean] = a.astype(np.float32)
+    return out
+
+
+def tilt_scores(ok: np.ndarray, eligible: np.ndarray, solved: np.ndarray,
+                method_normals: np.ndarray, cup_normals: np.ndarray, flat: np.ndarray,
+                support: np.ndarray, policy: int, cos_cone: float, sin_cone: float,
+                tilt_lo: np.float32, tilt_span: np.float32
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The approach field, the tilt and the point score ``s = f g`` (the reference of the kernel).
+
+    ``policy`` 0 (support), 1 (normal) or 2 (cone): at the ``solved`` pixels
+    the approach follows the cup normal (:func:`cone_approaches`), elsewhere
+    it is ``support``. The tilt normal is the cup's on ``eligible`` pixels and
+    the method's elsewhere; ``theta = arccos(|n . a|)``, ``g = 1 - clip((theta
+    - tilt_lo) / tilt_span, 0, 1)``, ``s = f g`` on ``ok`` pixels (0
+    elsewhere). Returns ``approach (h, w, 3)``, ``theta (h, w)`` radians and
+    ``score (h, w)``, float32.
+    """
+    a_field = np.empty(method_normals.shape, dtype=np.float32)
+    a_field[...] = support
+    if policy != 0:
+        # Elsewhere the cup normal is zero, whose approach is the support approach.
+        a_field[solved] = cone_approaches(cup_normals[solved], support, cos_cone, sin_cone,
+                                          policy == 1)
+    tilt_normals = method_normals[ok]
+    tilt_normals[eligible[ok]] = cup_normals[eligible & ok]
+    cos = np.einsum("...i,...i->...", tilt_normals, a_field[ok])
+    np.abs(cos, out=cos)
+    theta = np.zeros(ok.shape, dtype=np.float32)
+    theta[ok] = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+    t = theta[ok] - np.float32(tilt_lo)
+    g = (1.0 - np.clip(t / np.float32(tilt_span), 0.0, 1.0)).astype(np.float32)
+    s = np.zeros(ok.shape, dtype=np.float32)
+    s[ok] = (flat[ok] * g).astype(np.float32)
+    return a_field, theta, s
+
+
+def disk_average(score: np.ndarray, valid: np.ndarray, support: np.ndarray, where: np.ndarray,
+                 col_lo: np.ndarray, col_hi: np.ndarray, size: np.float32
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Masked mean of ``score`` over a row-convex window, and the window's ``support`` coverage.
+
+    ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
+    pixel) clipped to [0, 1], and ``sum(support) / size`` clipped to [0, 1]
+    (OpenCV's ``filter2D`` of every pixel; ``where`` is what the caller reads).
+    ``score (h, w) float32``, masks ``(h, w) bool``, window as in
+    :func:`disk_planes_at`, ``size`` its pixel count.
+    """
+    k = kernel_from_spans(col_lo, col_hi)
+    m = valid.astype(np.float32)
+    sup = support.astype(np.float32)
+    stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
+    out = cv2.filter2D(stack, cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
+    num, den, cov = out[..., 0], out[..., 1], out[..., 2]
+    avg = np.zeros(num.shape, dtype=np.float32)
+    np.divide(num, den, out=avg, where=den > 1e-6)
+    np.clip(avg, 0.0, 1.0, out=avg)
+    coverage = cov * np.float32(1.0 / size)
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    return avg, coverage
+
+
+def disk_coverage(valid: np.ndarray, where: np.ndarray, col_lo: np.ndarray,
+                  col_hi: np.ndarray, size: np.float32) -> np.ndarray:
+    """The fraction ``(h, w) float32`` of a row-convex window's pixels in ``valid`` (not clipped)."""
+    k = kernel_from_spans(col_lo, col_hi)
+    have: np.ndarray = cv2.filter2D(valid.astype(np.float32), cv2.CV_32F, k,
+                                    borderType=cv2.BORDER_CONSTANT) / np.float32(size)
+    return have
+
+
+def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Normals from central differences ``S(u + b) - S(u - b)`` of the masked box mean ``S``.
+
+    ``points (h, w, 3) float32`` metres, ``valid (h, w) bool``, ``b >= 1``
+    pixels; ``S`` counts only where at least half of its ``2 b + 1`` square is
+    valid. Returns ``normals (h, w, 3) float32`` (unit, facing the camera,
+    zeros where not ok) and ``ok (h, w) bool``.
+    """
+    size = 2 * b + 1
+    h, w = valid.shape
+    m = valid.astype(np.float32)
+    pts = np.where(valid[..., None], points, 0.0).astype(np.float32)
+
+    def box(img: np.ndarray) -> np.ndarray:
+        out: np.ndarray = cv2.boxFilter(img, cv2.CV_32F, (size, size), normalize=False,
+                                        borderType=cv2.BORDER_CONSTANT)
+        return out
+
+    count = box(m)
+    sums = box(pts)
+    good = count >= 0.5 * size * size
+    mean = sums / np.maximum(count, 1.0)[..., None]
+
+    def shift(a: np.ndarray, dr: int, dc: int) -> np.ndarray:  # a zero border
+        out = np.zeros_like(a)
+        rs = slice(max(dr, 0), h + min(dr, 0))
+        rd = slice(max(-dr, 0), h + min(-dr, 0))
+        cs = slice(max(dc, 0), w + min(dc, 0))
+        cd = slice(max(-dc, 0), w + min(-dc, 0))
+        out[rd, cd] = a[rs, cs]
+        return out
+
+    tu = shift(mean, 0, b) - shift(mean, 0, -b)
+    tv = shift(mean, b, 0) - shift(mean, -b, 0)
+    ok = valid & shift(good, 0, b) & shift(good, 0, -b) & shift(good, b, 0) & shift(good, -b, 0)
+    n = np.cross(tu, tv).astype(np.float32)
+    norm = np.sqrt(np.einsum("...i,...i->...", n, n))
+    ok &= norm > _TINY
+    n /= np.where(ok, norm, 1.0)[..., None]
+    n[~ok] = 0.0
+    return _orient(n, points), ok
+
+
+def _box32(image: np.ndarray, size: int) -> np.ndarray:
+    out: np.ndarray = cv2.boxFilter(image, cv2.CV_32F, (size, size), normalize=False,
+                                    borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+def spread_at(normals: np.ndarray, valid: np.ndarray, where: np.ndarray, size: int,
+              min_count: float) -> np.ndarray:
+    """Mean per-channel standard deviation of the normals over an odd ``size`` square.
+
+    Masked: only ``valid`` pixels enter a window. ``inf`` where the pixel is
+    not valid, not in ``where``, or its window has fewer than ``min_count``
+    valid pixels. ``normals (h, w, 3) float32``; returns ``(h, w) float32``.
+    """
+    m = valid.astype(np.float32)
+    m3 = cv2.merge([m, m, m])
+    nm = np.multiply(normals, m3, dtype=np.float32)
+    count = _box32(m, size)
+    s1 = _box32(nm, size)
+    s2 = _box32(np.multiply(nm, nm, out=nm), size)
+    inv = np.float32(1.0) / np.maximum(count, np.float32(1.0))
+    inv3 = cv2.merge([inv, inv, inv])
+    s1 *= inv3
+    s2 *= inv3
+    s2 -= s1 * s1
+    np.maximum(s2, np.float32(0.0), out=s2)
+    np.sqrt(s2, out=s2)
+    sigma: np.ndarray = s2[..., 0] + s2[..., 1]
+    sigma += s2[..., 2]
+    sigma *= np.float32(1.0 / 3.0)
+    enough = count >= min_count
+    sigma[~(valid & enough & where)] = np.inf
+    return sigma
+
+
+def plane_counts(normals: np.ndarray, offsets: np.ndarray, points_t: np.ndarray,
+                 tol: np.float32) -> np.ndarray:
+    """Inliers ``(S,) int64`` of every plane hypothesis: ``|n . p + d| < tol`` over (3, P) points.
+
+    ``normals (S, 3)``, ``offsets (S,)``, ``points_t (3, P)``, float32 metres.
+    """
+    # (hypotheses, points) float32 distances, counted along rows. einsum, not
+    # BLAS: a K=3 product is memory-bound and BLAS threads only add latency.
+    # Blocks of hypotheses whose distances stay in cache (same values).
+    block = max(1, 32768 // max(points_t.shape[1], 1))
+    buf = np.empty((min(block, normals.shape[0]), points_t.shape[1]), dtype=np.float32)
+    near = np.empty(buf.shape, dtype=bool)
+    tol32 = np.float32(tol)
+    counts = np.empty(normals.shape[0], dtype=np.int64)
+    for s0 in range(0, normals.shape[0], block):
+        s1 = min(s0 + block, normals.shape[0])
+        dist = np.einsum("hk,kn->hn", normals[s0:s1], points_t, out=buf[: s1 - s0])
+        dist += offsets[s0:s1, None]
+        np.abs(dist, out=dist)
+        hit = np.less(dist, tol32, out=near[: s1 - s0])
+        counts[s0:s1] = np.count_nonzero(hit, axis=1)
+    return counts
+
+
+def plane_refine(points: np.ndarray, normal: np.ndarray, offset: float, tol: float, iters: int
+                 ) -> tuple[np.ndarray, float, float, float, bool]:
+    """Least-squares refinement of a plane on its inliers (the support plane's last step).
+
+    ``iters`` rounds of: inliers within ``tol`` metres of the plane, their
+    covariance, its smallest eigenvector (LAPACK); coordinates centred on the
+    points' mean. ``points (N, 3) float64`` metres. Returns ``(normal (3,),
+    offset_m, inlier_fraction, rms_m, ok)`` in camera coordinates, the normal
+    facing the camera; ``ok`` False when a round had fewer than 3 inliers.
+    """
+    p = points
+    n, d = normal, float(offset)
+    # Least squares from weighted moments of contiguous, centred coordinate
+    # columns (no gathers, no BLAS calls).
+    origin = p.mean(axis=0)
+    cols = [np.ascontiguousarray(p[:, i] - origin[i]) for i in range(3)]
+    d = d + n @ origin  # the plane in centred coordinates
+
+    def distance(n: np.ndarray, d: float) -> np.ndarray:
+        out: np.ndarray = cols[0] * n[0] + cols[1] * n[1] + cols[2] * n[2] + d
+        return out
+
+    for _ in range(int(iters)):
+        w = (np.abs(distance(n, d)) < tol).astype(np.float64)
+        cnt = w.sum()
+        if cnt < 3:
+            return np.zeros(3), 0.0, 0.0, 0.0, False
+        wc = [w * c for c in cols]
+        m = np.array([v.sum() for v in wc]) / cnt
+        S = np.array([[np.einsum("i,i->", wc[i], cols[j]) for j in range(3)]
+                      for i in range(3)]) / cnt
+        n = np.linalg.eigh(S - np.outer(m, m))[1][:, 0]
+        d = -float(n @ m)
+    dist = distance(n, d)
+    inl = np.abs(dist) < tol
+    frac = float(inl.mean())
+    d = d - n @ origin  # back to camera coordinates
+    if not inl.any():
+        return n, float(d), frac, 0.0, True
+    if n @ p[inl].mean(axis=0) > 0:
+        n, d = -n, -d
+    return n, float(d), frac, float(np.sqrt(np.mean(dist[inl] ** 2))), True
