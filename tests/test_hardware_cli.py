@@ -323,3 +323,40 @@ def test_missing_realsense_extra_names_the_install(recording, tmp_path, monkeypa
                                       str(tmp_path / "f.npz")])
     assert result.exit_code == 2
     assert "pip install 'geosuction[realsense]'" in result.stderr
+
+
+# ----------------------------------------------------------------------------- issue 22 defect 11
+
+
+@pytest.mark.parametrize("old, new", [
+    ('seal_input_kind = "digital"', 'seal_input_kind = "analog"\nseal_threshold_v = -inf'),
+    ('seal_input_kind = "digital"', 'seal_input_kind = "analog"\nseal_threshold_v = -5.0'),
+    ("vacuum_output = 0", "vacuum_output = 1000000000"),
+    ("seal_input = 0", "seal_input = 99"),
+    ("dwell_s = 0.4 ", "dwell_s = 1e9 "),
+])
+def test_pick_dry_run_refuses_a_cell_beyond_the_io_and_the_executor(scene_file, tmp_path, old,
+                                                                   new):
+    text = EXAMPLE_CELL.read_text()
+    if "seal_threshold_v" in new:
+        text = text.replace("seal_threshold_v = 2.5\n", "")
+    assert old in text
+    cell = tmp_path / "cell.toml"
+    cell.write_text(text.replace(old, new, 1))
+    r = CliRunner().invoke(cli, ["pick", str(scene_file), "--dry-run", "--config", str(cell)])
+    assert r.exit_code == 2, r.output
+    assert r.stderr.count("\n") == 1 and "cell.toml" in r.stderr and "Traceback" not in r.output
+
+
+def test_pick_with_a_stuck_seal_sensor_stops_and_vents(scene_file, monkeypatch):
+    robot = _fake_connect(monkeypatch)
+    from .fake_rtde import FakeReceive
+
+    monkeypatch.setattr(FakeReceive, "getDigitalInState",
+                        lambda self, i: self.r.enter("receive", "getDigitalInState", i) or True)
+    r = CliRunner().invoke(cli, ["pick", str(scene_file), "--robot", "127.0.0.1",
+                                 "--config", str(EXAMPLE_CELL)])
+    assert r.exit_code == 1, r.output  # made safe: the robot stopped
+    assert "seal sensor stuck" in r.stderr and "vacuum off" in r.stderr
+    assert not robot.vacuum and not any(c[1] == "setStandardDigitalOut" and c[2][1]
+                                        for c in robot.log)
