@@ -424,6 +424,13 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int,
                    max_expansion: float = DEFAULT_MAX_EXPANSION,
                    file_bytes: int | None = None) -> None:
     """Every shape and dtype check that needs no array data, before any is read."""
+    h, w = _check_image_headers(members, max_pixels)
+    _check_other_headers(members, h, w, max_masks)
+    _check_sizes(members, h * w, max_bytes, max_expansion, file_bytes)
+
+
+def _check_image_headers(members: dict[str, _Member], max_pixels: int) -> tuple[int, int]:
+    """The colour, depth and reference depth members: present, shaped, typed, one grid."""
     for key in ("rgb", "K"):
         if key not in members:
             raise ValueError(f"missing key '{key}'")
@@ -466,6 +473,11 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int,
             raise ValueError(f"{ref.key} must have the depth's shape ({h}, {w}), got {ref.shape}")
         if ref.dtype.kind != "f":
             raise ValueError(f"{ref.key} must be float metres, got {ref.dtype}")
+    return h, w
+
+
+def _check_other_headers(members: dict[str, _Member], h: int, w: int, max_masks: int) -> None:
+    """K, cam2base, the scalars, the masks (at most ``max_masks``) and the labels."""
     fixed = {"K": ((3, 3), "fi"), "cam2base": ((4, 4), "fi"), "depth_scale": ((), "fiu"),
              "depth_units_per_m": ((), "fiu"),
              "timestamp_s": ((), "fiu"), "meta": ((), "USfiub")}
@@ -488,12 +500,18 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int,
         if m.dtype.kind not in "biu":
             raise ValueError(f"masks must be bool (or 0/1 integers), got {m.dtype}")
         if m.shape[0] > max_masks:
-            raise ValueError(f"masks declare {m.shape[0]} instance masks, above the {max_masks}-mask "
-                             f"limit (each is an object to score; read_frame(max_masks=...))")
+            raise ValueError(f"masks declare {m.shape[0]} instance masks, above the "
+                             f"{max_masks}-mask limit (each is an object to score; "
+                             f"read_frame(max_masks=...))")
     if "labels" in members:
         m = members["labels"]
         if len(m.shape) != 1 or m.dtype.kind not in "US":
             raise ValueError(f"labels must be a 1-D array of str, got {m.shape} {m.dtype}")
+
+
+def _check_sizes(members: dict[str, _Member], pixels: int, max_bytes: int, max_expansion: float,
+                 file_bytes: int | None) -> None:
+    """The byte cap, the work limit and each member's stream length against its header."""
     total = sum(m.nbytes for m in members.values())
     if total > max_bytes:
         biggest = max(members.values(), key=lambda m: m.nbytes)
@@ -501,7 +519,7 @@ def _check_headers(members: dict[str, _Member], max_pixels: int, max_bytes: int,
                          f"{biggest.shape} {biggest.dtype}: {biggest.nbytes / 2**20:.0f} MiB), "
                          f"above the {max_bytes / 2**20:.0f} MiB limit (read_frame(max_bytes=...))")
     if file_bytes is not None:
-        _check_work(members, total, h * w, file_bytes, max_expansion)
+        _check_work(members, total, pixels, file_bytes, max_expansion)
     for m in members.values():
         if m.info.file_size != m.data_offset + m.nbytes:
             raise ValueError(f"member '{m.key}' holds {m.info.file_size - m.data_offset} bytes "
@@ -536,9 +554,9 @@ def _check_mask_cover(masks: np.ndarray, max_cover: float) -> None:
     extent_c = np.where(cols.any(axis=1), w - cols[:, ::-1].argmax(axis=1) - cols.argmax(axis=1), 0)
     cover = float(np.dot(extent_r.astype(np.float64), extent_c)) / (h * w)
     if cover > max_cover:
-        raise ValueError(f"the {n} masks' bounding boxes cover the {h}x{w} image {cover:.1f} times, "
-                         f"above the {max_cover:g}x limit (each object is scored over its box; "
-                         f"read_frame(max_mask_cover=...))")
+        raise ValueError(f"the {n} masks' bounding boxes cover the {h}x{w} image "
+                         f"{cover:.1f} times, above the {max_cover:g}x limit (each object is "
+                         f"scored over its box; read_frame(max_mask_cover=...))")
 
 
 def _stored_data_start(fh: Any, info: zipfile.ZipInfo) -> int:
