@@ -587,6 +587,16 @@ def test_cli_table(frame_path):
     assert "Picks judged by the seal check" in r.stdout
     assert "default  sobel" in r.stdout and "Random valid mask pixels" in r.stdout
     assert "frames: 1 evaluated, 0 skipped; objects: 2 evaluated" in r.stdout
+    # readable headers (issue 23): full words, every column aligned under its header
+    for header in ("search finds a passing point", "picks pass where the search finds a point",
+                   "confident picks pass", "confident picks off the surface",
+                   "fallback picks pass", "Reliability: picks passing per grasp-score bin",
+                   "score 0.90-0.95", "floor p95 (mm)"):
+        assert header in r.stdout, header
+    assert "fallb|reach" not in r.stdout and "reach (support)" not in r.stdout
+    lines = r.stdout.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("preset   method  objects"))
+    assert len(lines[head + 1]) == len(lines[head])  # right-aligned cells end with the header
 
 
 def test_cli_json_out_and_failure_overlays(frame_path, tmp_path):
@@ -602,6 +612,12 @@ def test_cli_json_out_and_failure_overlays(frame_path, tmp_path):
     assert {(row["preset"], row["object"]) for row in record["rows"]} == {
         ("default", 0), ("default", 1), ("paper", 0), ("paper", 1)}
     assert record["seed"] == 3
+    # the JSON carries the same tables as the text
+    summary = record["summary"]
+    assert {"methods", "reliability", "frames", "sensors", "random", "noise"} <= set(summary)
+    assert {"confident_pass", "fallback_pass", "confident_off_surface", "no_grasp",
+            "fallbacks_where_reachable"} <= set(summary["methods"][0])
+    assert record["rows"][0]["pick"] is None or "off_surface_mm" in record["rows"][0]["pick"]
     pngs = sorted(p.name for p in overlays.iterdir())
     assert pngs == ["strip_scene_knn_default_obj1.png", "strip_scene_knn_paper_obj1.png"]
     img = cv2.imread(str(overlays / pngs[0]))
