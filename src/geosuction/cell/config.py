@@ -536,7 +536,8 @@ def cell_config_from_mapping(data: Mapping[str, Any]) -> CellConfig:
         schema = _SCHEMA.get(table)
         if schema is None:
             raise ValueError(
-                f"unknown table [{table}] (known: {', '.join(sorted([*_SCHEMA, 'conveyor']))})"
+                f"unknown table [{table}] "
+                f"(known: {', '.join(sorted([*_SCHEMA, 'conveyor', 'scoring']))})"
             )
         if not isinstance(values, Mapping):
             raise ValueError(f"[{table}] must be a table")  # noqa: TRY004 - config input
