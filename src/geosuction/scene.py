@@ -187,7 +187,7 @@ def segment_objects(
     noise_k: float = 4.0,
     min_area_m2: float = 3e-4,
     min_area_px: int = 40,
-    jump_m: float = 0.003,
+    jump_m: float = 0.006,
     jump_slope: float = 3.0,
     jump_rel: float | None = None,
     crease_deg: float = 40.0,
