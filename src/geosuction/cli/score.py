@@ -121,7 +121,7 @@ def _dask_executor(address: str):
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {address}: "
-                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+                         f"{_common.one_line(exc)}") from None
     return client, client.get_executor(pure=False)
 
 
