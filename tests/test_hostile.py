@@ -1058,7 +1058,7 @@ def test_every_bomb_under_2mb_is_one_line_and_under_1gb(tmp_path, case):
                                               np.uint8 if case == "masks_uint8" else np.bool_))
     assert path.stat().st_size < 2 << 20
     rc, err, peak = _score_peak(path)
-    lines = [x for x in err.splitlines() if "RuntimeWarning" not in x and "kernels" not in x]
+    lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and f"{case}.npz" in lines[0], err
     assert peak < 1 << 30
 
