@@ -328,11 +328,12 @@ def test_kernel_backends_e2e(benchmark, monkeypatch, method, backend):
 def test_kernel_compile_time(tmp_path):
     """First use in a process with an empty numba cache (compile) and with the cache warm
     (load): what a first run and every later process pay for the compiled kernels."""
-    code = ("import time; t = time.perf_counter(); from geosuction import kernels; "
-            "assert kernels.backend() == 'numba', kernels.failure(); "
+    code = ("import time; t = time.perf_counter(); from geosuction import kernels\n"
+            "with kernels.session(also=kernels.KERNEL_NAMES) as c:\n"
+            "    assert c.backend == 'numba', kernels.failure()\n"
             "print(time.perf_counter() - t)")
-    env = dict(__import__("os").environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
-    env.pop("GEOSUCTION_KERNELS", None)
+    env = dict(__import__("os").environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"),
+               GEOSUCTION_KERNELS="numba")  # every kernel: the whole compile
     times = []
     for _ in range(3):  # compile, then two loads from the cache just written
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

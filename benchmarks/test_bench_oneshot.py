@@ -54,7 +54,7 @@ def _env(mode: str, cache_dir: Path | None = None) -> dict:
 def _score_process(path: Path, env: dict, method: str = "sobel") -> subprocess.CompletedProcess:
     out = subprocess.run([sys.executable, "-m", "geosuction", "score", str(path), "--method",
                           method, "--json"], capture_output=True, text=True, env=env,
-                         timeout=900)
+                         timeout=900, check=False)
     assert out.returncode in (0, 1, 3), out.stderr[-2000:]
     assert out.stdout.lstrip().startswith(("{", "["))
     return out
@@ -95,10 +95,10 @@ def test_cli_every_real_frame(request):
     for path in files:
         times: dict[str, list[float]] = {"auto": [], "numpy": []}
         for _ in range(rounds):
-            for mode in times:
+            for mode, seen in times.items():
                 t = time.perf_counter()
                 _score_process(path, _env(mode))
-                times[mode].append((time.perf_counter() - t) * 1e3)
+                seen.append((time.perf_counter() - t) * 1e3)
         auto, ref = float(np.median(times["auto"])), float(np.median(times["numpy"]))
         record(f"oneshot/cli/frame/{path.stem}", None, auto_ms=auto, numpy_ms=ref,
                ratio=auto / ref)
@@ -130,7 +130,8 @@ def test_first_call_in_a_process(request, mode, method):
     firsts, seconds, kernels_ms = [], [], []
     for _ in range(processes):
         out = subprocess.run([sys.executable, "-c", _FIRST_CALLS, str(path), method],
-                             capture_output=True, text=True, env=_env(mode), timeout=900)
+                             capture_output=True, text=True, env=_env(mode), timeout=900,
+                             check=False)
         assert out.returncode == 0, out.stderr[-2000:]
         res = json.loads(out.stdout.strip().splitlines()[-1])
         firsts.append(res["calls_ms"][0])

@@ -420,9 +420,9 @@ def test_ransac_planes_equal_the_reference(reference):
 
     points, valid, _ = _rough_cloud(7, 40, 50)
     for eval_points in (0, 12):
-        r0, r1 = _both(reference, lambda: local_ransac(
+        r0, r1 = _both(reference, lambda e=eval_points: local_ransac(
             points, valid, radius_m=0.01, window_radius_px=6.0, inlier_tol_m=0.002,
-            n_hypotheses=16, eval_points=eval_points, rng=3))
+            n_hypotheses=16, eval_points=e, rng=3))
         np.testing.assert_array_equal(r0[2], r1[2])
         assert r0[2].sum() > 500
         np.testing.assert_allclose(r1[0][r1[2]], r0[0][r0[2]], atol=1e-5)
@@ -469,7 +469,7 @@ def test_coverage_of_another_support_equals_the_reference(reference):
     np.testing.assert_allclose(c1, c0, atol=2e-6)
     region = np.zeros(score.shape, bool)
     region[5:45, 8:55] = True
-    (e0, d0), (e1, d1) = _both(reference, lambda: cup_support(
+    (e0, _), (e1, _) = _both(reference, lambda: cup_support(
         region, valid & region, 3.5, margin_px=1.0, min_valid_fraction=0.75))
     np.testing.assert_array_equal(e0, e1)
     assert e0.any() and not e0.all()

@@ -165,7 +165,7 @@ def break_even_px(kernels: Iterable[str] = ()) -> int:
     names = tuple(dict.fromkeys((*FRAME_KERNELS, *kernels)))
     cost_ms = LOAD_MS["start"] + LOAD_MS["per_kernel"] * len(names)
     rate = sum(SAVES_NS_PER_PX.get(n, 0.0) for n in names)
-    return int(math.ceil(cost_ms * 1e6 / rate)) if rate > 0 else 2**62
+    return math.ceil(cost_ms * 1e6 / rate) if rate > 0 else 2**62
 
 
 def choose(work_px: int | None = None, also: Iterable[str] = ()) -> Choice:
