@@ -210,15 +210,11 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
         workspace = _common.workspace_from_options(config, ws_roi, ws_depth, ws_box, ws_frame)
     except ValueError as exc:
         _fail(str(exc))
-    methods = list(_common.method_list(method))
     if out == "-":
         if resume:
             _fail("--resume needs --out FILE.jsonl, not -")
         as_json, out = True, None
-    detect = None
-    if prompt is not None or prompt_file is not None or detector is not None:
-        detect = {"prompt": prompt, "prompt_file": prompt_file, "detector": detector,
-                  "segmenter": segmenter, "rng": seed}
+    detect = _detect_request(prompt, prompt_file, detector, segmenter, seed)
     client = executor = sheet = None
     try:
         pairs = expand_inputs(list(frames))
@@ -227,16 +223,36 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
             overlay = sheet.overlay_target
         if scheduler is not None:
             client, executor = _dask_executor(scheduler)
-        reports = score_files(pairs, params, methods=methods, approach=approach_vec, rng=seed,
-                              detect=detect, jobs=jobs, executor=executor,
-                              frame_workers=frame_workers, out=out, overlay=overlay,
-                              resume=resume, workspace=workspace)
+        reports = score_files(pairs, params, methods=list(_common.method_list(method)),
+                              approach=approach_vec, rng=seed, detect=detect, jobs=jobs,
+                              executor=executor, frame_workers=frame_workers, out=out,
+                              overlay=overlay, resume=resume, workspace=workspace)
     except (ValueError, ImportError) as exc:
-        if client is not None:
-            client.close()
-        if sheet is not None:
-            sheet.close()
+        _close(client, sheet)
         _fail(exc)
+    _report_run(reports, pairs, out, sheet, client, as_json=as_json, profile=profile,
+                no_progress=no_progress)
+
+
+def _detect_request(prompt, prompt_file, detector, segmenter, seed) -> dict | None:
+    """What ``score_files(detect=)`` takes, or None when no detection option was given."""
+    if prompt is None and prompt_file is None and detector is None:
+        return None
+    return {"prompt": prompt, "prompt_file": prompt_file, "detector": detector,
+            "segmenter": segmenter, "rng": seed}
+
+
+def _close(client, sheet) -> None:
+    if client is not None:
+        client.close()
+    if sheet is not None:
+        sheet.close()
+
+
+def _report_run(reports, pairs, out, sheet, client, *, as_json: bool, profile: bool,
+                no_progress: bool) -> NoReturn:
+    """Print the reports as they come and exit with the run's code (130 on Ctrl-C, 141 when
+    stdout closed and no --out needs the rest)."""
     total = count_frames(pairs)
     quiet = logging.getLogger("geosuction").getEffectiveLevel() >= logging.ERROR
     progress = Progress(total, enabled=(not no_progress and not quiet and total != 1
@@ -258,10 +274,7 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
     finally:
         progress.close()
         reports.close()  # a run cut short still writes its --out document now
-        if client is not None:
-            client.close()
-        if sheet is not None:
-            sheet.close()
+        _close(client, sheet)
     sys.exit(_exit_code(tally))
 
 
