@@ -62,7 +62,9 @@ class ScoringParams:
         the cup's scale (SuctionNet, Dex-Net). ``"cone"``: the surface normal
         limited to a cone of ``cone_rad`` around the support normal.
     cone_rad : float
-        Half-angle of that cone.
+        Half-angle of that cone (90 degrees: any approach from the support's
+        open side, so a shelf's vertical faces are reachable; measured on the
+        real frames, docs/methods.md).
     selection : {"centroid", "balanced", "best"}
         ``"centroid"``: the paper's rule (nearest the centroid among points
         above ``s_min``). ``"balanced"``: nearest the centroid among points
@@ -131,6 +133,23 @@ class ScoringParams:
         An object whose valid depth lies on or behind the support for more
         than this share gets no confident grasp ("depth shows the surface
         behind this object").
+    verify : {"seal", "none"}
+        ``"seal"``: a confident pick is held to the cup's physics on its own
+        lip disk before it is returned (:func:`geosuction.stages.seal_check`):
+        the plane through the disk's measured points must leave a 95th
+        percentile residual, the sensor's floor removed, of at most
+        ``seal_residual_per_diameter`` times the cup diameter, and lie within
+        ``seal_tilt_rad`` of the approach; a pick that fails is demoted below
+        ``s_min`` with its neighbours and the rule picks again.
+        ``"none"``: no check (the paper).
+    verify_attempts : int
+        Picks checked per object before the rule's last pick is kept as it is.
+    seal_residual_per_diameter : float
+        The lip's compliance: 0.1 D (1.5 mm for the 15 mm cup) of out-of-plane
+        deviation at the 95th percentile.
+    seal_tilt_rad : float
+        Largest angle between the disk's plane normal and the approach that
+        the bellows follow (30 degrees).
     method_params : mapping of method name to its parameter dataclass
         Per-method parameters; a method not named uses its defaults
         (:meth:`for_method`).
@@ -140,7 +159,7 @@ class ScoringParams:
     max_tilt_rad: float = 20.0 * _DEG
     tilt_band_rad: float = 10.0 * _DEG
     approach: str = "cone"
-    cone_rad: float = 60.0 * _DEG
+    cone_rad: float = 90.0 * _DEG
     selection: str = "balanced"
     balance: float = 0.9
     s_min: float = 0.5
@@ -161,6 +180,10 @@ class ScoringParams:
     gap_bridge_m: float = 0.0015
     max_unmeasured_fraction: float = 0.05
     max_see_through_fraction: float = 0.5
+    verify: str = "seal"
+    verify_attempts: int = 8
+    seal_residual_per_diameter: float = 0.1
+    seal_tilt_rad: float = 30.0 * _DEG
     method_params: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -168,12 +191,13 @@ class ScoringParams:
             self,
             positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m",
                       "plane_tol_m", "gap_bridge_m", "max_unmeasured_fraction",
-                      "max_see_through_fraction"),
+                      "max_see_through_fraction", "seal_residual_per_diameter",
+                      "seal_tilt_rad"),
             choices={"approach": APPROACH_POLICIES, "selection": SELECTION_RULES,
                      "support": SUPPORT_RULES, "noise": ("estimate", "none"),
-                     "visibility": VISIBILITY_MODELS,
+                     "visibility": VISIBILITY_MODELS, "verify": ("seal", "none"),
                      "flatness_norm": FLATNESS_NORMS},
-            ints={"n_candidates": 1, "min_object_pixels": 3},
+            ints={"n_candidates": 1, "min_object_pixels": 3, "verify_attempts": 0},
             bools=("fill_holes",),
         )
         for name in ("max_tilt_rad", "cone_rad", "max_view_rad", "s_min", "balance",
@@ -202,11 +226,16 @@ class ScoringParams:
             "gap_bridge_m": (0.0, 0.05, "(0, 50] mm"),
             "max_unmeasured_fraction": (0.0, 1.0, "(0, 1]"),
             "max_see_through_fraction": (0.0, 1.0, "(0, 1]"),
+            "seal_residual_per_diameter": (0.0, 1.0, "(0, 1]"),
+            "seal_tilt_rad": (0.0, math.pi / 2, "(0, 90] degrees"),
         }
         for name, (lo, hi, what) in bounds.items():
             v = getattr(self, name)
             if not lo <= v <= hi:
                 raise ValueError(f"ScoringParams.{name} must be in {what}, got {v!r}")
+        if self.verify_attempts > 100:
+            raise ValueError(f"ScoringParams.verify_attempts must be <= 100, got "
+                             f"{self.verify_attempts}")
         if self.n_candidates > 1000:
             raise ValueError(f"ScoringParams.n_candidates must be <= 1000, got {self.n_candidates}")
         if not isinstance(self.method_params, Mapping):
@@ -245,7 +274,7 @@ class ScoringParams:
         """
         return cls(
             approach="support", selection="centroid", support="fraction", mask_margin_px=0.0,
-            fill_holes=False, noise="none", visibility="none",
+            fill_holes=False, noise="none", visibility="none", verify="none",
             method_params={name: m.params_type.paper() if hasattr(m.params_type, "paper")
                            else m.params_type() for name, m in METHODS.items()},
         )

@@ -31,7 +31,9 @@ The stages, in order (the names are also the keys of the object's
 ``footprint``
     ``s`` averaged over the cup disk, capped by the support term.
 ``select``
-    The selection rule, the ranked candidates and their poses.
+    The selection rule, the ranked candidates and their poses; a confident
+    pick is first held to the cup's physics on its own lip disk
+    (:func:`seal_check`: plane residual and tilt), and demoted if it fails.
 
 Conventions: camera frame x right, y down, z forward; arrays ``(h, w, ...)`` of
 the object's crop; metres and radians inside.
@@ -565,8 +567,140 @@ def _visibility_caps(st: ObjectState, smooth: np.ndarray) -> None:
         smooth *= np.float32(0.99 * params.s_min)
 
 
+@dataclass(frozen=True)
+class SealCheck:
+    """The scorer's own check of one candidate's lip disk (``params.verify == "seal"``).
+
+    ``residual_m`` is the 95th percentile of the absolute residuals from the
+    disk's least-squares plane with the sensor's floor removed in quadrature;
+    ``tilt_rad`` the angle between that plane's normal and the grasp's
+    approach; ``n_points`` the measured points in the disk.
+    """
+
+    passed: bool
+    residual_m: float
+    tilt_rad: float
+    n_points: int
+
+
+#: Fewest measured points in a lip disk for its plane to be checked.
+MIN_SEAL_POINTS = 12
+
+
+def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
+                   approach: np.ndarray) -> tuple[float, np.ndarray, int]:
+    """The lip disk at crop pixel ``(row, col)``: 95th percentile |plane residual|, normal, points.
+
+    The disk is the set of ``valid`` points whose distance from the contact
+    point, orthogonally to ``approach``, is within the cup radius (the lip's
+    footprint on the surface, whatever its tilt in the image). Fewer than
+    :data:`MIN_SEAL_POINTS` give ``(inf, nan, n)``.
+    """
+    assert st.points is not None and st.ctx is not None
+    params = st.params
+    p = st.points[row, col].astype(np.float64)
+    r_m = params.cup_radius_m
+    reach = int(math.ceil(radius_to_pixels(r_m, max(float(p[2]) - r_m, 1e-3), st.ctx.f_px)
+                          / max(math.cos(params.max_view_rad), 0.2))) + 1
+    h, w = valid.shape
+    r0, r1 = max(row - reach, 0), min(row + reach + 1, h)
+    c0, c1 = max(col - reach, 0), min(col + reach + 1, w)
+    q = st.points[r0:r1, c0:c1][valid[r0:r1, c0:c1]].astype(np.float64) - p
+    lateral = q - np.outer(q @ approach, approach)
+    q = q[np.einsum("ij,ij->i", lateral, lateral) <= r_m * r_m]
+    if q.shape[0] < MIN_SEAL_POINTS:
+        return math.inf, np.full(3, np.nan), int(q.shape[0])
+    q = q - q.mean(axis=0)
+    _, vecs = np.linalg.eigh(q.T @ q)
+    normal = vecs[:, 0]
+    return float(np.percentile(np.abs(q @ normal), 95)), normal, int(q.shape[0])
+
+
+#: Support disks beside the object whose residual quantile gives the seal check's floor.
+SEAL_FLOOR_DISKS = 24
+
+
+def _seal_floor(st: ObjectState) -> float:
+    """The residual quantile of :func:`_disk_residual` on flat support beside the object (metres).
+
+    The median over up to :data:`SEAL_FLOOR_DISKS` disks wholly on the
+    support; without enough of them, 0 (nothing is taken off: the check is
+    then stricter, never looser). Computed once per object.
+    """
+    if "seal_floor_m" in st.diagnostics:
+        return float(st.diagnostics["seal_floor_m"])
+    assert st.ctx is not None
+    floor = 0.0
+    background = st.background
+    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+        inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
+                          iterations=max(1, int(math.ceil(st.ctx.cup_radius_px)))).view(bool)
+        rows, cols = np.nonzero(inner)
+        if rows.size >= SEAL_FLOOR_DISKS:
+            pick = st.rng.choice(rows.size, SEAL_FLOOR_DISKS, replace=False)
+            vals = [_disk_residual(st, background, int(rows[i]), int(cols[i]), st.approach)[0]
+                    for i in pick]
+            finite = [v for v in vals if math.isfinite(v)]
+            if len(finite) >= SEAL_FLOOR_DISKS // 2:
+                floor = float(np.median(finite))
+    st.diagnostics["seal_floor_m"] = floor
+    return floor
+
+
+def seal_check(st: ObjectState, row: int, col: int, approach: np.ndarray) -> SealCheck:
+    """Hold the lip disk at crop pixel ``(row, col)`` to the cup's physics.
+
+    The plane through the disk's measured points (:func:`_disk_residual`)
+    must leave a 95th-percentile residual, the same quantile on the support
+    beside the object removed in quadrature (:func:`_seal_floor`), of at most
+    ``seal_residual_per_diameter * cup_diameter_m``, and its normal must lie
+    within ``seal_tilt_rad`` of ``approach``.
+    """
+    assert st.valid is not None
+    params = st.params
+    residual, normal, n = _disk_residual(st, st.valid, row, col, approach)
+    if not math.isfinite(residual):
+        return SealCheck(False, math.inf, math.pi, n)
+    floor = _seal_floor(st)
+    excess = math.sqrt(max(residual * residual - floor * floor, 0.0))
+    tilt_rad = math.acos(min(abs(float(normal @ approach)), 1.0))
+    passed = (excess <= params.seal_residual_per_diameter * params.cup_diameter_m
+              and tilt_rad <= params.seal_tilt_rad)
+    return SealCheck(passed, excess, tilt_rad, n)
+
+
+def _verified_pick(st: ObjectState, cand_pts: np.ndarray, cand_score: np.ndarray,
+                   centroid: np.ndarray, er: np.ndarray, ec: np.ndarray) -> tuple[int, bool]:
+    """The rule's pick, after demoting confident candidates whose lip disk fails :func:`seal_check`.
+
+    A failed candidate, and every candidate within a cup radius of it (they
+    share most of its disk), is capped just below ``s_min``; the rule then
+    picks again, at most ``params.verify_attempts`` times.
+    """
+    assert st.a_field is not None
+    params = st.params
+    for attempt in range(params.verify_attempts + 1):
+        first, fallback = select_by_rule(cand_pts, cand_score, centroid, st.approach,
+                                         rule=params.selection, s_min=params.s_min,
+                                         balance=params.balance)
+        if fallback or params.verify == "none" or attempt == params.verify_attempts:
+            break
+        r, c = int(er[first]), int(ec[first])
+        check = seal_check(st, r, c, check_approach(st.a_field[r, c]))
+        if check.passed:
+            break
+        near = np.einsum("ij,ij->i", cand_pts - cand_pts[first], cand_pts - cand_pts[first]) \
+            <= params.cup_radius_m ** 2
+        cand_score[near] = np.minimum(cand_score[near], np.float32(0.99 * params.s_min))
+        st.diagnostics["seal_check_rejected"] = st.diagnostics.get("seal_check_rejected", 0) + 1
+    if st.diagnostics.get("seal_check_rejected"):
+        st.notes.append(f"{st.diagnostics['seal_check_rejected']} confident candidate(s) failed "
+                        "the lip-disk seal check and were demoted")
+    return first, fallback
+
+
 def select(st: ObjectState) -> str | None:
-    """The selection rule, the ranked candidates and one pose each."""
+    """The selection rule (with the lip-disk seal check), the ranked candidates and one pose each."""
     assert st.eligible is not None and st.smooth is not None and st.points is not None
     assert st.a_field is not None and st.theta is not None and st.f is not None
     assert st.est is not None and st.valid is not None
@@ -574,17 +708,18 @@ def select(st: ObjectState) -> str | None:
     r0, _, c0, _ = st.crop
     cand_pts = st.points[st.eligible].astype(np.float64)
     cand_score = st.smooth[st.eligible]
+    er, ec = np.nonzero(st.eligible)
     centroid = np.array(cv2.mean(st.points, mask=st.valid.view(np.uint8))[:3])
-    first, fallback = select_by_rule(cand_pts, cand_score, centroid, st.approach,
-                                     rule=params.selection, s_min=params.s_min,
-                                     balance=params.balance)
+    first, fallback = _verified_pick(st, cand_pts, cand_score, centroid, er, ec)
     picks = rank_candidates(cand_pts, cand_score, first, radius_m=params.cup_radius_m,
                             n=params.n_candidates)
-    er, ec = np.nonzero(st.eligible)
     normals = st.est.normals if st.cup_normals is None else st.cup_normals
     for rank, i in enumerate(picks):
         r, c = int(er[i]), int(ec[i])
         a = check_approach(st.a_field[r, c])
+        confident = bool(cand_score[i] >= params.s_min)
+        if rank > 0 and confident and params.verify == "seal":
+            confident = seal_check(st, r, c, a).passed
         pose = grasp_pose(cand_pts[i], a)
         st.grasps.append(Grasp(
             pixel_uv=(int(c + c0), int(r + r0)),
@@ -596,9 +731,10 @@ def select(st: ObjectState) -> str | None:
             flatness=float(st.f[r, c]),
             tilt_deg=float(np.degrees(st.theta[r, c])),
             method=st.method_name,
-            fallback=bool(fallback) if rank == 0 else bool(cand_score[i] < params.s_min),
+            fallback=bool(fallback) if rank == 0 else not confident,
             grasp2base=None if frame.cam2base is None else frame.cam2base @ pose,
         ))
+    st.smooth[st.eligible] = cand_score  # the demoted scores, for the score map
     st.fallback = bool(fallback)
     if fallback:
         st.notes.append(f"no point reached s_min={params.s_min}; global maximum used")

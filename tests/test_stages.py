@@ -1,0 +1,75 @@
+"""The per-object stages (geosuction.stages): their order, their state, and the lip-disk seal check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import geosuction as gs
+from geosuction import stages
+from geosuction.frame import Intrinsics
+from tools.analytic import Box, Plane, make_frame
+
+K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
+
+
+@pytest.fixture(scope="module")
+def step_scene():
+    """Two box tops 4 mm apart in height side by side on a table at 0.6 m, one mask over both."""
+    frame = make_frame([Plane((0, 0, -1.0), 0.6), Box((-0.03, 0.0, 0.575), (0.06, 0.10, 0.05)),
+                        Box((0.03, 0.0, 0.577), (0.06, 0.10, 0.046))], K, noise_m=0.0002, rng=4)
+    return frame.with_masks(frame.masks.any(axis=0)[None])
+
+
+def _run(frame, params, method="sobel"):
+    st = stages.start(frame, np.ascontiguousarray(frame.masks[0]), np.array([0.0, 0.0, 1.0]),
+                      params, method, np.random.default_rng(0))
+    assert stages.run(st) is None
+    return st
+
+
+def test_the_stages_run_in_their_documented_order():
+    names = [name for name, _ in stages.STAGES]
+    assert names == ["backproject", "visibility", "surface", "support", "flatness", "cup_plane",
+                     "tilt", "footprint", "select"]
+
+
+def test_every_stage_is_timed(step_scene):
+    obj = gs.score_frame(step_scene, method="sobel", rng=0).objects[0]
+    assert {name for name, _ in stages.STAGES} <= set(obj.timings_ms)
+
+
+def test_the_seal_check_fails_a_disk_across_a_step_and_passes_a_flat_one(step_scene):
+    st = _run(step_scene, gs.ScoringParams())
+    r0, _, c0, _ = st.crop
+    down = np.array([0.0, 0.0, 1.0])
+    # The step is at x = 0: u = cx. A disk centred on it holds both heights.
+    on_step = stages.seal_check(st, 90 - r0, 120 - c0, down)
+    assert not on_step.passed and on_step.residual_m > 0.0015
+    flat = stages.seal_check(st, 90 - r0, 120 - 30 - c0, down)  # 30 px = 55 mm left of the step
+    assert flat.passed and flat.residual_m < 0.0008 and flat.tilt_rad < math.radians(2)
+    # A 40-degree approach onto the flat top is beyond the bellows' 30 degrees.
+    tilted = np.array([math.sin(math.radians(40)), 0.0, math.cos(math.radians(40))])
+    assert not stages.seal_check(st, 90 - r0, 90 - c0, tilted).passed
+
+
+def test_a_confident_pick_never_straddles_a_step(step_scene):
+    # The centroid rule picks the middle of the union, on the 4 mm step; the check moves it.
+    params = gs.ScoringParams(selection="centroid", s_min=0.3)
+    blind = gs.score_frame(step_scene, params.replace(verify="none"), method="sobel",
+                           rng=0).objects[0].grasp
+    assert blind is not None and not blind.fallback and abs(blind.point_m[0]) < 0.002
+    obj = gs.score_frame(step_scene, params, method="sobel", rng=0).objects[0]
+    g = obj.grasp
+    assert g is not None and not g.fallback
+    assert obj.diagnostics["seal_check_rejected"] >= 1
+    assert abs(g.point_m[0]) > 0.005  # the disk now holds at most a sliver of the step
+    assert "failed the lip-disk seal check" in obj.reason
+
+
+def test_the_paper_preset_does_not_check_the_seal(step_scene):
+    st = _run(step_scene, gs.ScoringParams.paper())
+    assert "seal_check_rejected" not in st.diagnostics
+    assert st.params.verify == "none"
