@@ -1005,13 +1005,14 @@ def test_a_45_mp_frame_from_a_small_file_is_refused_before_inflating(tmp_path):
 
 def test_integer_masks_count_their_bool_copy(tmp_path):
     """uint8 masks are converted to bool: the work counts both copies."""
-    shape = (400, 960, 1280)  # 469 MiB as uint8, and 469 more for the bool copy
+    shape = (300, 960, 1280)  # 352 MiB as uint8, and 352 more for the bool copy
     msg, _ = _peak_read(_claimed(tmp_path / "f.npz", 960, 1280, (shape, np.uint8)))
-    work = (150 * 960 * 1280 + 7 * 960 * 1280 + 2 * 400 * 960 * 1280) / 2**20
+    px = 960 * 1280
+    work = (150 * px + 7 * px + 2 * 300 * px) / 2**20  # K's 128 bytes do not show
     assert msg.startswith(f"f.npz: scoring it needs about {work:.0f} MiB (1.2 MP at 150 B per "
-                          f"pixel, 477 MiB of decoded arrays, 400 masks)"), msg
+                          f"pixel, {(7 + 300) * px / 2**20:.0f} MiB of decoded arrays, 300 masks)"), msg
     as_bool, _ = _peak_read(_claimed(tmp_path / "g.npz", 960, 1280, (shape, np.bool_)))
-    assert "truncated" in as_bool  # 653 MiB of work: under the floor, so read (and truncated)
+    assert "truncated" in as_bool  # 536 MiB of work: under the floor, so read (and truncated)
 
 
 def test_masks_covering_the_image_over_and_over_are_refused(tmp_path):
@@ -1065,11 +1066,11 @@ def test_every_bomb_under_2mb_is_one_line_and_under_1gb(tmp_path, case):
 
 @pytest.mark.slow
 def test_the_largest_frame_a_2mb_file_may_hold_scores_under_1gb(tmp_path):
-    """The worst accepted case: the work floor's whole 768 MiB as pixels (5.1 MP, no masks:
+    """The worst accepted case: the work floor's whole 640 MiB as pixels (4.2 MP, no masks:
     offline segmentation), from a file padded to just under 2 MB."""
     from geosuction import io as gio
 
-    h, w = 2200, 2320
+    h, w = 2000, 2120
     assert (gio.PEAK_BYTES_PER_PIXEL * h * w + 7 * h * w) < gio.WORK_FLOOR_BYTES
     rng = np.random.default_rng(0)
     depth = np.full((h, w), 0.8, np.float32)

@@ -96,13 +96,14 @@ DEFAULT_MAX_MASKS = 1000
 DEFAULT_MAX_MASK_COVER = 4.0
 
 #: Peak memory of scoring a frame, per pixel of its grid, beyond its decoded arrays
-#: (``geosuction score`` measured 133 B/px at 5.3 and 9 MP, offline segmentation included).
+#: (``geosuction score`` measured 133-175 B/px at 4-9 MP, numba or numpy, offline segmentation
+#: included, the interpreter's own ~100 MB counted in).
 PEAK_BYTES_PER_PIXEL = 150
 
 #: A frame's *work*: ``PEAK_BYTES_PER_PIXEL * H * W`` plus every decoded array (masks x H x W
 #: included) plus the bool copy of integer masks. Any file may ask for this much, whatever
-#: its size: a 5 MP frame, or a noise-free synthetic frame that compresses to nothing.
-WORK_FLOOR_BYTES = 768 * 2**20
+#: its size: a 4 MP frame, or a noise-free synthetic frame that compresses to nothing.
+WORK_FLOOR_BYTES = 640 * 2**20
 
 #: Beyond :data:`WORK_FLOOR_BYTES`, how many times its own size a file's work may be. Real
 #: RGB-D frames ask for 30-70x their file (docs/reliability.md); a deflate bomb for
@@ -701,7 +702,7 @@ def read_frame(
     ``max_bytes`` bytes in total, more than ``max_masks`` masks, a frame
     whose work (:data:`PEAK_BYTES_PER_PIXEL` x H x W plus every decoded
     array, masks x H x W included) is above both
-    :data:`WORK_FLOOR_BYTES` (768 MiB) and ``max_expansion`` times the
+    :data:`WORK_FLOOR_BYTES` (640 MiB) and ``max_expansion`` times the
     file's size, a member whose stream does not match its header, a wrong
     shape or dtype, mismatched sizes are refused without inflating anything
     large (a deflate bomb costs its header, not its payload). Members that
