@@ -89,15 +89,7 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
     geosuction export graspnet:/data/graspnet/scenes --scenes 100-129 --camera realsense --out dump/
     geosuction export frames/*.npz --scene-id 100 --out dump/
     """
-    from ..datasets.suctionnet import check_dump, export_suctionnet
-
-    def report(view: dict) -> None:
-        if "error" in view:
-            click.echo(f"geosuction export: {view['frame']}: {view['error']} (skipped)", err=True)
-        else:
-            extra = " (placeholder: no grasp)" if view["placeholder"] else ""
-            click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}",
-                       err=True)
+    from ..datasets.suctionnet import export_suctionnet
 
     try:
         out = check_outputs({"--out": f"{out}/" if out else ""}, default_names={"--out": ""})["--out"]
@@ -106,29 +98,17 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
         summary = export_suctionnet(source, out, params=params, method=method, scene_id=scene_id,
                                     first_view=first_view, camera=camera, split=split,
                                     direction=direction, candidates=not selected_only, rng=seed,
-                                    on_view=report)
+                                    on_view=_report_view)
     except ValueError as exc:
         fail("export", exc)
     done = [s for s in summary if "error" not in s]
-    problems = []
-    if check:
-        touched: dict[str, set] = {}
-        for s in done:
-            touched.setdefault(s["camera"], set()).add(s["scene"])
-        for cam, scene_ids in touched.items():
-            problems += check_dump(out, scene_ids, cam)
+    problems = _check(out, done) if check else []
     if as_json:
         click.echo(json.dumps({"out": str(out), "params": params.to_dict(), "views": summary,
                                "check": problems}, indent=2))
     else:
         for s in summary:
-            if "error" in s:
-                click.echo(f"{s['frame']}  skipped: {s['error']}")
-            else:
-                click.echo(f"{s['split']}/scene_{s['scene']:04d}/{s['camera']} "
-                           f"view {s['view']:04d}  "
-                           f"{s['rows']:4d} rows  {s['grasps']}/{s['objects']} objects"
-                           f"{'  placeholder' if s['placeholder'] else ''}")
+            click.echo(_view_line(s))
     for p in problems:
         click.echo(f"warning: the evaluator will fail: {p}", err=True)
     click.echo(f"exported {len(done)} of {len(summary)} frames to {out} "
@@ -139,3 +119,30 @@ def export(sources, out, scenes, camera, views, method, cup_diameter_mm, config,
     if not any(s["grasps"] for s in done):
         click.echo("no grasp in any frame", err=True)
         sys.exit(1)
+
+
+def _report_view(view: dict) -> None:
+    """One line on stderr per view as it is written (or skipped)."""
+    if "error" in view:
+        click.echo(f"geosuction export: {view['frame']}: {view['error']} (skipped)", err=True)
+    else:
+        extra = " (placeholder: no grasp)" if view["placeholder"] else ""
+        click.echo(f"{view['frame']}: {view['rows']} suctions -> {view['path']}{extra}", err=True)
+
+
+def _view_line(s: dict) -> str:
+    if "error" in s:
+        return f"{s['frame']}  skipped: {s['error']}"
+    return (f"{s['split']}/scene_{s['scene']:04d}/{s['camera']} view {s['view']:04d}  "
+            f"{s['rows']:4d} rows  {s['grasps']}/{s['objects']} objects"
+            f"{'  placeholder' if s['placeholder'] else ''}")
+
+
+def _check(out, done: list[dict]) -> list[str]:
+    """The evaluator's completeness check on every exported scene."""
+    from ..datasets.suctionnet import check_dump
+
+    touched: dict[str, set] = {}
+    for s in done:
+        touched.setdefault(s["camera"], set()).add(s["scene"])
+    return [p for cam, scene_ids in touched.items() for p in check_dump(out, scene_ids, cam)]
