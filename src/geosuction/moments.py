@@ -21,7 +21,7 @@ import numpy as np
 from . import kernels
 from .kernels import smallest_eigenvectors, window_moments
 
-__all__ = ["disk_spans", "local_planes", "smallest_eigenvectors", "window_moments"]
+__all__ = ["local_planes", "smallest_eigenvectors", "window_moments"]
 
 
 def _kernel_reach(kernel: np.ndarray | int) -> tuple[int, int]:
@@ -89,11 +89,3 @@ def local_planes(
     ok[box] = ok_b
     count_full[box] = cnt
     return normals, rms, count_full, ok
-
-
-def disk_spans(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) column offsets of each row of a row-convex 0/1 kernel (a disk); ValueError otherwise."""
-    spans = kernels.row_spans(kernel)
-    if spans is None:
-        raise ValueError("kernel must be an odd square 0/1 array whose rows are single runs")
-    return spans

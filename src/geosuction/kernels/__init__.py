@@ -110,7 +110,7 @@ window_moments = _numpy.window_moments
 
 logger = logging.getLogger(__name__)
 _lock = threading.Lock()
-_state: dict[str, Any] = {"module": None, "failed": None, "import_s": None}
+_state: dict[str, Any] = {"module": None, "failed": None, "import_s": None, "installed": None}
 _loaded: dict[str, Any] = {}
 _load_s: dict[str, float] = {}
 
@@ -149,12 +149,15 @@ def _mode() -> str:
 
 
 def _numba_installed() -> bool:
+    """Whether numba can be imported (looked up once; a failed load says no from then on)."""
     if _state["failed"] is not None:
         return False
-    try:
-        return importlib.util.find_spec("numba") is not None
-    except (ImportError, ValueError):  # sys.modules["numba"] = None, a broken install
-        return False
+    if _state.get("installed") is None:
+        try:
+            _state["installed"] = importlib.util.find_spec("numba") is not None
+        except (ImportError, ValueError):  # sys.modules["numba"] = None, a broken install
+            _state["installed"] = False
+    return bool(_state["installed"])
 
 
 def break_even_px(kernels: Iterable[str] = ()) -> int:
