@@ -148,30 +148,9 @@ def _echo_table(summary: dict, detection, out: str) -> None:
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @_common.workspace_options
 @verbosity_options
-def detect(
-    frame_path,
-    prompt,
-    prompt_file,
-    detector,
-    segmenter,
-    out,
-    overlay,
-    model,
-    sam2_model,
-    device,
-    base_url,
-    timeout_s,
-    thinking_level,
-    thinking_budget,
-    max_side_px,
-    threshold,
-    seed,
-    as_json,
-    ws_roi,
-    ws_depth,
-    ws_box,
-    ws_frame,
-):
+def detect(frame_path, prompt, prompt_file, detector, segmenter, out, overlay, model, sam2_model,
+           device, base_url, timeout_s, thinking_level, thinking_budget, max_side_px, threshold,
+           seed, as_json, ws_roi, ws_depth, ws_box, ws_frame):
     from ..perception import DetectionError
     from ..service import detect_files
 
@@ -193,11 +172,9 @@ def detect(
     if segmenter == "sam2":
         seg_options = {k: v for k, v in {"model": sam2_model, "device": device}.items() if v}
     try:
-        (report,) = detect_files(
-            [frame_path], [out], overlays=[overlay], prompt=prompt, prompt_file=prompt_file,
-            detector=chosen, segmenter=segmenter, detector_options=options,
-            segmenter_options=seg_options, rng=seed,
-        )
+        (report,) = detect_files([frame_path], [out], overlays=[overlay], prompt=prompt,
+                                 prompt_file=prompt_file, detector=chosen, segmenter=segmenter,
+                                 detector_options=options, segmenter_options=seg_options, rng=seed)
     except (ValueError, ImportError, DetectionError) as exc:
         _fail(exc)
     if report.detection is not None:
