@@ -116,7 +116,8 @@ for _ in range(3):
     t = time.perf_counter()
     r = gs.score_frame(frame, method=sys.argv[2], rng=0)
     out["calls_ms"].append((time.perf_counter() - t) * 1e3)
-    out["kernels_ms"].append(r.timings_ms.get("kernels"))
+    out["kernels_ms"].append(next((v for k, v in r.timings_ms.items()
+                                   if k.startswith("kernels")), None))
 print(json.dumps(out))
 """
 

@@ -352,7 +352,7 @@ def test_a_small_session_loads_nothing_compiled():
             "    ok = np.ones((40, 50), bool)\n"
             "    local_planes(pts, ok, 5)\n"
             "    footprint_average(pts[..., 0], ok, 3.0)\n"
-            "print(c.backend, 'numba' in sys.modules, t['kernels'] < 50)\n")
+            "print(c.backend, 'numba' in sys.modules, t['kernels[numpy]'] < 50)\n")
     env = {k: v for k, v in __import__("os").environ.items() if k != kernels.ENV}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env=env)
@@ -382,7 +382,7 @@ def test_a_session_books_the_loading_and_threads_in_its_context_see_it(monkeypat
         assert choice.backend == "numba"
         with ThreadPoolExecutor(2) as pool:
             seen = pool.submit(contextvars.copy_context().run, kernels.backend).result()
-    assert seen == "numba" and timings["kernels"] >= 0.0
+    assert seen == "numba" and timings["kernels[numba]"] >= 0.0
     assert {"spread_at", *kernels.FRAME_KERNELS} <= set(kernels.load_seconds())
     monkeypatch.setenv(kernels.ENV, "auto")
     with kernels.session(work_px=10) as choice, ThreadPoolExecutor(1) as pool:

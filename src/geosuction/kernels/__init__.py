@@ -18,7 +18,8 @@ makes it once per frame with :func:`session`; a call outside a session uses
 the compiled kernels when numba is there (``auto``, ``numba``). Each
 compiled kernel is loaded on first use (``import geosuction`` never imports
 numba), and :func:`session` loads the ones a frame needs up front, so
-``--profile`` books the loading to its own stage, ``kernels``.
+``--profile`` books the loading to its own stage, ``kernels[numba]`` (or
+``kernels[numpy]``, nothing loaded).
 
 >>> from geosuction import kernels
 >>> kernels.choose(work_px=100).backend
@@ -210,8 +211,10 @@ def session(work_px: int | None = None, *, also: Iterable[str] = (),
     backend the :data:`FRAME_KERNELS` and the kernels named in ``also`` (a
     method's, :attr:`geosuction.methods.base.Method.kernels`) are loaded on
     entry, any other on first use, and the milliseconds that took go to
-    ``timings["kernels"]`` (0.0 when nothing was loaded). The choice is logged at INFO (``-v``). Threads
-    started inside see the session when they run in a copy of this context
+    ``timings["kernels[numba]"]`` (or ``"kernels[numpy]"``, 0.0: nothing
+    loaded), so ``--profile`` shows the choice and the loading as one stage;
+    the choice and its reason are logged at INFO (``-v``). Threads started
+    inside see the session when they run in a copy of this context
     (``contextvars.copy_context().run``).
 
     >>> with session(work_px=100) as choice:
@@ -226,8 +229,8 @@ def session(work_px: int | None = None, *, also: Iterable[str] = (),
                 choice = Choice("numpy", f"no compiled kernels ({_state['failed']})")
                 break
     load_ms = (time.perf_counter() - t) * 1e3
-    if timings is not None:
-        timings["kernels"] = load_ms
+    if timings is not None:  # the stage names the backend: --profile shows the choice
+        timings[f"kernels[{choice.backend}]"] = load_ms
     logger.info("kernels: %s (%s); loading took %.0f ms", choice.backend, choice.reason, load_ms)
     token = _current.set(_Session(choice, load_ms))
     try:
