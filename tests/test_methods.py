@@ -154,8 +154,12 @@ def test_metric_neighbourhoods_see_the_surface_not_the_quantisation():
     assert np.percentile(errors["knn_metric"], 90) < 3
 
 
-def test_a_fourth_method_is_one_definition_and_one_registration(plane_frame):
-    """The example of docs/methods.md: a method scoring every pixel flat, along the optical axis."""
+def test_a_fourth_method_is_one_definition_and_one_registration(box_top_scene):
+    """The example of docs/methods.md: a method scoring every pixel flat, along the optical axis.
+
+    (On the box top: a mask on the support plane itself is the support seen
+    through, never an object, whatever the method.)
+    """
     from dataclasses import dataclass
 
     import geosuction as gs
@@ -175,7 +179,7 @@ def test_a_fourth_method_is_one_definition_and_one_registration(plane_frame):
 
     register(Method("flat", FlatParams, estimate, flatness))
     try:
-        result = gs.score_frame(plane_frame, method="flat", rng=0)
+        result = gs.score_frame(box_top_scene, method="flat", rng=0)
         g = result.objects[0].grasp
         assert g is not None and g.score == pytest.approx(1.0) and g.method == "flat"
         with pytest.raises(ValueError, match="already registered"):
