@@ -317,7 +317,13 @@ def segment_objects(
     step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
     cut = _step_edges(z, ok, step, f_px, jump_slope, jump_rel)
     if crease_deg < 180:
-        cut |= _concave_creases(pts, above, f_px, crease_deg)
+        rows = np.flatnonzero(above.any(axis=1))
+        cols = np.flatnonzero(above.any(axis=0))
+        if rows.size:  # only around what rises above the support
+            pad = 8
+            sl = (slice(max(rows[0] - pad, 0), rows[-1] + 1 + pad),
+                  slice(max(cols[0] - pad, 0), cols[-1] + 1 + pad))
+            cut[sl] |= _concave_creases(pts[sl], above[sl], f_px, crease_deg)
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
     labels, keep = _components(fg, z, f_px, min_area_m2, min_area_px)
@@ -326,17 +332,20 @@ def segment_objects(
     near_floor = (np.zeros(ok.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     candidates, standing = [], []
+    boxes = ndimage.find_objects(labels)
+    edge = _edge_band(look, 2)
     for k in keep:
-        m = labels == k
-        hk = height[m]
-        if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[m])):
+        sl = boxes[k - 1]
+        m = labels[sl] == k
+        hk = height[sl][m]
+        if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
             continue  # a patch of the support, not something standing on it
-        if hull is not None and not _over_support(pts[m].mean(axis=0), plane, hull):
+        if hull is not None and not _over_support(pts[sl][m].mean(axis=0), plane, hull):
             continue  # beyond the support's edge: the far background
-        if not keep_cut_off and _reaches_edge(m, look, band_px=2):
+        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
         candidates.append(k)
-        if np.percentile(hk, 2) <= stand_m or np.count_nonzero(m & near_floor) >= 10:
+        if np.percentile(hk, 2) <= stand_m or np.count_nonzero(m & near_floor[sl]) >= 10:
             standing.append(k)  # its foot is seen on the support
     objects = _stacked(labels, candidates, standing)
     labels = _grow(labels, objects, above)
@@ -390,7 +399,8 @@ def _masks(labels: np.ndarray, keep: list[int]) -> np.ndarray:
 
 
 def _close_gaps(points: np.ndarray, ok: np.ndarray, fill_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """Close gaps of up to ``2 fill_px - 1`` pixels; the new pixels take the nearest point."""
+    """Close gaps of up to ``2 fill_px - 1`` pixels; the new pixels take the mean of their
+    valid neighbours."""
     if fill_px <= 0:
         return points, ok
     size = 2 * fill_px + 1
@@ -399,9 +409,13 @@ def _close_gaps(points: np.ndarray, ok: np.ndarray, fill_px: int) -> tuple[np.nd
     new = closed & ~ok
     if not new.any():
         return points, ok
-    _, idx = ndimage.distance_transform_edt(~ok, return_indices=True)
+    w = ok.astype(np.float32)
+    count = cv2.boxFilter(w, cv2.CV_32F, (size, size), normalize=False)
     pts = points.copy()
-    pts[new] = points[idx[0][new], idx[1][new]]
+    for c in range(3):  # the mean of the valid neighbours
+        total = cv2.boxFilter(np.where(ok, points[..., c], 0).astype(np.float32), cv2.CV_32F,
+                              (size, size), normalize=False)
+        pts[..., c][new] = total[new] / np.maximum(count[new], 1.0)
     return pts, closed
 
 
@@ -535,18 +549,26 @@ def _components(fg: np.ndarray, z: np.ndarray, f_px: float, min_area_m2: float,
     return labels, keep
 
 
-def _reaches_edge(on: np.ndarray, look: np.ndarray, band_px: int = 4) -> bool:
-    """True when ``on`` touches the edge of the region looked at (its bounding box)."""
+def _edge_band(look: np.ndarray, band_px: int) -> np.ndarray:
+    """(H, W) bool: the ``band_px`` wide border of the bounding box of ``look``."""
+    edge = np.zeros(look.shape, dtype=bool)
     rows = np.flatnonzero(look.any(axis=1))
     cols = np.flatnonzero(look.any(axis=0))
     if rows.size == 0:
-        return False
+        return edge
     r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    sub = on[r0:r1, c0:c1]
+    sub = edge[r0:r1, c0:c1]
     b = band_px
-    edge = np.zeros(sub.shape, dtype=bool)
-    edge[:b, :] = edge[-b:, :] = edge[:, :b] = edge[:, -b:] = True
-    return int(np.count_nonzero(sub & edge)) >= 10
+    sub[:b, :] = True
+    sub[-b:, :] = True
+    sub[:, :b] = True
+    sub[:, -b:] = True
+    return edge
+
+
+def _reaches_edge(on: np.ndarray, look: np.ndarray, band_px: int = 4) -> bool:
+    """True when ``on`` touches the edge of the region looked at (its bounding box)."""
+    return int(np.count_nonzero(on & _edge_band(look, band_px))) >= 10
 
 
 def _plane_axes(plane: Plane) -> np.ndarray:
@@ -610,15 +632,18 @@ def _stacked(labels: np.ndarray, candidates: list[int], standing: list[int],
 
 def _grow(labels: np.ndarray, keep: list[int], allowed: np.ndarray,
           grow_px: float = 2.0) -> np.ndarray:
-    """Give the unlabelled ``allowed`` pixels to the nearest kept label within ``grow_px``."""
+    """Give the unlabelled ``allowed`` pixels to a kept label within ``grow_px`` (8-neighbour steps)."""
     if not keep:
         return labels
     kept = np.isin(labels, keep)
-    dist, idx = ndimage.distance_transform_edt(~kept, return_indices=True)
-    out = np.where(kept, labels, 0)
-    take = allowed & ~kept & (dist <= grow_px)
-    out[take] = labels[idx[0][take], idx[1][take]]
-    return out
+    out = np.where(kept, labels, 0).astype(np.float32)  # labels are exact in float32
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(int(grow_px)):  # one pixel (8-neighbours) per pass; the larger label wins
+        grown = cv2.dilate(out, kernel)
+        take = allowed & (out == 0) & (grown > 0)
+        out[take] = grown[take]
+    result: np.ndarray = out.astype(labels.dtype)
+    return result
 
 
 def estimate_approach(
