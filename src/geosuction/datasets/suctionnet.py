@@ -172,7 +172,8 @@ def suction_array(result, *, direction: str = "outward", candidates: bool = True
     -------
     (N, 7) float32, best score first; N is 0 when no object has a grasp.
     Within an object the selected grasp comes first and each later row's score
-    is capped just below the one before (so ranking by score keeps our order).
+    is capped just below the one before (so ranking by score keeps our order);
+    alternatives that score 0 are left out (no proposal, only a false positive).
     """
     if direction not in DIRECTIONS:
         raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
@@ -184,7 +185,9 @@ def suction_array(result, *, direction: str = "outward", candidates: bool = True
         grasps = list(obj.candidates) if candidates and obj.candidates else (
             [obj.grasp] if obj.grasp is not None else [])
         prev = np.float32(np.inf)
-        for g in grasps:
+        for k, g in enumerate(grasps):
+            if k > 0 and not g.score > 0.0:
+                continue  # an alternative that scores 0 is no proposal, only a false positive
             s = np.float32(min(max(float(g.score), 0.0), 1.0))
             if s >= prev:
                 s = max(np.nextafter(prev, np.float32(-np.inf)), np.float32(0.0))
