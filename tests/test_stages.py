@@ -57,7 +57,9 @@ def test_the_seal_check_fails_a_disk_across_a_step_and_passes_a_flat_one(step_sc
 
 def test_a_confident_pick_never_straddles_a_step(step_scene):
     # The centroid rule picks the middle of the union, on the 4 mm step; the check moves it.
-    params = gs.ScoringParams(selection="centroid", s_min=0.3)
+    # (Along the support approach: a cup free to tilt 27 degrees lays its lip across the
+    # step's two faces, which the lip's compliance then does bridge.)
+    params = gs.ScoringParams(selection="centroid", s_min=0.3, approach="support")
     blind = gs.score_frame(step_scene, params.replace(verify="none"), method="sobel",
                            rng=0).objects[0].grasp
     assert blind is not None and not blind.fallback and abs(blind.point_m[0]) < 0.002

@@ -11,6 +11,7 @@ already converted to pixels (:class:`~geosuction.methods.base.ObjectContext`).
 
 from __future__ import annotations
 
+import contextvars
 import os
 import time
 import zlib
@@ -20,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import stages
+from . import kernels, stages
 from .approach import check_approach, check_support_approach
 from .cloud import depth_to_points
 from .frame import Frame, check_masks
@@ -31,8 +32,15 @@ from .scene import Plane, estimate_approach, segment_objects
 from .stages import object_context
 from .workspace import Workspace
 
-__all__ = ["METHODS", "score_frame", "score_object", "object_context", "object_rng",
-           "frame_seed", "estimate_approach"]
+__all__ = [
+    "METHODS",
+    "estimate_approach",
+    "frame_seed",
+    "object_context",
+    "object_rng",
+    "score_frame",
+    "score_object",
+]
 
 
 def _ms(t: float) -> float:
@@ -54,9 +62,9 @@ def frame_seed(frame: Frame) -> int:
     The same frame gives the same result by default; pass ``rng`` to draw
     other random streams.
     """
-    seed = zlib.crc32(np.ascontiguousarray(frame.depth_m).view(np.uint8).reshape(-1))
+    seed = zlib.crc32(np.ascontiguousarray(frame.depth_m).tobytes())
     if frame.masks is not None:
-        seed = zlib.crc32(np.packbits(frame.masks, axis=None), seed)
+        seed = zlib.crc32(np.packbits(frame.masks, axis=None).tobytes(), seed)
     return int(seed)
 
 
@@ -153,7 +161,7 @@ def score_object(
         raise ValueError(f"mask has shape {mask.shape} but the frame is {h}x{w}")
     mask = np.ascontiguousarray(check_masks(mask[None], (h, w), name="mask")[0])
     if rng is None:
-        rng = zlib.crc32(np.packbits(mask, axis=None), frame_seed(frame))
+        rng = zlib.crc32(np.packbits(mask, axis=None).tobytes(), frame_seed(frame))
     result, patch = _score_one(frame, mask, a_s, params, method, index=index, label=label,
                                rng=rng, others=others, plane=plane, box=None)
     if score_map is not None and patch is not None:
@@ -223,68 +231,28 @@ def score_frame(
     params = ScoringParams() if params is None else params
     if not isinstance(params, ScoringParams):
         raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
+    if workspace is not None and not isinstance(workspace, Workspace):
+        raise TypeError(f"workspace must be a geosuction.Workspace, got "
+                        f"{type(workspace).__name__}")
     seq = _seed_sequence(rng, frame)
     scene_rng = np.random.default_rng(seq.spawn(1)[0])
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     notes: list[str] = []
-    plane = None
-    mask_source = "frame"
-    masks, labels = frame.masks, frame.labels
-    if masks is None:
+    # One backend for the whole frame, chosen from its size (kernels.choose).
+    work_px = (int(np.count_nonzero(frame.masks)) if frame.masks is not None
+               else int(frame.depth_m.size))
+    with kernels.session(work_px, also=METHODS[method].kernels, timings=timings):
+        masks, labels, plane, mask_source = _frame_masks(frame, workspace, scene_rng, timings,
+                                                         notes)
         t = time.perf_counter()
-        points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-        if workspace is not None and not isinstance(workspace, Workspace):
-            raise TypeError(f"workspace must be a geosuction.Workspace, got "
-                            f"{type(workspace).__name__}")
-        masks, plane = segment_objects(points, valid, rng=scene_rng, workspace=workspace,
-                                       cam2base=frame.cam2base)
-        labels = None
-        mask_source = "offline"
-        timings["segment"] = _ms(t)
-        notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
-    t = time.perf_counter()
-    exclude = masks if masks.shape[0] else None
-    if approach is not None:
-        a, source = check_support_approach(approach), "given"
-        if plane is None and params.noise == "estimate":
-            _, _, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
-    elif plane is not None:
-        a, source = -plane.normal, "support_plane"
-    else:
-        a, source, plane = estimate_approach(frame, exclude=exclude, rng=scene_rng)
-        if plane is None:
-            notes.append("no support plane found: approach is the camera's optical axis")
-    timings["approach"] = _ms(t)
-    n_obj = masks.shape[0]
-    if workers is None:
-        try:
-            workers = len(os.sched_getaffinity(0))
-        except (AttributeError, OSError):  # not Linux
-            workers = os.cpu_count() or 1
-    elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers must be None or a positive integer, got {workers!r}")
-    workers = max(1, min(int(workers), n_obj))
-    others: np.ndarray | None = np.asarray(masks.any(axis=0)) if n_obj > 1 else None
+        a, source, plane = _support_approach(frame, params, approach, masks, plane, scene_rng,
+                                             notes)
+        timings["approach"] = _ms(t)
+        others: np.ndarray | None = np.asarray(masks.any(axis=0)) if masks.shape[0] > 1 else None
+        done = _score_objects(frame, masks, labels, a, params, method, seq, others, plane,
+                              _worker_count(workers, masks.shape[0]))
     score_map = np.full(frame.shape, np.nan, dtype=np.float32)
-
-    def one(i: int) -> tuple[ObjectResult, Any]:
-        bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
-        key = (br, bc, bh, bw, int(np.count_nonzero(masks[i, br : br + bh, bc : bc + bw])))
-        return _score_one(
-            frame, np.ascontiguousarray(masks[i]), a, params, method, index=i,
-            label=None if labels is None else labels[i], rng=object_rng(seq, key),
-            others=others, plane=plane, box=(bc, br, bw, bh),
-        )
-
-    if workers <= 1:
-        done = [one(i) for i in range(n_obj)]
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            # Largest objects first, so no thread is left with a big one at the end.
-            order = sorted(range(n_obj), key=lambda i: -int(np.count_nonzero(masks[i])))
-            futures = {i: pool.submit(one, i) for i in order}
-            done = [futures[i].result() for i in range(n_obj)]
     objects = [obj for obj, _ in done]
     for _, patch in done:  # in object order, whatever the threads' order
         if patch is not None:
@@ -304,3 +272,72 @@ def score_frame(
         masks=masks,
         notes=tuple(notes),
     )
+
+
+def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Generator,
+                 timings: dict[str, float], notes: list[str]
+                 ) -> tuple[np.ndarray, Any, Plane | None, str]:
+    """The frame's masks and labels, or the offline segmenter's (and its support plane)."""
+    if frame.masks is not None:
+        return frame.masks, frame.labels, None, "frame"
+    t = time.perf_counter()
+    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+    masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
+                                   cam2base=frame.cam2base)
+    timings["segment"] = _ms(t)
+    notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
+    return masks, None, plane, "offline"
+
+
+def _support_approach(frame: Frame, params: ScoringParams, approach: Any, masks: np.ndarray,
+                      plane: Plane | None, rng: np.random.Generator, notes: list[str]
+                      ) -> tuple[np.ndarray, str, Plane | None]:
+    """The support approach, where it came from, and the support plane (when one is found)."""
+    exclude = masks if masks.shape[0] else None
+    if approach is not None:
+        if plane is None and (params.noise == "estimate" or params.visibility == "model"):
+            _, _, plane = estimate_approach(frame, exclude=exclude, rng=rng)
+        return check_support_approach(approach), "given", plane
+    if plane is not None:
+        return -plane.normal, "support_plane", plane
+    a, source, plane = estimate_approach(frame, exclude=exclude, rng=rng)
+    if plane is None:
+        notes.append("no support plane found: approach is the camera's optical axis")
+    return a, source, plane
+
+
+def _worker_count(workers: Any, n_obj: int) -> int:
+    if workers is None:
+        try:
+            workers = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):  # not Linux
+            workers = os.cpu_count() or 1
+    elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be None or a positive integer, got {workers!r}")
+    return max(1, min(int(workers), n_obj))
+
+
+def _score_objects(frame: Frame, masks: np.ndarray, labels: Any, a: np.ndarray,
+                   params: ScoringParams, method: str, seq: np.random.SeedSequence,
+                   others: np.ndarray | None, plane: Plane | None, workers: int
+                   ) -> list[tuple[ObjectResult, Any]]:
+    """Every mask through :func:`_score_one`, on ``workers`` threads; results in mask order."""
+
+    def one(i: int) -> tuple[ObjectResult, Any]:
+        bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
+        key = (br, bc, bh, bw, int(np.count_nonzero(masks[i, br : br + bh, bc : bc + bw])))
+        return _score_one(
+            frame, np.ascontiguousarray(masks[i]), a, params, method, index=i,
+            label=None if labels is None else labels[i], rng=object_rng(seq, key),
+            others=others, plane=plane, box=(bc, br, bw, bh),
+        )
+
+    n_obj = masks.shape[0]
+    if workers <= 1:
+        return [one(i) for i in range(n_obj)]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        # Largest objects first, so no thread is left with a big one at the end; each
+        # thread runs in a copy of this context, so it sees the frame's kernel session.
+        order = sorted(range(n_obj), key=lambda i: -int(np.count_nonzero(masks[i])))
+        futures = {i: pool.submit(contextvars.copy_context().run, one, i) for i in order}
+        return [futures[i].result() for i in range(n_obj)]

@@ -27,7 +27,8 @@ The stages, in order (the names are also the keys of the object's
     per-grasp policy follows), its RMS (the geometric support term), and the
     view-angle limit.
 ``tilt``
-    The approach field, the tilt ``theta`` and the point score ``s = f * g``.
+    The approach field, the tilt ``theta`` and the point score ``s = f * g``
+    (:func:`geosuction.kernels.tilt_scores`).
 ``footprint``
     ``s`` averaged over the cup disk, capped by the support term.
 ``select``
@@ -43,16 +44,23 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np
 
 from . import kernels
-from .approach import approach_field, check_approach, tilt_angle
-from .cloud import (MIN_SIZING_DEPTH_M, depth_to_points, radius_to_pixels, sizing_depth,
-                    sphere_window_px, valid_depth)
+from .approach import check_approach
+from .cloud import (
+    MIN_SIZING_DEPTH_M,
+    depth_to_points,
+    radius_to_pixels,
+    sizing_depth,
+    sphere_window_px,
+    valid_depth,
+)
 from .footprint import cup_support, disk_kernel, fill_small_holes, footprint_average
 from .frame import Frame
 from .methods import METHODS, Method, ObjectContext, SurfaceEstimate
@@ -62,10 +70,17 @@ from .pose import grasp_pose
 from .result import Grasp
 from .scene import Plane, fraction_support
 from .select import rank_candidates, select_by_rule
-from .terms import tilt_feasibility
 
-__all__ = ["ObjectState", "STAGES", "start", "object_context", "MAX_CUP_RADIUS_PX",
-           "MIN_FLOOR_PIXELS", "FLOOR_SAMPLES", "FLOOR_PLANE_BAND_M"]
+__all__ = [
+    "FLOOR_PLANE_BAND_M",
+    "FLOOR_SAMPLES",
+    "MAX_CUP_RADIUS_PX",
+    "MIN_FLOOR_PIXELS",
+    "STAGES",
+    "ObjectState",
+    "object_context",
+    "start",
+]
 
 #: Largest cup radius in pixels that is scored: the bound on every window's size
 #: (a 15 mm cup at 0.3 m on a 12 MP camera is about 75 px; beyond this the
@@ -113,6 +128,7 @@ class ObjectState:
     # visibility
     measured: np.ndarray | None = None  # (h, w) bool: mask pixels whose surface is measured
     seen: np.ndarray | None = None  # (h, w) bool: mask pixels with a sample of that surface
+    samples: np.ndarray | None = None  # (h, w) bool: crop pixels with a sample (no bridged gap)
     see_through: float = 0.0  # share of the mask's valid depth on or behind the support
     # surface
     est: SurfaceEstimate | None = None
@@ -159,7 +175,7 @@ def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
     floor = max(MIN_SIZING_DEPTH_M, 2.5 * r)
     z, z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=(50.0, 2.0))
     cup_px = max(radius_to_pixels(r, z, f_px), 0.5)
-    window = max(3, int(round(params.window_scale * 2.0 * cup_px)) | 1)
+    window = max(3, round(params.window_scale * 2.0 * cup_px) | 1)
     sphere = max(sphere_window_px(r, z_near, f_px, max_offaxis), 1.0)
     return ObjectContext(f_px=float(f_px), depth_m=z, cup_radius_m=r, cup_radius_px=cup_px,
                          sphere_radius_px=sphere, window_px=window)
@@ -201,8 +217,8 @@ def crop(st: ObjectState) -> str | None:
         return (f"the cup would span {ctx.cup_radius_px:.0f} px in radius at "
                 f"{ctx.depth_m:.3g} m (f = {k.f_px:.3g} px): more than {MAX_CUP_RADIUS_PX} px "
                 "is no camera a suction cell uses; check the intrinsics and the depth unit")
-    margin = int(math.ceil(max(ctx.window_px / 2, 2 * ctx.cup_radius_px + params.mask_margin_px,
-                               ctx.sphere_radius_px))) + 2
+    margin = math.ceil(max(ctx.window_px / 2, 2 * ctx.cup_radius_px + params.mask_margin_px,
+                           ctx.sphere_radius_px)) + 2
     vc, vr, vw, vh = cv2.boundingRect(box_valid.view(np.uint8))
     r0, r1 = max(br + vr - margin, 0), min(br + vr + vh + margin, h)
     c0, c1 = max(bc + vc - margin, 0), min(bc + vc + vw + margin, w)
@@ -270,7 +286,7 @@ def _bridge(points: np.ndarray, seen: np.ndarray, region: np.ndarray, gap_px: fl
     measured = region & (dist <= np.float32(gap_px))
     fill = measured & ~seen
     if fill.any():
-        side = 2 * int(math.ceil(gap_px)) + 1
+        side = 2 * math.ceil(gap_px) + 1
         weight = cv2.boxFilter(seen.view(np.uint8).astype(np.float32), -1, (side, side),
                                normalize=False, borderType=cv2.BORDER_CONSTANT)
         sums = cv2.boxFilter(points * seen[..., None], -1, (side, side), normalize=False,
@@ -303,6 +319,7 @@ def visibility(st: ObjectState) -> str | None:
     params = st.params
     if params.visibility == "none":
         st.measured = st.seen = st.valid
+        st.samples = st.crop_valid
         return None
     points, valid = st.points, st.valid
     z = points[..., 2]
@@ -328,6 +345,7 @@ def visibility(st: ObjectState) -> str | None:
     st.measured, points = _bridge(points, seen, st.crop_mask, gap_px)
     around, points = _bridge(points, st.crop_valid & ~st.crop_mask & ~edge, ~st.crop_mask,
                              gap_px)
+    st.samples = seen | (st.crop_valid & ~st.crop_mask & ~edge)
     st.points, st.valid, st.crop_valid = points, st.measured, st.measured | around
     st.seen = seen
     st.diagnostics.update(see_through_fraction=st.see_through,
@@ -395,7 +413,7 @@ def _noise_floor(st: ObjectState) -> tuple[float, str]:
     background, est = st.background, st.est
     if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
         inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
-                          iterations=max(1, int(round(st.ctx.cup_radius_px)))).view(bool)
+                          iterations=max(1, round(st.ctx.cup_radius_px))).view(bool)
         rows, cols = np.nonzero(inner)
         if rows.size >= 30:
             pick = st.rng.choice(rows.size, min(rows.size, FLOOR_SAMPLES), replace=False)
@@ -457,6 +475,7 @@ def cup_plane(st: ObjectState) -> str | None:
     Everything per candidate is computed on the candidates only.
     """
     assert st.eligible is not None and st.points is not None and st.ctx is not None
+    assert st.valid is not None
     params = st.params
     st.solved = st.eligible.copy()
     if not (params.support == "cup" or params.approach != "support"):
@@ -482,56 +501,27 @@ def cup_plane(st: ObjectState) -> str | None:
     return None
 
 
-def _tilt_scores(points: np.ndarray, est: Any, ok: np.ndarray, eligible: np.ndarray,
-                 solved: np.ndarray, cup_normals: np.ndarray | None, f: np.ndarray,
-                 a_s: np.ndarray, params: ScoringParams
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The approach field, the tilt and the point score (the reference of ``kernels.tilt_scores``)."""
-    a_field = np.empty(points.shape, dtype=np.float32)
-    a_field[...] = a_s.astype(np.float32)
-    if params.approach != "support":
-        assert cup_normals is not None  # solved whenever the policy needs it
-        # Elsewhere the cup normal is zero, whose approach is the support approach.
-        a_field[solved] = approach_field(cup_normals[solved], a_s, params.approach,
-                                         cone_rad=params.cone_rad)
-    # The cup meets the surface at its own scale: with a per-grasp approach the
-    # tilt is that of the cup disk's plane (0 inside the cone, the excess
-    # beyond it); with the fixed support approach it is the method's normal's
-    # (the paper). Computed where the score is (ok; the candidates are in it).
-    tilt_normals = est.normals[ok]
-    if cup_normals is not None:  # solved on the candidates only; elsewhere the method's
-        tilt_normals[eligible[ok]] = cup_normals[eligible]
-    theta = np.zeros(ok.shape, dtype=np.float32)
-    theta[ok] = tilt_angle(tilt_normals, a_field[ok])
-    s = np.zeros(ok.shape, dtype=np.float32)
-    s[ok] = (f[ok] * tilt_feasibility(theta[ok], params.max_tilt_rad, params.tilt_band_rad)
-             ).astype(np.float32)
-    return a_field, theta, s
-
-
 def tilt(st: ObjectState) -> str | None:
-    """The approach of every candidate, the tilt term and the point score ``s = f * g``."""
+    """The approach of every scored pixel, the tilt term and the point score ``s = f * g``.
+
+    Every scored pixel's approach follows the policy from its own normal: the
+    cup disk's plane normal at the candidates, the method's normal elsewhere
+    (so a disk's neighbours, which the footprint average reads, are tilted
+    against the approach they would get, not against the support's). With a
+    per-grasp approach the tilt is the excess beyond the cone; with the fixed
+    support approach it is the normal's angle to it (the paper).
+    """
     assert st.est is not None and st.ok is not None and st.eligible is not None
-    assert st.f is not None and st.points is not None and st.solved is not None
+    assert st.f is not None and st.solved is not None
     params, ok, est = st.params, st.ok, st.est
-    fast = kernels.compiled()
-    if fast is not None:  # one compiled pass, the same steps
-        st.a_field, st.theta, st.s = fast.tilt_scores(
-            np.ascontiguousarray(ok),
-            np.ascontiguousarray(st.eligible if st.cup_normals is not None
-                                 else np.zeros_like(ok)),
-            st.solved,
-            np.ascontiguousarray(est.normals, dtype=np.float32),
-            (np.zeros_like(est.normals, dtype=np.float32) if st.cup_normals is None
-             else st.cup_normals),
-            np.ascontiguousarray(st.f, dtype=np.float32), st.approach.astype(np.float32),
-            {"support": 0, "normal": 1, "cone": 2}[params.approach],
-            float(np.cos(params.cone_rad)), float(np.sin(params.cone_rad)),
-            np.float32(params.max_tilt_rad - params.tilt_band_rad),
-            np.float32(2.0 * params.tilt_band_rad))
-    else:
-        st.a_field, st.theta, st.s = _tilt_scores(st.points, est, ok, st.eligible, st.solved,
-                                                  st.cup_normals, st.f, st.approach, params)
+    normals = None
+    if st.cup_normals is not None:
+        normals = np.where(st.eligible[..., None], st.cup_normals, est.normals)
+    st.a_field, st.theta, st.s = kernels.tilt_scores(
+        est.normals, st.f, ok, st.approach, policy=params.approach, cone_rad=params.cone_rad,
+        max_tilt_rad=params.max_tilt_rad, tilt_band_rad=params.tilt_band_rad,
+        cup_normals=normals, eligible=None if normals is None else ok,
+        solved=None if normals is None else ok)
     return None
 
 
@@ -591,23 +581,28 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
                    approach: np.ndarray) -> tuple[float, np.ndarray, int]:
     """The lip disk at crop pixel ``(row, col)``: 95th percentile |plane residual|, normal, points.
 
-    The disk is the set of ``valid`` points whose distance from the contact
-    point, orthogonally to ``approach``, is within the cup radius (the lip's
-    footprint on the surface, whatever its tilt in the image). Fewer than
-    :data:`MIN_SEAL_POINTS` give ``(inf, nan, n)``.
+    The disk is what the camera sees under the lip: the pixels whose rays meet
+    the lip's plane (through the contact point, perpendicular to
+    ``approach``) within the cup radius; their ``valid`` points are fitted.
+    Fewer than :data:`MIN_SEAL_POINTS` give ``(inf, nan, n)``.
     """
     assert st.points is not None and st.ctx is not None
     params = st.params
     p = st.points[row, col].astype(np.float64)
     r_m = params.cup_radius_m
-    reach = int(math.ceil(radius_to_pixels(r_m, max(float(p[2]) - r_m, 1e-3), st.ctx.f_px)
-                          / max(math.cos(params.max_view_rad), 0.2))) + 1
+    reach = math.ceil(radius_to_pixels(r_m, max(float(p[2]) - r_m, 1e-3), st.ctx.f_px)
+                      / max(math.cos(params.max_view_rad), 0.2)) + 1
     h, w = valid.shape
     r0, r1 = max(row - reach, 0), min(row + reach + 1, h)
     c0, c1 = max(col - reach, 0), min(col + reach + 1, w)
-    q = st.points[r0:r1, c0:c1][valid[r0:r1, c0:c1]].astype(np.float64) - p
-    lateral = q - np.outer(q @ approach, approach)
-    q = q[np.einsum("ij,ij->i", lateral, lateral) <= r_m * r_m]
+    k = st.frame.intrinsics
+    v, u = np.mgrid[r0 + st.crop[0] : r1 + st.crop[0], c0 + st.crop[2] : c1 + st.crop[2]]
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(u.shape)], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = float(approach @ p) / (rays @ approach)
+    hit = rays * t[..., None] - p
+    under = (t > 0) & (np.einsum("ijk,ijk->ij", hit, hit) <= r_m * r_m)
+    q = st.points[r0:r1, c0:c1][under & valid[r0:r1, c0:c1]].astype(np.float64) - p
     if q.shape[0] < MIN_SEAL_POINTS:
         return math.inf, np.full(3, np.nan), int(q.shape[0])
     q = q - q.mean(axis=0)
@@ -634,12 +629,13 @@ def _seal_floor(st: ObjectState) -> float:
     background = st.background
     if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
         inner = cv2.erode(background.view(np.uint8), np.ones((3, 3), np.uint8),
-                          iterations=max(1, int(math.ceil(st.ctx.cup_radius_px)))).view(bool)
+                          iterations=max(1, math.ceil(st.ctx.cup_radius_px))).view(bool)
         rows, cols = np.nonzero(inner)
         if rows.size >= SEAL_FLOOR_DISKS:
             pick = st.rng.choice(rows.size, SEAL_FLOOR_DISKS, replace=False)
-            vals = [_disk_residual(st, background, int(rows[i]), int(cols[i]), st.approach)[0]
-                    for i in pick]
+            assert st.samples is not None  # the support's own samples, no bridged gap
+            vals = [_disk_residual(st, background & st.samples, int(rows[i]), int(cols[i]),
+                                   st.approach)[0] for i in pick]
             finite = [v for v in vals if math.isfinite(v)]
             if len(finite) >= SEAL_FLOOR_DISKS // 2:
                 floor = float(np.median(finite))
@@ -656,9 +652,10 @@ def seal_check(st: ObjectState, row: int, col: int, approach: np.ndarray) -> Sea
     ``seal_residual_per_diameter * cup_diameter_m``, and its normal must lie
     within ``seal_tilt_rad`` of ``approach``.
     """
-    assert st.valid is not None
+    assert st.seen is not None
     params = st.params
-    residual, normal, n = _disk_residual(st, st.valid, row, col, approach)
+    # The object's own samples: a bridged gap is a mean, which would hide a residual.
+    residual, normal, n = _disk_residual(st, st.seen, row, col, approach)
     if not math.isfinite(residual):
         return SealCheck(False, math.inf, math.pi, n)
     floor = _seal_floor(st)
