@@ -224,16 +224,7 @@ def score_frame(
     -------
     FrameResult
     """
-    if not isinstance(frame, Frame):
-        raise TypeError(f"frame must be a geosuction.Frame, got {type(frame).__name__} "
-                        "(read one with geosuction.read_frame)")
-    _check_method(method)
-    params = ScoringParams() if params is None else params
-    if not isinstance(params, ScoringParams):
-        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
-    if workspace is not None and not isinstance(workspace, Workspace):
-        raise TypeError(f"workspace must be a geosuction.Workspace, got "
-                        f"{type(workspace).__name__}")
+    params = _checked_inputs(frame, params, method, workspace)
     seq = _seed_sequence(rng, frame)
     scene_rng = np.random.default_rng(seq.spawn(1)[0])
     t0 = time.perf_counter()
@@ -252,11 +243,7 @@ def score_frame(
         others: np.ndarray | None = np.asarray(masks.any(axis=0)) if masks.shape[0] > 1 else None
         done = _score_objects(frame, masks, labels, a, params, method, seq, others, plane,
                               _worker_count(workers, masks.shape[0]))
-    score_map = np.full(frame.shape, np.nan, dtype=np.float32)
     objects = [obj for obj, _ in done]
-    for _, patch in done:  # in object order, whatever the threads' order
-        if patch is not None:
-            _write_patch(score_map, patch)
     timings["objects"] = sum(o.timings_ms.get("total", 0.0) for o in objects)
     timings["total"] = _ms(t0)
     return FrameResult(
@@ -268,10 +255,34 @@ def score_frame(
         timings_ms=timings,
         source=frame.meta.get("source"),
         mask_source=mask_source,
-        score_map=score_map,
+        score_map=_score_map(frame.shape, done),
         masks=masks,
         notes=tuple(notes),
     )
+
+
+def _score_map(shape: tuple[int, int], done: list[tuple[ObjectResult, Any]]) -> np.ndarray:
+    """(H, W) float32: every object's patch written in object order, NaN elsewhere."""
+    score_map = np.full(shape, np.nan, dtype=np.float32)
+    for _, patch in done:  # in object order, whatever the threads' order
+        if patch is not None:
+            _write_patch(score_map, patch)
+    return score_map
+
+
+def _checked_inputs(frame: Any, params: Any, method: Any, workspace: Any) -> ScoringParams:
+    """``params`` (the defaults for None) after checking every input of :func:`score_frame`."""
+    if not isinstance(frame, Frame):
+        raise TypeError(f"frame must be a geosuction.Frame, got {type(frame).__name__} "
+                        "(read one with geosuction.read_frame)")
+    _check_method(method)
+    params = ScoringParams() if params is None else params
+    if not isinstance(params, ScoringParams):
+        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
+    if workspace is not None and not isinstance(workspace, Workspace):
+        raise TypeError(f"workspace must be a geosuction.Workspace, got "
+                        f"{type(workspace).__name__}")
+    return params
 
 
 def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Generator,
