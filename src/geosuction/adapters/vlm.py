@@ -632,28 +632,74 @@ def send_request(
     return response, attempts
 
 
+def _detections(
+    response: Any,
+    attempts: list,
+    request: GeminiRequest,
+    shape: tuple[int, int],
+    *,
+    secrets: tuple[str, ...],
+    model: str,
+    retries: int,
+    t_start: float,
+    t_encoded: float,
+) -> BoxDetections:
+    """The :class:`BoxDetections` of :func:`detect_boxes` from the reply of ``request``.
+
+    Parses the reply for an image of ``shape`` (H, W) pixels, redacts ``secrets``
+    from labels, notes, reply and prompt (a reply that echoes the key leaves
+    without it), logs the notes, and times ``parse`` and ``total`` from the
+    ``perf_counter`` stamps ``t_start`` (before encoding) and ``t_encoded``
+    (before sending).
+    """
+    t_replied = time.perf_counter()
+    boxes, labels, parse_notes, text = _parse_reply(response, shape)
+    labels = tuple(redact(label, secrets) for label in labels)
+    notes = tuple(redact(n, secrets) for n in (*_retry_notes(attempts), *parse_notes))
+    text = None if text is None else redact(text, secrets)
+    for note in notes:
+        logger.warning(note)
+    t_end = time.perf_counter()
+    timings = {
+        "encode": 1000.0 * (t_encoded - t_start),
+        "request": 1000.0 * (t_replied - t_encoded),
+        "parse": 1000.0 * (t_end - t_replied),
+        "total": 1000.0 * (t_end - t_start),
+    }
+    logger.info(
+        "gemini: %s on %dx%d (uploaded %dx%d) -> %d boxes in %.0f ms, %s attempt(s)",
+        model, shape[1], shape[0], request.upload_shape[1], request.upload_shape[0],
+        len(labels), timings["total"], len(attempts) or "?",
+    )
+    return BoxDetections(
+        boxes_xyxy=boxes,
+        labels=labels,
+        scores=None,
+        notes=notes,
+        timings_ms=timings,
+        meta={
+            "detector": "gemini",
+            "model": model,
+            "attempts": len(attempts) or None,
+            "max_attempts": retries + 1,
+            "upload_size": [int(request.upload_shape[1]), int(request.upload_shape[0])],
+            "upload_bytes": request.upload_bytes,
+            "prompt": redact(request.prompt, secrets),
+            "reply": text,
+        },
+    )
+
+
 # The request options below repeat build_request's on purpose: they are this public
 # function's keywords (shown by help(), checked by type checkers, documented here), not
 # an opaque **options; build_request checks them.
 def detect_boxes(
-    rgb: np.ndarray,
-    prompt: str | None = None,
-    *,
-    prompt_template: str | None = None,
-    client: Any = None,
-    model: str = DEFAULT_MODEL,
-    api_key: str | None = None,
-    base_url: str | None = None,
-    max_side_px: int | None = 1024,
-    image_format: str = "jpeg",
-    thinking_level: str | None = "low",
-    thinking_budget: int | None = None,
-    temperature: float | None = 0.5,
-    timeout_s: float = 60.0,
-    retries: int = 3,
-    backoff_s: float = 1.0,
-    max_backoff_s: float = 30.0,
-    jitter_s: float = 1.0,
+    rgb: np.ndarray, prompt: str | None = None, *, prompt_template: str | None = None,
+    client: Any = None, model: str = DEFAULT_MODEL, api_key: str | None = None,
+    base_url: str | None = None, max_side_px: int | None = 1024, image_format: str = "jpeg",
+    thinking_level: str | None = "low", thinking_budget: int | None = None,
+    temperature: float | None = 0.5, timeout_s: float = 60.0, retries: int = 3,
+    backoff_s: float = 1.0, max_backoff_s: float = 30.0, jitter_s: float = 1.0,
 ) -> BoxDetections:
     """Ask Gemini Robotics-ER for boxes of the objects a prompt names.
 
@@ -726,40 +772,7 @@ def detect_boxes(
         client = make_client(api_key=api_key, base_url=base_url)
     t_encoded = time.perf_counter()
     response, attempts = send_request(client, model, request, timeout_s=timeout_s)
-    t_replied = time.perf_counter()
-    boxes, labels, parse_notes, text = _parse_reply(response, rgb.shape[:2])
-    secrets = _secrets(client, api_key)  # a reply that echoes the key leaves without it
-    labels = tuple(redact(label, secrets) for label in labels)
-    notes = tuple(redact(n, secrets) for n in (*_retry_notes(attempts), *parse_notes))
-    text = None if text is None else redact(text, secrets)
-    for note in notes:
-        logger.warning(note)
-    t_end = time.perf_counter()
-    timings = {
-        "encode": 1000.0 * (t_encoded - t_start),
-        "request": 1000.0 * (t_replied - t_encoded),
-        "parse": 1000.0 * (t_end - t_replied),
-        "total": 1000.0 * (t_end - t_start),
-    }
-    logger.info(
-        "gemini: %s on %dx%d (uploaded %dx%d) -> %d boxes in %.0f ms, %s attempt(s)",
-        model, rgb.shape[1], rgb.shape[0], request.upload_shape[1], request.upload_shape[0],
-        len(labels), timings["total"], len(attempts) or "?",
-    )
-    return BoxDetections(
-        boxes_xyxy=boxes,
-        labels=labels,
-        scores=None,
-        notes=notes,
-        timings_ms=timings,
-        meta={
-            "detector": "gemini",
-            "model": model,
-            "attempts": len(attempts) or None,
-            "max_attempts": retries + 1,
-            "upload_size": [int(request.upload_shape[1]), int(request.upload_shape[0])],
-            "upload_bytes": request.upload_bytes,
-            "prompt": redact(request.prompt, secrets),
-            "reply": text,
-        },
+    return _detections(
+        response, attempts, request, rgb.shape[:2], secrets=_secrets(client, api_key),
+        model=model, retries=retries, t_start=t_start, t_encoded=t_encoded,
     )
