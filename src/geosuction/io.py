@@ -285,48 +285,60 @@ def check_output_paths(
             continue
         if not text:
             raise ValueError(f"{name}: empty output path")
-        is_dir = text.endswith(("/", os.sep)) or Path(text).is_dir()
-        path = Path(text)
-        if is_dir:
-            if name not in default_names:
-                raise ValueError(f"{name}: {text} is a directory; give a file name")
-            if not default_names[name]:  # "": the output is the directory itself
-                if path.exists() and not path.is_dir():
-                    raise ValueError(f"{name}: {path} exists and is not a directory")
-                final[name] = path
-                whole_dirs.add(name)
-                continue
-            path = path / default_names[name]
-        if path.is_symlink() or path.exists():
-            path = Path(os.path.realpath(path))
-        if path.exists() and not path.is_file():
-            raise ValueError(f"{name}: {path} exists and is not a regular file "
-                             "(use '-' for standard output)")
-        for inp in input_paths:
-            if _same_file(path, inp):
-                raise ValueError(f"{name}: {path} is an input file; refusing to write over it")
-        for other, other_path in final.items():
-            if other_path != Path("-") and _same_file(path, other_path):
-                raise ValueError(f"{name} and {other} are the same file ({path}); give two paths")
-        final[name] = path
+        final[name], whole_dir = _resolve_output(name, text, default_names, input_paths, final)
+        if whole_dir:
+            whole_dirs.add(name)
     for name, path in final.items():
         if path == Path("-"):
             continue
         directory = path if name in whole_dirs else path.parent if str(path.parent) else Path(".")
-        if not directory.is_dir():
-            if not create_dirs:
-                raise ValueError(f"{name}: output directory does not exist: {directory}")
-            try:
-                directory.mkdir(parents=True, exist_ok=True)
-            except (FileExistsError, NotADirectoryError):
-                raise ValueError(f"{name}: cannot create directory {directory}: a file of "
-                                 "that name is in the way") from None
-            except OSError as exc:
-                raise ValueError(f"{name}: cannot create directory {directory} "
-                                 f"({exc.strerror or exc})") from None
-        if not os.access(directory, os.W_OK | os.X_OK):
-            raise ValueError(f"{name}: cannot write in {directory} (permission denied)")
+        _check_output_dir(name, directory, create_dirs)
     return final
+
+
+def _resolve_output(name: str, text: str, default_names: Mapping[str, str],
+                    input_paths: list[Path], final: Mapping[str, Path]) -> tuple[Path, bool]:
+    """One output's final path, and whether it is a whole directory (``default_names[name]``
+    is ``""``); refused when it is an input or the same file as an output in ``final``."""
+    is_dir = text.endswith(("/", os.sep)) or Path(text).is_dir()
+    path = Path(text)
+    if is_dir:
+        if name not in default_names:
+            raise ValueError(f"{name}: {text} is a directory; give a file name")
+        if not default_names[name]:  # "": the output is the directory itself
+            if path.exists() and not path.is_dir():
+                raise ValueError(f"{name}: {path} exists and is not a directory")
+            return path, True
+        path = path / default_names[name]
+    if path.is_symlink() or path.exists():
+        path = Path(os.path.realpath(path))
+    if path.exists() and not path.is_file():
+        raise ValueError(f"{name}: {path} exists and is not a regular file "
+                         "(use '-' for standard output)")
+    for inp in input_paths:
+        if _same_file(path, inp):
+            raise ValueError(f"{name}: {path} is an input file; refusing to write over it")
+    for other, other_path in final.items():
+        if other_path != Path("-") and _same_file(path, other_path):
+            raise ValueError(f"{name} and {other} are the same file ({path}); give two paths")
+    return path, False
+
+
+def _check_output_dir(name: str, directory: Path, create_dirs: bool) -> None:
+    """Create ``directory`` if missing (when ``create_dirs``) and check it is writable."""
+    if not directory.is_dir():
+        if not create_dirs:
+            raise ValueError(f"{name}: output directory does not exist: {directory}")
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise ValueError(f"{name}: cannot create directory {directory}: a file of "
+                             "that name is in the way") from None
+        except OSError as exc:
+            raise ValueError(f"{name}: cannot create directory {directory} "
+                             f"({exc.strerror or exc})") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"{name}: cannot write in {directory} (permission denied)")
 
 
 # ---------------------------------------------------------------- reading
@@ -753,6 +765,16 @@ def read_frame(
         ``K``, a depth with no valid pixel (all NaN, zero or negative) or that
         looks like millimetres stored as metres.
     """
+    path = _check_read_args(path, max_pixels, max_bytes, max_masks, max_expansion,
+                            max_mask_cover, mmap, rgb)
+    return _read_frame_file(path, max_pixels, max_bytes, max_masks, max_expansion,
+                            max_mask_cover, mmap=mmap, rgb=rgb)
+
+
+def _check_read_args(path: str | os.PathLike[str], max_pixels: Any, max_bytes: Any,
+                     max_masks: Any, max_expansion: Any, max_mask_cover: Any, mmap: Any,
+                     rgb: Any) -> Path:
+    """:func:`read_frame`'s arguments type- and range-checked; the path of an existing file."""
     for name, value in (("max_pixels", max_pixels), ("max_bytes", max_bytes)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise TypeError(f"{name} must be an int, got {value!r}")
@@ -776,25 +798,16 @@ def read_frame(
     if not path.is_file():
         raise ValueError(f"no such frame file: {path}" if not path.exists()
                          else f"{path.name}: not a regular file")
-    try:
-        with open(path, "rb") as fh:  # we own the handle: closed on every error path
-            if not zipfile.is_zipfile(fh):
-                fh.seek(0)
-                raise ValueError(_sniff(fh.read(512)))
-            fh.seek(0)
-            with zipfile.ZipFile(fh) as zf:
-                members, others = _members(zf)
-                _check_headers(members, int(max_pixels), int(max_bytes), max_masks=int(max_masks),
-                               max_expansion=float(max_expansion),
-                               file_bytes=os.fstat(fh.fileno()).st_size)
-                mapped = None
-                if mmap and any(m.info.compress_type == zipfile.ZIP_STORED and m.nbytes
-                                for m in members.values()):
-                    import mmap as _mmap
+    return path
 
-                    mapped = _mmap.mmap(fh.fileno(), 0, access=_mmap.ACCESS_COPY)
-                arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()
-                          if rgb or k != "rgb"}
+
+def _read_frame_file(path: Path, max_pixels: int, max_bytes: int, max_masks: int,
+                     max_expansion: float, max_mask_cover: float, *, mmap: bool,
+                     rgb: bool) -> Frame:
+    """The frame in ``path`` (arguments checked); every error one line starting with its name."""
+    try:
+        arrays, others = _read_arrays(path, int(max_pixels), int(max_bytes), int(max_masks),
+                                      float(max_expansion), mmap=mmap, rgb=rgb)
         arrays = _inflate_all(arrays)
         if "masks" in arrays:
             _check_mask_cover(arrays["masks"], float(max_mask_cover))
@@ -805,6 +818,32 @@ def read_frame(
     except _READ_ERRORS as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"{path.name}: not a readable .npz file ({first})") from None
+
+
+def _read_arrays(path: Path, max_pixels: int, max_bytes: int, max_masks: int,
+                 max_expansion: float, *, mmap: bool,
+                 rgb: bool) -> tuple[dict[str, Any], list[str]]:
+    """Every header checked, then the schema members read (deflated ones pending, see
+    :func:`_read_member`; ``rgb`` False skips the colour) and the other keys."""
+    with open(path, "rb") as fh:  # we own the handle: closed on every error path
+        if not zipfile.is_zipfile(fh):
+            fh.seek(0)
+            raise ValueError(_sniff(fh.read(512)))
+        fh.seek(0)
+        with zipfile.ZipFile(fh) as zf:
+            members, others = _members(zf)
+            _check_headers(members, max_pixels, max_bytes, max_masks=max_masks,
+                           max_expansion=max_expansion,
+                           file_bytes=os.fstat(fh.fileno()).st_size)
+            mapped = None
+            if mmap and any(m.info.compress_type == zipfile.ZIP_STORED and m.nbytes
+                            for m in members.values()):
+                import mmap as _mmap
+
+                mapped = _mmap.mmap(fh.fileno(), 0, access=_mmap.ACCESS_COPY)
+            arrays = {k: _read_member(fh, m, mapped) for k, m in members.items()
+                      if rgb or k != "rgb"}
+    return arrays, others
 
 
 def _no_valid_depth(depth: np.ndarray, name: str) -> str:
