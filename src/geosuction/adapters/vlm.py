@@ -764,15 +764,12 @@ def detect_boxes(
     rgb = check_rgb(rgb)
     request = build_request(
         rgb, prompt, prompt_template=prompt_template, max_side_px=max_side_px,
-        image_format=image_format, thinking_level=thinking_level,
-        thinking_budget=thinking_budget, temperature=temperature, timeout_s=timeout_s,
-        retries=retries, backoff_s=backoff_s, max_backoff_s=max_backoff_s, jitter_s=jitter_s,
-    )
-    if client is None:
-        client = make_client(api_key=api_key, base_url=base_url)
+        image_format=image_format, thinking_level=thinking_level, thinking_budget=thinking_budget,
+        temperature=temperature, timeout_s=timeout_s, retries=retries, backoff_s=backoff_s,
+        max_backoff_s=max_backoff_s, jitter_s=jitter_s)
+    client = make_client(api_key=api_key, base_url=base_url) if client is None else client
     t_encoded = time.perf_counter()
     response, attempts = send_request(client, model, request, timeout_s=timeout_s)
     return _detections(
         response, attempts, request, rgb.shape[:2], secrets=_secrets(client, api_key),
-        model=model, retries=retries, t_start=t_start, t_encoded=t_encoded,
-    )
+        model=model, retries=retries, t_start=t_start, t_encoded=t_encoded)
