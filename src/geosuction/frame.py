@@ -556,6 +556,33 @@ def _masks_from_any(
     return out, [int(i) for i in ids]
 
 
+def _from_arrays_fields(
+    rgb: Any, depth: Any, K: Any, masks: Any, depth_scale: float | None,
+    depth_units_per_m: float | None, *, bgr: bool, encoding: str | None,
+    meta: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """:meth:`Frame.from_arrays`'s inputs converted: the ``rgb`` (None: depth-only),
+    ``depth_m``, ``intrinsics``, ``masks`` and ``meta`` (with ``mask_ids``) fields."""
+    if depth is None:
+        raise TypeError("Frame.from_arrays() needs depth")
+    if K is None:
+        raise TypeError("Frame.from_arrays() needs K (the camera intrinsics)")
+    depth_m = _depth_from_any(depth, depth_scale, depth_units_per_m)
+    shape = (int(depth_m.shape[0]), int(depth_m.shape[1]))
+    intrinsics = _intrinsics_from(K, shape[0], shape[1])
+    image = None if rgb is None else _rgb_from_any(rgb, shape, bgr=bgr, encoding=encoding)
+    if meta is not None and not isinstance(meta, Mapping):
+        raise TypeError(f"meta must be a dict, got {type(meta).__name__}")
+    info: dict[str, Any] = dict(meta or {})
+    mask_arr = None
+    if masks is not None:
+        mask_arr, ids = _masks_from_any(masks, shape)
+        if ids is not None:
+            info["mask_ids"] = ids
+    return {"rgb": image, "depth_m": depth_m, "intrinsics": intrinsics, "masks": mask_arr,
+            "meta": info}
+
+
 def _organise_cloud(
     points: Float64Array, colors: Float64Array | None, K: Intrinsics
 ) -> tuple[Float32Array, UInt8Array | None]:
@@ -803,32 +830,10 @@ class Frame:
         >>> f.shape, f.n_objects, f.has_rgb, float(f.depth_m[0, 0])
         ((48, 64), 1, False, 0.5)
         """
-        if depth is None:
-            raise TypeError("Frame.from_arrays() needs depth")
-        if K is None:
-            raise TypeError("Frame.from_arrays() needs K (the camera intrinsics)")
-        depth_m = _depth_from_any(depth, depth_scale, depth_units_per_m)
-        shape = (int(depth_m.shape[0]), int(depth_m.shape[1]))
-        intrinsics = _intrinsics_from(K, shape[0], shape[1])
-        image = None if rgb is None else _rgb_from_any(rgb, shape, bgr=bgr, encoding=encoding)
-        if meta is not None and not isinstance(meta, Mapping):
-            raise TypeError(f"meta must be a dict, got {type(meta).__name__}")
-        info: dict[str, Any] = dict(meta or {})
-        mask_arr = None
-        if masks is not None:
-            mask_arr, ids = _masks_from_any(masks, shape)
-            if ids is not None:
-                info["mask_ids"] = ids
-        return cls(
-            rgb=image,  # type: ignore[arg-type]  # None: a depth-only frame
-            depth_m=depth_m,
-            intrinsics=intrinsics,
-            masks=mask_arr,
-            labels=None if labels is None else labels,  # type: ignore[arg-type]
-            cam2base=cam2base,
-            timestamp_s=timestamp_s,
-            meta=info,
-        )
+        fields = _from_arrays_fields(rgb, depth, K, masks, depth_scale, depth_units_per_m,
+                                     bgr=bgr, encoding=encoding, meta=meta)
+        return cls(**fields, labels=labels,  # type: ignore[arg-type]  # checked by Frame
+                   cam2base=cam2base, timestamp_s=timestamp_s)
 
     @classmethod
     def from_open3d(
