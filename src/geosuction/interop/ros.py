@@ -185,6 +185,47 @@ def _frame_id(msg: Any) -> str | None:
     return str(_get(header, "frame_id", "header"))
 
 
+def _camera_info_meta(camera_info: Any, depth_msg: Any,
+                      shape: tuple[int, ...]) -> tuple[Any, dict[str, Any]]:
+    """``camera_info``'s ``k`` checked against the depth's (H, W) ``shape``, and the frame's
+    ``meta``: source, depth encoding, ``frame_id``, a non-zero distortion (logged)."""
+    info_h = _count(camera_info, "height", "camera_info")
+    info_w = _count(camera_info, "width", "camera_info")
+    if (info_h, info_w) != shape:
+        raise ValueError(
+            f"camera_info is for {info_w}x{info_h} but the depth image is "
+            f"{shape[1]}x{shape[0]}"
+        )
+    k = _get(camera_info, "k", "camera_info", "K")
+    meta: dict[str, Any] = {"source": "ros", "depth_encoding": _encoding(depth_msg, "depth_msg")}
+    frame_id = _frame_id(depth_msg)
+    if frame_id:
+        meta["frame_id"] = frame_id
+    if _has(camera_info, "d") or _has(camera_info, "D"):
+        d = np.asarray(_get(camera_info, "d", "camera_info", "D"), dtype=np.float64).ravel()
+        if d.size and np.any(np.abs(d) > 1e-12):
+            logger.warning("camera_info has non-zero distortion %s: geosuction assumes "
+                           "rectified images", d.tolist())
+            meta["distortion"] = d.tolist()
+    return k, meta
+
+
+def _image_for_depth(image_msg: Any, shape: tuple[int, ...],
+                     meta: dict[str, Any]) -> tuple[npt.NDArray[Any] | None, str | None]:
+    """The colour image and its channel order (None, None without one), on the depth's
+    (H, W) ``shape``; its encoding recorded in ``meta``."""
+    if image_msg is None:
+        return None, None
+    rgb, encoding = image_from_ros(image_msg)
+    meta["image_encoding"] = _encoding(image_msg, "image_msg")
+    if rgb.shape[:2] != shape:
+        raise ValueError(
+            f"image_msg is {rgb.shape[1]}x{rgb.shape[0]} but depth_msg is "
+            f"{shape[1]}x{shape[0]}: use depth aligned to colour"
+        )
+    return rgb, encoding
+
+
 def frame_from_ros(
     image_msg: Any,
     depth_msg: Any,
@@ -233,34 +274,8 @@ def frame_from_ros(
     if camera_info is None:
         raise TypeError("frame_from_ros() needs camera_info (a sensor_msgs/CameraInfo)")
     depth, scale = _depth_from_ros(depth_msg)
-    info_h = _count(camera_info, "height", "camera_info")
-    info_w = _count(camera_info, "width", "camera_info")
-    if (info_h, info_w) != depth.shape:
-        raise ValueError(
-            f"camera_info is for {info_w}x{info_h} but the depth image is "
-            f"{depth.shape[1]}x{depth.shape[0]}"
-        )
-    k = _get(camera_info, "k", "camera_info", "K")
-    meta: dict[str, Any] = {"source": "ros", "depth_encoding": _encoding(depth_msg, "depth_msg")}
-    frame_id = _frame_id(depth_msg)
-    if frame_id:
-        meta["frame_id"] = frame_id
-    if _has(camera_info, "d") or _has(camera_info, "D"):
-        d = np.asarray(_get(camera_info, "d", "camera_info", "D"), dtype=np.float64).ravel()
-        if d.size and np.any(np.abs(d) > 1e-12):
-            logger.warning("camera_info has non-zero distortion %s: geosuction assumes "
-                           "rectified images", d.tolist())
-            meta["distortion"] = d.tolist()
-    rgb = None
-    encoding = None
-    if image_msg is not None:
-        rgb, encoding = image_from_ros(image_msg)
-        meta["image_encoding"] = _encoding(image_msg, "image_msg")
-        if rgb.shape[:2] != depth.shape:
-            raise ValueError(
-                f"image_msg is {rgb.shape[1]}x{rgb.shape[0]} but depth_msg is "
-                f"{depth.shape[1]}x{depth.shape[0]}: use depth aligned to colour"
-            )
+    k, meta = _camera_info_meta(camera_info, depth_msg, depth.shape)
+    rgb, encoding = _image_for_depth(image_msg, depth.shape, meta)
     return Frame.from_arrays(
         rgb,
         depth,
