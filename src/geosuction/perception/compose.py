@@ -132,11 +132,7 @@ def _adapter(name: str) -> Any:
 
 # Every detector has the registry's signature (see DETECTORS), hence the repeated parameters.
 def _detect_gemini(
-    frame: Frame,
-    prompt: str | None,
-    template: str | None,
-    client: Any,
-    options: dict,
+    frame: Frame, prompt: str | None, template: str | None, client: Any, options: dict,
     rng: np.random.Generator,
 ) -> BoxDetections:
     vlm = _adapter("vlm")
@@ -144,11 +140,7 @@ def _detect_gemini(
 
 
 def _detect_local(
-    frame: Frame,
-    prompt: str | None,
-    template: str | None,
-    client: Any,
-    options: dict,
+    frame: Frame, prompt: str | None, template: str | None, client: Any, options: dict,
     rng: np.random.Generator,
 ) -> BoxDetections:
     local = _adapter("local_detector")
@@ -157,11 +149,7 @@ def _detect_local(
 
 
 def _detect_plane(
-    frame: Frame,
-    prompt: str | None,
-    template: str | None,
-    client: Any,
-    options: dict,
+    frame: Frame, prompt: str | None, template: str | None, client: Any, options: dict,
     rng: np.random.Generator,
 ) -> BoxDetections:
     from ..cloud import depth_to_points
@@ -262,6 +250,46 @@ def _segment(
     return np.asarray(masks, dtype=bool).reshape(-1, h, w), used, tuple(notes)
 
 
+def _detection(
+    frame: Frame,
+    found: BoxDetections,
+    masks: np.ndarray,
+    used: str,
+    seg_notes: tuple[str, ...],
+    *,
+    detector: str,
+    prompt: str | None,
+    prompt_file: str | Path | None,
+    timings_ms: dict[str, float],
+) -> Detection:
+    """The :class:`Detection` of :func:`detect_frame`: the frame with ``masks`` (N, H, W)
+    bool and the detector's labels, its ``meta["detection"]`` record, and the notes of
+    the detector then the segmenter ``used``."""
+    notes = (*found.notes, *seg_notes)
+    meta = dict(frame.meta)
+    meta["detection"] = {
+        "detector": detector,
+        "segmenter": used,
+        "prompt": prompt,
+        "prompt_file": None if prompt_file is None else str(prompt_file),
+        "model": found.meta.get("model"),
+        "boxes_xyxy": np.round(found.boxes_xyxy, 3).tolist(),
+        "labels": list(found.labels),
+        "notes": list(notes),
+        "detector_timings_ms": {k: round(float(v), 3) for k, v in found.timings_ms.items()},
+    }
+    return Detection(
+        frame=frame.replace(masks=masks, labels=found.labels, meta=meta),
+        boxes_xyxy=found.boxes_xyxy,
+        labels=found.labels,
+        scores=found.scores,
+        timings_ms=timings_ms,
+        notes=notes,
+        detector=detector,
+        segmenter=used,
+    )
+
+
 def detect_frame(
     frame: Frame,
     *,
@@ -334,26 +362,8 @@ def detect_frame(
         frame, found, detector, segmenter, segmenter_model, dict(segmenter_options or {}), rng
     )
     t2 = time.perf_counter()
-    notes = (*found.notes, *seg_notes)
-    meta = dict(frame.meta)
-    meta["detection"] = {
-        "detector": detector,
-        "segmenter": used,
-        "prompt": prompt,
-        "prompt_file": None if prompt_file is None else str(prompt_file),
-        "model": found.meta.get("model"),
-        "boxes_xyxy": np.round(found.boxes_xyxy, 3).tolist(),
-        "labels": list(found.labels),
-        "notes": list(notes),
-        "detector_timings_ms": {k: round(float(v), 3) for k, v in found.timings_ms.items()},
-    }
-    return Detection(
-        frame=frame.replace(masks=masks, labels=found.labels, meta=meta),
-        boxes_xyxy=found.boxes_xyxy,
-        labels=found.labels,
-        scores=found.scores,
-        timings_ms={"detector": 1000.0 * (t1 - t0), "segmentation": 1000.0 * (t2 - t1)},
-        notes=notes,
-        detector=detector,
-        segmenter=used,
+    timings_ms = {"detector": 1000.0 * (t1 - t0), "segmentation": 1000.0 * (t2 - t1)}
+    return _detection(
+        frame, found, masks, used, seg_notes,
+        detector=detector, prompt=prompt, prompt_file=prompt_file, timings_ms=timings_ms,
     )
