@@ -118,14 +118,10 @@ def detect_files(
     outs: Sequence[str | os.PathLike],
     *,
     overlays: Sequence[str | os.PathLike | None] | None = None,
-    prompt: str | None = None,
-    prompt_file: str | os.PathLike | None = None,
-    detector: str | None = None,
-    segmenter: str | None = None,
-    detector_options: dict | None = None,
-    segmenter_options: dict | None = None,
-    client: Any = None,
-    segmenter_model: Any = None,
+    prompt: str | None = None, prompt_file: str | os.PathLike | None = None,
+    detector: str | None = None, segmenter: str | None = None,
+    detector_options: dict | None = None, segmenter_options: dict | None = None,
+    client: Any = None, segmenter_model: Any = None,
     rng: int | np.random.SeedSequence | np.random.Generator | None = None,
 ) -> list[DetectReport]:
     """Detect the prompted objects in frame files and write each frame with its masks.
@@ -173,9 +169,27 @@ client, segmenter_model
     """
     # Imported when a detect job runs, so that ``import geosuction.service`` (which
     # the scoring service shares) does not load the perception edge.
-    from .perception import DetectionError, check_names, detect_frame, draw_detections
-    from .perception import read_prompt_file
+    from .perception import check_names, read_prompt_file
 
+    paths, outs, overlays = _detect_targets(paths, outs, overlays)
+    check_names(detector, segmenter)
+    if prompt_file is not None:
+        read_prompt_file(prompt_file)
+    options = {"prompt": prompt, "prompt_file": prompt_file, "detector": detector,
+               "segmenter": segmenter, "detector_options": detector_options,
+               "segmenter_options": segmenter_options, "client": client,
+               "segmenter_model": segmenter_model}
+    return [_detect_file(path, out, overlay, options, rng)
+            for path, out, overlay in zip(paths, outs, overlays)]
+
+
+def _detect_targets(
+    paths: Sequence[str | os.PathLike],
+    outs: Sequence[str | os.PathLike],
+    overlays: Sequence[str | os.PathLike | None] | None,
+) -> tuple[list[Path], list[Path], list[Path | None]]:
+    """The inputs, outputs and overlays of :func:`detect_files` as paths (no overlays:
+    None for each input); ``ValueError`` when their lengths differ."""
     paths = [Path(p) for p in paths]
     outs = [Path(p) for p in outs]
     overlays = [None] * len(paths) if overlays is None else [
@@ -185,35 +199,35 @@ client, segmenter_model
         raise ValueError(
             f"{len(paths)} frame(s) but {len(outs)} out path(s) and {len(overlays)} overlay(s)"
         )
-    check_names(detector, segmenter)
-    if prompt_file is not None:
-        read_prompt_file(prompt_file)
-    reports = []
-    for path, out, overlay in zip(paths, outs, overlays):
-        detection = None
-        try:
-            _check_detect_outputs(out, overlay)
-            frame = read_frame(path)
-            detection = detect_frame(
-                frame,
-                prompt=prompt,
-                prompt_file=prompt_file,
-                detector=detector,
-                segmenter=segmenter,
-                detector_options=detector_options,
-                segmenter_options=segmenter_options,
-                client=client,
-                segmenter_model=segmenter_model,
-                rng=rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng),
-            )
-            write_frame(out, detection.frame)
-            if overlay is not None:
-                write_png(overlay, draw_detections(detection.frame.rgb, detection))
-        except (ValueError, OSError, DetectionError) as exc:
-            reports.append(DetectReport(path, out, overlay, detection, _one_line(exc)))
-            continue
-        reports.append(DetectReport(path, out, overlay, detection))
-    return reports
+    return paths, outs, overlays
+
+
+def _detect_file(
+    path: Path,
+    out: Path,
+    overlay: Path | None,
+    options: dict[str, Any],
+    rng: int | np.random.SeedSequence | np.random.Generator | None,
+) -> DetectReport:
+    """One file of :func:`detect_files`: check its outputs, read it, ``detect_frame`` it
+    with ``options`` (its keywords but ``rng``), write the frame and the overlay; an
+    error of this file goes into its report."""
+    from .perception import DetectionError, detect_frame, draw_detections
+
+    detection = None
+    try:
+        _check_detect_outputs(out, overlay)
+        frame = read_frame(path)
+        detection = detect_frame(
+            frame, **options,
+            rng=rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng),
+        )
+        write_frame(out, detection.frame)
+        if overlay is not None:
+            write_png(overlay, draw_detections(detection.frame.rgb, detection))
+    except (ValueError, OSError, DetectionError) as exc:
+        return DetectReport(path, out, overlay, detection, _one_line(exc))
+    return DetectReport(path, out, overlay, detection)
 
 
 # --------------------------------------------------------------------------- score_files
@@ -365,21 +379,11 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 
 def score_files(
-    sources: Any,
-    params: Any = None,
-    *,
-    methods: Sequence[str] = ("sobel",),
-    approach: np.ndarray | None = None,
-    rng: int | None = 0,
-    detect: dict | None = None,
-    jobs: int | None = None,
-    executor: Any = None,
-    frame_workers: int | None = None,
-    out: str | os.PathLike | None = None,
-    overlay: str | os.PathLike | None = None,
-    resume: bool = False,
-    workspace: Any = None,
-    ordered: bool = True,
+    sources: Any, params: Any = None, *, methods: Sequence[str] = ("sobel",),
+    approach: np.ndarray | None = None, rng: int | None = 0, detect: dict | None = None,
+    jobs: int | None = None, executor: Any = None, frame_workers: int | None = None,
+    out: str | os.PathLike | None = None, overlay: str | os.PathLike | None = None,
+    resume: bool = False, workspace: Any = None, ordered: bool = True,
 ) -> Iterator[ScoreReport]:
     """Score frame files, write the results as they come, and yield one report per frame.
 
@@ -434,11 +438,31 @@ def score_files(
         one path, an output directory that cannot be created, ``resume`` without a
         JSONL ``out``, an unknown method, bad ``jobs``.
     """
-    from .batch import RECORDING_SUFFIXES, _check_methods
+    from .batch import _check_methods
 
     methods = _check_methods(tuple(methods))
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs must be a positive int, got {jobs!r}")
+    pairs, inputs, file_names, single = _score_inputs(sources, methods)
+    out_path, stream = _check_score_outputs(out, overlay, inputs, methods, file_names, pairs,
+                                            single)
+    done = _resume_state(resume, stream, out_path)
+    plan = None if overlay is None else _OverlayPlan(overlay, single)
+    prepare = _detect_step(detect)
+    input_keys = {_key(p) for p in inputs}
+    return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
+                      frame_workers, out_path, stream, plan, done, resume, ordered, input_keys,
+                      workspace)
+
+
+def _score_inputs(
+    sources: Any, methods: tuple[str, ...]
+) -> tuple[list[tuple[str, Any]], list[Path], list[tuple[str, Path]], bool]:
+    """The inputs of :func:`score_files`: ``(frame_id, item)`` pairs, the input paths,
+    the ``(frame_id, path)`` of the frame files (not recordings), and whether the run is
+    a single frame file (or frame) with a single method (its overlay is the path itself)."""
+    from .batch import RECORDING_SUFFIXES
+
     pairs = expand_inputs(sources)
     inputs = [p for _, p in pairs if isinstance(p, Path)]
     file_names = [(fid, p) for fid, p in pairs
@@ -446,29 +470,32 @@ def score_files(
     single = (len(pairs) == 1 and len(methods) == 1
               and not (isinstance(pairs[0][1], Path) and pairs[0][1].suffix.lower()
                        in RECORDING_SUFFIXES))
+    return pairs, inputs, file_names, single
 
-    out_path, stream = _check_score_outputs(out, overlay, inputs, methods, file_names, pairs,
-                                            single)
+
+def _resume_state(resume: bool, stream: bool, out_path: Path | None) -> dict[str, dict[str, dict]]:
+    """The records already in ``out_path`` for ``resume`` (``{}`` without it): ``ValueError``
+    when ``out`` is not JSON lines or not our results file; never truncates it."""
     if resume and not stream:
         raise ValueError("resume needs a JSON-lines results file (--out results.jsonl)")
-    plan = None if overlay is None else _OverlayPlan(overlay, single)
-
     done: dict[str, dict[str, dict]] = {}
     if resume:  # refuses a file that is not our results file; never truncates
         from .batch import prepare_resume
 
         done = prepare_resume(out_path)
-    prepare = None
-    if detect:
-        from .perception import read_prompt_file
+    return done
 
-        if detect.get("prompt_file") is not None:
-            read_prompt_file(detect["prompt_file"])
-        prepare = _Detect(**detect)
-    input_keys = {_key(p) for p in inputs}
-    return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
-                      frame_workers, out_path, stream, plan, done, resume, ordered, input_keys,
-                      workspace)
+
+def _detect_step(detect: dict | None) -> _Detect | None:
+    """The per-frame detection step of :func:`score_files` (None without ``detect``); its
+    prompt file is read now, so a missing or empty one raises before any frame runs."""
+    if not detect:
+        return None
+    from .perception import read_prompt_file
+
+    if detect.get("prompt_file") is not None:
+        read_prompt_file(detect["prompt_file"])
+    return _Detect(**detect)
 
 
 def _check_score_outputs(out, overlay, inputs, methods, file_names, pairs, single
