@@ -61,9 +61,6 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_
 
     Exit codes: 0 it ran, 2 bad input.
     """
-    from ..evaluate.realframes import (Evaluation, SealCheck, evaluate_frames, failure_overlay,
-                                       format_summary, summarise)
-
     try:
         param_sets = _param_sets(which, config)
         check_outputs({"--out": out, "--overlay-failures":
@@ -80,6 +77,16 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_
         _no_masks(frames, methods, param_sets, seed, workspace, as_json, out)
     elif any(v is not None for v in (ws_roi, ws_depth, ws_box, ws_frame)):
         fail("evaluate", "--roi, --depth-range and --workspace-box need --no-masks")
+    total, bad = _evaluate_each(frames, methods, param_sets, seed, overlay_dir)
+    _report(total, param_sets, seed, as_json, out)
+    sys.exit(2 if bad else 0)
+
+
+def _evaluate_each(frames, methods, param_sets, seed, overlay_dir):
+    """Every frame read and evaluated in turn (a progress bar on a terminal); the summed
+    :class:`~geosuction.evaluate.realframes.Evaluation` and the number of frames skipped."""
+    from ..evaluate.realframes import Evaluation
+
     total = Evaluation((), (), ())
     bad = 0
     bar = None
@@ -88,29 +95,53 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_
         bar.__enter__()
     try:
         for path in frames:
-            try:
-                frame = read_frame(path)
-                ev = evaluate_frames([frame], methods, param_sets, rng=seed)
-            except ValueError as exc:
+            ev = _evaluate_one(path, methods, param_sets, seed, overlay_dir, bar)
+            if ev is None:
                 bad += 1
-                click.echo(f"\ngeosuction evaluate: skipped {path}: {exc}" if bar else
-                           f"geosuction evaluate: skipped {path}: {exc}", err=True)
-                ev = None
-            if ev is not None:
+            else:
                 total = total + ev
-                if overlay_dir:
-                    for row in ev.rows:
-                        if row.pick_passed:
-                            continue
-                        check = SealCheck.for_params(param_sets[row.preset])
-                        name = f"{row.frame}_{row.method}_{row.preset}_obj{row.object}.png"
-                        image = failure_overlay(frame, row, check=check)
-                        write_png(Path(overlay_dir) / name, image)
             if bar is not None:
                 bar.update(1)
     finally:
         if bar is not None:
             bar.__exit__(None, None, None)
+    return total, bad
+
+
+def _evaluate_one(path, methods, param_sets, seed, overlay_dir, bar):
+    """One frame's evaluation, its failed picks drawn into ``overlay_dir``; None (and a note
+    on stderr) when the frame is bad input."""
+    from ..evaluate.realframes import evaluate_frames
+
+    try:
+        frame = read_frame(path)
+        ev = evaluate_frames([frame], methods, param_sets, rng=seed)
+    except ValueError as exc:
+        click.echo(f"\ngeosuction evaluate: skipped {path}: {exc}" if bar else
+                   f"geosuction evaluate: skipped {path}: {exc}", err=True)
+        return None
+    if overlay_dir:
+        _write_failures(frame, ev, param_sets, overlay_dir)
+    return ev
+
+
+def _write_failures(frame, ev, param_sets, overlay_dir) -> None:
+    """One PNG per failed pick of ``ev`` into ``overlay_dir``."""
+    from ..evaluate.realframes import SealCheck, failure_overlay
+
+    for row in ev.rows:
+        if row.pick_passed:
+            continue
+        check = SealCheck.for_params(param_sets[row.preset])
+        name = f"{row.frame}_{row.method}_{row.preset}_obj{row.object}.png"
+        image = failure_overlay(frame, row, check=check)
+        write_png(Path(overlay_dir) / name, image)
+
+
+def _report(total, param_sets, seed, as_json, out) -> None:
+    """The notes on stderr, the tables (or JSON) on stdout, the record into ``out``."""
+    from ..evaluate.realframes import format_summary, summarise
+
     for note in total.notes:
         click.echo(f"note: {note}", err=True)
     summary = summarise(total)
@@ -123,7 +154,6 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_
         click.echo(f"\n{total.seconds:.1f} s for {summary['counts']['frames_evaluated']} frames")
     if out:
         write_json(out, record)
-    sys.exit(2 if bad else 0)
 
 
 def _no_masks(frames, methods, param_sets, seed, workspace, as_json, out) -> None:
