@@ -11,6 +11,7 @@ from .io import read_frame, write_frame, write_json, write_png
 from .params import ScoringParams, params_from_mapping
 from .pipeline import METHODS, score_frame
 from .result import FrameResult, Grasp, ObjectResult
+from .workspace import Workspace
 
 __version__ = "0.1.0"
 
@@ -22,6 +23,7 @@ __all__ = [
     "Intrinsics",
     "ObjectResult",
     "ScoringParams",
+    "Workspace",
     "__version__",
     "depth_to_points",
     "params_from_mapping",
