@@ -548,6 +548,31 @@ def _check_methods(method: str | Sequence[str]) -> tuple[str, ...]:
     return methods
 
 
+def _check_run_options(
+    params: ScoringParams | None,
+    approach: np.ndarray | None,
+    workers: int | None,
+    executor: cf.Executor | None,
+) -> tuple[ScoringParams, np.ndarray | None]:
+    """The options of :func:`score_frames` checked in that order: ``(params, approach)``
+    (``ScoringParams()`` for None, the approach as ``check_approach`` returns it);
+    ``TypeError`` or ``ValueError`` naming the first bad one."""
+    params = ScoringParams() if params is None else params
+    if not isinstance(params, ScoringParams):
+        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
+    if approach is not None:
+        from .approach import check_approach
+
+        approach = check_approach(approach)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    if executor is not None and not isinstance(executor, cf.Executor):
+        raise TypeError(f"executor must be a concurrent.futures.Executor, "
+                        f"got {type(executor).__name__}")
+    return params, approach
+
+
 def score_frames(
     source: Any,
     params: ScoringParams | None = None,
@@ -620,19 +645,7 @@ def score_frames(
         approach, a source that is not one), before any frame is read.
     """
     methods = _check_methods(method)
-    params = ScoringParams() if params is None else params
-    if not isinstance(params, ScoringParams):
-        raise TypeError(f"params must be a ScoringParams, got {type(params).__name__}")
-    if approach is not None:
-        from .approach import check_approach
-
-        approach = check_approach(approach)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers must be a positive int, got {workers!r}")
-    if executor is not None and not isinstance(executor, cf.Executor):
-        raise TypeError(f"executor must be a concurrent.futures.Executor, "
-                        f"got {type(executor).__name__}")
+    params, approach = _check_run_options(params, approach, workers, executor)
     entropy = _entropy(rng)
     pairs = _expand(_elements(source))  # lazy: a dataset reader is read as frames are submitted
     task = functools.partial(_score_one, params=params, methods=methods, approach=approach,
