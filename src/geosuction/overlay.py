@@ -474,6 +474,78 @@ def _object_label(obj: ObjectResult) -> tuple[list[str], tuple[int, int, int]]:
     return [f"{i} {g.score:.2f}", f"{i}"], GREEN
 
 
+def _draw_heat(out: np.ndarray, smap: np.ndarray | None, alpha: float) -> None:
+    """Blend the *turbo* colours of the finite scores of ``smap`` (H, W) float into
+    ``out`` (H, W, 3) uint8 in place, with opacity ``alpha``."""
+    if smap is not None:
+        scored = np.isfinite(smap)
+        if scored.any():
+            heat = _turbo(smap[scored])
+            out[scored] = (alpha * heat + (1 - alpha) * out[scored]).astype(np.uint8)
+
+
+def _draw_outlines(out: np.ndarray, masks: np.ndarray | None, st: OverlayStyle) -> None:
+    """Draw each mask's outer outline (white on black) of ``masks`` (N, H, W) into ``out``."""
+    if masks is not None:
+        for m in masks:
+            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                           cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(out, contours, -1, BLACK, st.outline_px + 1, cv2.LINE_AA)
+            cv2.drawContours(out, contours, -1, WHITE, st.outline_px, cv2.LINE_AA)
+
+
+def _busy_rows(result: FrameResult, smap: np.ndarray | None, masks: np.ndarray | None,
+               st: OverlayStyle, shape: tuple[int, int]) -> np.ndarray:
+    """(H,) float: how much of each image row the scored pixels (or masks, without a
+    score map) and the grasp rings occupy, for :func:`_strip_tops`."""
+    h, w = shape
+    busy = np.zeros(h)
+    if smap is not None:
+        busy += np.count_nonzero(np.isfinite(smap), axis=1)
+    elif masks is not None:
+        busy += np.count_nonzero(masks.any(axis=0), axis=1)
+    for obj in result.objects:
+        if obj.grasp is not None:
+            v0 = int(obj.grasp.pixel_uv[1])
+            busy[max(0, v0 - st.ring_min_px):v0 + st.ring_min_px + 1] += 0.25 * w
+    return busy
+
+
+def _draw_markers(
+    out: np.ndarray, frame: Frame, result: FrameResult, masks: np.ndarray | None,
+    st: OverlayStyle,
+) -> list[tuple[list[str], tuple[int, int, int], int, int, int]]:
+    """Draw the ranked candidates' dots, then each object's ring (its grasp, the cup's
+    size at its depth) or grey cross (no grasp, inside its mask) into ``out``.
+
+    Returns one ``(texts, colour, u, v, r)`` per marked object: its label texts
+    (fullest first), their colour and the marker's centre and radius, pixels.
+    """
+    f_px = frame.intrinsics.f_px
+    cup_r = 0.5 * float(result.params.get("cup_diameter_m", 0.015))
+    labels: list[tuple[list[str], tuple[int, int, int], int, int, int]] = []
+    for obj in result.objects:
+        for cand in obj.candidates[1:]:
+            _dot(out, (int(cand.pixel_uv[0]), int(cand.pixel_uv[1])), st)
+    for i, obj in enumerate(result.objects):
+        g = obj.grasp
+        text, colour = _object_label(obj)
+        if g is None:
+            anchor = None if masks is None else _skip_anchor(masks[i])
+            if anchor is None:
+                continue
+            r = st.ring_min_px
+            _cross(out, anchor, r, GREY, st)
+            labels.append((text, colour, anchor[0], anchor[1], r))
+            continue
+        u, v = (int(x) for x in g.pixel_uv)
+        r_px = round(cup_r * f_px / max(float(g.point_m[2]), 1e-3))
+        r = max(st.ring_min_px, r_px)
+        _ring(out, (u, v), r, colour, st)
+        labels.append((text, colour, u, v, r))
+    return labels
+
+
 # ---------------------------------------------------------------- public
 
 def draw_overlay(frame: Frame, result: FrameResult, *, alpha: float = 0.6,
@@ -516,20 +588,11 @@ def draw_overlay(frame: Frame, result: FrameResult, *, alpha: float = 0.6,
     h, w = out.shape[:2]
     st = overlay_style(out.shape)
     smap = result.score_map
-    if smap is not None:
-        scored = np.isfinite(smap)
-        if scored.any():
-            heat = _turbo(smap[scored])
-            out[scored] = (alpha * heat + (1 - alpha) * out[scored]).astype(np.uint8)
+    _draw_heat(out, smap, alpha)
     masks = result.masks if result.masks is not None else frame.masks
     if masks is not None and masks.shape[0] != len(result.objects):
         masks = None
-    if masks is not None:
-        for m in masks:
-            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                           cv2.CHAIN_APPROX_SIMPLE)
-            cv2.drawContours(out, contours, -1, BLACK, st.outline_px + 1, cv2.LINE_AA)
-            cv2.drawContours(out, contours, -1, WHITE, st.outline_px, cv2.LINE_AA)
+    _draw_outlines(out, masks, st)
     taken: list[_Rect] = []
     if caption is None:
         caption = default_caption(result, _frame_name(frame, result))
@@ -539,43 +602,14 @@ def draw_overlay(frame: Frame, result: FrameResult, *, alpha: float = 0.6,
     cap_h = len(lines) * st.line_h_px + st.pad_px if lines else 0
     leg_h = _legend_height(rows, st) if rows else 0
     # Which rows the objects and grasps occupy: the strips go where they cover least.
-    busy = np.zeros(h)
-    if smap is not None:
-        busy += np.count_nonzero(np.isfinite(smap), axis=1)
-    elif masks is not None:
-        busy += np.count_nonzero(masks.any(axis=0), axis=1)
-    for obj in result.objects:
-        if obj.grasp is not None:
-            v0 = int(obj.grasp.pixel_uv[1])
-            busy[max(0, v0 - st.ring_min_px):v0 + st.ring_min_px + 1] += 0.25 * w
+    busy = _busy_rows(result, smap, masks, st, (h, w))
     cap_top, leg_top = _strip_tops(h, cap_h, leg_h, busy)
     if lines:
         taken.append(_draw_caption(out, lines, st, cap_top))
     if rows:
         taken.append(_draw_legend(out, st, s_min, leg_top, rows))
     free = (0, 0, w, h)
-    f_px = frame.intrinsics.f_px
-    cup_r = 0.5 * float(result.params.get("cup_diameter_m", 0.015))
-    labels: list[tuple[list[str], tuple[int, int, int], int, int, int]] = []
-    for obj in result.objects:
-        for cand in obj.candidates[1:]:
-            _dot(out, (int(cand.pixel_uv[0]), int(cand.pixel_uv[1])), st)
-    for i, obj in enumerate(result.objects):
-        g = obj.grasp
-        text, colour = _object_label(obj)
-        if g is None:
-            anchor = None if masks is None else _skip_anchor(masks[i])
-            if anchor is None:
-                continue
-            r = st.ring_min_px
-            _cross(out, anchor, r, GREY, st)
-            labels.append((text, colour, anchor[0], anchor[1], r))
-            continue
-        u, v = (int(x) for x in g.pixel_uv)
-        r_px = round(cup_r * f_px / max(float(g.point_m[2]), 1e-3))
-        r = max(st.ring_min_px, r_px)
-        _ring(out, (u, v), r, colour, st)
-        labels.append((text, colour, u, v, r))
+    labels = _draw_markers(out, frame, result, masks, st)
     for _, _, u, v, r in labels:  # labels keep off every ring
         taken.append((u - r - st.line_px, v - r - st.line_px, u + r + st.line_px + 1,
                       v + r + st.line_px + 1))
