@@ -128,7 +128,8 @@ class ObjectState:
     # visibility
     measured: np.ndarray | None = None  # (h, w) bool: mask pixels whose surface is measured
     seen: np.ndarray | None = None  # (h, w) bool: mask pixels with a sample of that surface
-    samples: np.ndarray | None = None  # (h, w) bool: crop pixels with a sample (no bridged gap)
+    samples: np.ndarray | None = None  # (h, w) bool: the crop's raw depth samples
+    raw_points: np.ndarray | None = None  # (h, w, 3) float32: the crop's points before bridging
     see_through: float = 0.0  # share of the mask's valid depth on or behind the support
     # surface
     est: SurfaceEstimate | None = None
@@ -319,7 +320,7 @@ def visibility(st: ObjectState) -> str | None:
     params = st.params
     if params.visibility == "none":
         st.measured = st.seen = st.valid
-        st.samples = st.crop_valid
+        st.samples, st.raw_points = st.crop_valid, st.points
         return None
     points, valid = st.points, st.valid
     z = points[..., 2]
@@ -345,7 +346,7 @@ def visibility(st: ObjectState) -> str | None:
     st.measured, points = _bridge(points, seen, st.crop_mask, gap_px)
     around, points = _bridge(points, st.crop_valid & ~st.crop_mask & ~edge, ~st.crop_mask,
                              gap_px)
-    st.samples = seen | (st.crop_valid & ~st.crop_mask & ~edge)
+    st.samples, st.raw_points = st.crop_valid, st.points
     st.points, st.valid, st.crop_valid = points, st.measured, st.measured | around
     st.seen = seen
     st.diagnostics.update(see_through_fraction=st.see_through,
@@ -583,12 +584,13 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
 
     The disk is what the camera sees under the lip: the pixels whose rays meet
     the lip's plane (through the contact point, perpendicular to
-    ``approach``) within the cup radius; their ``valid`` points are fitted.
+    ``approach``) within the cup radius; their ``valid`` raw points (before
+    any gap was bridged) are fitted.
     Fewer than :data:`MIN_SEAL_POINTS` give ``(inf, nan, n)``.
     """
-    assert st.points is not None and st.ctx is not None
+    assert st.raw_points is not None and st.ctx is not None
     params = st.params
-    p = st.points[row, col].astype(np.float64)
+    p = st.raw_points[row, col].astype(np.float64)
     r_m = params.cup_radius_m
     reach = math.ceil(radius_to_pixels(r_m, max(float(p[2]) - r_m, 1e-3), st.ctx.f_px)
                       / max(math.cos(params.max_view_rad), 0.2)) + 1
@@ -602,7 +604,7 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
         t = float(approach @ p) / (rays @ approach)
     hit = rays * t[..., None] - p
     under = (t > 0) & (np.einsum("ijk,ijk->ij", hit, hit) <= r_m * r_m)
-    q = st.points[r0:r1, c0:c1][under & valid[r0:r1, c0:c1]].astype(np.float64) - p
+    q = st.raw_points[r0:r1, c0:c1][under & valid[r0:r1, c0:c1]].astype(np.float64) - p
     if q.shape[0] < MIN_SEAL_POINTS:
         return math.inf, np.full(3, np.nan), int(q.shape[0])
     q = q - q.mean(axis=0)
@@ -633,7 +635,7 @@ def _seal_floor(st: ObjectState) -> float:
         rows, cols = np.nonzero(inner)
         if rows.size >= SEAL_FLOOR_DISKS:
             pick = st.rng.choice(rows.size, SEAL_FLOOR_DISKS, replace=False)
-            assert st.samples is not None  # the support's own samples, no bridged gap
+            assert st.samples is not None  # the support's own raw samples
             vals = [_disk_residual(st, background & st.samples, int(rows[i]), int(cols[i]),
                                    st.approach)[0] for i in pick]
             finite = [v for v in vals if math.isfinite(v)]
@@ -652,10 +654,12 @@ def seal_check(st: ObjectState, row: int, col: int, approach: np.ndarray) -> Sea
     ``seal_residual_per_diameter * cup_diameter_m``, and its normal must lie
     within ``seal_tilt_rad`` of ``approach``.
     """
-    assert st.seen is not None
+    assert st.samples is not None and st.crop_mask is not None
     params = st.params
-    # The object's own samples: a bridged gap is a mean, which would hide a residual.
-    residual, normal, n = _disk_residual(st, st.seen, row, col, approach)
+    # Every raw sample of the object under the lip, as the sensor gave it: a bridged
+    # gap is a mean, which would hide a residual, and a discontinuity or the support
+    # seen through the object under the lip is what the lip meets or leaks over.
+    residual, normal, n = _disk_residual(st, st.samples & st.crop_mask, row, col, approach)
     if not math.isfinite(residual):
         return SealCheck(False, math.inf, math.pi, n)
     floor = _seal_floor(st)
@@ -670,8 +674,8 @@ def _verified_pick(st: ObjectState, cand_pts: np.ndarray, cand_score: np.ndarray
                    centroid: np.ndarray, er: np.ndarray, ec: np.ndarray) -> tuple[int, bool]:
     """The rule's pick, after demoting confident candidates whose lip disk fails :func:`seal_check`.
 
-    A failed candidate, and every candidate within a cup radius of it (they
-    share most of its disk), is capped just below ``s_min``; the rule then
+    A failed candidate, and every candidate within half a cup radius of it
+    (they share most of its disk), is capped just below ``s_min``; the rule then
     picks again, at most ``params.verify_attempts`` times.
     """
     assert st.a_field is not None
@@ -687,7 +691,7 @@ def _verified_pick(st: ObjectState, cand_pts: np.ndarray, cand_score: np.ndarray
         if check.passed:
             break
         near = np.einsum("ij,ij->i", cand_pts - cand_pts[first], cand_pts - cand_pts[first]) \
-            <= params.cup_radius_m ** 2
+            <= (0.5 * params.cup_radius_m) ** 2
         cand_score[near] = np.minimum(cand_score[near], np.float32(0.99 * params.s_min))
         st.diagnostics["seal_check_rejected"] = st.diagnostics.get("seal_check_rejected", 0) + 1
     if st.diagnostics.get("seal_check_rejected"):
