@@ -251,16 +251,9 @@ def boxes_to_masks_report(
 # The same keywords as boxes_to_masks_report, spelled out (not **options) so that the
 # public function shows and documents them; the body only forwards.
 def boxes_to_masks(
-    frame: Frame,
-    boxes_xyxy: Any,
-    *,
-    plane: Plane | None = None,
-    use_depth: bool = True,
-    min_height_m: float = 0.005,
-    iterations: int = 4,
-    margin_frac: float = 0.15,
-    max_side_px: int = 200,
-    largest_component: bool = True,
+    frame: Frame, boxes_xyxy: Any, *, plane: Plane | None = None, use_depth: bool = True,
+    min_height_m: float = 0.005, iterations: int = 4, margin_frac: float = 0.15,
+    max_side_px: int = 200, largest_component: bool = True,
     rng: int | np.random.Generator | None = None,
 ) -> np.ndarray:
     """Turn pixel boxes into instance masks with GrabCut, refined by depth.
@@ -306,16 +299,9 @@ def boxes_to_masks(
     (1, 480, 640)
     """
     masks, notes = boxes_to_masks_report(
-        frame,
-        boxes_xyxy,
-        plane=plane,
-        use_depth=use_depth,
-        min_height_m=min_height_m,
-        iterations=iterations,
-        margin_frac=margin_frac,
-        max_side_px=max_side_px,
-        largest_component=largest_component,
-        rng=rng,
+        frame, boxes_xyxy, plane=plane, use_depth=use_depth, min_height_m=min_height_m,
+        iterations=iterations, margin_frac=margin_frac, max_side_px=max_side_px,
+        largest_component=largest_component, rng=rng,
     )
     for note in notes:  # nobody else sees them: logged here, once
         logger.warning(note)
