@@ -287,16 +287,9 @@ def _select(
 
 
 def detect_boxes(
-    rgb: np.ndarray,
-    queries: Any = None,
-    *,
-    detector: LocalDetector | None = None,
-    model: str = DEFAULT_MODEL,
-    device: str | None = None,
-    threshold: float = 0.2,
-    text_threshold: float = 0.25,
-    nms_iou: float = 0.5,
-    max_boxes: int = 50,
+    rgb: np.ndarray, queries: Any = None, *, detector: LocalDetector | None = None,
+    model: str = DEFAULT_MODEL, device: str | None = None, threshold: float = 0.2,
+    text_threshold: float = 0.25, nms_iou: float = 0.5, max_boxes: int = 50,
     min_box_px: float = 2.0,
 ) -> BoxDetections:
     """Open-vocabulary boxes for text queries.
