@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from tools.analytic import Box, Plane, make_frame
 
 import geosuction as gs
 from geosuction import stages
 from geosuction.frame import Intrinsics
-from tools.analytic import Box, Plane, make_frame
 
 K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
 
@@ -75,3 +75,15 @@ def test_the_paper_preset_does_not_check_the_seal(step_scene):
     st = _run(step_scene, gs.ScoringParams.paper())
     assert "seal_check_rejected" not in st.diagnostics
     assert st.params.verify == "none"
+
+
+def test_a_grasp_normal_is_unit_on_near_denormal_depth():
+    # Issue 22 defect 13: the fuzzer's seed 7, frame 105 (denormal and tiny depths, the
+    # paper preset, RANSAC) reported normals of length 0.001-0.04.
+    from tools import fuzz
+
+    report = fuzz.run(1, ["ransac"], seed=7, start=105)
+    assert report.frames == 1 and report.failures == [], report.failures
+    n = stages._unit_normal(np.array([3e-20, 0.0, -4e-20], np.float32), np.array([0, 0, 1.0]))
+    assert np.linalg.norm(n) == pytest.approx(1.0) and n[2] < 0
+    assert (stages._unit_normal(np.zeros(3), np.array([0, 0, 1.0])) == [0, 0, -1.0]).all()

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tools.analytic import Box, Plane, make_frame
 
 import geosuction as gs
 from geosuction import stages
 from geosuction.frame import Intrinsics
-from tools.analytic import Box, Plane, make_frame
 
 K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
 NONE = gs.ScoringParams(visibility="none")
@@ -31,7 +31,7 @@ def _see_through(frame, fraction, rng=0):
     depth = frame.depth_m.copy()
     mask = frame.masks[0]
     cols = np.nonzero(mask.any(axis=0))[0]
-    cut = cols[0] + int(round(fraction * cols.size))
+    cut = cols[0] + round(fraction * cols.size)
     through = mask.copy()
     through[:, cut:] = False
     # The table behind: the plane at 0.6 m (noise like the rest of the table).
@@ -99,7 +99,7 @@ def test_a_cup_over_a_30_percent_hole_scores_lower_than_on_measured_depth(box_sc
     disk = (u - 120) ** 2 + (v - 90) ** 2 <= cup_px ** 2
     du = np.where(disk, u - 120, -np.inf).ravel()
     hole = np.zeros(disk.size, bool)
-    hole[np.argsort(-du)[: int(round(0.3 * disk.sum()))]] = True
+    hole[np.argsort(-du)[: round(0.3 * disk.sum())]] = True
     depth = box_scene.depth_m.copy()
     depth[hole.reshape(disk.shape)] = 0.0
     holed_frame = box_scene.replace(depth_m=depth)

@@ -700,6 +700,14 @@ def _verified_pick(st: ObjectState, cand_pts: np.ndarray, cand_score: np.ndarray
     return first, fallback
 
 
+def _unit_normal(normal: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """``normal`` as a float64 unit vector (renormalised: float32 cross products of
+    near-denormal depths lose their length), or ``-approach`` when it has none."""
+    n = np.asarray(normal, dtype=np.float64)
+    length = float(np.linalg.norm(n))
+    return n / length if length > 1e-12 and math.isfinite(length) else -approach
+
+
 def select(st: ObjectState) -> str | None:
     """The selection rule (with the lip-disk seal check), the ranked candidates and one pose each."""
     assert st.eligible is not None and st.smooth is not None and st.points is not None
@@ -725,7 +733,7 @@ def select(st: ObjectState) -> str | None:
         st.grasps.append(Grasp(
             pixel_uv=(int(c + c0), int(r + r0)),
             point_m=cand_pts[i],
-            normal=normals[r, c].astype(np.float64),
+            normal=_unit_normal(normals[r, c], a),
             approach=a,
             grasp2cam=pose,
             score=float(cand_score[i]),
