@@ -121,7 +121,7 @@ import re
 import time
 import zlib
 from collections import Counter, defaultdict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -721,7 +721,25 @@ def _check_batch(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, centr
     is the noise floor at each contact.
     """
     n = centres.shape[0]
-    r = check.radius_m
+    out = _empty_measurements(n, check, floor_m)
+    if n == 0:
+        return out
+    dist = np.linalg.norm(centres, axis=1)
+    u0, v0, wu, wv = _disk_windows(centres, approaches, dist, intrinsics, check, out)
+    idx = np.flatnonzero(out["ok_geom"])
+    if idx.size == 0:
+        return out
+    for sel, side_u, side_v in _window_chunks(idx, wu, wv):
+        _measure_chunk(surf, mask, intrinsics, centres[sel], approaches[sel], dist[sel], check,
+                       out, sel, u0[sel], v0[sel], side_u, side_v)
+    with np.errstate(invalid="ignore"):
+        out["residual"] = np.sqrt(np.maximum(out["p95"] ** 2 - out["floor"] ** 2, 0.0))
+    out["residual"][~out["fitted"]] = np.nan
+    return out
+
+
+def _empty_measurements(n: int, check: SealCheck, floor_m: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`_check_batch`'s outputs before any contact is measured (NaN, zero, False)."""
     nan = np.full(n, np.nan)
     out = {
         "coverage": np.zeros(n), "measured_fraction": np.zeros(n), "valid_fraction": np.zeros(n),
@@ -734,11 +752,17 @@ def _check_batch(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, centr
         "tol": np.full(n, check.residual_tol_m),
     }
     out["residual"] = nan.copy()
-    if n == 0:
-        return out
-    ring = _circle(centres, approaches, r)
+    return out
+
+
+def _disk_windows(centres: np.ndarray, approaches: np.ndarray, dist: np.ndarray,
+                  intrinsics: Intrinsics, check: SealCheck,
+                  out: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """Each cup disk's pixel window ``(u0, v0, wu, wv)`` (N,) int64 each; ``out["view_deg"]``
+    and ``out["ok_geom"]`` (in front of the camera, seen at most ``max_view_deg`` off its
+    axis, a window under 4000 px a side) are set."""
+    ring = _circle(centres, approaches, check.radius_m)
     ok = np.all(ring[..., 2] > 1e-6, axis=1) & (centres[:, 2] > 1e-6)
-    dist = np.linalg.norm(centres, axis=1)
     sight = np.abs(np.einsum("nk,nk->n", approaches, centres)) / np.maximum(dist, 1e-12)
     out["view_deg"] = np.degrees(np.arccos(np.clip(sight, 0.0, 1.0)))
     ok &= out["view_deg"] <= check.max_view_deg
@@ -750,96 +774,119 @@ def _check_batch(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, centr
     wv = np.ceil(uv[..., 1].max(axis=1)).astype(np.int64) + 2 - v0
     ok &= (wu < 4000) & (wv < 4000)
     out["ok_geom"] = ok
-    idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return out
-    h, w = mask.shape
-    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
-    gap_limit_px_m = check.max_gap_m * intrinsics.f_px  # gap_px * z / f <= max_gap
-    # Chunks of candidates whose windows share one padded size.
+    return u0, v0, wu, wv
+
+
+def _window_chunks(idx: np.ndarray, wu: np.ndarray,
+                   wv: np.ndarray) -> Iterator[tuple[np.ndarray, int, int]]:
+    """Chunks of the candidates ``idx`` whose windows share one padded size (the largest
+    chunk whose padded windows stay within :data:`_CHUNK_PIXELS`), with that size."""
     order = idx[np.argsort(wu[idx] * wv[idx], kind="stable")]
     area = (wu * wv)[order]
     start = 0
     while start < order.size:
-        # The largest chunk whose padded windows stay within the pixel budget.
         cost = np.arange(1, order.size - start + 1) * area[start:]
         stop = start + max(1, int(np.searchsorted(cost, _CHUNK_PIXELS, side="right")))
         sel = order[start:stop]
-        side_u, side_v = int(wu[sel].max()), int(wv[sel].max())
+        yield sel, int(wu[sel].max()), int(wv[sel].max())
         start = stop
-        uu = u0[sel, None, None] + np.arange(side_u)[None, None, :]
-        vv = v0[sel, None, None] + np.arange(side_v)[None, :, None]
-        uu, vv = np.broadcast_arrays(uu, vv)
-        rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones(uu.shape)], axis=-1)
-        p = centres[sel]
-        a = approaches[sel]
-        num = np.einsum("nk,nk->n", a, p)[:, None, None]
-        den = np.einsum("nijk,nk->nij", rays, a)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = num / den  # the disk plane's depth z at each pixel (rays have z = 1)
-        hit = rays * t[..., None] - p[:, None, None, :]
-        with np.errstate(invalid="ignore"):
-            fp = (t > 0) & np.isfinite(t) & (np.einsum("nijk,nijk->nij", hit, hit) <= r * r)
-        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-        ui = np.clip(uu, 0, w - 1)
-        vi = np.clip(vv, 0, h - 1)
-        on = fp & inside & mask[vi, ui]
-        with np.errstate(invalid="ignore"):
-            near = surf.gap_px[vi, ui] * np.where(fp, t, 0.0) <= gap_limit_px_m
-        measured = on & near
-        good = on & surf.valid[vi, ui]
-        n_fp = fp.sum(axis=(1, 2))
-        n_good = good.sum(axis=(1, 2))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for key, what in (("coverage", on), ("measured_fraction", measured),
-                              ("valid_fraction", good)):
-                out[key][sel] = np.where(n_fp > 0, what.sum(axis=(1, 2)) / n_fp, 0.0)
-        out["n_fp"][sel] = n_fp
-        fit = n_good >= MIN_FIT_POINTS
-        if not fit.any():
-            continue
-        q = surf.cloud[vi, ui] - p[:, None, None, :]  # relative to the contact: no cancellation
-        wgt = good.astype(np.float64)
-        cnt = np.maximum(n_good, 1).astype(np.float64)
-        mean = np.einsum("nij,nijk->nk", wgt, q) / cnt[:, None]
-        qc = (q - mean[:, None, None, :]) * wgt[..., None]
-        cov = np.einsum("nijk,nijl->nkl", qc, qc) / cnt[:, None, None]
-        vals, vecs = np.linalg.eigh(cov)
-        # A plane needs points that span two directions (not a sliver or a line of pixels).
-        fit &= np.sqrt(np.maximum(vals[:, 1], 0.0)) >= MIN_SPAN_FRACTION * r
-        normal = vecs[:, :, 0]
-        # Face the camera (the ray to the contact is p): then -normal travels into the surface.
-        normal *= np.where(np.einsum("nk,nk->n", normal, p) > 0, -1.0, 1.0)[:, None]
-        signed = np.einsum("nijk,nk->nij", qc, normal).reshape(len(sel), -1)
-        member = good.reshape(len(sel), -1)
-        p95 = _quantile(np.where(member, np.abs(signed), np.inf), n_good, check.residual_quantile)
-        signed = np.where(member, signed, np.inf)
-        spread = _quantile(signed, n_good, 0.95) - _quantile(signed, n_good, 0.05)
-        cosang = np.abs(np.einsum("nk,nk->n", normal, a))
-        tilt = np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0)))
-        # The plane n . (x - c) = 0, c = p + mean. Along the approach the cup travels
-        # n . (c - p) / (n . a) from p to the plane; with the tilt taken at most
-        # max_tilt_deg that is -(n . (p - c)) / max(|n . a|, cos max_tilt) (> 0: p behind).
-        centroid = p + mean
-        height = -np.einsum("nk,nk->n", normal, mean)  # n . (p - c): > 0 in front
-        off = -height / np.maximum(cosang, math.cos(math.radians(check.max_tilt_deg)))
-        # Diagnostic: along the camera ray through p the plane is met at s = n . c / (n . p / |p|).
-        along = np.einsum("nk,nk->n", normal, p) / dist[sel]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.einsum("nk,nk->n", normal, centroid) / along
-        off_ray = np.where(np.abs(along) > 1e-9, dist[sel] - s, np.nan)
-        out["fitted"][sel] = fit
-        out["p95"][sel] = np.where(fit, p95, np.nan)
-        out["spread"][sel] = np.where(fit, spread, np.nan)
-        out["tilt"][sel] = np.where(fit, tilt, np.nan)
-        out["off_surface"][sel] = np.where(fit, off, np.nan)
-        out["off_ray"][sel] = np.where(fit, off_ray, np.nan)
-        out["normal"][sel] = np.where(fit[:, None], normal, np.nan)
-        out["centroid"][sel] = np.where(fit[:, None], centroid, np.nan)
+
+
+def _measure_chunk(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, p: np.ndarray,
+                   a: np.ndarray, dist: np.ndarray, check: SealCheck, out: dict[str, np.ndarray],
+                   sel: np.ndarray, u0: np.ndarray, v0: np.ndarray, side_u: int,
+                   side_v: int) -> None:
+    """Measure the contacts ``sel`` (centres ``p``, approaches ``a``, ranges ``dist``) into
+    ``out``: the footprint's fractions, then the plane fit where enough pixels are valid."""
+    vi, ui, fp, on, measured, good = _footprint_pixels(surf, mask, intrinsics, p, a, check,
+                                                       u0, v0, side_u, side_v)
+    n_fp = fp.sum(axis=(1, 2))
+    n_good = good.sum(axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for key, what in (("coverage", on), ("measured_fraction", measured),
+                          ("valid_fraction", good)):
+            out[key][sel] = np.where(n_fp > 0, what.sum(axis=(1, 2)) / n_fp, 0.0)
+    out["n_fp"][sel] = n_fp
+    fit = n_good >= MIN_FIT_POINTS
+    if not fit.any():
+        return
+    fitted = _fit_planes(surf, vi, ui, good, n_good, p, a, dist, check, fit)
+    out["fitted"][sel] = fit
+    for key in ("p95", "spread", "tilt", "off_surface", "off_ray"):
+        out[key][sel] = np.where(fit, fitted[key], np.nan)
+    for key in ("normal", "centroid"):
+        out[key][sel] = np.where(fit[:, None], fitted[key], np.nan)
+
+
+def _footprint_pixels(surf: _Surface, mask: np.ndarray, intrinsics: Intrinsics, p: np.ndarray,
+                      a: np.ndarray, check: SealCheck, u0: np.ndarray, v0: np.ndarray,
+                      side_u: int, side_v: int) -> tuple[np.ndarray, ...]:
+    """The pixels of each contact's padded window (``vi``, ``ui``, clipped to the image) and
+    (n, side_v, side_u) bool: in the cup disk (``fp``), on the mask, measured near the disk,
+    and on the mask with a valid judged depth (``good``)."""
+    h, w = mask.shape
+    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    gap_limit_px_m = check.max_gap_m * intrinsics.f_px  # gap_px * z / f <= max_gap
+    r = check.radius_m
+    uu = u0[:, None, None] + np.arange(side_u)[None, None, :]
+    vv = v0[:, None, None] + np.arange(side_v)[None, :, None]
+    uu, vv = np.broadcast_arrays(uu, vv)
+    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones(uu.shape)], axis=-1)
+    num = np.einsum("nk,nk->n", a, p)[:, None, None]
+    den = np.einsum("nijk,nk->nij", rays, a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num / den  # the disk plane's depth z at each pixel (rays have z = 1)
+    hit = rays * t[..., None] - p[:, None, None, :]
     with np.errstate(invalid="ignore"):
-        out["residual"] = np.sqrt(np.maximum(out["p95"] ** 2 - out["floor"] ** 2, 0.0))
-    out["residual"][~out["fitted"]] = np.nan
-    return out
+        fp = (t > 0) & np.isfinite(t) & (np.einsum("nijk,nijk->nij", hit, hit) <= r * r)
+    inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+    ui = np.clip(uu, 0, w - 1)
+    vi = np.clip(vv, 0, h - 1)
+    on = fp & inside & mask[vi, ui]
+    with np.errstate(invalid="ignore"):
+        near = surf.gap_px[vi, ui] * np.where(fp, t, 0.0) <= gap_limit_px_m
+    return vi, ui, fp, on, on & near, on & surf.valid[vi, ui]
+
+
+def _fit_planes(surf: _Surface, vi: np.ndarray, ui: np.ndarray, good: np.ndarray,
+                n_good: np.ndarray, p: np.ndarray, a: np.ndarray, dist: np.ndarray,
+                check: SealCheck, fit: np.ndarray) -> dict[str, np.ndarray]:
+    """A plane through each contact's ``good`` pixels: its residual quantile ``p95``,
+    ``spread``, ``tilt`` (degrees), ``off_surface`` and ``off_ray`` (metres), ``normal``
+    and ``centroid``; ``fit`` (n,) bool is cleared where the points span no plane."""
+    r = check.radius_m
+    q = surf.cloud[vi, ui] - p[:, None, None, :]  # relative to the contact: no cancellation
+    wgt = good.astype(np.float64)
+    cnt = np.maximum(n_good, 1).astype(np.float64)
+    mean = np.einsum("nij,nijk->nk", wgt, q) / cnt[:, None]
+    qc = (q - mean[:, None, None, :]) * wgt[..., None]
+    cov = np.einsum("nijk,nijl->nkl", qc, qc) / cnt[:, None, None]
+    vals, vecs = np.linalg.eigh(cov)
+    # A plane needs points that span two directions (not a sliver or a line of pixels).
+    fit &= np.sqrt(np.maximum(vals[:, 1], 0.0)) >= MIN_SPAN_FRACTION * r
+    normal = vecs[:, :, 0]
+    # Face the camera (the ray to the contact is p): then -normal travels into the surface.
+    normal *= np.where(np.einsum("nk,nk->n", normal, p) > 0, -1.0, 1.0)[:, None]
+    signed = np.einsum("nijk,nk->nij", qc, normal).reshape(len(p), -1)
+    member = good.reshape(len(p), -1)
+    p95 = _quantile(np.where(member, np.abs(signed), np.inf), n_good, check.residual_quantile)
+    signed = np.where(member, signed, np.inf)
+    spread = _quantile(signed, n_good, 0.95) - _quantile(signed, n_good, 0.05)
+    cosang = np.abs(np.einsum("nk,nk->n", normal, a))
+    tilt = np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0)))
+    # The plane n . (x - c) = 0, c = p + mean. Along the approach the cup travels
+    # n . (c - p) / (n . a) from p to the plane; with the tilt taken at most
+    # max_tilt_deg that is -(n . (p - c)) / max(|n . a|, cos max_tilt) (> 0: p behind).
+    centroid = p + mean
+    height = -np.einsum("nk,nk->n", normal, mean)  # n . (p - c): > 0 in front
+    off = -height / np.maximum(cosang, math.cos(math.radians(check.max_tilt_deg)))
+    # Diagnostic: along the camera ray through p the plane is met at s = n . c / (n . p / |p|).
+    along = np.einsum("nk,nk->n", normal, p) / dist
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.einsum("nk,nk->n", normal, centroid) / along
+    off_ray = np.where(np.abs(along) > 1e-9, dist - s, np.nan)
+    return {"p95": p95, "spread": spread, "tilt": tilt, "off_surface": off, "off_ray": off_ray,
+            "normal": normal, "centroid": centroid}
 
 
 def _quantile(values: np.ndarray, n: np.ndarray, q: float) -> np.ndarray:
