@@ -1012,10 +1012,9 @@ def check_grasp(frame: Frame, mask: np.ndarray, point: Any, approach: Any, *,
 
     Parameters
     ----------
-    frame : Frame
-        Judged on its reference depth when it has one (:func:`judged_depth`).
-    mask : (H, W) bool
-        The object's mask.
+    frame, mask : Frame, (H, W) bool
+        As for :func:`check_points`: the frame, judged on its reference depth
+        when it has one (:func:`judged_depth`), and the object's mask.
     point : (3,) float metres, or (2,) int pixel (u, v)
         The contact point in the camera frame, or its pixel (back-projected
         with the judged depth there; an invalid depth is "unmeasured").
@@ -1400,6 +1399,25 @@ def evaluate_frames(
     Evaluation
     """
     t_start = time.perf_counter()
+    param_sets = _check_param_sets(params)
+    rows: list[EvalRow] = []
+    frames_info: list[dict[str, Any]] = []
+    notes: list[str] = []
+    total = len(paths_or_frames)
+    for i, item in enumerate(paths_or_frames):
+        frame = item if isinstance(item, Frame) else read_frame(item)
+        name = Path(item).stem if not isinstance(item, Frame) else _frame_name(frame, i)
+        frames_info.append(_evaluate_frame(frame, name, methods, param_sets, rows, notes, rng=rng,
+                                           n_random=n_random, max_candidates=max_candidates))
+        if progress is not None:
+            progress(i + 1, total, name)
+    return Evaluation(tuple(rows), tuple(frames_info), tuple(notes), time.perf_counter() - t_start)
+
+
+def _check_param_sets(
+    params: ScoringParams | Mapping[str, ScoringParams] | None,
+) -> dict[str, ScoringParams]:
+    """:func:`evaluate_frames`'s ``params`` as a non-empty mapping of name -> ScoringParams."""
     if params is None:
         param_sets: dict[str, ScoringParams] = {"default": preset("default")}
     elif isinstance(params, ScoringParams):
@@ -1411,78 +1429,104 @@ def evaluate_frames(
     for name, p in param_sets.items():
         if not isinstance(p, ScoringParams):
             raise ValueError(f"params[{name!r}] must be a ScoringParams, got {type(p).__name__}")
-    rows: list[EvalRow] = []
-    frames_info: list[dict[str, Any]] = []
-    notes: list[str] = []
-    total = len(paths_or_frames)
-    for i, item in enumerate(paths_or_frames):
-        frame = item if isinstance(item, Frame) else read_frame(item)
-        name = Path(item).stem if not isinstance(item, Frame) else _frame_name(frame, i)
-        sensor = frame_sensor(frame, name)
-        if frame.masks is None or frame.masks.shape[0] == 0:
-            notes.append(f"{name}: skipped, no instance masks (the judge needs masks from the "
-                         "data, not from the scorer's own segmenter)")
-            frames_info.append({"frame": name, "sensor": sensor, "skipped": "no instance masks"})
-            if progress is not None:
-                progress(i + 1, total, name)
-            continue
-        surf = _surface(frame)
-        noises: dict[SealCheck, FrameNoise] = {}
-        n_valid = (frame.masks & surf.valid[None]).sum(axis=(1, 2))
-        keep = [k for k in range(frame.masks.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
-        small = [k for k in range(frame.masks.shape[0]) if n_valid[k] < MIN_VALID_PIXELS]
-        if small:
-            notes.append(f"{name}: {len(small)} object(s) skipped with fewer than "
-                         f"{MIN_VALID_PIXELS} valid pixels (indices {', '.join(map(str, small))})")
-        scored: list[tuple[str, ScoringParams, Any]] = []  # params may hold dicts: not hashable
-        searches: dict[tuple, tuple[SearchResult, int, int]] = {}
-        for pname, p in param_sets.items():
-            check = SealCheck.for_params(p)
-            if check not in noises:
-                noises[check] = _frame_noise(frame, surf, check)
-            noise = noises[check]
-            for m in methods:
-                res = next((r for sm, sp, r in scored if sm == m and sp == p), None)
-                if res is None:  # an identical parameter set is scored once
-                    res = score_frame(frame, p, method=m, rng=rng)
-                    scored.append((m, p, res))
-                support = np.asarray(res.approach, dtype=np.float64)
-                by_index = {o.index: o for o in res.objects}
-                for k in keep:
-                    mask = frame.masks[k]
-                    skey = (k, check, tuple(np.round(support, 9)))
-                    if skey not in searches:
-                        search = _search(frame, surf, mask, _unit(support, "support approach"),
-                                         check, noise, max_candidates)
-                        rnd = _random(frame, surf, mask, _unit(support, "support approach"),
-                                      n_random, _object_rng(rng, name, k), check, noise)
-                        searches[skey] = (search, sum(r.passed for r in rnd), len(rnd))
-                    search, r_pass, r_n = searches[skey]
-                    obj = by_index.get(k)
-                    g = None if obj is None else obj.grasp
-                    if g is None:
-                        why = "not scored" if obj is None else obj.reason
-                        rows.append(EvalRow(
-                            name, sensor, k, _label(frame, k), m, pname, int(n_valid[k]), False,
-                            "no grasp", None, None, None, None, None, search, support, r_pass, r_n,
-                            scorer_reason=why))
-                        continue
-                    point = np.asarray(g.point_m, dtype=np.float64)
-                    app = _unit(g.approach, "grasp approach")
-                    pick = _check_points(frame, surf, mask, point[None], app[None], check,
-                                         noise)[0]
-                    rows.append(EvalRow(
-                        name, sensor, k, _label(frame, k), m, pname, int(n_valid[k]), pick.passed,
-                        pick.reason, bool(g.fallback), (int(g.pixel_uv[0]), int(g.pixel_uv[1])),
-                        point.copy(), np.asarray(g.approach, dtype=np.float64).copy(), pick,
-                        search, support, r_pass, r_n, pick_score=float(g.score)))
-        first = noises[SealCheck.for_params(next(iter(param_sets.values())))]
-        frames_info.append({"frame": name, "sensor": sensor, "surface": surf.surface,
-                            "n_objects": len(keep), "n_skipped_small": len(small),
-                            "noise": first.to_dict()})
-        if progress is not None:
-            progress(i + 1, total, name)
-    return Evaluation(tuple(rows), tuple(frames_info), tuple(notes), time.perf_counter() - t_start)
+    return param_sets
+
+
+@dataclass(frozen=True, eq=False)
+class _Judged:
+    """One frame under evaluation: its judged surface, name, sensor, valid pixels per mask."""
+
+    frame: Frame
+    surf: _Surface
+    name: str
+    sensor: str
+    n_valid: np.ndarray  # (N,) int: judged valid pixels in each mask
+
+
+def _evaluate_frame(frame: Frame, name: str, methods: Sequence[str],
+                    param_sets: dict[str, ScoringParams], rows: list[EvalRow], notes: list[str],
+                    *, rng: int, n_random: int, max_candidates: int) -> dict[str, Any]:
+    """Score one frame with every method and parameter set, append a row per object and pick
+    to ``rows`` (and notes to ``notes``); the frame's entry of ``Evaluation.frames``."""
+    sensor = frame_sensor(frame, name)
+    if frame.masks is None or frame.masks.shape[0] == 0:
+        notes.append(f"{name}: skipped, no instance masks (the judge needs masks from the "
+                     "data, not from the scorer's own segmenter)")
+        return {"frame": name, "sensor": sensor, "skipped": "no instance masks"}
+    surf = _surface(frame)
+    noises: dict[SealCheck, FrameNoise] = {}
+    n_valid = (frame.masks & surf.valid[None]).sum(axis=(1, 2))
+    keep = [k for k in range(frame.masks.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
+    small = [k for k in range(frame.masks.shape[0]) if n_valid[k] < MIN_VALID_PIXELS]
+    if small:
+        notes.append(f"{name}: {len(small)} object(s) skipped with fewer than "
+                     f"{MIN_VALID_PIXELS} valid pixels (indices {', '.join(map(str, small))})")
+    judged = _Judged(frame, surf, name, sensor, n_valid)
+    scored: list[tuple[str, ScoringParams, Any]] = []  # params may hold dicts: not hashable
+    searches: dict[tuple, tuple[SearchResult, int, int]] = {}
+    for pname, p in param_sets.items():
+        check = SealCheck.for_params(p)
+        if check not in noises:
+            noises[check] = _frame_noise(frame, surf, check)
+        noise = noises[check]
+        for m in methods:
+            res = next((r for sm, sp, r in scored if sm == m and sp == p), None)
+            if res is None:  # an identical parameter set is scored once
+                res = score_frame(frame, p, method=m, rng=rng)
+                scored.append((m, p, res))
+            support = np.asarray(res.approach, dtype=np.float64)
+            by_index = {o.index: o for o in res.objects}
+            for k in keep:
+                baseline = _baselines(judged, k, support, check, noise, searches, rng=rng,
+                                      n_random=n_random, max_candidates=max_candidates)
+                rows.append(_pick_row(judged, k, m, pname, by_index.get(k), support, check,
+                                      noise, baseline))
+    first = noises[SealCheck.for_params(next(iter(param_sets.values())))]
+    return {"frame": name, "sensor": sensor, "surface": surf.surface,
+            "n_objects": len(keep), "n_skipped_small": len(small), "noise": first.to_dict()}
+
+
+def _baselines(judged: _Judged, k: int, support: np.ndarray, check: SealCheck,
+               noise: FrameNoise, searches: dict[tuple, tuple[SearchResult, int, int]], *,
+               rng: int, n_random: int,
+               max_candidates: int) -> tuple[SearchResult, int, int]:
+    """Object ``k``'s grid search and random-pixel baseline (passed, tried) along the support
+    approach; computed once per object, cup and approach (cached in ``searches``)."""
+    skey = (k, check, tuple(np.round(support, 9)))
+    if skey not in searches:
+        frame, surf, mask = judged.frame, judged.surf, judged.frame.masks[k]
+        search = _search(frame, surf, mask, _unit(support, "support approach"),
+                         check, noise, max_candidates)
+        rnd = _random(frame, surf, mask, _unit(support, "support approach"),
+                      n_random, _object_rng(rng, judged.name, k), check, noise)
+        searches[skey] = (search, sum(r.passed for r in rnd), len(rnd))
+    return searches[skey]
+
+
+def _pick_row(judged: _Judged, k: int, method: str, pname: str, obj: Any, support: np.ndarray,
+              check: SealCheck, noise: FrameNoise,
+              baseline: tuple[SearchResult, int, int]) -> EvalRow:
+    """The row of object ``k`` (``obj``, the scorer's result for it, or None) under ``method``
+    and parameter set ``pname``: its pick judged by ``check``, beside its baselines."""
+    frame, name, sensor = judged.frame, judged.name, judged.sensor
+    search, r_pass, r_n = baseline
+    n_valid = int(judged.n_valid[k])
+    g = None if obj is None else obj.grasp
+    if g is None:
+        why = "not scored" if obj is None else obj.reason
+        return EvalRow(
+            name, sensor, k, _label(frame, k), method, pname, n_valid, False,
+            "no grasp", None, None, None, None, None, search, support, r_pass, r_n,
+            scorer_reason=why)
+    point = np.asarray(g.point_m, dtype=np.float64)
+    app = _unit(g.approach, "grasp approach")
+    pick = _check_points(frame, judged.surf, frame.masks[k], point[None], app[None], check,
+                         noise)[0]
+    return EvalRow(
+        name, sensor, k, _label(frame, k), method, pname, n_valid, pick.passed,
+        pick.reason, bool(g.fallback), (int(g.pixel_uv[0]), int(g.pixel_uv[1])),
+        point.copy(), np.asarray(g.approach, dtype=np.float64).copy(), pick,
+        search, support, r_pass, r_n, pick_score=float(g.score))
 
 
 def _label(frame: Frame, k: int) -> str | None:
