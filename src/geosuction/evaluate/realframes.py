@@ -131,7 +131,7 @@ import numpy as np
 from ..frame import Frame, Intrinsics
 from ..io import read_frame
 from ..params import ScoringParams, preset
-from ..pipeline import score_frame
+from ..pipeline import METHODS, score_frame
 
 __all__ = [
     "SealCheck",
@@ -1359,7 +1359,7 @@ def _object_rng(seed: int, frame_name: str, index: int) -> np.random.Generator:
 
 def evaluate_frames(
     paths_or_frames: Sequence[str | Path | Frame],
-    methods: Sequence[str] = ("knn", "sobel", "ransac"),
+    methods: Sequence[str] | None = None,
     params: ScoringParams | Mapping[str, ScoringParams] | None = None,
     *,
     rng: int = 0,
@@ -1378,8 +1378,8 @@ def evaluate_frames(
         Frames with instance masks; a frame without masks is skipped with a note
         (its masks would come from the scorer's own segmenter), so is every
         object with fewer than 200 valid (judged) pixels (counted in a note).
-    methods : sequence of str
-        Scoring methods (``geosuction.METHODS`` keys).
+    methods : sequence of str, optional
+        Scoring methods (``geosuction.METHODS`` keys); default every registered one.
     params : ScoringParams or mapping name -> ScoringParams, optional
         Parameter sets; a single one is named ``"params"``; default
         ``{"default": preset("default")}``. The judge's cup follows each set's
@@ -1400,6 +1400,7 @@ def evaluate_frames(
     """
     t_start = time.perf_counter()
     param_sets = _check_param_sets(params)
+    methods = list(METHODS) if methods is None else methods
     rows: list[EvalRow] = []
     frames_info: list[dict[str, Any]] = []
     notes: list[str] = []
