@@ -15,7 +15,6 @@ object with the off-axis factor of its pixels, never from one extreme pixel
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -26,7 +25,7 @@ from .. import kernels
 from ..cloud import disk_offsets, orient_to_camera, padded_channels, sphere_window_px
 from .base import Method, ObjectContext, SurfaceEstimate, check_fields
 
-__all__ = ["RansacParams", "METHOD", "local_ransac", "sphere_window_px", "MAX_SPHERE_OFFSETS"]
+__all__ = ["MAX_SPHERE_OFFSETS", "METHOD", "RansacParams", "local_ransac", "sphere_window_px"]
 
 #: Most neighbour offsets a pixel's sphere window gathers (a 62 px radius); larger
 #: windows are sampled on a coarser grid. Worst case per masked pixel: this many
@@ -175,30 +174,39 @@ def local_ransac(
     normals = np.zeros((h, w, 3), dtype=np.float32)
     rms = np.full((h, w), np.inf, dtype=np.float32)
     ok = np.zeros((h, w), dtype=bool)
-    offsets, _ = disk_offsets(window_radius_px)
-    if offsets.shape[0] > MAX_SPHERE_OFFSETS:
-        # Bounded work: a window this large (a big cup close to the camera) is
-        # sampled on a coarser pixel grid, so every pixel's cost stays within
-        # MAX_SPHERE_OFFSETS neighbours; the sphere is still metric.
-        step = int(np.ceil(np.sqrt(offsets.shape[0] / MAX_SPHERE_OFFSETS)))
-        keep = (offsets[:, 0] % step == 0) & (offsets[:, 1] % step == 0)
-        offsets = offsets[keep]
+    offsets = _sphere_offsets(window_radius_px)
     R = int(np.ceil(window_radius_px))
     # pixels outside ``valid`` sit far outside every sphere
     planes, wp = padded_channels(points, valid, R, 1.0e4)
     off = (offsets[:, 0] * wp + offsets[:, 1]).astype(np.intp)
-    if query is not None:
-        query = query & valid
-        stride = 1
-    else:
-        query = valid
-    if stride > 1:
-        query = np.zeros_like(valid)
-        query[::stride, ::stride] = valid[::stride, ::stride]
+    query, stride = _query_pixels(valid, query, stride)
     rows, cols = np.nonzero(query)
     if rows.size == 0:
         return normals, rms, ok
     centre_flat = (rows + R).astype(np.intp) * wp + (cols + R)
+    _planes_in_batches(planes, centre_flat, off, rows, cols, (normals, rms, ok),
+                       radius_m=radius_m, inlier_tol_m=inlier_tol_m, n_hypotheses=n_hypotheses,
+                       eval_points=eval_points, chunk=chunk, rng=rng)
+    if stride > 1 and ok.any():
+        _fill_strided(normals, rms, ok, valid, stride)
+        # Interpolated and copied normals face the camera at their own pixel.
+        orient_to_camera(normals, points, out=normals)
+    return normals, rms, ok
+
+
+def _planes_in_batches(planes: list[np.ndarray], centre_flat: np.ndarray, off: np.ndarray,
+                       rows: np.ndarray, cols: np.ndarray,
+                       out: tuple[np.ndarray, np.ndarray, np.ndarray], *,
+                       radius_m: float, inlier_tol_m: float, n_hypotheses: int,
+                       eval_points: int, chunk: int, rng: np.random.Generator) -> None:
+    """Run ``kernels.ransac_planes`` over batches of pixels, writing ``out`` in place.
+
+    ``planes`` are the three flat float32 padded channels of
+    :func:`~geosuction.cloud.padded_channels`, ``centre_flat`` the (N,)
+    intp flat padded index of each pixel ``(rows, cols)``, ``off`` the (M,) intp
+    flat sphere offsets; ``out`` is ``(normals, rms_m, ok)`` of :func:`local_ransac`.
+    """
+    normals, rms, ok = out
     m = off.size
     # Bound each batch's (chunk, M) gathers to about 4 M entries whatever the window.
     chunk = max(8, min(int(chunk), int(4_000_000 // max(m, 1))))
@@ -215,11 +223,37 @@ def local_ransac(
         normals[rr, cc] = bn[good]
         rms[rr, cc] = r[good]
         ok[rr, cc] = True
-    if stride > 1 and ok.any():
-        _fill_strided(normals, rms, ok, valid, stride)
-        # Interpolated and copied normals face the camera at their own pixel.
-        orient_to_camera(normals, points, out=normals)
-    return normals, rms, ok
+
+
+def _sphere_offsets(window_radius_px: float) -> np.ndarray:
+    """(M, 2) intp pixel offsets of the sphere window, at most ``MAX_SPHERE_OFFSETS``.
+
+    Bounded work: a window larger than that (a big cup close to the camera) is
+    sampled on a coarser pixel grid, so every pixel's cost stays within
+    ``MAX_SPHERE_OFFSETS`` neighbours; the sphere itself is still metric.
+    """
+    offsets, _ = disk_offsets(window_radius_px)
+    if offsets.shape[0] > MAX_SPHERE_OFFSETS:
+        step = int(np.ceil(np.sqrt(offsets.shape[0] / MAX_SPHERE_OFFSETS)))
+        keep = (offsets[:, 0] % step == 0) & (offsets[:, 1] % step == 0)
+        offsets = offsets[keep]
+    return offsets
+
+
+def _query_pixels(valid: np.ndarray, query: np.ndarray | None,
+                  stride: int) -> tuple[np.ndarray, int]:
+    """The (H, W) bool pixels to evaluate and the stride in force.
+
+    An explicit ``query`` (restricted to ``valid``) overrides ``stride`` (1);
+    otherwise every ``stride``-th row and column of ``valid``.
+    """
+    if query is not None:
+        return query & valid, 1
+    if stride > 1:
+        grid = np.zeros_like(valid)
+        grid[::stride, ::stride] = valid[::stride, ::stride]
+        return grid, stride
+    return valid, stride
 
 
 def _fill_strided(normals, rms, ok, valid, stride):
