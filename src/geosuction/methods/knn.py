@@ -27,9 +27,16 @@ import numpy as np
 
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from ..moments import local_planes, smallest_eigenvectors
-from .base import Method, ObjectContext, SurfaceEstimate, check_fields, spread_estimate, spread_flatness
+from .base import (
+    Method,
+    ObjectContext,
+    SurfaceEstimate,
+    check_fields,
+    spread_estimate,
+    spread_flatness,
+)
 
-__all__ = ["KnnParams", "METHOD", "normals_knn", "normals_pca_window", "KNN_SEARCHES"]
+__all__ = ["KNN_SEARCHES", "METHOD", "KnnParams", "normals_knn", "normals_pca_window"]
 
 #: Neighbour searches of :func:`normals_knn`: ``"exact"`` (the k nearest 3-D
 #: neighbours, as a k-d tree finds them) and ``"window"`` (the k nearest among
@@ -97,7 +104,7 @@ def normals_pca_window(points: np.ndarray, valid: np.ndarray, half_side_px: floa
     float32`` (unit, facing the camera, zeros where not ok) and ``ok (H, W)
     bool`` (valid pixels whose window holds at least 6 valid points).
     """
-    half = max(int(round(half_side_px)), 1)
+    half = max(int(round(half_side_px)), 1)  # noqa: RUF046 (int kept: a pure refactor)
     normals, _, _, ok = local_planes(points, valid, 2 * half + 1)
     return normals, ok
 
@@ -284,34 +291,8 @@ def normals_knn(
     if search == "exact":
         todo = np.arange(n)
         if steps is not None:
-            z = pts[:, 2].astype(np.float64)
-            dn = np.sqrt((pts[:, 0] / z) ** 2 + (pts[:, 1] / z) ** 2 + 1.0)
-            step = min(steps)
-
-            def bound2(radius, which):
-                t = disk_offsets(radius)[1] * step
-                b = z[which] * t / (dn[which] + t)
-                return b * b
-
-            todo = np.flatnonzero(~(kth <= bound2(window_radius_px, todo)))
-            # The k-th window distance bounds the true k-th distance from above, so
-            # a disk whose exterior bound exceeds it is exact by construction: redo
-            # the pixels for which the retry disk suffices, the rest go to the tree.
-            kd = np.sqrt(kth[todo].astype(np.float64))
-            need = np.full(todo.size, np.inf)
-            near = z[todo] > kd
-            need[near] = kd[near] * dn[todo][near] / (z[todo][near] - kd[near]) / step
-            retry = window_radius_px + _RETRY_EXTRA_PX
-            group = todo[need <= disk_offsets(retry)[1]]
-            if group.size:
-                sub_mom = np.empty((9, group.size), dtype=np.float32)
-                sub_count = np.full(group.size, k, dtype=np.intp)
-                sub_kth = _window_moments(points, valid, rows[group], cols[group], retry, k,
-                                          chunk, sub_mom, sub_count)
-                sure = sub_kth <= bound2(retry, group)
-                mom[:, group[sure]] = sub_mom[:, sure]
-                count[group[sure]] = sub_count[sure]
-                todo = np.setdiff1d(todo, group[sure], assume_unique=True)
+            todo = _uncertified(points, valid, rows, cols, pts, kth, min(steps),
+                                window_radius_px, k, chunk, mom, count)
         if todo.size:
             _kdtree_moments(pts, todo, k, workers, mom)
             count[todo] = k
@@ -321,6 +302,45 @@ def normals_knn(
     normals[rows[good], cols[good]] = est32[good]
     ok[rows[good], cols[good]] = True
     return normals, ok
+
+
+def _uncertified(points, valid, rows, cols, pts, kth, step, window_radius_px, k, chunk,
+                 mom, count) -> np.ndarray:
+    """Indices (into ``rows``) whose window answer is not certified exact.
+
+    ``kth`` (n,) float32 are the squared k-th window distances (m^2), ``step``
+    the smaller of ``1/fx, 1/fy``. A pixel whose ``kth`` is within the exterior
+    bound of the first disk is exact. The k-th window distance bounds the true
+    k-th distance from above, so a disk whose exterior bound exceeds it is exact
+    by construction: the pixels for which the retry disk (``_RETRY_EXTRA_PX``
+    wider) suffices are redone and their ``mom`` and ``count`` overwritten in
+    place; the rest are returned for the k-d tree.
+    """
+    z = pts[:, 2].astype(np.float64)
+    dn = np.sqrt((pts[:, 0] / z) ** 2 + (pts[:, 1] / z) ** 2 + 1.0)
+
+    def bound2(radius, which):
+        t = disk_offsets(radius)[1] * step
+        b = z[which] * t / (dn[which] + t)
+        return b * b
+
+    todo = np.flatnonzero(~(kth <= bound2(window_radius_px, np.arange(rows.size))))
+    kd = np.sqrt(kth[todo].astype(np.float64))
+    need = np.full(todo.size, np.inf)
+    near = z[todo] > kd
+    need[near] = kd[near] * dn[todo][near] / (z[todo][near] - kd[near]) / step
+    retry = window_radius_px + _RETRY_EXTRA_PX
+    group = todo[need <= disk_offsets(retry)[1]]
+    if group.size:
+        sub_mom = np.empty((9, group.size), dtype=np.float32)
+        sub_count = np.full(group.size, k, dtype=np.intp)
+        sub_kth = _window_moments(points, valid, rows[group], cols[group], retry, k,
+                                  chunk, sub_mom, sub_count)
+        sure = sub_kth <= bound2(retry, group)
+        mom[:, group[sure]] = sub_mom[:, sure]
+        count[group[sure]] = sub_count[sure]
+        todo = np.setdiff1d(todo, group[sure], assume_unique=True)
+    return todo
 
 
 def _kdtree_moments(pts: np.ndarray, which: np.ndarray, k: int, workers: int,
