@@ -27,6 +27,7 @@ __all__ = [
     "disk_average",
     "disk_coverage",
     "disk_planes_at",
+    "gather_relative",
     "kernel_from_spans",
     "plane_counts",
     "plane_refine",
@@ -306,9 +307,15 @@ def window_sums_at(points: np.ndarray, valid: np.ndarray, origin: np.ndarray,
     return acc[:, 0].copy(), np.ascontiguousarray(acc[:, 1:])
 
 
-def _gather_relative(channels: list[np.ndarray], centre: np.ndarray, offsets: np.ndarray
-                     ) -> tuple[list[np.ndarray], np.ndarray]:
-    """Neighbour coordinates relative to each centre (n, M) float32, and their squared distances."""
+def gather_relative(channels: list[np.ndarray], centre: np.ndarray, offsets: np.ndarray
+                    ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Neighbour coordinates relative to each centre, and their squared distances.
+
+    ``channels`` from :func:`geosuction.cloud.padded_channels`; ``centre`` (n,)
+    flat indices; ``offsets`` (M,) flat offsets. Returns ``[dx, dy, dz]``, each
+    (n, M) float32, and ``d2`` (n, M) float32. (Re-exported as
+    ``geosuction.cloud.gather_relative``.)
+    """
     idx = centre[:, None] + offsets[None, :]
     rel = []
     for plane in channels:
@@ -348,10 +355,47 @@ def ransac_planes(px: np.ndarray, py: np.ndarray, pz: np.ndarray, centre: np.nda
     H, E = int(n_hyp), int(n_eval)
     planes = [px, py, pz]
     n = centre.shape[0]
-    rel, d2 = _gather_relative(planes, centre, off)  # each (n, M)
+    rel, d2 = gather_relative(planes, centre, off)  # each (n, M)
     inside = d2 <= r2  # (n, M); the centre itself is always inside
     count = np.count_nonzero(inside, axis=1)
-    # Uniform samples (with replacement) from each pixel's in-sphere list.
+    sx, sy, sz = _sphere_samples(rel, inside, count, uniform)
+    hyp, degenerate = _triplet_planes(sx, sy, sz, H)
+    if E:
+        inl = _eval_inliers(hyp, sx, sy, sz, H, E, tol)
+    else:
+        inl = _sphere_inliers(hyp, rel, inside, tol)
+    inl[degenerate] = -1
+    best = np.argmax(inl, axis=1)  # first maximum
+    rows_n = np.arange(n)  # one row per pixel of the batch
+    hx, hy, hz, hd = hyp[:, 0], hyp[:, 1], hyp[:, 2], hyp[:, 3]
+    bn = np.stack([hx[rows_n, best], hy[rows_n, best], hz[rows_n, best]], axis=1)
+    bd = hd[rows_n, best]
+    full = rel[0] * bn[:, 0, None]
+    full += rel[1] * bn[:, 1, None]
+    full += rel[2] * bn[:, 2, None]
+    full += bd[:, None]
+    np.abs(full, out=full)
+    full_in = (full < tol) & inside
+    n_in = np.count_nonzero(full_in, axis=1)
+    full *= full_in
+    r = np.sqrt(np.einsum("ij,ij->i", full, full) / np.maximum(n_in, 1).astype(np.float32))
+    good = (count >= 3) & ~degenerate[rows_n, best] & (n_in >= 3)
+    centre_pts = np.stack([np.take(p, centre) for p in planes], axis=1)
+    bn = _orient(bn, centre_pts)
+    normals = np.where(good[:, None], bn, np.float32(0.0)).astype(np.float32)
+    rms = np.where(good, r, np.float32(np.inf)).astype(np.float32)
+    return normals, rms, good
+
+
+def _sphere_samples(rel: list[np.ndarray], inside: np.ndarray, count: np.ndarray,
+                    uniform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform samples (with replacement) from each pixel's in-sphere list.
+
+    ``rel`` are the (n, M) float32 relative coordinates, ``inside`` (n, M) bool
+    the in-sphere neighbours, ``count`` (n,) their number per pixel and
+    ``uniform`` (n, S) float32 in [0, 1). Returns the x, y, z (n, S) float32 of
+    the picked neighbours, in offset order of the compacted list.
+    """
     flat = np.flatnonzero(inside)
     first = np.cumsum(count) - count
     pick = uniform * count[:, None].astype(np.float32)
@@ -360,6 +404,19 @@ def ransac_planes(px: np.ndarray, py: np.ndarray, pz: np.ndarray, centre: np.nda
     pick += first[:, None]
     pos = np.take(flat, pick)  # (n, n_samp) into the (n, M) grid
     sx, sy, sz = (np.take(v, pos) for v in rel)  # (n, n_samp)
+    return sx, sy, sz
+
+
+def _triplet_planes(sx: np.ndarray, sy: np.ndarray, sz: np.ndarray, H: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The planes through the ``H`` sample triplets of each pixel.
+
+    Sample ``h``, ``H + h`` and ``2 H + h`` of ``sx, sy, sz`` (n, S) float32 form
+    triplet ``h``. Returns ``hyp (n, 4, H)`` float32 (rows: unit normal x, y, z
+    and offset, metres) and ``degenerate (n, H)`` bool, the near-collinear
+    triplets (sine of the angle at the first point at most 0.1).
+    """
+    n = sx.shape[0]
     p0x, p1x, p2x = sx[:, :H], sx[:, H : 2 * H], sx[:, 2 * H : 3 * H]
     p0y, p1y, p2y = sy[:, :H], sy[:, H : 2 * H], sy[:, 2 * H : 3 * H]
     p0z, p1z, p2z = sz[:, :H], sz[:, H : 2 * H], sz[:, 2 * H : 3 * H]
@@ -379,49 +436,47 @@ def ransac_planes(px: np.ndarray, py: np.ndarray, pz: np.ndarray, centre: np.nda
     hy *= inv
     hz *= inv
     np.negative(hx * p0x + hy * p0y + hz * p0z, out=hd)
+    return hyp, degenerate
+
+
+def _eval_inliers(hyp: np.ndarray, sx: np.ndarray, sy: np.ndarray, sz: np.ndarray,
+                  H: int, E: int, tol: np.float32) -> np.ndarray:
+    """(n, H) int16 or int32 inlier counts of each hypothesis among the ``E`` eval samples.
+
+    The eval samples are the last ``E`` of ``sx, sy, sz`` (after the ``3 H``
+    triplet samples); ``hyp`` as :func:`_triplet_planes` returns it.
+    """
+    n = sx.shape[0]
+    ev = np.empty((n, E, 4), dtype=np.float32)  # homogeneous eval points
+    ev[:, :, 0] = sx[:, 3 * H :]
+    ev[:, :, 1] = sy[:, 3 * H :]
+    ev[:, :, 2] = sz[:, 3 * H :]
+    ev[:, :, 3] = 1.0
+    dist = np.matmul(ev, hyp)  # (n, E, H) signed distances
+    np.abs(dist, out=dist)
+    inside_e = np.less(dist, tol)
     inl: np.ndarray
-    if E:
-        ev = np.empty((n, E, 4), dtype=np.float32)  # homogeneous eval points
-        ev[:, :, 0] = sx[:, 3 * H :]
-        ev[:, :, 1] = sy[:, 3 * H :]
-        ev[:, :, 2] = sz[:, 3 * H :]
-        ev[:, :, 3] = 1.0
-        dist = np.matmul(ev, hyp)  # (n, E, H) signed distances
-        np.abs(dist, out=dist)
-        inside_e = np.less(dist, tol)
-        if E < 256:  # count along E with a uint8 accumulator (no overflow)
-            inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
-        else:
-            inl = inside_e.sum(axis=1, dtype=np.int32)
+    if E < 256:  # count along E with a uint8 accumulator (no overflow)
+        inl = np.einsum("neh->nh", inside_e.view(np.uint8)).astype(np.int16)
     else:
-        inl = np.zeros((n, H), dtype=np.int32)
-        for j in range(H):
-            dj = rel[0] * hx[:, j, None]
-            dj += rel[1] * hy[:, j, None]
-            dj += rel[2] * hz[:, j, None]
-            dj += hd[:, j, None]
-            np.abs(dj, out=dj)
-            inl[:, j] = np.count_nonzero((dj < tol) & inside, axis=1)
-    inl[degenerate] = -1
-    best = np.argmax(inl, axis=1)  # first maximum
-    rows_n = np.arange(n)  # one row per pixel of the batch
-    bn = np.stack([hx[rows_n, best], hy[rows_n, best], hz[rows_n, best]], axis=1)
-    bd = hd[rows_n, best]
-    full = rel[0] * bn[:, 0, None]
-    full += rel[1] * bn[:, 1, None]
-    full += rel[2] * bn[:, 2, None]
-    full += bd[:, None]
-    np.abs(full, out=full)
-    full_in = (full < tol) & inside
-    n_in = np.count_nonzero(full_in, axis=1)
-    full *= full_in
-    r = np.sqrt(np.einsum("ij,ij->i", full, full) / np.maximum(n_in, 1).astype(np.float32))
-    good = (count >= 3) & ~degenerate[rows_n, best] & (n_in >= 3)
-    centre_pts = np.stack([np.take(p, centre) for p in planes], axis=1)
-    bn = _orient(bn, centre_pts)
-    normals = np.where(good[:, None], bn, np.float32(0.0)).astype(np.float32)
-    rms = np.where(good, r, np.float32(np.inf)).astype(np.float32)
-    return normals, rms, good
+        inl = np.asarray(inside_e.sum(axis=1, dtype=np.int32))  # (typed: sum is Any)
+    return inl
+
+
+def _sphere_inliers(hyp: np.ndarray, rel: list[np.ndarray], inside: np.ndarray,
+                    tol: np.float32) -> np.ndarray:
+    """(n, H) int32 inlier counts of each hypothesis over the whole sphere (``inside``)."""
+    n, _, H = hyp.shape
+    hx, hy, hz, hd = hyp[:, 0], hyp[:, 1], hyp[:, 2], hyp[:, 3]
+    inl = np.zeros((n, H), dtype=np.int32)
+    for j in range(H):
+        dj = rel[0] * hx[:, j, None]
+        dj += rel[1] * hy[:, j, None]
+        dj += rel[2] * hz[:, j, None]
+        dj += hd[:, j, None]
+        np.abs(dj, out=dj)
+        inl[:, j] = np.count_nonzero((dj < tol) & inside, axis=1)
+    return inl
 
 
 def cone_approaches(normals: np.ndarray, support: np.ndarray, cos_cone: float, sin_cone: float,
