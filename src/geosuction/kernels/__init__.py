@@ -64,6 +64,7 @@ __all__ = [
     "disk_average",
     "disk_coverage",
     "failure",
+    "gather_relative",
     "load_seconds",
     "normal_spread",
     "plane_counts",
@@ -108,6 +109,7 @@ LOAD_MS = {"start": 700.0, "per_kernel": 25.0}
 
 smallest_eigenvectors = _numpy.smallest_eigenvectors
 window_moments = _numpy.window_moments
+gather_relative = _numpy.gather_relative  # numpy only; cloud re-exports it
 
 logger = logging.getLogger(__name__)
 _lock = threading.Lock()
