@@ -14,18 +14,19 @@ from typing import Any
 import numpy as np
 
 from .frame import Intrinsics
+from .kernels import gather_relative  # one implementation, the kernels' reference
 
 __all__ = [
     "MAX_VALID_DEPTH_M",
     "MIN_SIZING_DEPTH_M",
     "depth_to_points",
     "disk_offsets",
-    "orient_to_camera",
-    "sizing_depth",
-    "sphere_window_px",
     "gather_relative",
+    "orient_to_camera",
     "padded_channels",
     "radius_to_pixels",
+    "sizing_depth",
+    "sphere_window_px",
     "valid_depth",
 ]
 
@@ -179,27 +180,6 @@ def padded_channels(
         np.copyto(plane[pad : pad + h, pad : pad + w], points[..., ch], where=valid)
         channels.append(plane.ravel())
     return channels, stride
-
-
-def gather_relative(
-    channels: list[np.ndarray], centre: np.ndarray, offsets: np.ndarray
-) -> tuple[list[np.ndarray], np.ndarray]:
-    """Neighbour coordinates relative to each centre, and their squared distances.
-
-    ``channels`` from :func:`padded_channels`; ``centre`` (n,) flat indices;
-    ``offsets`` (M,) flat offsets. Returns ``[dx, dy, dz]``, each (n, M)
-    float32, and ``d2`` (n, M) float32.
-    """
-    idx = centre[:, None] + offsets[None, :]
-    rel = []
-    for plane in channels:
-        v = np.take(plane, idx)
-        v -= np.take(plane, centre)[:, None]
-        rel.append(v)
-    d2 = rel[0] * rel[0]
-    d2 += rel[1] * rel[1]
-    d2 += rel[2] * rel[2]
-    return rel, d2
 
 
 def sphere_window_px(radius_m: float, depth_m: float, f_px: float, max_offaxis: float) -> float:
