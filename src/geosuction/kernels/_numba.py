@@ -36,6 +36,9 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     h, w = valid.shape
     prefix = np.zeros((h, w + 1, 10))
     for r in range(h):
+        # Ten scalar accumulators, written out (as in plane_refine): they stay in
+        # registers; a shared helper returning a 10-tuple or an array would not be
+        # guaranteed to, on the hottest loop of the planes kernels.
         a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = 0.0
         for c in range(w):
             if valid[r, c]:
@@ -366,76 +369,14 @@ def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # 
     hz = np.empty(n_hyp, dtype=np.float32)
     hd = np.empty(n_hyp, dtype=np.float32)
     degen = np.empty(n_hyp, dtype=np.bool_)
-    one_tenth = np.float32(0.1)
-    tiny = np.float32(1e-15)
-    eps = np.float32(1e-12)
     for i in range(n):
         c = centre[i]
         cx, cy, cz = px[c], py[c], pz[c]
-        count = 0
-        for j in range(m):  # the in-sphere neighbours, compacted in offset order
-            k = c + off[j]
-            dx = px[k] - cx
-            dy = py[k] - cy
-            dz = pz[k] - cz
-            # Branch-free compaction: always store, advance only when inside.
-            rx[count] = dx
-            ry[count] = dy
-            rz[count] = dz
-            count += 1 if dx * dx + dy * dy + dz * dz <= r2 else 0
-        cf = np.float32(count)
-        for j in range(n_samp):
-            q = min(np.int64(uniform[i, j] * cf), count - 1)
-            sx[j] = rx[q]
-            sy[j] = ry[q]
-            sz[j] = rz[q]
-        for e in range(n_eval):
-            ex[e] = sx[3 * n_hyp + e]
-            ey[e] = sy[3 * n_hyp + e]
-            ez[e] = sz[3 * n_hyp + e]
-        for h in range(n_hyp):
-            p0x, p0y, p0z = sx[h], sy[h], sz[h]
-            ax = sx[n_hyp + h] - p0x
-            ay = sy[n_hyp + h] - p0y
-            az = sz[n_hyp + h] - p0z
-            bx = sx[2 * n_hyp + h] - p0x
-            by = sy[2 * n_hyp + h] - p0y
-            bz = sz[2 * n_hyp + h] - p0z
-            nx = ay * bz - az * by
-            ny = az * bx - ax * bz
-            nz = ax * by - ay * bx
-            hn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
-            degen[h] = hn <= one_tenth * e1e2 + tiny
-            inv = np.float32(1.0) / max(hn, eps)
-            nx *= inv
-            ny *= inv
-            nz *= inv
-            hx[h], hy[h], hz[h] = nx, ny, nz
-            hd[h] = -(nx * p0x + ny * p0y + nz * p0z)
-        best = -1
-        best_inl = -2
-        for h in range(n_hyp):
-            inl = 0
-            if degen[h]:
-                inl = -1
-            else:
-                # Branch-free counts (SIMD); inlined by hand: a call per
-                # hypothesis would pay the arrays' reference counting.
-                nx, ny, nz, d = hx[h], hy[h], hz[h], hd[h]
-                acc = np.int32(0)
-                if n_eval > 0:
-                    for e in range(n_eval):
-                        v = ex[e] * nx + ey[e] * ny + ez[e] * nz + d
-                        acc += np.int32(1) if abs(v) < tol else np.int32(0)
-                else:
-                    for e in range(count):
-                        v = rx[e] * nx + ry[e] * ny + rz[e] * nz + d
-                        acc += np.int32(1) if abs(v) < tol else np.int32(0)
-                inl = acc
-            if inl > best_inl:  # the first maximum
-                best_inl = inl
-                best = h
+        count = _sphere_neighbours(px, py, pz, c, off, r2, rx, ry, rz)
+        _draw_samples(uniform, i, count, rx, ry, rz, sx, sy, sz, ex, ey, ez, n_hyp, n_eval)
+        _triplet_planes(sx, sy, sz, n_hyp, hx, hy, hz, hd, degen)
+        best = _best_hypothesis(hx, hy, hz, hd, degen, ex, ey, ez, rx, ry, rz, count, n_eval,
+                                tol)
         nx, ny, nz, d = hx[best], hy[best], hz[best], hd[best]
         n_in = 0
         ss = np.float32(0.0)
@@ -451,6 +392,117 @@ def ransac_planes(px, py, pz, centre, off, r2, tol, n_hyp, n_eval, uniform):  # 
             rms[i] = np.sqrt(ss / np.float32(max(n_in, 1)))
             good[i] = True
     return normals, rms, good
+
+
+# The helpers of ransac_planes, one per step of a pixel; inline="always" puts
+# them into its loop at numba's IR level (no call, no array reference counting
+# per pixel), the same float32 operations in the same order.
+
+
+@njit(inline="always", nogil=True)
+def _sphere_neighbours(px, py, pz, c, off, r2, rx, ry, rz):  # pragma: no cover - compiled
+    """The in-sphere neighbours of flat pixel ``c``, compacted in offset order into ``rx, ry, rz``.
+
+    Coordinates relative to the pixel (float32, metres); returns their number.
+    """
+    cx, cy, cz = px[c], py[c], pz[c]
+    count = 0
+    for j in range(off.shape[0]):
+        k = c + off[j]
+        dx = px[k] - cx
+        dy = py[k] - cy
+        dz = pz[k] - cz
+        # Branch-free compaction: always store, advance only when inside.
+        rx[count] = dx
+        ry[count] = dy
+        rz[count] = dz
+        count += 1 if dx * dx + dy * dy + dz * dz <= r2 else 0
+    return count
+
+
+@njit(inline="always", nogil=True)
+def _draw_samples(uniform, i, count, rx, ry, rz, sx, sy, sz, ex, ey, ez, n_hyp,
+                  n_eval):  # pragma: no cover - compiled
+    """Row ``i`` of ``uniform`` picks the samples ``sx, sy, sz`` from the compacted list.
+
+    The last ``n_eval`` samples (after the ``3 n_hyp`` triplet samples) are
+    copied to ``ex, ey, ez``.
+    """
+    cf = np.float32(count)
+    for j in range(sx.shape[0]):
+        q = min(np.int64(uniform[i, j] * cf), count - 1)
+        sx[j] = rx[q]
+        sy[j] = ry[q]
+        sz[j] = rz[q]
+    for e in range(n_eval):
+        ex[e] = sx[3 * n_hyp + e]
+        ey[e] = sy[3 * n_hyp + e]
+        ez[e] = sz[3 * n_hyp + e]
+
+
+@njit(inline="always", nogil=True)
+def _triplet_planes(sx, sy, sz, n_hyp, hx, hy, hz, hd, degen):  # pragma: no cover - compiled
+    """The unit plane ``(hx, hy, hz, hd)`` through each sample triplet ``h, n_hyp + h, 2 n_hyp + h``.
+
+    ``degen[h]``: near-collinear (sine of the angle at the first point <= 0.1).
+    """
+    one_tenth = np.float32(0.1)
+    tiny = np.float32(1e-15)
+    eps = np.float32(1e-12)
+    for h in range(n_hyp):
+        p0x, p0y, p0z = sx[h], sy[h], sz[h]
+        ax = sx[n_hyp + h] - p0x
+        ay = sy[n_hyp + h] - p0y
+        az = sz[n_hyp + h] - p0z
+        bx = sx[2 * n_hyp + h] - p0x
+        by = sy[2 * n_hyp + h] - p0y
+        bz = sz[2 * n_hyp + h] - p0z
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        hn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        e1e2 = np.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+        degen[h] = hn <= one_tenth * e1e2 + tiny
+        inv = np.float32(1.0) / max(hn, eps)
+        nx *= inv
+        ny *= inv
+        nz *= inv
+        hx[h], hy[h], hz[h] = nx, ny, nz
+        hd[h] = -(nx * p0x + ny * p0y + nz * p0z)
+
+
+@njit(inline="always", nogil=True)
+def _best_hypothesis(hx, hy, hz, hd, degen, ex, ey, ez, rx, ry, rz, count, n_eval,
+                     tol):  # pragma: no cover - compiled
+    """The first hypothesis with the most inliers (``|distance| < tol``).
+
+    Counted among the ``n_eval`` eval samples, or over the whole sphere (the
+    ``count`` compacted neighbours) when ``n_eval`` is 0; degenerate ones count -1.
+    """
+    best = -1
+    best_inl = -2
+    for h in range(hx.shape[0]):
+        inl = 0
+        if degen[h]:
+            inl = -1
+        else:
+            # Branch-free counts (SIMD); inlined by hand: a call per
+            # hypothesis would pay the arrays' reference counting.
+            nx, ny, nz, d = hx[h], hy[h], hz[h], hd[h]
+            acc = np.int32(0)
+            if n_eval > 0:
+                for e in range(n_eval):
+                    v = ex[e] * nx + ey[e] * ny + ez[e] * nz + d
+                    acc += np.int32(1) if abs(v) < tol else np.int32(0)
+            else:
+                for e in range(count):
+                    v = rx[e] * nx + ry[e] * ny + rz[e] * nz + d
+                    acc += np.int32(1) if abs(v) < tol else np.int32(0)
+            inl = acc
+        if inl > best_inl:  # the first maximum
+            best_inl = inl
+            best = h
+    return best
 
 
 @njit(inline="always", nogil=True)
@@ -692,6 +744,7 @@ def plane_refine(points, normal, offset, tol, iters):  # pragma: no cover - comp
     nx, ny, nz = normal[0], normal[1], normal[2]
     d = offset + nx * ox + ny * oy + nz * oz
     for _ in range(iters):
+        # Scalar register accumulators written out on purpose, as in _row_prefix.
         cnt = 0.0
         sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
         for i in range(n_p):
