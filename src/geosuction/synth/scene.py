@@ -197,7 +197,7 @@ def _footprint(mesh: Mesh, cell: float, half: float) -> np.ndarray:
     """(G, G) bool occupancy of the mesh's convex xy footprint on the belt grid."""
     import cv2
 
-    g = int(round(2 * half / cell))
+    g = round(2 * half / cell)
     grid = np.zeros((g, g), np.uint8)
     pts = np.round((mesh.vertices[:, :2] + half) / cell).astype(np.int32)
     hull = cv2.convexHull(pts)
@@ -207,7 +207,7 @@ def _footprint(mesh: Mesh, cell: float, half: float) -> np.ndarray:
 
 #: The placement grid: 5 mm cells over the 1.6 m support.
 GRID_CELL_M = 0.005
-GRID_N = int(round(BELT_SIZE_M / GRID_CELL_M))
+GRID_N = round(BELT_SIZE_M / GRID_CELL_M)
 
 
 def resting_object(what: str, level: int, rng: np.random.Generator) -> tuple[Mesh, CartonSpec]:
@@ -271,6 +271,19 @@ def _visible_extent(intrinsics: Intrinsics, height_m: float, margin: float = 0.8
     return hx, hy
 
 
+def _check_composition(n_cartons: int, n_distractors: int, levels: tuple[int, ...] | None,
+                       spread: float) -> None:
+    """Raise ValueError naming the first bad argument of :func:`compose_scene`."""
+    if n_cartons < 0 or n_distractors < 0:
+        raise ValueError(f"n_cartons and n_distractors must be >= 0, got {n_cartons}, {n_distractors}")
+    if levels is not None and len(levels) != n_cartons:
+        raise ValueError(f"levels has {len(levels)} entries for {n_cartons} cartons")
+    if levels is not None and any(lv not in LEVELS for lv in levels):
+        raise ValueError(f"levels must be 1, 2 or 3, got {levels}")
+    if not 0 < spread <= 1:
+        raise ValueError(f"spread must be in (0, 1], got {spread}")
+
+
 def compose_scene(
     n_cartons: int,
     n_distractors: int = 0,
@@ -309,14 +322,7 @@ def compose_scene(
     -------
     Scene
     """
-    if n_cartons < 0 or n_distractors < 0:
-        raise ValueError(f"n_cartons and n_distractors must be >= 0, got {n_cartons}, {n_distractors}")
-    if levels is not None and len(levels) != n_cartons:
-        raise ValueError(f"levels has {len(levels)} entries for {n_cartons} cartons")
-    if levels is not None and any(lv not in LEVELS for lv in levels):
-        raise ValueError(f"levels must be 1, 2 or 3, got {levels}")
-    if not 0 < spread <= 1:
-        raise ValueError(f"spread must be in (0, 1], got {spread}")
+    _check_composition(n_cartons, n_distractors, levels, spread)
     seed = rng if isinstance(rng, (int, np.integer)) else None
     rng = np.random.default_rng(rng)
     K = intrinsics or d455_intrinsics()
@@ -603,18 +609,8 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
     world2cam = np.linalg.inv(scene.cam2world)
     com = np.array([o.com_m for o in scene.objects]).reshape(-1, 3)
     com_cam = com @ world2cam[:3, :3].T + world2cam[:3, 3]
-    if mask_objects is None:
-        wanted = [i for i, o in enumerate(scene.objects) if o.is_carton or o.material != "opaque"]
-    else:
-        wanted = [int(i) for i in mask_objects]
-        if any(not 0 <= i < n for i in wanted):
-            raise ValueError(f"mask_objects must index the scene's {n} objects, got {list(mask_objects)}")
-    mask_object = [i for i in wanted if visible[i] >= max(min_visible_px, 1)]
-    masks = None
-    labels = None
-    if carton_masks:
-        masks = np.stack([instance == i for i in mask_object]) if mask_object else np.zeros((0,) + depth.shape, bool)
-        labels = tuple("carton" if scene.objects[i].is_carton else scene.objects[i].spec.kind for i in mask_object)
+    mask_object = _masked_objects(scene, mask_objects, visible, min_visible_px)
+    masks, labels = _frame_masks(scene, instance, mask_object) if carton_masks else (None, None)
     meta = {"source": "geosuction.synth", "scene_seed": None if scene.seed is None else int(scene.seed),
             "camera": f"synthetic {noise.name}", **scene.meta}
     depth_ref = np.where(np.isfinite(clean.depth_m), clean.depth_m, 0).astype(np.float32)
@@ -629,16 +625,47 @@ def noisy_frame(scene: Scene, clean: CleanRender, *, noise: DepthNoiseModel | No
         "depth_ref": depth_ref,
         "depth_behind": np.where(np.isfinite(behind), behind, 0).astype(np.float32),
         "mask_object": np.asarray(mask_object, dtype=np.int32),
-        "kinds": np.asarray([o.spec.kind for o in scene.objects], dtype=str),
-        "levels": np.asarray([o.spec.level for o in scene.objects], dtype=np.int8),
-        "materials": np.asarray([o.material for o in scene.objects], dtype=str),
-        "mass_kg": np.asarray([o.spec.mass_kg for o in scene.objects], dtype=np.float64),
+        **_object_truth(scene),
         "com_cam_m": com_cam,
         "visible_px": visible.astype(np.int64),
         "is_carton": np.asarray([o.is_carton for o in scene.objects], dtype=bool),
         "scene": scene,
     }
     return frame, truth
+
+
+def _masked_objects(scene: Scene, mask_objects, visible: np.ndarray, min_visible_px: int) -> list[int]:
+    """The objects of :func:`noisy_frame` that get a mask: wanted and visible.
+
+    ``mask_objects`` None wants the cartons and every transparent or specular
+    object; ``visible`` (N,) int are the visible pixels of each object.
+    """
+    n = len(scene.objects)
+    if mask_objects is None:
+        wanted = [i for i, o in enumerate(scene.objects) if o.is_carton or o.material != "opaque"]
+    else:
+        wanted = [int(i) for i in mask_objects]
+        if any(not 0 <= i < n for i in wanted):
+            raise ValueError(f"mask_objects must index the scene's {n} objects, got {list(mask_objects)}")
+    return [i for i in wanted if visible[i] >= max(min_visible_px, 1)]
+
+
+def _frame_masks(scene: Scene, instance: np.ndarray, mask_object: list[int]
+                 ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(N, H, W) bool masks of the ``mask_object`` in ``instance`` and their labels."""
+    masks = np.stack([instance == i for i in mask_object]) if mask_object else np.zeros((0,) + instance.shape, bool)
+    labels = tuple("carton" if scene.objects[i].is_carton else scene.objects[i].spec.kind for i in mask_object)
+    return masks, labels
+
+
+def _object_truth(scene: Scene) -> dict[str, np.ndarray]:
+    """Per-object ground truth: ``kinds``, ``levels``, ``materials``, ``mass_kg`` (N,)."""
+    return {
+        "kinds": np.asarray([o.spec.kind for o in scene.objects], dtype=str),
+        "levels": np.asarray([o.spec.level for o in scene.objects], dtype=np.int8),
+        "materials": np.asarray([o.material for o in scene.objects], dtype=str),
+        "mass_kg": np.asarray([o.spec.mass_kg for o in scene.objects], dtype=np.float64),
+    }
 
 
 def render_scene(scene: Scene, *, noise: DepthNoiseModel | None = None, carton_masks: bool = True,
