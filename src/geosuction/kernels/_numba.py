@@ -69,6 +69,10 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     return prefix
 
 
+# The clipping of a window row to the image (rr, lo, hi) is written out here,
+# in disk_planes_at (twice) and in disk_average on purpose: an inline="always"
+# helper returning the span gave bit-identical results but made this kernel
+# about 2.4 times and the disk-planes count precheck about 20 % slower.
 def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
     """Count and raw moment sums of the valid points in a row-convex window at given pixels.
 
