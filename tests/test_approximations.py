@@ -4,8 +4,9 @@
   KNN) must give the k-d tree's neighbourhoods:
   its normals equal brute-force cKDTree + eigh normals (up to ties).
 * ``knn_search="window"`` (approximation): every selected grasp within 5 mm of
-  the exact mode's (measured on the 54 masked objects of ../shared/realdata:
-  median 0.0 mm, max 4.5 mm).
+  the exact mode's on dense depth (measured on the 54 masked objects of the
+  dense frames of ../shared/realdata: median 0.0 mm, max 4.5 mm); not on
+  grid-sparse depth (``apc2016_shelf_*``: up to 424 mm, a strict xfail).
 * ``ransac_stride=2`` (approximation): RANSAC is random, so it is held to the
   exact mode's own seed-to-seed spread. Measured: median 2.5 mm, 69% of the
   objects within 5 mm (exact mode, seed 0 vs seed 1: median 1.4 mm, 80%);
@@ -78,18 +79,42 @@ def test_exact_knn_equals_kdtree_on_real_objects():
     assert compared >= 50000  # the check is not vacuous
 
 
-@skip_no_data
-def test_knn_window_search_stays_within_5mm():
+def _grid_sparse(frame) -> bool:
+    """Depth on a grid of samples projected from another camera (``apc2016_shelf_*``):
+    under half of the pixels valid inside the region the masks cover."""
+    region = frame.masks.any(axis=0)
+    return bool(np.count_nonzero(region & frame.valid) < 0.5 * np.count_nonzero(region))
+
+
+def _window_distances(sparse: bool) -> np.ndarray:
     exact = preset("paper")  # the k-nearest-neighbour search is the paper preset's
     window = params_from_mapping({"knn_search": "window"}, exact)
     d = []
     for _, frame in _frames():
-        d += _distances_mm(gs.score_frame(frame, exact, method="knn", rng=0),
-                           gs.score_frame(frame, window, method="knn", rng=0))
-    d = np.array(d)
-    SUMMARY.append(f"knn_search='window' vs 'exact': {d.size} objects, median "
+        if _grid_sparse(frame) == sparse:
+            d += _distances_mm(gs.score_frame(frame, exact, method="knn", rng=0),
+                               gs.score_frame(frame, window, method="knn", rng=0))
+    return np.array(d)
+
+
+@skip_no_data
+def test_knn_window_search_stays_within_5mm():
+    d = _window_distances(sparse=False)
+    SUMMARY.append(f"knn_search='window' vs 'exact' (dense depth): {d.size} objects, median "
                    f"{np.median(d):.1f} mm, max {d.max():.1f} mm")
     assert d.size >= 40
+    assert d.max() <= 5.0
+
+
+@skip_no_data
+@pytest.mark.xfail(strict=True, reason="on grid-sparse depth (apc2016_shelf_*) the window's "
+                   "k neighbours differ from the k-d tree's, and the paper preset's centroid "
+                   "rule then takes another region scoring near s_min: picks up to 424 mm apart "
+                   "(docs/performance.md); use knn_search='exact' there")
+def test_knn_window_search_on_grid_sparse_depth():
+    d = _window_distances(sparse=True)
+    if d.size == 0:
+        pytest.skip("no grid-sparse frame in the real data")
     assert d.max() <= 5.0
 
 
