@@ -167,68 +167,53 @@ def depth_edges(depth_m: np.ndarray, valid: np.ndarray, *, jump_m: float = 0.01,
         with np.errstate(invalid="ignore"):
             jump = np.abs(a - b) > (jump_m + jump_rel * np.fmin(a, b))
         jump &= np.isfinite(a) & np.isfinite(b)
-        if axis == 0:
-            edges[:-1, :] |= jump
-            edges[1:, :] |= jump
-        else:
-            edges[:, :-1] |= jump
-            edges[:, 1:] |= jump
+        _mark_pairs(edges, jump, axis)
     return edges
 
 
+def _mark_pairs(edges: np.ndarray, jump: np.ndarray, axis: int) -> None:
+    """Mark in ``edges`` both pixels of every 4-neighbour pair along ``axis`` that ``jump``
+    flags (``jump`` is (H - 1, W) for axis 0, (H, W - 1) for axis 1)."""
+    if axis == 0:
+        edges[:-1, :] |= jump
+        edges[1:, :] |= jump
+    else:
+        edges[:, :-1] |= jump
+        edges[:, 1:] |= jump
+
+
 def segment_objects(
-    points: np.ndarray,
-    valid: np.ndarray,
-    *,
-    plane: Plane | None = None,
-    workspace: Workspace | None = None,
-    cam2base: np.ndarray | None = None,
-    min_height_m: float = 0.004,
-    noise_k: float = 4.0,
-    min_area_m2: float = 3e-4,
-    min_area_px: int = 40,
-    jump_m: float = 0.006,
-    jump_slope: float = 3.0,
-    jump_rel: float | None = None,
-    crease_deg: float = 40.0,
-    max_walls: int = 4,
-    wall_min_fraction: float = 0.04,
-    fill_px: int = 1,
-    max_background_fraction: float = 0.3,
-    stand_m: float = 0.035,
-    keep_cut_off: bool = False,
+    points: np.ndarray, valid: np.ndarray, *, plane: Plane | None = None,
+    workspace: Workspace | None = None, cam2base: np.ndarray | None = None,
+    min_height_m: float = 0.004, noise_k: float = 4.0, min_area_m2: float = 3e-4,
+    min_area_px: int = 40, jump_m: float = 0.006, jump_slope: float = 3.0,
+    jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
+    wall_min_fraction: float = 0.04, fill_px: int = 1, max_background_fraction: float = 0.3,
+    stand_m: float = 0.035, keep_cut_off: bool = False,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
     """Instance masks without a model: the objects that stand on the support.
 
     The stages (docs/methods.md, "Offline segmentation"):
 
-    1. **Where to look**: the valid pixels inside ``workspace``; one-pixel
-       gaps of grid-sparse depth are closed (``fill_px``).
-    2. **The support**: of up to four dominant planes, the one with least
-       of the scene behind it (floor, table, belt; not a heap's top), its
-       noise ``sigma(z) = c z**2`` measured on its own inliers; then up to
-       ``max_walls`` further planes that are walls: steeper than 45 degrees to
-       the floor, at least ``wall_min_fraction`` of the pixels, and reaching
-       the edge of the region looked at. Pixels within
-       ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind
-       one, are support.
-    3. **Cuts**: depth discontinuities (a 4-neighbour step above
-       ``max(s, jump_slope z / f) + s / 2``, ``s = max(jump_m, 2 noise_k
-       sigma_px(z))`` with ``sigma_px`` the pixel-to-pixel noise from robust
-       second differences; ``jump_slope z / f`` is the step of a surface seen
-       at ``atan(jump_slope)`` from the line of sight)
-       and concave creases (two neighbouring normals turning toward each
-       other by more than ``crease_deg``, the valley between touching
+    1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
+    2. **The support**: of up to four dominant planes, the one with least of the scene behind it
+       (floor, table, belt; not a heap's top), its noise ``sigma(z) = c z**2`` from its inliers;
+       then up to ``max_walls`` walls: planes steeper than 45 degrees to the floor, of at least
+       ``wall_min_fraction`` of the pixels, reaching the edge of the region looked at. Pixels within
+       ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind one, are support.
+    3. **Cuts**: depth steps (4-neighbour, above ``max(s, jump_slope z / f) + s / 2`` with
+       ``s = max(jump_m, 2 noise_k sigma_px(z))``, ``sigma_px`` the pixel-to-pixel noise from
+       robust second differences; ``jump_slope z / f`` is the step of a surface seen at
+       ``atan(jump_slope)`` from the line of sight) and concave creases (neighbouring normals
+       turning toward each other by more than ``crease_deg``: the valley between touching
        objects; convex edges, a box's own faces, are kept together).
-    4. **Objects**: connected components of what is left, of at least
-       ``min_area_m2`` (metric area) and ``min_area_px``, that rise above the
-       support by more than its noise and whose centroid stands over the
-       support (inside the floor's extent seen from above): the far
-       background beyond a table's edge is not an object; whose foot is on
-       the floor (or that rests on such an object: a heap); and that are not
-       cut off by the edge of the region looked at (``keep_cut_off``). The
-       cut pixels are given back to the nearest object within 2 pixels.
+    4. **Objects**: connected components of what is left, of at least ``min_area_m2`` (metric
+       area) and ``min_area_px``, rising above the support by more than its noise, with their
+       centroid over the floor's extent seen from above (not the far background beyond a table's
+       edge), their foot on the floor (or resting on such an object: a heap), and not cut off
+       by the edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest
+       object within 2 px.
 
     Parameters
     ----------
@@ -236,35 +221,22 @@ def segment_objects(
     valid : (H, W) bool
     plane : Plane, optional
         The support plane; searched for inside the workspace when omitted.
-    workspace : Workspace, optional
-        Where to look (:class:`geosuction.workspace.Workspace`).
-    cam2base : (4, 4) float64, optional
-        For a workspace box in the base frame.
-    min_height_m : float
-        Floor of the height threshold, metres.
-    noise_k : float
-        The height threshold in units of the support's noise at that depth.
+    workspace, cam2base : Workspace, (4, 4) float64, optional
+        Where to look (:class:`geosuction.workspace.Workspace`); the pose for a base-frame box.
+    min_height_m, noise_k, jump_m, jump_slope, crease_deg : float
+        Thresholds (stages 2, 3): metres, the support's noise units, metres, slope, degrees.
     min_area_m2, min_area_px : float, int
         Smaller components are dropped.
-    jump_m, jump_slope : float
-        Depth-discontinuity threshold (see above).
     jump_rel : float, optional
-        When given, 0.1's threshold ``jump_m + jump_rel z`` is used instead
-        (for comparison).
-    crease_deg : float
-        Concave crease threshold, degrees.
-    max_walls : int
-        Support planes searched besides the floor (0: the floor only).
-    wall_min_fraction : float
-        A wall holds at least this fraction of the pixels looked at.
+        When given, 0.1's threshold ``jump_m + jump_rel z`` is used instead (for comparison).
+    max_walls, wall_min_fraction : int, float
+        Walls searched besides the floor (0: the floor only); a wall's least pixel fraction.
     fill_px : int
         Gaps of up to ``2 fill_px - 1`` pixels are closed (0: none).
     max_background_fraction : float
-        Without a support plane, components larger than this fraction of the
-        valid pixels are taken as background.
+        Without a support plane, larger components (fraction of valid pixels) are background.
     stand_m : float
-        A component whose lowest 2 % lie within this height of the floor
-        stands on it (as does one seen touching the floor).
+        Stands on the floor: the lowest 2 % within this height of it (or seen touching it).
     keep_cut_off : bool
         Keep components touching the edge of the region looked at.
     rng : seed or Generator
@@ -278,23 +250,46 @@ def segment_objects(
     valid = np.asarray(valid, dtype=bool)
     look = valid if workspace is None else workspace.mask(points, valid, cam2base=cam2base)
     pts, ok = _close_gaps(points, look, fill_px)
-    h, w = ok.shape
-    empty = np.zeros((0, h, w), dtype=bool)
     if not ok.any():
-        return empty, plane
-    z = pts[..., 2]
-    f_px = _focal_px(pts, ok)
+        return np.zeros((0, *ok.shape), dtype=bool), plane
+    plane = _find_floor(pts, ok, rng) if plane is None else plane
     if plane is None:
-        plane = _find_floor(pts, ok, rng)
-    if plane is None:
-        edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
-                            jump_rel)
-        labels, keep = _components(ok & ~edges, z, f_px, min_area_m2, min_area_px)
-        total = max(int(ok.sum()), 1)
-        areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
-        keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
-        return _masks(labels, keep), None
-    height = (pts @ plane.normal.astype(np.float32) + np.float32(plane.offset_m))
+        return _unsupported_objects(pts, ok, jump_m, jump_slope, jump_rel, min_area_m2,
+                                    min_area_px, max_background_fraction), None
+    height, thr, above, support = _support(pts, ok, look, plane, min_height_m, noise_k,
+                                           max_walls, wall_min_fraction, rng)
+    labels, keep = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel, crease_deg,
+                           min_area_m2, min_area_px)
+    return _objects(labels, keep, pts, look, plane, height, thr, above, support, stand_m,
+                    keep_cut_off), plane
+
+
+def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
+                         jump_rel: float | None, min_area_m2: float, min_area_px: int,
+                         max_background_fraction: float) -> np.ndarray:
+    """(N, H, W) bool: without a support plane, the components between fixed depth steps
+    (``jump_m``) that hold at most ``max_background_fraction`` of the pixels looked at."""
+    z = points[..., 2]
+    f_px = _focal_px(points, ok)
+    edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
+                        jump_rel)
+    labels, keep = _components(ok & ~edges, z, f_px, min_area_m2, min_area_px)
+    total = max(int(ok.sum()), 1)
+    areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
+    keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
+    return _masks(labels, keep)
+
+
+def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
+             min_height_m: float, noise_k: float, max_walls: int, wall_min_fraction: float,
+             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stage 2 of :func:`segment_objects`: the floor's height threshold, then the walls.
+
+    Returns the (H, W) float32 ``height`` above ``plane`` and its threshold ``thr``, metres,
+    and the (H, W) bool pixels ``above`` the support and ``support`` (floor and walls).
+    """
+    z = points[..., 2]
+    height = (points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m))
     sigma = _plane_sigma(height, z, ok)
     thr = np.maximum(np.float32(min_height_m), np.float32(noise_k) * sigma * z * z)
     above = ok & (height > thr)
@@ -303,16 +298,26 @@ def segment_objects(
     for _ in range(max_walls):
         if above.sum() < wall_min_fraction * ok.sum():
             break
-        wall = support_plane_from_points(pts, above, inlier_tol_m=0.005, rng=rng,
+        wall = support_plane_from_points(points, above, inlier_tol_m=0.005, rng=rng,
                                          max_points=8000)
         if wall is None or abs(float(wall.normal @ plane.normal)) > math.cos(math.radians(45)):
             break
-        dist = pts @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
+        dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
         on = above & (dist < np.maximum(thr, np.float32(0.005)))
         if on.sum() < wall_min_fraction * ok.sum() or not _reaches_edge(on, look):
             break
         support |= on
         above &= ~on
+    return height, thr, above, support
+
+
+def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float,
+            noise_k: float, jump_slope: float, jump_rel: float | None, crease_deg: float,
+            min_area_m2: float, min_area_px: int) -> tuple[np.ndarray, list[int]]:
+    """Stage 3 of :func:`segment_objects`: cut ``above`` at depth steps and concave creases;
+    the labels of the pieces (:func:`_components`) and those large enough."""
+    z = points[..., 2]
+    f_px = _focal_px(points, ok)
     pixel_sigma = _pixel_sigma(z, ok)
     step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
     cut = _step_edges(z, ok, step, f_px, jump_slope, jump_rel)
@@ -323,13 +328,21 @@ def segment_objects(
             pad = 8
             sl = (slice(max(rows[0] - pad, 0), rows[-1] + 1 + pad),
                   slice(max(cols[0] - pad, 0), cols[-1] + 1 + pad))
-            cut[sl] |= _concave_creases(pts[sl], above[sl], f_px, crease_deg)
+            cut[sl] |= _concave_creases(points[sl], above[sl], f_px, crease_deg)
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
-    labels, keep = _components(fg, z, f_px, min_area_m2, min_area_px)
+    return _components(fg, z, f_px, min_area_m2, min_area_px)
+
+
+def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.ndarray,
+             plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
+             support: np.ndarray, stand_m: float, keep_cut_off: bool) -> np.ndarray:
+    """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
+    the support, stand over it, are seen whole and stand on the floor (or on such a piece),
+    grown back into the cut pixels, largest first."""
     floor = _support_region(support & (np.abs(height) <= thr))
-    hull = None if floor is None else _support_hull(pts, floor, plane)
-    near_floor = (np.zeros(ok.shape, bool) if floor is None else
+    hull = None if floor is None else _support_hull(points, floor, plane)
+    near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     candidates, standing = [], []
     boxes = ndimage.find_objects(labels)
@@ -340,7 +353,7 @@ def segment_objects(
         hk = height[sl][m]
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
             continue  # a patch of the support, not something standing on it
-        if hull is not None and not _over_support(pts[sl][m].mean(axis=0), plane, hull):
+        if hull is not None and not _over_support(points[sl][m].mean(axis=0), plane, hull):
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
@@ -348,8 +361,7 @@ def segment_objects(
         if np.percentile(hk, 2) <= stand_m or np.count_nonzero(m & near_floor[sl]) >= 10:
             standing.append(k)  # its foot is seen on the support
     objects = _stacked(labels, candidates, standing)
-    labels = _grow(labels, objects, above)
-    return _masks(labels, objects), plane
+    return _masks(_grow(labels, objects, above), objects)
 
 
 def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
@@ -475,12 +487,7 @@ def _step_edges(z: np.ndarray, ok: np.ndarray, step_m: np.ndarray, f_px: float,
                 limit = np.maximum(s, np.float32(slope / f_px) * near) + s * 0.5
             jump = np.abs(a - b) > limit
         jump &= np.isfinite(a) & np.isfinite(b)
-        if axis == 0:
-            edges[:-1, :] |= jump
-            edges[1:, :] |= jump
-        else:
-            edges[:, :-1] |= jump
-            edges[:, 1:] |= jump
+        _mark_pairs(edges, jump, axis)
     return edges
 
 
