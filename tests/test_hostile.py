@@ -1030,7 +1030,12 @@ def test_masks_covering_the_image_over_and_over_are_refused(tmp_path):
 
 
 def _score_peak(path: Path) -> tuple[int, str, int]:
-    """``geosuction score path`` in a fresh interpreter: exit code, stderr, peak RSS (bytes)."""
+    """``geosuction score path`` in a fresh interpreter: exit code, stderr, peak RSS (bytes).
+
+    The peak is the interpreter's own high-water mark (``VmHWM``, reset by
+    ``execve``): ``ru_maxrss`` keeps the forking parent's at the fork, which
+    in a long test session is already above a gigabyte.
+    """
     import subprocess
     import sys
 
@@ -1041,7 +1046,12 @@ def _score_peak(path: Path) -> tuple[int, str, int]:
             "    rc = 0\n"
             "except SystemExit as e:\n"
             "    rc = e.code\n"
-            "print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+            "try:\n"
+            "    kb = next(int(line.split()[1]) for line in open('/proc/self/status')\n"
+            "              if line.startswith('VmHWM:'))\n"
+            "except OSError:  # not Linux\n"
+            "    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+            "print(rc, kb)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=600)
     rc, kb = out.stdout.split()[-2:]
