@@ -7,11 +7,31 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from geosuction import Intrinsics
 from tools.analytic import Box, Plane, make_frame
 
+from geosuction import Intrinsics
+
 ROOT = Path(__file__).resolve().parents[1]
+#: The small camera of the CLI tests' box frame (160x120, f = 300 px).
+CLI_K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
+
+
+def run_cli(*args):
+    """``geosuction ARGS...`` through click's runner (arguments stringified)."""
+    from click.testing import CliRunner
+
+    from geosuction.cli import cli
+
+    return CliRunner().invoke(cli, list(map(str, args)))
+
+
+@pytest.fixture
+def frame_path(tmp_path):
+    """An 8 x 6 cm box top 3 cm above a plane at 0.6 m, written to ``box.npz``."""
+    from geosuction import write_frame
+
+    f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0, 0, 0.57), (0.08, 0.06, 0.06))], CLI_K)
+    return write_frame(tmp_path / "box.npz", f)
 
 
 def realdata_dir() -> Path | None:

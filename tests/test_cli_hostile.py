@@ -18,16 +18,13 @@ import threading
 from dataclasses import dataclass
 
 import pytest
-from click.testing import CliRunner
 
-from geosuction import Intrinsics, write_frame
-from geosuction.cli import cli
+from geosuction import Intrinsics
 from geosuction.methods import METHODS, Method, register, unregister
 from geosuction.methods.base import check_fields, spread_estimate, spread_flatness
 from geosuction.methods.knn import normals_pca_window
-from tools.analytic import Box, Plane, make_frame
 
-from .conftest import ROOT
+from .conftest import ROOT, run_cli
 
 K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
 EXAMPLE = ROOT / "examples" / "data" / "boxes_on_plane.npz"
@@ -35,14 +32,7 @@ CELL = ROOT / "examples" / "cell.toml"
 SCORING = ROOT / "examples" / "scoring.toml"
 
 
-@pytest.fixture
-def frame_path(tmp_path):
-    f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0, 0, 0.57), (0.08, 0.06, 0.06))], K)
-    return write_frame(tmp_path / "box.npz", f)
-
-
-def run(*args):
-    return CliRunner().invoke(cli, list(map(str, args)))
+run = run_cli
 
 
 def one_line_exit_2(r, *needles):

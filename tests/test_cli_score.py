@@ -5,26 +5,19 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from tools.analytic import Box, Plane, Sphere, make_frame
 
 from geosuction import Intrinsics, write_frame
-from tools.analytic import Box, Plane, Sphere, make_frame
 from geosuction.cli import cli
 
-from .conftest import ROOT
+from .conftest import ROOT, run_cli
 
 EXAMPLE = ROOT / "examples" / "data" / "boxes_on_plane.npz"
 CARTONS = ROOT / "examples" / "data" / "cartons_848x480.npz"
 K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
 
 
-@pytest.fixture
-def frame_path(tmp_path):
-    f = make_frame([Plane((0, 0, -1.0), 0.6), Box((0, 0, 0.57), (0.08, 0.06, 0.06))], K)
-    return write_frame(tmp_path / "box.npz", f)
-
-
-def run(*args):
-    return CliRunner().invoke(cli, list(map(str, args)))
+run = run_cli
 
 
 def test_table_and_exit_zero_on_the_shipped_example():
