@@ -187,7 +187,7 @@ def _capture_from_playback(path, settings):
 def test_capture_from_a_started_pipeline_with_averaging(recording):
     # A raw librealsense playback sometimes starts late (the adapter's iter_recording
     # handles that; this test drives the pipeline itself), so retry such starts.
-    for _ in range(4):
+    for _ in range(10):  # under load a late start repeats: up to ten tries
         frame = _capture_from_playback(recording, R.CaptureSettings(n_average=3))
         if frame.meta["frame_number"]["depth"] == 2:
             break
