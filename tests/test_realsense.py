@@ -187,10 +187,17 @@ def _capture_from_playback(path, settings):
 def test_capture_from_a_started_pipeline_with_averaging(recording):
     # A raw librealsense playback sometimes starts late (the adapter's iter_recording
     # handles that; this test drives the pipeline itself), so retry such starts.
+    frame = None
     for _ in range(10):  # under load a late start repeats: up to ten tries
-        frame = _capture_from_playback(recording, R.CaptureSettings(n_average=3))
+        try:
+            frame = _capture_from_playback(recording, R.CaptureSettings(n_average=3))
+        except R.RealSenseError as exc:  # a start that delivered nothing in time (load)
+            if "no frames" not in str(exc):
+                raise
+            continue
         if frame.meta["frame_number"]["depth"] == 2:
             break
+    assert frame is not None, "the playback never delivered a frame"
     # the pipeline's framesets (0,0), (1,1), (2,1): depth frames 0, 1, 2 averaged
     assert frame.meta["frame_number"]["depth"] == 2
     assert frame.meta["n_averaged"] == 3
