@@ -155,3 +155,13 @@ def test_workspace_box_excludes_an_object_outside_it():
     assert masks.shape[0] == 1
     left = frame.masks[0]
     assert (masks[0] & left).sum() / (masks[0] | left).sum() > 0.8
+
+
+def test_segmentation_of_non_finite_window_means_warns_nothing():
+    # The fuzzer's seed 3 (10,000 frames x 3 methods): frames 2272, 2623, 3374 and 7399 (no
+    # masks; denormal, tiny and infinite depths) raised RuntimeWarning in the crease normals.
+    from tools import fuzz
+
+    for start in (2623, 7399):
+        report = fuzz.run(1, ["sobel"], seed=3, start=start)
+        assert report.frames == 1 and report.failures == [], report.failures

@@ -516,17 +516,25 @@ def _concave_creases(points: np.ndarray, ok: np.ndarray, f_px: float,
     s = max(1, k // 2)
     wgt = ok.astype(np.float32)
     sm = _box_mean(np.where(ok[..., None], points, 0).astype(np.float32), wgt, k)
+    # A window without a valid pixel, or of depths near the float32 limits, has no
+    # finite mean: such pixels are no crease (``good`` below), and give no warning.
+    finite = np.isfinite(sm).all(axis=-1)
+    sm = np.where(finite[..., None], sm, np.float32(0.0))
     du = np.zeros_like(sm)
     dv = np.zeros_like(sm)
-    du[:, s:-s] = sm[:, 2 * s:] - sm[:, : -2 * s]
-    dv[s:-s, :] = sm[2 * s:, :] - sm[: -2 * s, :]
-    n = np.cross(du, dv)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        du[:, s:-s] = sm[:, 2 * s:] - sm[:, : -2 * s]
+        dv[s:-s, :] = sm[2 * s:, :] - sm[: -2 * s, :]
+        n = np.cross(du, dv)
+        norm = np.linalg.norm(n, axis=-1, keepdims=True)
         n = n / norm
     flip = np.einsum("...i,...i->...", n, sm) > 0
     n[flip] *= -1
-    good = ok & np.isfinite(n).all(axis=-1)
+    # As before the zeros: a pixel's normal needs finite means on both sides of it.
+    sides = np.zeros_like(finite)
+    sides[s:-s, s:-s] = (finite[s:-s, 2 * s:] & finite[s:-s, : -2 * s]
+                         & finite[2 * s:, s:-s] & finite[: -2 * s, s:-s])
+    good = ok & finite & sides & np.isfinite(n).all(axis=-1)
     limit = -2.0 * math.sin(math.radians(crease_deg) / 2.0)
     out = np.zeros(ok.shape, dtype=bool)
     for axis in (0, 1):
