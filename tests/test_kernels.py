@@ -450,8 +450,11 @@ def test_tilt_scores_equal_the_reference(reference, policy):
                                    eligible=eligible)
     (a0, t0, s0), (a1, t1, s1) = _both(reference, run)
     np.testing.assert_allclose(a1, a0, atol=1e-6)
-    np.testing.assert_allclose(t1, t0, atol=1e-6)
-    np.testing.assert_allclose(s1, s0, atol=1e-6)
+    # theta = arccos(|n . a|) in float32: near 0 a last-bit difference of the dot product
+    # is ~3e-6 rad (seen with numba 0.59 / numpy 1.24, the dependency floors), and the
+    # score's band (beta = 0.1 rad) turns that into 5x as much.
+    np.testing.assert_allclose(t1, t0, atol=2e-5)
+    np.testing.assert_allclose(s1, s0, atol=1e-4)
     assert s0[ok].std() > 0.05 and not s0[~ok].any()
 
 
