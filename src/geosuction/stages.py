@@ -9,7 +9,7 @@ call on a state built by :func:`start`.
 The stages, in order (the names are also the keys of the object's
 ``timings_ms``):
 
-``crop``
+``backproject`` (:func:`crop`)
     Size the cup for the object (:func:`object_context`), cut the object's
     bounding box plus the largest window's margin, back-project it.
 ``visibility``
