@@ -59,7 +59,6 @@ __all__ = [
     "break_even_px",
     "choose",
     "compile_seconds",
-    "compiled",
     "cone_approaches",
     "disk_average",
     "disk_coverage",
@@ -348,27 +347,6 @@ def compile_seconds() -> float | None:
     """Total seconds this process spent importing numba and loading kernels, or None (none loaded)."""
     steps = load_seconds()
     return sum(steps.values()) if steps else None
-
-
-class _Compiled:
-    """Attribute access to the compiled kernels (each loaded on first use)."""
-
-    def __getattr__(self, name: str) -> Any:
-        fn = _get(name) if name in KERNEL_NAMES else None
-        if fn is None:
-            raise AttributeError(name)
-        return fn
-
-
-def compiled() -> Any:
-    """Deprecated: call this module's functions instead, which pick the backend themselves.
-
-    The compiled kernels as attributes (loaded on first use) when the active
-    choice is the compiled backend, else None. Kept while callers move.
-    """
-    if _active().backend != "numba" or _module() is None:
-        return None
-    return _Compiled()
 
 
 # ---------------------------------------------------------------------------
