@@ -49,11 +49,8 @@ def local_planes(
 
     Parameters
     ----------
-    points : (H, W, 3) float32, metres
-    valid : (H, W) bool
-        Pixels that enter the windows.
-    kernel : int or (k, k) array
-        Window: odd side of a square, or a 0/1 footprint.
+    points, valid, kernel
+        As in :func:`window_moments` (``points`` float32).
     where : (H, W) bool, optional
         Pixels to solve for (default ``valid``).
     min_count : float

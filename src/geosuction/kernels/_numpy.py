@@ -258,22 +258,16 @@ def disk_planes_at(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
 
     Parameters
     ----------
-    points : (h, w, 3) float32, metres
-    valid, where : (h, w) bool
-        Pixels that enter the windows; pixels to solve.
+    points, valid, where, min_count, origin
+        As in :func:`geosuction.kernels.window_planes`.
     col_lo, col_hi : (k,) int64
         Window row ``d`` (offset ``d - k // 2``) spans columns ``c + col_lo[d]
         .. c + col_hi[d]`` (``lo > hi``: an empty row).
-    min_count : float
-        Fewer valid pixels in a window give no plane.
-    origin : (3,) float64, metres
-        The point the moment sums are centred on (sets only their rounding).
 
     Returns
     -------
-    normals : (h, w, 3) float32, unit, facing the camera (zeros where not ok)
-    rms : (h, w) float32, metres (inf where not ok)
-    ok : (h, w) bool
+    normals, rms, ok
+        As in :func:`geosuction.kernels.window_planes`.
     degenerate : (h, w) bool, windows left to the caller's LAPACK solve
     count : (h, w) float32, valid pixels in the window
     """

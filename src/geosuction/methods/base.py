@@ -10,15 +10,24 @@ reading of the depth.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .. import kernels
 
-__all__ = ["ObjectContext", "SurfaceEstimate", "Method", "normal_spread", "spread_flatness",
-           "spread_estimate", "check_fields"]
+__all__ = [
+    "Method",
+    "ObjectContext",
+    "SurfaceEstimate",
+    "check_fields",
+    "normal_spread",
+    "spread_estimate",
+    "spread_flatness",
+    "spread_method_flatness",
+]
 
 
 @dataclass(frozen=True)
@@ -184,6 +193,13 @@ def spread_flatness(sigma: np.ndarray, floor: float, sigma_tol: float, *,
         raise ValueError(f"norm must be 'absolute' or 'object_max', got {norm!r}")
     f = np.clip(f, 0.0, 1.0)
     return np.where(finite, f, np.float32(0.0)).astype(np.float32)
+
+
+def spread_method_flatness(statistic: np.ndarray, floor: float, *, ctx: ObjectContext,
+                           params: Any, norm: str = "absolute") -> np.ndarray:
+    """The ``flatness`` of a normal-spread method (KNN, Sobel): :func:`spread_flatness`
+    with the method's ``params.sigma_tol``, ``clip(1 - (sigma - floor) / sigma_tol, 0, 1)``."""
+    return spread_flatness(statistic, floor, params.sigma_tol, norm=norm)
 
 
 def spread_estimate(normals: np.ndarray, ok: np.ndarray, ctx: ObjectContext,

@@ -33,7 +33,7 @@ from .base import (
     SurfaceEstimate,
     check_fields,
     spread_estimate,
-    spread_flatness,
+    spread_method_flatness,
 )
 
 __all__ = ["KNN_SEARCHES", "METHOD", "KnnParams", "normals_knn", "normals_pca_window"]
@@ -122,13 +122,7 @@ def estimate(points, valid, *, ctx: ObjectContext, params: KnnParams, rng=None,
     return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
 
 
-def flatness(statistic, floor: float, *, ctx: ObjectContext, params: KnnParams,
-             norm: str = "absolute") -> np.ndarray:
-    """``clip(1 - (sigma - floor) / sigma_tol, 0, 1)``."""
-    return spread_flatness(statistic, floor, params.sigma_tol, norm=norm)
-
-
-METHOD = Method("knn", KnnParams, estimate, flatness,
+METHOD = Method("knn", KnnParams, estimate, spread_method_flatness,
                 "PCA normals over a metric neighbourhood; normal spread over the cup",
                 kernels=("box_planes_at", "spread_at"))
 

@@ -24,9 +24,16 @@ import numpy as np
 
 from .. import kernels
 from ..cloud import orient_to_camera
-from .base import Method, ObjectContext, SurfaceEstimate, check_fields, spread_estimate, spread_flatness
+from .base import (
+    Method,
+    ObjectContext,
+    SurfaceEstimate,
+    check_fields,
+    spread_estimate,
+    spread_method_flatness,
+)
 
-__all__ = ["SobelParams", "METHOD", "normals_sobel", "normals_sobel_pixel"]
+__all__ = ["METHOD", "SobelParams", "normals_sobel", "normals_sobel_pixel"]
 
 _TINY = np.float32(1e-12)
 
@@ -95,13 +102,7 @@ def estimate(points, valid, *, ctx: ObjectContext, params: SobelParams, rng=None
     return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
 
 
-def flatness(statistic, floor: float, *, ctx: ObjectContext, params: SobelParams,
-             norm: str = "absolute") -> np.ndarray:
-    """``clip(1 - (sigma - floor) / sigma_tol, 0, 1)``."""
-    return spread_flatness(statistic, floor, params.sigma_tol, norm=norm)
-
-
-METHOD = Method("sobel", SobelParams, estimate, flatness,
+METHOD = Method("sobel", SobelParams, estimate, spread_method_flatness,
                 "tangents over a metric baseline; normal spread over the cup",
                 kernels=("sobel_normals", "spread_at"))
 

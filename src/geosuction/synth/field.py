@@ -228,12 +228,8 @@ def material_scene(kind: str | None = None, material: str | None = None, *,
     material : {"transparent", "specular"}, optional
         Default: the case is drawn from :data:`MATERIAL_CASES`, equally likely,
         among those that match what is given.
-    intrinsics : Intrinsics, optional
-        Default: :func:`d435_intrinsics` at 1280x720.
-    support : {"conveyor", "tabletop"}, optional
-        Default: drawn, equally likely.
-    rng : seed or Generator
-        The scene is a pure function of it.
+    intrinsics, support, rng
+        As in :func:`field_scene`.
 
     Returns
     -------
