@@ -87,3 +87,35 @@ def test_a_grasp_normal_is_unit_on_near_denormal_depth():
     n = stages._unit_normal(np.array([3e-20, 0.0, -4e-20], np.float32), np.array([0, 0, 1.0]))
     assert np.linalg.norm(n) == pytest.approx(1.0) and n[2] < 0
     assert (stages._unit_normal(np.zeros(3), np.array([0, 0, 1.0])) == [0, 0, -1.0]).all()
+
+
+def test_the_seal_floor_is_measured_only_when_it_could_change_a_verdict(step_scene):
+    # Below the bound (or past the tilt bound) the floor, which only lowers the
+    # residual, is skipped; every verdict must equal the one with the floor taken.
+    params = gs.ScoringParams()
+    bound = params.seal_residual_per_diameter * params.cup_diameter_m
+    st = _run(step_scene, params)
+    down = np.array([0.0, 0.0, 1.0])
+    rows, cols = np.nonzero(st.eligible)
+    pick = np.random.default_rng(1).choice(rows.size, 40, replace=False)
+    floor = stages._seal_floor(st)
+    verdicts = 0
+    for r, c in zip(rows[pick], cols[pick]):
+        lazy = stages.seal_check(st, int(r), int(c), down)
+        raw, normal, _ = stages._disk_residual(st, st.samples & st.crop_mask, int(r), int(c), down)
+        tilt = math.acos(min(abs(float(normal @ down)), 1.0)) if math.isfinite(raw) else math.pi
+        eager = (math.sqrt(max(raw * raw - floor * floor, 0.0)) <= bound
+                 and tilt <= params.seal_tilt_rad)
+        assert lazy.passed == eager
+        verdicts += lazy.passed
+    assert 0 < verdicts < 40  # both verdicts occur: the disks sample the step and the flat tops
+
+
+def test_a_flat_box_whose_checks_pass_draws_no_seal_floor():
+    frame = make_frame([Plane((0, 0, -1.0), 0.6), Box((0.0, 0.0, 0.575), (0.08, 0.10, 0.05))], K,
+                       noise_m=0.0002, rng=5)
+    st = _run(frame, gs.ScoringParams())
+    assert st.grasps and not st.grasps[0].fallback
+    assert "seal_floor_m" not in st.diagnostics
+    st_step = _run(frame, gs.ScoringParams(seal_residual_per_diameter=1e-6))  # every check fails
+    assert "seal_floor_m" in st_step.diagnostics

@@ -156,6 +156,7 @@ class ObjectState:
     # select
     grasps: list[Grasp] = field(default_factory=list)
     fallback: bool = False
+    rays: np.ndarray | None = None  # (h, w, 3) float64: the crop's pixel rays, for the seal check
 
     @property
     def method_name(self) -> str:
@@ -563,7 +564,9 @@ class SealCheck:
     """The scorer's own check of one candidate's lip disk (``params.verify == "seal"``).
 
     ``residual_m`` is the 95th percentile of the absolute residuals from the
-    disk's least-squares plane with the sensor's floor removed in quadrature;
+    disk's least-squares plane, with the sensor's floor removed in quadrature
+    when the raw quantile exceeds the bound (below it, or past the tilt bound,
+    the floor changes no verdict and is not measured: the raw quantile);
     ``tilt_rad`` the angle between that plane's normal and the grasp's
     approach; ``n_points`` the measured points in the disk.
     """
@@ -576,6 +579,17 @@ class SealCheck:
 
 #: Fewest measured points in a lip disk for its plane to be checked.
 MIN_SEAL_POINTS = 12
+
+
+def _crop_rays(st: ObjectState) -> np.ndarray:
+    """The crop's pixel rays ``((u - cx) / fx, (v - cy) / fy, 1)``, ``(h, w, 3)`` float64, made once per object."""
+    if st.rays is None:
+        assert st.points is not None
+        k = st.frame.intrinsics
+        h, w = st.points.shape[:2]
+        v, u = np.mgrid[st.crop[0] : st.crop[0] + h, st.crop[2] : st.crop[2] + w]
+        st.rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(u.shape)], axis=-1)
+    return st.rays
 
 
 def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
@@ -597,9 +611,7 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
     h, w = valid.shape
     r0, r1 = max(row - reach, 0), min(row + reach + 1, h)
     c0, c1 = max(col - reach, 0), min(col + reach + 1, w)
-    k = st.frame.intrinsics
-    v, u = np.mgrid[r0 + st.crop[0] : r1 + st.crop[0], c0 + st.crop[2] : c1 + st.crop[2]]
-    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(u.shape)], axis=-1)
+    rays = _crop_rays(st)[r0:r1, c0:c1]
     with np.errstate(divide="ignore", invalid="ignore"):
         t = float(approach @ p) / (rays @ approach)
     hit = rays * t[..., None] - p
@@ -662,12 +674,16 @@ def seal_check(st: ObjectState, row: int, col: int, approach: np.ndarray) -> Sea
     residual, normal, n = _disk_residual(st, st.samples & st.crop_mask, row, col, approach)
     if not math.isfinite(residual):
         return SealCheck(False, math.inf, math.pi, n)
+    tilt_rad = math.acos(min(abs(float(normal @ approach)), 1.0))
+    bound = params.seal_residual_per_diameter * params.cup_diameter_m
+    if residual <= bound or tilt_rad > params.seal_tilt_rad:
+        # Taking a floor off can only lower the residual: it changes no verdict
+        # here, so it is not measured (the object's own generator draws it when
+        # first needed, so the verdicts do not depend on the order of checks).
+        return SealCheck(tilt_rad <= params.seal_tilt_rad, residual, tilt_rad, n)
     floor = _seal_floor(st)
     excess = math.sqrt(max(residual * residual - floor * floor, 0.0))
-    tilt_rad = math.acos(min(abs(float(normal @ approach)), 1.0))
-    passed = (excess <= params.seal_residual_per_diameter * params.cup_diameter_m
-              and tilt_rad <= params.seal_tilt_rad)
-    return SealCheck(passed, excess, tilt_rad, n)
+    return SealCheck(excess <= bound, excess, tilt_rad, n)
 
 
 def _verified_pick(st: ObjectState, cand_pts: np.ndarray, cand_score: np.ndarray,
