@@ -109,6 +109,8 @@ def test_hold_force_is_pressure_times_area():
     assert VacuumParams(vacuum_kpa=80).hold_force_n > p.hold_force_n
     with pytest.raises(ValueError, match="vacuum_kpa"):
         VacuumParams(vacuum_kpa=120)
+    with pytest.raises(ValueError, match="VacuumParams.friction_coeff must be a positive finite number"):
+        VacuumParams(friction_coeff=0.0)
 
 
 def test_heavy_carton_far_off_centre_peels_but_holds_at_its_centre():
@@ -266,8 +268,12 @@ def test_seal_validates_its_input(o3d):
 
     with pytest.raises(ValueError, match="approach"):
         _seal(_caster(_box()), [0, 0, 0.05], approach=[0, 0, 0])
-    with pytest.raises(ValueError, match="n_ring"):
+    with pytest.raises(ValueError, match="SealParams.n_ring must be >= 6, got 3"):
         SealParams(n_ring=3)
+    with pytest.raises(TypeError, match="SealParams.n_inner must be an integer"):
+        SealParams(n_inner=1.5)
+    with pytest.raises(ValueError, match="SealParams.max_tilt_rad must be a positive finite number"):
+        SealParams(max_tilt_rad=float("nan"))
 
 
 def _scene_with_box(mass_kg: float):

@@ -227,7 +227,7 @@ class SealCheck:
     max_view_deg: float = 80.0
 
     def __post_init__(self) -> None:
-        # Not evaluate._checks.check_positive_fields: the judge imports nothing of the
+        # Not methods.base.check_fields (positive fields): the judge imports nothing of the
         # package beyond frame, io, params and pipeline (a test pins that).
         for name in ("cup_diameter_m", "max_off_surface_m", "max_gap_m",
                      "residual_per_diameter", "max_tilt_deg", "max_view_deg"):

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import check_positive_fields
+from ..methods.base import check_fields, positive
 
 __all__ = ["SealParams", "SealResult", "evaluate_seal", "ring_directions"]
 
@@ -66,23 +66,17 @@ __all__ = ["SealParams", "SealResult", "evaluate_seal", "ring_directions"]
 class SealParams:
     """Constants of the seal model (see the module docstring for their sources)."""
 
-    cup_radius_m: float = 0.0075
+    cup_radius_m: float = positive(0.0075)
     n_ring: int = 32
     n_inner: int = 9
-    max_ring_deviation_m: float = 0.001
-    max_perimeter_strain: float = 0.05
-    max_tilt_rad: float = math.radians(25.0)
-    max_inner_protrusion_m: float = 0.0025
-    standoff_m: float = 0.05
+    max_ring_deviation_m: float = positive(0.001)
+    max_perimeter_strain: float = positive(0.05)
+    max_tilt_rad: float = positive(math.radians(25.0))
+    max_inner_protrusion_m: float = positive(0.0025)
+    standoff_m: float = positive(0.05)
 
     def __post_init__(self) -> None:
-        check_positive_fields(self, ("cup_radius_m", "max_ring_deviation_m",
-                                     "max_perimeter_strain", "max_tilt_rad",
-                                     "max_inner_protrusion_m", "standoff_m"))
-        if self.n_ring < 6:
-            raise ValueError(f"n_ring must be >= 6, got {self.n_ring}")
-        if self.n_inner < 1:
-            raise ValueError(f"n_inner must be >= 1, got {self.n_inner}")
+        check_fields(self, ints={"n_ring": 6, "n_inner": 1})
 
 
 @dataclass(frozen=True, eq=False)

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import check_positive_fields
+from ..methods.base import check_fields, positive
 
 __all__ = ["GRAVITY_WORLD", "VacuumParams", "WrenchResult", "check_hold"]
 
@@ -61,16 +61,15 @@ GRAVITY_WORLD = np.array([0.0, 0.0, -1.0])
 class VacuumParams:
     """Vacuum gripper constants (see the module docstring for sources)."""
 
-    supply_pressure_bar: float = 4.5
-    vacuum_kpa: float = 60.0
-    cup_diameter_m: float = 0.015
-    safety_factor: float = 2.0
-    friction_coeff: float = 0.5
-    gravity_m_s2: float = 9.81
+    supply_pressure_bar: float = positive(4.5)
+    vacuum_kpa: float = positive(60.0)
+    cup_diameter_m: float = positive(0.015)
+    safety_factor: float = positive(2.0)
+    friction_coeff: float = positive(0.5)
+    gravity_m_s2: float = positive(9.81)
 
     def __post_init__(self) -> None:
-        check_positive_fields(self, ("supply_pressure_bar", "vacuum_kpa", "cup_diameter_m",
-                                     "safety_factor", "friction_coeff", "gravity_m_s2"))
+        check_fields(self)
         if self.vacuum_kpa >= 101.325:
             raise ValueError(f"vacuum_kpa must be below atmospheric pressure (101.3 kPa), got {self.vacuum_kpa}")
 

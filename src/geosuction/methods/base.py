@@ -10,6 +10,7 @@ reading of the depth.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,10 +23,13 @@ __all__ = [
     "Method",
     "ObjectContext",
     "SurfaceEstimate",
+    "bounded",
     "check_fields",
     "normal_spread",
+    "positive",
     "spread_estimate",
     "spread_flatness",
+    "spread_method",
     "spread_method_flatness",
 ]
 
@@ -104,28 +108,52 @@ class Method:
     kernels: tuple[str, ...] = ()
 
 
+def positive(default: float) -> Any:
+    """A dataclass field default: a positive finite number, checked by :func:`check_fields`.
+
+    Declared with the field (``radius_m: float = positive(0.01)``), so the
+    rule stands beside the default and the name is written once.
+    """
+    return field(default=default, metadata={"range": (0.0, math.inf, False)})
+
+
+def bounded(default: float, lo: float = 0.0, hi: float = math.inf) -> Any:
+    """A dataclass field default: a finite number in ``[lo, hi]``, checked by :func:`check_fields`."""
+    return field(default=default, metadata={"range": (lo, hi, True)})
+
+
+def _check_number(owner: str, f: str, v: Any, lo: float, hi: float, closed: bool) -> None:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                              np.floating)):
+        raise TypeError(f"{owner}.{f} must be a number, got {v!r}")
+    if not closed and not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{owner}.{f} must be a positive finite number, got {v!r}")
+    if closed and not (np.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{owner}.{f} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+
+
 def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None = None,
                  ints: dict | None = None, bools: tuple[str, ...] = ()) -> None:
     """Validate dataclass fields: positive finite numbers, choices, integer floors, bools.
 
-    Raises ``TypeError`` for a wrong type and ``ValueError`` for a wrong value,
-    naming the field. Numpy scalars are accepted and stored as Python numbers
-    (so ``to_dict()`` stays JSON-serialisable).
+    The fields declared with :func:`positive` or :func:`bounded` are checked
+    first, in field order, then those named here. Raises ``TypeError`` for a
+    wrong type and ``ValueError`` for a wrong value, naming the field. Numpy
+    scalars are accepted and stored as Python numbers (so ``to_dict()`` stays
+    JSON-serialisable).
     """
     import dataclasses
 
+    name = type(obj).__name__
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         if isinstance(v, np.generic):
             object.__setattr__(obj, f.name, v.item())
-    name = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        if "range" in f.metadata:
+            _check_number(name, f.name, getattr(obj, f.name), *f.metadata["range"])
     for f in positive:
-        v = getattr(obj, f)
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
-                                                                  np.floating)):
-            raise TypeError(f"{name}.{f} must be a number, got {v!r}")
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}.{f} must be a positive finite number, got {v!r}")
+        _check_number(name, f, getattr(obj, f), 0.0, math.inf, False)
     for f, allowed in (choices or {}).items():
         v = getattr(obj, f)
         if v not in allowed:
@@ -219,3 +247,26 @@ def spread_estimate(normals: np.ndarray, ok: np.ndarray, ctx: ObjectContext,
         sigma = np.where(ok, sigma, np.float32(np.inf))
     return SurfaceEstimate(normals, sigma, ok, {"normals": normals_ms,
                                                 "statistic": (time.perf_counter() - t) * 1e3})
+
+
+def spread_method(name: str, params_type: type,
+                  normals: Callable[[np.ndarray, np.ndarray, ObjectContext, Any],
+                                    tuple[np.ndarray, np.ndarray]],
+                  summary: str, kernels: tuple[str, ...] = ()) -> Method:
+    """A normal-spread method (KNN, Sobel) from its normals alone.
+
+    ``normals(points, valid, ctx, params) -> (normals (H, W, 3) float32, ok
+    (H, W) bool)``; the method's ``estimate`` times it and takes the spread
+    over the cup window (:func:`spread_estimate`), its ``flatness`` is
+    :func:`spread_method_flatness`.
+    """
+    import time
+
+    def estimate(points: np.ndarray, valid: np.ndarray, *, ctx: ObjectContext, params: Any,
+                 rng: Any = None, query: np.ndarray | None = None) -> SurfaceEstimate:
+        t = time.perf_counter()
+        n, ok = normals(points, valid, ctx, params)
+        return spread_estimate(n, ok, ctx, query, (time.perf_counter() - t) * 1e3)
+
+    estimate.__doc__ = f"{name} normals and their spread over the cup window (the raw statistic)."
+    return Method(name, params_type, estimate, spread_method_flatness, summary, kernels=kernels)

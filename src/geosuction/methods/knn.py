@@ -20,21 +20,13 @@ this sensor shows on a flat surface at this scale (measured by the pipeline).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from ..moments import local_planes, smallest_eigenvectors
-from .base import (
-    Method,
-    ObjectContext,
-    SurfaceEstimate,
-    check_fields,
-    spread_estimate,
-    spread_method_flatness,
-)
+from .base import ObjectContext, check_fields, spread_method
 
 __all__ = ["KNN_SEARCHES", "METHOD", "KnnParams", "normals_knn", "normals_pca_window"]
 
@@ -109,22 +101,19 @@ def normals_pca_window(points: np.ndarray, valid: np.ndarray, half_side_px: floa
     return normals, ok
 
 
-def estimate(points, valid, *, ctx: ObjectContext, params: KnnParams, rng=None,
-             query: np.ndarray | None = None) -> SurfaceEstimate:
-    """KNN normals and their spread over the cup window (the raw statistic)."""
-    t = time.perf_counter()
+def _normals(points: np.ndarray, valid: np.ndarray, ctx: ObjectContext,
+             params: KnnParams) -> tuple[np.ndarray, np.ndarray]:
+    """The method's normals: PCA over the metric window, or the paper's k nearest neighbours."""
     if params.neighbourhood == "metric":
         half = ctx.metric_px(params.radius_scale * ctx.cup_radius_m, min_px=1.0)
-        normals, ok = normals_pca_window(points, valid, half)
-    else:
-        normals, ok = normals_knn(points, valid, k=params.k, center=params.center,
-                                  search=params.search, window_radius_px=params.window_radius_px)
-    return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
+        return normals_pca_window(points, valid, half)
+    return normals_knn(points, valid, k=params.k, center=params.center,
+                       search=params.search, window_radius_px=params.window_radius_px)
 
 
-METHOD = Method("knn", KnnParams, estimate, spread_method_flatness,
-                "PCA normals over a metric neighbourhood; normal spread over the cup",
-                kernels=("box_planes_at", "spread_at"))
+METHOD = spread_method("knn", KnnParams, _normals,
+                       "PCA normals over a metric neighbourhood; normal spread over the cup",
+                       kernels=("box_planes_at", "spread_at"))
 
 
 #: Extra radius (pixels) of the retry disk for pixels the first disk could not certify.

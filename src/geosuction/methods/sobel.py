@@ -16,7 +16,6 @@ the cup window above the sensor's flat-surface floor.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import cv2
@@ -24,14 +23,7 @@ import numpy as np
 
 from .. import kernels
 from ..cloud import orient_to_camera
-from .base import (
-    Method,
-    ObjectContext,
-    SurfaceEstimate,
-    check_fields,
-    spread_estimate,
-    spread_method_flatness,
-)
+from .base import ObjectContext, check_fields, spread_method
 
 __all__ = ["METHOD", "SobelParams", "normals_sobel", "normals_sobel_pixel"]
 
@@ -90,21 +82,18 @@ def normals_sobel(points: np.ndarray, valid: np.ndarray, baseline_px: int
     return kernels.sobel_normals(points, valid, baseline_px)
 
 
-def estimate(points, valid, *, ctx: ObjectContext, params: SobelParams, rng=None,
-             query: np.ndarray | None = None) -> SurfaceEstimate:
-    """Sobel normals and their spread over the cup window (the raw statistic)."""
-    t = time.perf_counter()
+def _normals(points: np.ndarray, valid: np.ndarray, ctx: ObjectContext,
+             params: SobelParams) -> tuple[np.ndarray, np.ndarray]:
+    """The method's normals: tangents over the metric baseline, or the paper's one-pixel Sobel."""
     if params.baseline == "metric":
         b = int(round(ctx.metric_px(params.baseline_scale * ctx.cup_radius_m, min_px=1.0)))
-        normals, ok = normals_sobel(points, valid, b)
-    else:
-        normals, ok = normals_sobel_pixel(points, valid)
-    return spread_estimate(normals, ok, ctx, query, (time.perf_counter() - t) * 1e3)
+        return normals_sobel(points, valid, b)
+    return normals_sobel_pixel(points, valid)
 
 
-METHOD = Method("sobel", SobelParams, estimate, spread_method_flatness,
-                "tangents over a metric baseline; normal spread over the cup",
-                kernels=("sobel_normals", "spread_at"))
+METHOD = spread_method("sobel", SobelParams, _normals,
+                       "tangents over a metric baseline; normal spread over the cup",
+                       kernels=("sobel_normals", "spread_at"))
 
 
 def normals_sobel_pixel(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -79,6 +79,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..frame import Intrinsics
+from ..methods.base import bounded, check_fields, positive
 
 __all__ = [
     "D435_BASELINE_M",
@@ -167,34 +168,29 @@ class MaterialModel:
     """
 
     see_through: bool = True
-    hole_fraction: float = 0.49
-    front_fraction: float = 0.06
-    mixed_fraction: float = 0.06
-    rim_px_1280: float = 1.5
-    rim_hole_fraction: float = 0.49
-    rim_front_fraction: float = 0.13
-    rim_mixed_fraction: float = 0.04
-    blob_m: float = 0.005
-    front_blob_m: float = 0.002
-    specular_lobe_deg: float = 8.0
-    specular_halo_deg: float = 16.0
-    specular_hole_prob: float = 0.7
-    specular_noise_m: float = 0.002
+    hole_fraction: float = bounded(0.49, hi=1.0)
+    front_fraction: float = bounded(0.06, hi=1.0)
+    mixed_fraction: float = bounded(0.06, hi=1.0)
+    rim_px_1280: float = bounded(1.5)
+    rim_hole_fraction: float = bounded(0.49, hi=1.0)
+    rim_front_fraction: float = bounded(0.13, hi=1.0)
+    rim_mixed_fraction: float = bounded(0.04, hi=1.0)
+    blob_m: float = positive(0.005)
+    front_blob_m: float = positive(0.002)
+    specular_lobe_deg: float = bounded(8.0, hi=90.0)
+    specular_halo_deg: float = bounded(16.0, hi=90.0)
+    specular_hole_prob: float = bounded(0.7, hi=1.0)
+    specular_noise_m: float = bounded(0.002)
 
     def __post_init__(self) -> None:
+        check_fields(self, bools=("see_through",))
         for prefix in ("", "rim_"):
-            parts = [float(getattr(self, f"{prefix}{k}_fraction")) for k in ("hole", "front", "mixed")]
-            if any(not 0 <= x <= 1 for x in parts) or sum(parts) > 1 + 1e-9:
-                raise ValueError(f"{prefix}hole/front/mixed fractions must lie in [0, 1] and sum to at "
-                                 f"most 1, got {parts}")
-        if not 0 <= self.specular_hole_prob <= 1:
-            raise ValueError(f"specular_hole_prob must be in [0, 1], got {self.specular_hole_prob}")
-        if not 0 <= self.specular_lobe_deg <= self.specular_halo_deg <= 90:
-            raise ValueError("specular angles must satisfy 0 <= specular_lobe_deg <= specular_halo_deg <= 90, "
+            parts = [getattr(self, f"{prefix}{k}_fraction") for k in ("hole", "front", "mixed")]
+            if sum(parts) > 1 + 1e-9:
+                raise ValueError(f"{prefix}hole/front/mixed fractions must sum to at most 1, got {parts}")
+        if self.specular_lobe_deg > self.specular_halo_deg:
+            raise ValueError("specular angles must satisfy specular_lobe_deg <= specular_halo_deg, "
                              f"got {self.specular_lobe_deg}, {self.specular_halo_deg}")
-        if not (self.blob_m > 0 and self.front_blob_m > 0 and self.rim_px_1280 >= 0
-                and self.specular_noise_m >= 0):
-            raise ValueError("blob_m and front_blob_m must be > 0, rim_px_1280 and specular_noise_m >= 0")
 
     @classmethod
     def off(cls) -> MaterialModel:
@@ -217,21 +213,33 @@ class DepthNoiseModel:
     """
 
     name: str = "D455"
-    baseline_m: float = D455_BASELINE_M
-    subpixel_px: float = 0.08
-    correlated_fraction: float = 0.5
-    correlation_px: float = 2.0
-    depth_unit_m: float = 0.001
-    min_depth_m: float = 0.4
-    max_depth_m: float = 6.0
-    edge_jump_m: float = 0.01
-    flying_prob: float = 0.5
+    baseline_m: float = positive(D455_BASELINE_M)
+    subpixel_px: float = bounded(0.08)
+    correlated_fraction: float = bounded(0.5, hi=1.0)
+    correlation_px: float = positive(2.0)
+    depth_unit_m: float = bounded(0.001)
+    min_depth_m: float = bounded(0.4)
+    max_depth_m: float = positive(6.0)
+    edge_jump_m: float = positive(0.01)
+    flying_prob: float = bounded(0.5, hi=1.0)
     stereo_shadow: bool = True
-    grazing_start_deg: float = 75.0
-    grazing_end_deg: float = 85.0
-    dark_albedo: float = 0.08
-    dropout_fraction: float = 0.35
+    grazing_start_deg: float = bounded(75.0, hi=90.0)
+    grazing_end_deg: float = bounded(85.0, hi=90.0)
+    dark_albedo: float = bounded(0.08, hi=1.0)
+    dropout_fraction: float = bounded(0.35, hi=1.0)
     materials: MaterialModel = dataclasses.field(default_factory=MaterialModel)
+
+    def __post_init__(self) -> None:
+        check_fields(self, bools=("stereo_shadow",))
+        if not self.min_depth_m < self.max_depth_m:
+            raise ValueError(f"DepthNoiseModel.min_depth_m must be below max_depth_m, got "
+                             f"{self.min_depth_m} and {self.max_depth_m}")
+        if self.grazing_start_deg > self.grazing_end_deg:
+            raise ValueError(f"DepthNoiseModel.grazing_start_deg must be <= grazing_end_deg, got "
+                             f"{self.grazing_start_deg} and {self.grazing_end_deg}")
+        if not isinstance(self.materials, MaterialModel):
+            raise TypeError(f"DepthNoiseModel.materials must be a MaterialModel, got "
+                            f"{type(self.materials).__name__}")
 
     @classmethod
     def clean(cls) -> DepthNoiseModel:
