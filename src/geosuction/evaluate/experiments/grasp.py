@@ -29,11 +29,11 @@ from typing import Any
 
 from ..stats import rate
 from .common import (
-    method_key,
     ExperimentResult,
     Progress,
     check_common,
     intrinsics_for,
+    method_key,
     progress_counter,
     scaled,
     scoring_sets,
