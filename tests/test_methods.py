@@ -215,3 +215,41 @@ def test_exact_knn_certificate_on_a_non_planar_scene():
     # The window-only search is an approximation: somewhere on this scene it differs.
     approx, _ = normals_knn(points, valid, k=30, search="window", window_radius_px=2.0)
     assert (np.abs(np.einsum("ij,ij->i", approx[valid], ref)) < 0.999).any()
+
+
+def test_field_rules_declared_with_the_field_are_checked_in_field_order():
+    import dataclasses
+    import math
+
+    from geosuction import ScoringParams
+    from geosuction.methods.base import bounded, check_fields, positive
+
+    @dataclasses.dataclass(frozen=True)
+    class P:
+        r_m: float = positive(0.01, hi=0.1, what="(0, 100] mm")
+        f: float = bounded(0.5, hi=1.0)
+        n: int = 3
+
+        def __post_init__(self) -> None:
+            check_fields(self, ints={"n": 1})
+
+    assert P().r_m == 0.01 and P(r_m=np.float32(0.05)).r_m == pytest.approx(0.05)
+    assert type(P(f=np.float64(0.25)).f) is float  # numpy scalars stored as Python numbers
+    for kw, exc, msg in [({"r_m": 0.0}, ValueError, "P.r_m must be a positive finite number"),
+                         ({"r_m": 0.2}, ValueError, r"P.r_m must be in \(0, 100\] mm, got 0.2"),
+                         ({"f": math.nan}, ValueError, "P.f must be finite, got nan"),
+                         ({"f": -0.5}, ValueError, r"P.f must be in \[0, 1\], got -0.5"),
+                         ({"f": True}, TypeError, "P.f must be a number, got True"),
+                         ({"r_m": 2.0, "f": 2.0}, ValueError, "P.r_m"),  # field order
+                         ({"n": 0}, ValueError, "P.n must be >= 1")]:
+        with pytest.raises(exc, match=msg):
+            P(**kw)
+    # ScoringParams keeps its messages in the user's units.
+    for kw, msg in [({"cup_diameter_m": 0.3}, "a suction cup between 2 mm and 200 mm"),
+                    ({"cup_diameter_m": -1.0}, "cup_diameter_m must be a positive finite number"),
+                    ({"max_tilt_rad": 2.0}, r"max_tilt_rad must be in \[0, 90\] degrees"),
+                    ({"step_tol_m": 0.2}, r"step_tol_m must be in \(0, 100\] mm"),
+                    ({"window_scale": 0.05}, r"window_scale must be in \[0.1, 10\]"),
+                    ({"s_min": math.inf}, "s_min must be finite")]:
+        with pytest.raises(ValueError, match=msg):
+            ScoringParams(**kw)

@@ -513,11 +513,11 @@ def test_material_model_and_scene_object_validate():
         MaterialModel(hole_fraction=0.7, front_fraction=0.4)
     with pytest.raises(ValueError, match="rim_hole/front/mixed fractions must sum to at most 1"):
         MaterialModel(rim_hole_fraction=0.6, rim_front_fraction=0.6)
-    with pytest.raises(ValueError, match=r"MaterialModel.rim_mixed_fraction must be a finite number in \[0, 1\], got -0.1"):
+    with pytest.raises(ValueError, match=r"MaterialModel.rim_mixed_fraction must be in \[0, 1\], got -0.1"):
         MaterialModel(rim_mixed_fraction=-0.1)
     with pytest.raises(ValueError, match="specular angles"):
         MaterialModel(specular_lobe_deg=20.0, specular_halo_deg=10.0)
-    with pytest.raises(ValueError, match=r"MaterialModel.specular_halo_deg must be a finite number in \[0, 90\]"):
+    with pytest.raises(ValueError, match=r"MaterialModel.specular_halo_deg must be in \[0, 90\]"):
         MaterialModel(specular_halo_deg=95.0)
     with pytest.raises(ValueError, match="MaterialModel.blob_m must be a positive finite number"):
         MaterialModel(blob_m=0.0)
@@ -534,12 +534,16 @@ def test_depth_noise_model_validates_its_fields():
     DepthNoiseModel.clean(), DepthNoiseModel.d435()  # the named models are valid
     with pytest.raises(ValueError, match="DepthNoiseModel.baseline_m must be a positive finite number"):
         DepthNoiseModel(baseline_m=0.0)
-    with pytest.raises(ValueError, match=r"DepthNoiseModel.flying_prob must be a finite number in \[0, 1\], got 1.5"):
+    with pytest.raises(ValueError, match=r"DepthNoiseModel.flying_prob must be in \[0, 1\], got 1.5"):
         DepthNoiseModel(flying_prob=1.5)
     with pytest.raises(ValueError, match="min_depth_m must be below max_depth_m"):
         DepthNoiseModel(min_depth_m=7.0)
     with pytest.raises(ValueError, match="grazing_start_deg must be <= grazing_end_deg"):
         DepthNoiseModel(grazing_start_deg=86.0)
+    with pytest.raises(ValueError, match="DepthNoiseModel.max_depth_m must be a positive finite number"):
+        DepthNoiseModel(max_depth_m=float("inf"))
+    with pytest.raises(ValueError, match="DepthNoiseModel.subpixel_px must be finite, got nan"):
+        DepthNoiseModel(subpixel_px=float("nan"))
     with pytest.raises(TypeError, match="DepthNoiseModel.subpixel_px must be a number"):
         DepthNoiseModel(subpixel_px="0.1")
     with pytest.raises(TypeError, match="materials must be a MaterialModel"):

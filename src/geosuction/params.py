@@ -22,7 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .methods import METHODS
-from .methods.base import check_fields
+from .methods.base import bounded, check_fields, positive
 
 __all__ = ["ScoringParams", "params_from_mapping", "FLATNESS_NORMS", "PRESETS", "preset",
            "APPROACH_POLICIES", "SELECTION_RULES", "SUPPORT_RULES", "VISIBILITY_MODELS"]
@@ -42,6 +42,7 @@ VISIBILITY_MODELS = ("model", "none")
 PRESETS = ("default", "paper")
 
 _DEG = math.pi / 180.0
+_RIGHT = math.pi / 2  # 90 degrees, radians
 
 
 @dataclass(frozen=True)
@@ -155,44 +156,43 @@ class ScoringParams:
         (:meth:`for_method`).
     """
 
-    cup_diameter_m: float = 0.015
-    max_tilt_rad: float = 20.0 * _DEG
-    tilt_band_rad: float = 10.0 * _DEG
+    # The numbers' rules stand with them (methods.base.positive / bounded; check_fields
+    # checks them), in the user's units where they differ from SI.
+    cup_diameter_m: float = positive(0.015, lo=0.002, hi=0.2,
+                                     what="a suction cup between 2 mm and 200 mm")
+    max_tilt_rad: float = bounded(20.0 * _DEG, hi=_RIGHT, what="[0, 90] degrees")
+    tilt_band_rad: float = positive(10.0 * _DEG, hi=_RIGHT / 2, what="(0, 45] degrees")
     approach: str = "cone"
-    cone_rad: float = 90.0 * _DEG
+    cone_rad: float = bounded(90.0 * _DEG, hi=_RIGHT, what="[0, 90] degrees")
     selection: str = "balanced"
-    balance: float = 0.9
-    s_min: float = 0.5
+    balance: float = bounded(0.9, hi=1.0)
+    s_min: float = bounded(0.5, hi=1.0)
     support: str = "cup"
-    mask_margin_px: float = 3.0
-    min_valid_fraction: float = 0.6
-    min_support_fraction: float = 0.9
-    step_tol_m: float = 0.004
+    mask_margin_px: float = bounded(3.0, hi=50.0, what="[0, 50] pixels")
+    min_valid_fraction: float = bounded(0.6, hi=1.0)
+    min_support_fraction: float = bounded(0.9, hi=1.0)
+    step_tol_m: float = positive(0.004, hi=0.1, what="(0, 100] mm")
     fill_holes: bool = True
-    plane_tol_m: float = 0.0024
-    max_view_rad: float = 75.0 * _DEG
+    plane_tol_m: float = positive(0.0024, hi=0.1, what="(0, 100] mm")
+    max_view_rad: float = bounded(75.0 * _DEG, hi=_RIGHT, what="[0, 90] degrees")
     noise: str = "estimate"
-    window_scale: float = 1.0
+    window_scale: float = positive(1.0, lo=0.1, hi=10.0)
     flatness_norm: str = "absolute"
     n_candidates: int = 5
     min_object_pixels: int = 50
     visibility: str = "model"
-    gap_bridge_m: float = 0.0015
-    max_unmeasured_fraction: float = 0.05
-    max_see_through_fraction: float = 0.5
+    gap_bridge_m: float = positive(0.0015, hi=0.05, what="(0, 50] mm")
+    max_unmeasured_fraction: float = positive(0.05, hi=1.0)
+    max_see_through_fraction: float = positive(0.5, hi=1.0)
     verify: str = "seal"
     verify_attempts: int = 8
-    seal_residual_per_diameter: float = 0.1
-    seal_tilt_rad: float = 30.0 * _DEG
+    seal_residual_per_diameter: float = positive(0.1, hi=1.0)
+    seal_tilt_rad: float = positive(30.0 * _DEG, hi=_RIGHT, what="(0, 90] degrees")
     method_params: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_fields(
             self,
-            positive=("cup_diameter_m", "tilt_band_rad", "window_scale", "step_tol_m",
-                      "plane_tol_m", "gap_bridge_m", "max_unmeasured_fraction",
-                      "max_see_through_fraction", "seal_residual_per_diameter",
-                      "seal_tilt_rad"),
             choices={"approach": APPROACH_POLICIES, "selection": SELECTION_RULES,
                      "support": SUPPORT_RULES, "noise": ("estimate", "none"),
                      "visibility": VISIBILITY_MODELS, "verify": ("seal", "none"),
@@ -200,39 +200,6 @@ class ScoringParams:
             ints={"n_candidates": 1, "min_object_pixels": 3, "verify_attempts": 0},
             bools=("fill_holes",),
         )
-        for name in ("max_tilt_rad", "cone_rad", "max_view_rad", "s_min", "balance",
-                     "mask_margin_px",
-                     "min_valid_fraction", "min_support_fraction"):
-            v = getattr(self, name)
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
-                                                                      np.floating)):
-                raise TypeError(f"ScoringParams.{name} must be a number, got {v!r}")
-            if not math.isfinite(v):
-                raise ValueError(f"ScoringParams.{name} must be finite, got {v!r}")
-        bounds = {
-            "cup_diameter_m": (0.002, 0.2, "a suction cup between 2 mm and 200 mm"),
-            "max_tilt_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
-            "tilt_band_rad": (0.0, math.pi / 4, "(0, 45] degrees"),
-            "cone_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
-            "max_view_rad": (0.0, math.pi / 2, "[0, 90] degrees"),
-            "s_min": (0.0, 1.0, "[0, 1]"),
-            "balance": (0.0, 1.0, "[0, 1]"),
-            "mask_margin_px": (0.0, 50.0, "[0, 50] pixels"),
-            "min_valid_fraction": (0.0, 1.0, "[0, 1]"),
-            "min_support_fraction": (0.0, 1.0, "[0, 1]"),
-            "window_scale": (0.1, 10.0, "[0.1, 10]"),
-            "step_tol_m": (0.0, 0.1, "(0, 100] mm"),
-            "plane_tol_m": (0.0, 0.1, "(0, 100] mm"),
-            "gap_bridge_m": (0.0, 0.05, "(0, 50] mm"),
-            "max_unmeasured_fraction": (0.0, 1.0, "(0, 1]"),
-            "max_see_through_fraction": (0.0, 1.0, "(0, 1]"),
-            "seal_residual_per_diameter": (0.0, 1.0, "(0, 1]"),
-            "seal_tilt_rad": (0.0, math.pi / 2, "(0, 90] degrees"),
-        }
-        for name, (lo, hi, what) in bounds.items():
-            v = getattr(self, name)
-            if not lo <= v <= hi:
-                raise ValueError(f"ScoringParams.{name} must be in {what}, got {v!r}")
         if self.verify_attempts > 100:
             raise ValueError(f"ScoringParams.verify_attempts must be <= 100, got "
                              f"{self.verify_attempts}")

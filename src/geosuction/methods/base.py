@@ -108,28 +108,38 @@ class Method:
     kernels: tuple[str, ...] = ()
 
 
-def positive(default: float) -> Any:
-    """A dataclass field default: a positive finite number, checked by :func:`check_fields`.
+def positive(default: float, *, lo: float = 0.0, hi: float = math.inf,
+             what: str | None = None) -> Any:
+    """A dataclass field default: a positive finite number (and in ``[lo, hi]``).
 
     Declared with the field (``radius_m: float = positive(0.01)``), so the
-    rule stands beside the default and the name is written once.
+    rule stands beside the default and the name is written once;
+    :func:`check_fields` checks it. ``what`` says the range in the user's
+    units for the message (default ``"(0, hi]"``, or ``"[lo, hi]"``).
     """
-    return field(default=default, metadata={"range": (0.0, math.inf, False)})
+    if what is None:
+        what = f"(0, {hi:g}]" if lo == 0 else f"[{lo:g}, {hi:g}]"
+    return field(default=default, metadata={"range": (lo, hi, True, what)})
 
 
-def bounded(default: float, lo: float = 0.0, hi: float = math.inf) -> Any:
+def bounded(default: float, lo: float = 0.0, hi: float = math.inf,
+            what: str | None = None) -> Any:
     """A dataclass field default: a finite number in ``[lo, hi]``, checked by :func:`check_fields`."""
-    return field(default=default, metadata={"range": (lo, hi, True)})
+    what = f"[{lo:g}, {hi:g}]" if what is None else what
+    return field(default=default, metadata={"range": (lo, hi, False, what)})
 
 
-def _check_number(owner: str, f: str, v: Any, lo: float, hi: float, closed: bool) -> None:
+def _check_number(owner: str, f: str, v: Any, lo: float, hi: float, positive: bool,
+                  what: str) -> None:
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
                                                               np.floating)):
         raise TypeError(f"{owner}.{f} must be a number, got {v!r}")
-    if not closed and not (np.isfinite(v) and v > 0):
+    if positive and not (np.isfinite(v) and v > 0):
         raise ValueError(f"{owner}.{f} must be a positive finite number, got {v!r}")
-    if closed and not (np.isfinite(v) and lo <= v <= hi):
-        raise ValueError(f"{owner}.{f} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+    if not np.isfinite(v):
+        raise ValueError(f"{owner}.{f} must be finite, got {v!r}")
+    if not lo <= v <= hi:
+        raise ValueError(f"{owner}.{f} must be in {what}, got {v!r}")
 
 
 def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None = None,
@@ -145,15 +155,16 @@ def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None 
     import dataclasses
 
     name = type(obj).__name__
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
+    declared = dataclasses.fields(obj)
+    for fld in declared:
+        v = getattr(obj, fld.name)
         if isinstance(v, np.generic):
-            object.__setattr__(obj, f.name, v.item())
-    for f in dataclasses.fields(obj):
-        if "range" in f.metadata:
-            _check_number(name, f.name, getattr(obj, f.name), *f.metadata["range"])
+            object.__setattr__(obj, fld.name, v.item())
+    for fld in declared:
+        if "range" in fld.metadata:
+            _check_number(name, fld.name, getattr(obj, fld.name), *fld.metadata["range"])
     for f in positive:
-        _check_number(name, f, getattr(obj, f), 0.0, math.inf, False)
+        _check_number(name, f, getattr(obj, f), 0.0, math.inf, True, "")
     for f, allowed in (choices or {}).items():
         v = getattr(obj, f)
         if v not in allowed:
