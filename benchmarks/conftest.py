@@ -1,9 +1,12 @@
 """Benchmark plumbing: machine/library record, result registry, end-of-run table.
 
 Every benchmark calls :func:`record` after it ran; the terminal summary prints
-the end-to-end medians, every target of issue 11 with its measured value and
-verdict, and the peer / baseline ratios, and the
-same summary is stored in the ``--benchmark-json`` file under ``"geosuction"``.
+the issue-20 goal table (:func:`issue20_rows`: every row of that issue's table
+with value, goal, verdict and the same-run peer), the end-to-end medians,
+every target of issue 11 with its measured value and verdict, and the peer /
+baseline ratios. The same summary, and the issue-20 rows as data
+(``"issue20"``), are stored in the ``--benchmark-json`` file under
+``"geosuction"``.
 """
 
 from __future__ import annotations
@@ -32,6 +35,19 @@ TARGETS = {
 }
 #: The synthetic frame the 12 MP time targets are judged on.
 TARGET_12MP_OBJECTS = 8
+
+#: The goal column of issue 20's table (ratios are peers in the same run; ms / s absolute).
+ISSUE20 = {
+    "cli_over_numpy": 1.0,  # whole process, default backend / numpy backend, at most
+    "cli_over_floor": 2.0,  # whole process / `python -c "import numpy, scipy, cv2, click"`
+    "first_over_second": 1.5,  # first score_frame of a process / the later ones, at most
+    "compile_s": 5.0,  # first run after install: compile, at most (or none)
+    "reference_ratio": {"sobel": 30.0, "knn": 10.0, "ransac": 30.0},  # paper-style / ours
+    "frame_ratio": {"sobel": 100.0, "knn": 20.0, "ransac": 45.0},  # 12-object frame
+    "frame_ms": {"sobel": 15.0, "knn": 60.0, "ransac": 200.0},  # the same, absolute
+    "12mp_s": {"sobel": 0.5, "knn": 5.0, "ransac": 5.0},  # 12 MP, 8 boxes
+    "workers_vs_control": 0.95,  # (2-worker speed-up) / (GIL-free control's), at least
+}
 
 def _library_versions() -> dict:
     out = {"python": sys.version.split()[0]}
@@ -85,6 +101,7 @@ def pytest_benchmark_update_machine_info(config, machine_info):
 
 def pytest_benchmark_update_json(config, benchmarks, output_json):
     output_json["geosuction"] = {"results": RESULTS, "notes": NOTES, "targets": TARGETS,
+                                 "issue20": issue20_rows(), "issue20_goals": ISSUE20,
                                  "summary": summary_lines(),
                                  "load_average_at_end": os.getloadavg()}
 
@@ -115,6 +132,174 @@ def _cell(name: str) -> str:
 METHODS = ("sobel", "knn", "ransac")
 
 
+def _verdict(value, limit, at_least=False) -> str:
+    if value is None:
+        return "not measured"
+    ok = value >= limit if at_least else value <= limit
+    if ok:
+        return "MET"
+    return f"MISSED by {limit / value:.2f}x" if at_least else f"MISSED by {value / limit:.2f}x"
+
+
+def _num(x, unit) -> str:
+    if x is None:
+        return "-"
+    if unit == "s":
+        return f"{x:.2f} s"
+    if unit == "x":
+        return f"{x:.2f}x"
+    return f"{x:.1f} ms" if abs(x) < 100 else f"{x:.0f} ms"
+
+
+def issue20_rows() -> list[dict]:
+    """Every row of issue 20's table: measured value, goal, verdict, peer in the same run.
+
+    Each entry: ``row`` (the issue's measure), ``measure`` (what was timed), ``value``
+    and ``unit``, ``goal`` (text), ``limit`` and ``at_least``, ``verdict`` ("MET",
+    "MISSED by N x", "not measured") and ``peer`` (the same-run figure a ratio is
+    taken against, text). Values are medians; None when not run or timings disabled.
+    """
+    g = ISSUE20
+    rows: list[dict] = []
+
+    def add(row, measure, value, unit, limit, at_least=False, peer="", goal=None, shown=None):
+        if unit == "":  # a yes/no row
+            verdict = "not measured" if value is None else ("MET" if value else "MISSED")
+            shown = shown or ("-" if value is None else ("yes" if value else "no"))
+        else:
+            verdict = _verdict(value, limit, at_least)
+        rows.append({"row": row, "measure": measure, "value": value, "unit": unit,
+                     "limit": limit, "at_least": at_least,
+                     "goal": goal or f"{'>=' if at_least else '<='} {_num(limit, unit)}",
+                     "verdict": verdict, "peer": peer,
+                     "shown": shown or _num(value, unit)})
+
+    # 1. the whole process
+    row = "1. whole-process `geosuction score m2t2_real_00.npz --json`"
+    warm = {m: _get(f"oneshot/cli/warm/{m}") for m in ("auto", "numpy", "numba")}
+    floor = _get("oneshot/import_floor")
+    add(row, "warm cache, default (auto) / numpy backend", _ratio(warm["auto"], warm["numpy"]),
+        "x", g["cli_over_numpy"], goal="<= 1.00x (never slower)",
+        peer=f"auto {_num(warm['auto'], 'ms')}, numpy {_num(warm['numpy'], 'ms')}")
+    cold = _get("oneshot/cli/cold/auto")
+    add(row, "empty numba cache, default / numpy backend (warm)", _ratio(cold, warm["numpy"]),
+        "x", g["cli_over_numpy"], goal="<= 1.00x (never slower)",
+        peer=f"auto cold {_num(cold, 'ms')}, numpy {_num(warm['numpy'], 'ms')}")
+    frames = {k: v for k, v in RESULTS.items() if k.startswith("oneshot/cli/frame/")}
+    if frames:
+        worst_k, worst = max(frames.items(), key=lambda kv: kv[1]["ratio"])
+        timed = worst.get("median_ms") is not None
+        add(row, f"every real frame ({len(frames)}), worst default / numpy",
+            worst["ratio"] if timed else None, "x", g["cli_over_numpy"],
+            goal="<= 1.00x (never slower)",
+            peer=(f"{worst_k.split('/')[-1]}: auto {_num(worst['auto_ms'], 'ms')}, numpy "
+                  f"{_num(worst['numpy_ms'], 'ms')}; {sum(v['ratio'] > 1 for v in frames.values())}"
+                  f" of {len(frames)} above 1.00x") if timed else "")
+    else:
+        add(row, "every real frame, worst default / numpy", None, "x", g["cli_over_numpy"])
+    add(row, "warm cache, default / the import floor", _ratio(warm["auto"], floor), "x",
+        g["cli_over_floor"], peer=f"floor `import numpy, scipy, cv2, click` {_num(floor, 'ms')}")
+
+    # 2. the first call in a process
+    row = "2. first `score_frame` in a fresh process"
+    for method in ("sobel", "ransac"):
+        for mode in ("auto", "numba"):
+            v = RESULTS.get(f"oneshot/first_call/{method}/{mode}") or {}
+            timed = v.get("median_ms") is not None
+            add(row, f"{method}, {mode}{' (default)' if mode == 'auto' else ''}: first / later",
+                v.get("ratio") if timed else None, "x", g["first_over_second"],
+                peer=(f"first {_num(v['first_ms'], 'ms')}, later {_num(v['later_ms'], 'ms')}, "
+                      f"stage {v.get('kernels_stage_ms')}") if timed else "")
+    for mode in ("auto", "numba"):
+        p = RESULTS.get(f"oneshot/profile/{mode}")
+        named = None if p is None else float(bool(p.get("stages")))
+        add(row, f"`--profile` names the loading as its own stage ({mode})", named, "",
+            1.0, at_least=True, goal="a kernels[...] stage",
+            peer="" if p is None else ", ".join(f"{s_}={ms:.0f} ms" for s_, ms in
+                                                 zip(p["stages"], p["loading_ms"])) or
+            "no kernels stage in the line")
+
+    # 3. the first run after install
+    row = "3. first run after install: compile"
+    c = RESULTS.get("oneshot/cli/cold/auto") or {}
+    compiled = c.get("compiled")
+    extra = None
+    if cold is not None and warm["auto"] is not None:
+        extra = (cold - warm["auto"]) / 1e3
+    none = compiled is not None and not compiled
+    add(row, "default command, empty cache: compile (extra over warm)", 0.0 if none else extra,
+        "s", g["compile_s"], goal="<= 5 s, or none", shown="none" if none else None,
+        peer=("" if compiled is None else
+              ("compiled none" if none else f"compiled {', '.join(compiled)}")
+              + ("" if extra is None else f"; cold - warm = {extra:+.2f} s")))
+    comp = RESULTS.get("kernels/compile") or {}
+    add(row, "every kernel (GEOSUCTION_KERNELS=numba, a frame over the break-even)",
+        comp.get("compile_s"), "s", g["compile_s"], goal="<= 5 s, or none",
+        peer=("" if not comp else f"later processes load them in "
+              f"{comp.get('cached_load_s', float('nan')):.2f} s (numba {comp.get('numba')})"))
+    cn = _get("oneshot/cli/cold/numba")
+    add(row, "`score --json`, GEOSUCTION_KERNELS=numba, empty cache: cold - warm",
+        None if cn is None or warm["numba"] is None else (cn - warm["numba"]) / 1e3, "s",
+        g["compile_s"], goal="<= 5 s, or none",
+        peer=f"cold {_num(cn, 'ms')}, warm {_num(warm['numba'], 'ms')}")
+
+    # 4. one real object against the authors' scorers
+    row = "4. one real object (m2t2_real_00 object 1) end to end vs the paper-style scorer"
+    for m in METHODS:
+        base, ours = _get(f"e2e/reference/{m}/paper_style"), _get(f"e2e/reference/{m}/ours")
+        px = (RESULTS.get(f"e2e/reference/{m}/ours") or {}).get("mask_px")
+        add(row, f"{m}: paper-style / geosuction" + (f" ({px} px)" if px else ""),
+            _ratio(base, ours), "x",
+            g["reference_ratio"][m], at_least=True,
+            peer=f"paper-style {_num(base, 'ms')}, geosuction {_num(ours, 'ms')}")
+
+    # 5. the whole 12-object frame against the authors' scorers
+    row = "5. whole 12-object m2t2_real_00 end to end vs the paper-style scorer"
+    for m in METHODS:
+        base = _get(f"e2e/real/{m}/m2t2_real_00/paper_style")
+        ours = _get(f"e2e/real/{m}/m2t2_real_00")
+        add(row, f"{m}: paper-style / geosuction (default workers)", _ratio(base, ours), "x",
+            g["frame_ratio"][m], at_least=True,
+            peer=f"paper-style {_num(base, 'ms')}, geosuction {_num(ours, 'ms')}")
+        add(row, f"{m}: geosuction, absolute", ours, "ms", g["frame_ms"][m],
+            peer=f"workers=1 {_num(_get(f'e2e/real/{m}/m2t2_real_00/workers1'), 'ms')}")
+
+    # 6. 12 MP
+    row = (f"6. 12 MP frame ({TARGET_12MP_OBJECTS} boxes), read + score end to end: "
+           "Sobel < 0.5 s, every method < 5 s")
+    for m in METHODS:
+        key = f"e2e/synthetic/{m}/4000x3000/{TARGET_12MP_OBJECTS}obj"
+        px = (RESULTS.get(key) or {}).get("mask_px")
+        sec = None if _get(key) is None else _get(key) / 1e3
+        add(row, m + (f" ({px} px)" if px else ""), sec, "s", g["12mp_s"][m],
+            peer=f"fastest round {_num(_get(key, 'min_ms'), 'ms')}")
+
+    # 7. workers
+    row = "7. workers=2 / workers=1 on the 8-box 720p frame vs the GIL-free control"
+    for m in METHODS:
+        w = RESULTS.get(f"workers/{m}") or {}
+        sp, ctl = w.get("speedup"), w.get("control_speedup")
+        add(row, f"{m}: speed-up / control's speed-up", _ratio(sp, ctl), "x",
+            g["workers_vs_control"], at_least=True, goal=">= 0.95x (within 5 %)",
+            peer="" if sp is None else (f"speed-up {sp:.2f}x, control {ctl:.2f}x, CPU/wall "
+                                        f"{w['cpu_over_wall_workers2']:.2f}, identical "
+                                        f"{w['identical']}"))
+    return rows
+
+
+def issue20_lines() -> list[str]:
+    """The issue-20 goal table as printed at the end of the run."""
+    out = ["Issue 20 goal table (medians of this run; peers measured in the same run):"]
+    row = None
+    for r in issue20_rows():
+        if r["row"] != row:
+            row = r["row"]
+            out.append(f"  {row}")
+        out.append(f"    {r['measure']:68s} {r['shown']:>9s}  goal {r['goal']:26s} "
+                   f"{r['verdict']:16s}" + (f"  [{r['peer']}]" if r["peer"] else ""))
+    return out
+
+
 def summary_lines() -> list[str]:
     lines: list[str] = []
     if not RESULTS:
@@ -124,6 +309,8 @@ def summary_lines() -> list[str]:
     load = os.getloadavg()
     lines.append(f"load average at start {_LOAD_AT_START and [round(x, 2) for x in _LOAD_AT_START]}"
                  f", now {[round(x, 2) for x in load]} on {os.cpu_count()} logical CPUs")
+    lines.append("")
+    lines.extend(issue20_lines())
     lines.append("")
     lines.append("End to end on the real frames: read_frame + score_frame (support plane "
                  "estimated, default workers), median (fastest) ms:")

@@ -6,7 +6,7 @@ Usage::
 
 Reads the file written by ``pytest benchmarks/ --benchmark-json=BENCHMARK.json``
 and draws time versus masked pixels per method (log-log, with the fitted
-linear model), then prints the machine record, the per-frame medians and
+linear model), then prints the issue-20 goal table, the machine record and
 the summary in Markdown for ``docs/performance.md``. Needs matplotlib.
 """
 
@@ -121,6 +121,23 @@ def markdown(data: dict) -> str:
     return "\n".join(lines)
 
 
+def issue20_markdown(data: dict) -> str:
+    """The issue-20 goal table of the run as Markdown (from ``"geosuction"`` -> ``"issue20"``)."""
+    rows = data["geosuction"].get("issue20")
+    if not rows:
+        return "(no issue-20 rows in this JSON: written before benchmarks/conftest.py had them)"
+    out = ["| goal (issue 20) | measured | value | goal | verdict | peer, same run |",
+           "|---|---|---|---|---|---|"]
+    last = None
+    for r in rows:
+        head = r["row"] if r["row"] != last else ""
+        last = r["row"]
+        verdict = r["verdict"] if r["verdict"] == "MET" else f"**{r['verdict']}**"
+        out.append(f"| {head} | {r['measure']} | {r['shown']} | {r['goal']} | {verdict} | "
+                   f"{r['peer']} |")
+    return "\n".join(out)
+
+
 def main(argv: list[str]) -> int:
     if len(argv) < 2:
         print(__doc__)
@@ -129,6 +146,8 @@ def main(argv: list[str]) -> int:
     out = Path(argv[2]) if len(argv) > 2 else Path("docs/figures/performance/scaling.png")
     data = load(src)
     plot(data, out)
+    print(issue20_markdown(data))
+    print()
     print(markdown(data))
     return 0
 

@@ -207,6 +207,45 @@ def test_reference_object_e2e(benchmark, reference_one, method, impl):
     record(f"e2e/reference/{method}/paper_style", benchmark)
 
 
+#: The whole-frame paper-style rounds: its RANSAC is a per-point Python loop, ~10-20 s on
+#: the 92k px of m2t2_real_00 here, so one round after no warm-up.
+ROUNDS_PAPER_FRAME = {"sobel": (3, 1), "knn": (3, 1), "ransac": (1, 0)}
+#: With --benchmark-disable (CI smoke) the whole-frame paper-style scorer runs this many
+#: objects only: the code path without the minute of RANSAC loops.
+SMOKE_PAPER_OBJECTS = 1
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_real00_paper_style_e2e(benchmark, request, method):
+    """The whole 12-object ``m2t2_real_00`` scored the paper-style way, end to end.
+
+    One read (``rgb=False``, as ours), one support-plane estimate for the frame, then
+    :func:`paper_style.score_object_paper_style` per mask in a loop: what a user of
+    the authors' scorers pays for the frame that ``e2e/real/<method>/m2t2_real_00``
+    times for geosuction (the issue-20 row "whole 12-object real 720p frame").
+    """
+    path = [p for p in realdata_files() if p.name == REFERENCE_FRAME]
+    if not path:
+        pytest.skip(REALDATA_REASON)
+    params = preset("paper")
+    limit = SMOKE_PAPER_OBJECTS if _disabled(request.config) else None
+    picks: list = []
+    n_masks: list = []
+
+    def paper():
+        frame = gs.read_frame(path[0], rgb=False)
+        a, _, _ = estimate_approach(frame, exclude=frame.masks, rng=0)
+        picks[:] = [score_object_paper_style(frame, m, method, params, a, rng=0)[0]
+                    for m in frame.masks[:limit]]
+        n_masks[:] = [len(frame.masks)]
+
+    rounds, warmup = ROUNDS_PAPER_FRAME[method]
+    benchmark.pedantic(paper, rounds=rounds, warmup_rounds=warmup, iterations=1)
+    assert len(picks) == min(limit or n_masks[0], n_masks[0]) > 0
+    record(f"e2e/real/{method}/m2t2_real_00/paper_style", benchmark, n_objects=len(picks),
+           frame_objects=n_masks[0])
+
+
 # -- the CLI as a whole process -----------------------------------------------------------
 
 def _process(args):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -76,11 +77,18 @@ def test_cli_cold_cache(benchmark, request, tmp_path, mode):
     if mode == "numba" and _disabled(request.config):
         pytest.skip("a cold compile takes 10-60 s: timed runs only")
     path = _reference()
-    dirs = iter(tmp_path / f"cache{i}" for i in range(100))
+    dirs = [tmp_path / f"cache{i}" for i in range(100)]
+    used = iter(dirs)
     rounds = 1 if mode == "numba" else 3
-    benchmark.pedantic(lambda: _score_process(path, _env(mode, next(dirs))), rounds=rounds,
+    benchmark.pedantic(lambda: _score_process(path, _env(mode, next(used))), rounds=rounds,
                        warmup_rounds=0, iterations=1)
-    record(f"oneshot/cli/cold/{mode}", benchmark)
+    # What the first run left in its empty cache: numba's index/data files of every kernel it
+    # compiled (none: the run compiled nothing).
+    written = sorted({f.name.split(".")[1].rsplit("-", 1)[0]
+                      for f in dirs[0].rglob("*.nbi")}) if dirs[0].exists() else []
+    record(f"oneshot/cli/cold/{mode}", benchmark, compiled=written,
+           cache_files=sum(1 for f in dirs[0].rglob("*") if f.is_file())
+           if dirs[0].exists() else 0)
 
 
 def test_cli_every_real_frame(request):
@@ -143,6 +151,29 @@ def test_first_call_in_a_process(request, mode, method):
            ratio=first / later, kernels_stage_ms=kernels_ms)
     RESULTS[f"oneshot/first_call/{method}/{mode}"]["median_ms"] = (
         None if _disabled(request.config) else first)
+
+
+_STAGE = re.compile(r"\b(kernels\[\w+\])=([0-9.]+)ms")
+
+
+@pytest.mark.parametrize("mode", ["auto", "numba"])
+def test_profile_names_loading(mode):
+    """``geosuction score m2t2_real_00.npz --profile``: the kernel loading as its own stage.
+
+    Issue 20 wants ``--profile`` to name loading as a stage rather than book it to
+    another: the stage line (stderr) is parsed for ``kernels[<backend>]=<ms>ms``, with
+    the default (``auto``) and with ``numba`` (where something is loaded). Recorded, not
+    asserted: the summary gives the verdict.
+    """
+    path = _reference()
+    out = subprocess.run([sys.executable, "-m", "geosuction", "score", str(path), "--json",
+                          "--profile"], capture_output=True, text=True, env=_env(mode),
+                         timeout=900, check=False)
+    assert out.returncode in (0, 1, 3), out.stderr[-2000:]
+    found = _STAGE.findall(out.stderr)
+    record(f"oneshot/profile/{mode}", None, stages=[name for name, _ in found],
+           loading_ms=[float(ms) for _, ms in found],
+           profile_line=next((ln for ln in out.stderr.splitlines() if "total=" in ln), None))
 
 
 def test_import_floor(benchmark):
