@@ -165,3 +165,42 @@ def test_segmentation_of_non_finite_window_means_warns_nothing():
     for start in (2623, 7399):
         report = fuzz.run(1, ["sobel"], seed=3, start=start)
         assert report.frames == 1 and report.failures == [], report.failures
+
+
+def test_a_thin_box_on_a_floor_strewn_with_flat_things_is_found():
+    # Seven flat things 3-8 mm thick cover much of the floor, and a 12 mm box lies among them.
+    # RANSAC's 1 cm band holds them all: its residuals made the floor's "noise" millimetres and
+    # its threshold too high for the box. The floor refitted on its own peak, with its noise
+    # from the heights below the peak (nothing lies below the floor), finds the box.
+    centres = [(-0.15, -0.1), (-0.05, -0.1), (0.05, -0.1), (0.15, -0.1), (-0.15, 0.1),
+               (-0.05, 0.1), (0.15, 0.1)]
+    prims = [Plane((0, 0, -1.0), 0.7)]
+    for i, (x, y) in enumerate(centres):
+        t = 0.003 + 0.0008 * i
+        prims.append(Box((x, y, 0.7 - t / 2), (0.09, 0.08, t)))
+    prims.append(Box((0.06, 0.09, 0.694), (0.06, 0.05, 0.012)))
+    frame = make_frame(prims, K, object_ids=[len(prims) - 1], noise_m=0.0003, rng=1)
+    _, ids = render(prims, K)
+    points, valid = depth_to_points(frame.depth_m, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.offset_m - 0.7) < 5e-4  # the floor, not the layer
+    box = frame.masks[0]
+    assert max((m & box).sum() / (m | box).sum() for m in masks) > 0.8
+    assert not (masks.any(axis=0) & (ids == 0)).any()  # nothing of the floor itself
+
+
+def test_a_surface_seen_edge_on_is_not_an_object():
+    # A plate tilted 75 degrees: seen from above its face is at 75 degrees to the line of
+    # sight, like the veil of flying pixels between a robot finger and the table. A box
+    # beside it is kept; with the limit at 89 degrees the plate comes back.
+    tilt = rotation_matrix((1, 0, 0), np.radians(75))
+    prims = [Plane((0, 0, -1.0), 0.7), Box((-0.07, 0.0, 0.66), (0.06, 0.06, 0.08)),
+             Box((0.07, 0.0, 0.67), (0.06, 0.06, 0.004), tilt)]
+    frame = make_frame(prims, K, noise_m=0.0003, rng=5)
+    points, valid = depth_to_points(frame.depth_m, K)
+    box, plate = frame.masks
+    masks, _ = segment_objects(points, valid, rng=0)
+    assert masks.shape[0] == 1 and (masks[0] & box).sum() / (masks[0] | box).sum() > 0.9
+    masks, _ = segment_objects(points, valid, rng=0, veil_deg=89.0)
+    assert masks.shape[0] == 2
+    assert max((m & plate).sum() / (m | plate).sum() for m in masks) > 0.8

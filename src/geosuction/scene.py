@@ -189,7 +189,7 @@ def segment_objects(
     min_area_px: int = 40, jump_m: float = 0.006, jump_slope: float = 3.0,
     jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
     wall_min_fraction: float = 0.04, fill_px: int = 1, max_background_fraction: float = 0.3,
-    stand_m: float = 0.035, keep_cut_off: bool = False,
+    stand_m: float = 0.035, keep_cut_off: bool = False, veil_deg: float = 60.0,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
     """Instance masks without a model: the objects that stand on the support.
@@ -198,7 +198,9 @@ def segment_objects(
 
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
     2. **The support**: of up to four dominant planes, the one with least of the scene behind it
-       (floor, table, belt; not a heap's top), its noise ``sigma(z) = c z**2`` from its inliers;
+       (floor, table, belt; not a heap's top), refitted on its own peak (RANSAC with a 2 mm
+       tolerance, then least squares within 2 sigma of the peak), its noise
+       ``sigma(z) = c z**2`` from the heights below the peak (nothing lies below a floor);
        then up to ``max_walls`` walls: planes steeper than 45 degrees to the floor, of at least
        ``wall_min_fraction`` of the pixels, reaching the edge of the region looked at. Pixels within
        ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind one, are support.
@@ -211,7 +213,9 @@ def segment_objects(
     4. **Objects**: connected components of what is left, of at least ``min_area_m2`` (metric
        area) and ``min_area_px``, rising above the support by more than its noise, with their
        centroid over the floor's extent seen from above (not the far background beyond a table's
-       edge), their foot on the floor (or resting on such an object: a heap), and not cut off
+       edge), not seen edge-on (a median surface angle to the line of sight above
+       ``veil_deg``, or 10 degrees steeper than the floor there: a veil of flying pixels),
+       their foot on the floor (or resting on such an object: a heap), and not cut off
        by the edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest
        object within 2 px.
 
@@ -239,6 +243,9 @@ def segment_objects(
         Stands on the floor: the lowest 2 % within this height of it (or seen touching it).
     keep_cut_off : bool
         Keep components touching the edge of the region looked at.
+    veil_deg : float
+        Degrees: a component whose surface is seen at a larger median angle to the line of
+        sight (and 10 degrees steeper than the floor there) is no object.
     rng : seed or Generator
 
     Returns
@@ -252,7 +259,9 @@ def segment_objects(
     pts, ok = _close_gaps(points, look, fill_px)
     if not ok.any():
         return np.zeros((0, *ok.shape), dtype=bool), plane
-    plane = _find_floor(pts, ok, rng) if plane is None else plane
+    if plane is None:
+        plane = _find_floor(pts, ok, rng)
+        plane = None if plane is None else _refine_floor(pts, ok, plane, rng)
     if plane is None:
         return _unsupported_objects(pts, ok, jump_m, jump_slope, jump_rel, min_area_m2,
                                     min_area_px, max_background_fraction), None
@@ -261,7 +270,7 @@ def segment_objects(
     labels, keep = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel, crease_deg,
                            min_area_m2, min_area_px)
     return _objects(labels, keep, pts, look, plane, height, thr, above, support, stand_m,
-                    keep_cut_off), plane
+                    keep_cut_off, veil_deg), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -290,7 +299,9 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
     """
     z = points[..., 2]
     height = (points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m))
-    sigma = _plane_sigma(height, z, ok)
+    offset, c = _floor_peak(height, z, ok)
+    height -= np.float32(offset)
+    sigma = np.float32(c)
     thr = np.maximum(np.float32(min_height_m), np.float32(noise_k) * sigma * z * z)
     above = ok & (height > thr)
     support = ok & ~above
@@ -336,14 +347,16 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 
 def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.ndarray,
              plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
-             support: np.ndarray, stand_m: float, keep_cut_off: bool) -> np.ndarray:
+             support: np.ndarray, stand_m: float, keep_cut_off: bool,
+             veil_deg: float = 60.0) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
     grown back into the cut pixels, largest first."""
-    floor = _support_region(support & (np.abs(height) <= thr))
+    floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
+    f_px = _focal_px(points, look)
     candidates, standing = [], []
     boxes = ndimage.find_objects(labels)
     edge = _edge_band(look, 2)
@@ -353,7 +366,10 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
         hk = height[sl][m]
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
             continue  # a patch of the support, not something standing on it
-        if hull is not None and not _over_support(points[sl][m].mean(axis=0), plane, hull):
+        centroid = points[sl][m].mean(axis=0)
+        if _view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg):
+            continue  # seen edge-on: a veil of flying pixels, not a surface
+        if hull is not None and not _over_support(centroid, plane, hull):
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
@@ -461,13 +477,73 @@ def _pixel_sigma(z: np.ndarray, ok: np.ndarray, max_jump_m: float = 0.01) -> np.
     return np.float32(1.4826 * np.median(v) / math.sqrt(6.0))
 
 
-def _plane_sigma(height: np.ndarray, z: np.ndarray, ok: np.ndarray) -> np.float32:
-    """``c`` of the support's noise ``sigma(z) = c z**2`` (robust, from its inliers)."""
-    near = ok & (np.abs(height) < 0.01)
+def _floor_peak(height: np.ndarray, z: np.ndarray, ok: np.ndarray, window_m: float = 0.01,
+                bin_m: float = 0.0005) -> tuple[float, float]:
+    """The floor's own level and noise about a plane: ``(offset_m, c)``, ``sigma(z) = c z**2``.
+
+    Of the pixels within ``window_m`` of the plane, the floor is the most common height (the
+    peak of a histogram of ``bin_m`` bins, smoothed over three). Things lying flat on the
+    floor spread the heights above the peak, nothing lies below it: the noise is the robust
+    spread (1.4826 times the median distance) of the pixels *below* the peak. With fewer
+    than 50 pixels, ``(0.0, 0.0)``.
+    """
+    near = ok & (np.abs(height) < window_m)
     if near.sum() < 50:
-        return np.float32(0.0)
-    hz = np.abs(height[near]) / np.maximum(z[near], 1e-3) ** 2
-    return np.float32(1.4826 * np.median(hz))
+        return 0.0, 0.0
+    h = height[near].astype(np.float64)
+    edges = np.arange(-window_m, window_m + bin_m, bin_m)
+    counts = np.convolve(np.histogram(h, bins=edges)[0], np.ones(3), mode="same")
+    i = int(np.argmax(counts))
+    mode = 0.5 * (edges[i] + edges[i + 1])
+    low = h < mode
+    if low.sum() < 25:
+        return mode, 0.0
+    z2 = np.maximum(z[near][low].astype(np.float64), 1e-3) ** 2
+    return mode, float(1.4826 * np.median((mode - h[low]) / z2))
+
+
+def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.random.Generator,
+                  *, search_m: float = 0.02, tight_tol_m: float = 0.002, iterations: int = 2, min_band_m: float = 0.001,
+                  max_points: int = 20000) -> Plane:
+    """The floor refitted on itself: RANSAC again with a ``tight_tol_m`` inlier distance
+    among the pixels within ``search_m`` of ``plane``, then least squares on the pixels within
+    2 sigma (at least ``min_band_m``) of its peak (:func:`_floor_peak`), ``iterations`` times.
+
+    RANSAC's 1 cm inlier band lets the plane tilt by a degree or two over a bin floor, and
+    things lying flat on it pull it up; a floor threshold of a few sigma needs the floor
+    itself, not a plane through the band.
+    """
+    step = max(1, int(np.sqrt(max(int(ok.sum()), 1) / max_points)))
+    p = points[::step, ::step]
+    good = ok[::step, ::step]
+    z = p[..., 2]
+    normal, offset = plane.normal.astype(np.float64), float(plane.offset_m)
+    h = p @ normal.astype(np.float32) + np.float32(offset)
+    tight = fit_support_plane(p[good & (np.abs(h) < search_m)], inlier_tol_m=tight_tol_m,
+                              min_inlier_fraction=0.0, rng=rng)
+    if tight is not None and abs(float(tight.normal @ normal)) > math.cos(math.radians(10)):
+        normal, offset = tight.normal, float(tight.offset_m)
+    for _ in range(iterations):
+        h = p @ normal.astype(np.float32) + np.float32(offset)
+        mode, c = _floor_peak(h, z, good)
+        band = max(2.0 * c * float(np.median(z[good]) ** 2), min_band_m)
+        near = good & (np.abs(h - np.float32(mode)) < band)
+        if near.sum() < 50:
+            break
+        q = p[near].astype(np.float64)
+        centre = q.mean(axis=0)
+        n = np.linalg.svd(q - centre, full_matrices=False)[2][2]
+        if n @ centre > 0:  # facing the camera
+            n = -n
+        normal, offset = n, float(-n @ centre)
+    if normal is plane.normal:
+        return plane
+    h = p @ normal.astype(np.float32) + np.float32(offset)
+    near = good & (np.abs(h) < 0.01)
+    return Plane(normal=normal, offset_m=offset,
+                 inlier_fraction=float(near.sum()) / max(int(good.sum()), 1),
+                 rms_m=float(np.sqrt(np.mean(h[near] ** 2))) if near.any() else 0.0,
+                 n_points=int(good.sum()))
 
 
 def _step_edges(z: np.ndarray, ok: np.ndarray, step_m: np.ndarray, f_px: float,
@@ -626,6 +702,30 @@ def _over_support(centroid: np.ndarray, plane: Plane, hull: np.ndarray,
     uv = _plane_axes(plane) @ centroid.astype(np.float64)
     d = cv2.pointPolygonTest(hull, (float(uv[0]), float(uv[1])), True)
     return bool(d >= -margin_m)
+
+
+def _veil_slope(centroid: np.ndarray, plane: Plane, veil_deg: float,
+                margin_deg: float = 10.0) -> float:
+    """The view slope (``tan``) above which a piece at ``centroid`` is a veil: ``veil_deg``, or
+    ``margin_deg`` steeper than the floor itself is seen there (an oblique view of a table
+    sees the table, and anything lying flat on it, at 60 degrees or more)."""
+    c = centroid.astype(np.float64)
+    cos = abs(float(plane.normal @ c)) / max(float(np.linalg.norm(c)), 1e-9)
+    floor_deg = math.degrees(math.acos(min(cos, 1.0)))
+    return math.tan(math.radians(min(max(veil_deg, floor_deg + margin_deg), 89.0)))
+
+
+def _view_slope(z: np.ndarray, m: np.ndarray, f_px: float) -> float:
+    """Median ``tan`` of the angle between the surface of ``m`` and the image plane, from the
+    depth gradient: ``|grad z| / (z / f_px)`` (0 for a surface facing the camera; the cut
+    threshold's ``jump_slope`` is the same measure). ``z`` (h, w) metres, ``m`` (h, w) bool."""
+    zz = np.where(m, z, np.nan).astype(np.float32)
+    if zz.shape[0] < 2 or zz.shape[1] < 2:
+        return 0.0
+    gy, gx = np.gradient(zz)
+    t = np.hypot(gx, gy)[m] * np.float32(f_px) / np.maximum(zz[m], np.float32(1e-3))
+    t = t[np.isfinite(t)]
+    return float(np.median(t)) if t.size else 0.0
 
 
 def _stacked(labels: np.ndarray, candidates: list[int], standing: list[int],
