@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from . import kernels
 from .cloud import depth_to_points
@@ -358,10 +357,9 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     f_px = _focal_px(points, look)
     candidates, standing = [], []
-    boxes = ndimage.find_objects(labels)
     edge = _edge_band(look, 2)
     for k in keep:
-        sl = boxes[k - 1]
+        sl = _label_box(labels, k)
         m = labels[sl] == k
         hk = height[sl][m]
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
@@ -413,6 +411,13 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
         return None
     least = min(b for b, _, _ in found)
     return max((f for f in found if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
+
+
+def _label_box(labels: np.ndarray, k: int) -> tuple[slice, slice]:
+    """The bounding slices of label ``k`` in ``labels`` (as ``scipy.ndimage.find_objects``
+    gives; OpenCV here, since importing scipy.ndimage costs 0.3-1 s of every command)."""
+    c, r, w, h = cv2.boundingRect((labels == k).view(np.uint8))
+    return slice(r, r + h), slice(c, c + w)
 
 
 def _masks(labels: np.ndarray, keep: list[int]) -> np.ndarray:
