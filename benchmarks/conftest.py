@@ -11,15 +11,26 @@ baseline ratios. The same summary, and the issue-20 rows as data
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import sys
 from pathlib import Path
 
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _registry import NOTES, RESULTS  # noqa: E402
+
+# A whole process is timed as an installed package runs: from its bytecode cache.
+# Some machines (this project's VM among them) set PYTHONDONTWRITEBYTECODE=1, which
+# makes every timed subprocess compile geosuction's modules from source again
+# (0.3-0.5 s a process: cProfile's `compile` under `import geosuction.cli.score`),
+# while numpy, scipy and cv2 (the import floor) load their pip-installed .pyc files.
+# The first (warm-up) round writes the cache.
+if os.environ.pop("PYTHONDONTWRITEBYTECODE", None) is not None:
+    sys.dont_write_bytecode = False
+    NOTES.append("PYTHONDONTWRITEBYTECODE was set: unset for this run, so subprocesses "
+                 "import geosuction from its bytecode cache as an installed package does")
 
 #: The targets of issue 11 (milliseconds, ratios, megabytes).
 TARGETS = {
@@ -195,6 +206,12 @@ def issue20_rows() -> list[dict]:
             peer=(f"{worst_k.split('/')[-1]}: auto {_num(worst['auto_ms'], 'ms')}, numpy "
                   f"{_num(worst['numpy_ms'], 'ms')}; {sum(v['ratio'] > 1 for v in frames.values())}"
                   f" of {len(frames)} above 1.00x") if timed else "")
+        ratios = [v["ratio"] for v in frames.values()]
+        add(row, f"every real frame ({len(frames)}), geometric mean default / numpy",
+            float(math.exp(sum(math.log(x) for x in ratios) / len(ratios))) if timed else None,
+            "x", g["cli_over_numpy"], goal="<= 1.00x (never slower)",
+            peer=(f"per frame {min(ratios):.2f}-{max(ratios):.2f}x, 3 interleaved rounds each"
+                  if timed else ""))
     else:
         add(row, "every real frame, worst default / numpy", None, "x", g["cli_over_numpy"])
     add(row, "warm cache, default / the import floor", _ratio(warm["auto"], floor), "x",
@@ -208,8 +225,10 @@ def issue20_rows() -> list[dict]:
             timed = v.get("median_ms") is not None
             add(row, f"{method}, {mode}{' (default)' if mode == 'auto' else ''}: first / later",
                 v.get("ratio") if timed else None, "x", g["first_over_second"],
-                peer=(f"first {_num(v['first_ms'], 'ms')}, later {_num(v['later_ms'], 'ms')}, "
-                      f"stage {v.get('kernels_stage_ms')}") if timed else "")
+                peer=(f"first {_num(v['first_ms'], 'ms')}, later {_num(v['later_ms'], 'ms')}; "
+                      "kernels stage of the first call "
+                      + "/".join(f"{x:.0f}" for x in v.get("kernels_stage_ms") or [] if x is not None)
+                      + " ms") if timed else "")
     for mode in ("auto", "numba"):
         p = RESULTS.get(f"oneshot/profile/{mode}")
         named = None if p is None else float(bool(p.get("stages")))
@@ -254,7 +273,8 @@ def issue20_rows() -> list[dict]:
             peer=f"paper-style {_num(base, 'ms')}, geosuction {_num(ours, 'ms')}")
 
     # 5. the whole 12-object frame against the authors' scorers
-    row = "5. whole 12-object m2t2_real_00 end to end vs the paper-style scorer"
+    row = ("5. whole 12-object m2t2_real_00 end to end vs the paper-style scorer (the default "
+           "kernels setting, and the compiled kernels forced)")
     for m in METHODS:
         base = _get(f"e2e/real/{m}/m2t2_real_00/paper_style")
         ours = _get(f"e2e/real/{m}/m2t2_real_00")
@@ -263,6 +283,11 @@ def issue20_rows() -> list[dict]:
             peer=f"paper-style {_num(base, 'ms')}, geosuction {_num(ours, 'ms')}")
         add(row, f"{m}: geosuction, absolute", ours, "ms", g["frame_ms"][m],
             peer=f"workers=1 {_num(_get(f'e2e/real/{m}/m2t2_real_00/workers1'), 'ms')}")
+        nb = _get(f"e2e/backend/{m}/numba")
+        add(row, f"{m}: paper-style / geosuction, GEOSUCTION_KERNELS=numba", _ratio(base, nb),
+            "x", g["frame_ratio"][m], at_least=True,
+            peer=f"geosuction numba {_num(nb, 'ms')}, numpy backend "
+                 f"{_num(_get(f'e2e/backend/{m}/numpy'), 'ms')}")
 
     # 6. 12 MP
     row = (f"6. 12 MP frame ({TARGET_12MP_OBJECTS} boxes), read + score end to end: "

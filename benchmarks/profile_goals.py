@@ -31,11 +31,11 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 
-from _scenes import REFERENCE_FRAME, box_scene_fast, realdata_files, scene_object_px  # noqa: E402
+from _scenes import REFERENCE_FRAME, box_scene_fast, realdata_files, scene_object_px
 
-import geosuction as gs  # noqa: E402
+import geosuction as gs
 
 
 def _cli(path: Path, method: str, env: dict | None = None) -> tuple[float, str]:
@@ -74,8 +74,9 @@ def _cprofile(frame, method: str, top: int = 12) -> str:
     pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
     body = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
     start = next(i for i, ln in enumerate(body) if ln.lstrip().startswith("ncalls"))
-    return "\n".join([f"  score_frame(m2t2_real_00, {method!r}, workers=1) under cProfile: "
-                      f"{per_call_ms:.0f} ms a call"] + ["  " + ln for ln in body[start:]])
+    head = (f"  score_frame(m2t2_real_00, {method!r}, workers=1) under cProfile: "
+            f"{per_call_ms:.0f} ms a call")
+    return "\n".join([head] + ["  " + ln for ln in body[start:]])
 
 
 def main(argv: list[str]) -> int:
