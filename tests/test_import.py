@@ -219,3 +219,21 @@ def test_every_import_follows_the_documented_layers():
     heavy = sorted(f"{m} imports {sorted(outer[m] & OPTIONAL)}" for m in rank
                    if layer_of[m] in core and outer[m] & OPTIONAL)
     assert not heavy, heavy
+
+
+#: Modules whose import costs a one-shot ``geosuction score`` 0.1-1 s (measured with
+#: ``python -X importtime``) and which scoring a frame with masks never needs.
+SLOW_IMPORTS = ["scipy.ndimage", "scipy.spatial", "scipy.special", "numpy.testing", "numba"]
+
+
+def test_scoring_the_example_imports_nothing_slow_it_does_not_need(tmp_path):
+    example = ROOT / "examples" / "data" / "cartons_848x480.npz"
+    statement = ("from geosuction.cli import main; sys.argv = ['geosuction', 'score', "
+                 f"{str(example)!r}, '--json', '--out', {str(tmp_path / 'r.json')!r}]\n"
+                 "try:\n    main()\nexcept SystemExit:\n    pass\n")
+    code = (f"import sys, json, os\nos.environ['GEOSUCTION_KERNELS'] = 'auto'\n{statement}"
+            f"print(json.dumps([m for m in {SLOW_IMPORTS!r} if m in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert (tmp_path / "r.json").stat().st_size > 0
+    assert json.loads(out.stdout.splitlines()[-1]) == []
+
