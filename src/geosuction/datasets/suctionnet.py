@@ -326,7 +326,8 @@ def export_suctionnet(frames, out: str | os.PathLike, *, params: ScoringParams |
         The dump directory.
     params : ScoringParams, optional
         Default :func:`suctionnet_params` (20 mm cup, normal approach, dense candidates).
-    method : {"knn", "sobel", "ransac"}
+    method : str
+        A registered method (:data:`geosuction.methods.METHODS`).
     scene_id, first_view, camera, split :
         Where non-GraspNet frames go (``camera`` default ``realsense``); for
         GraspNet frames a value that disagrees with the frame is an error for it.
