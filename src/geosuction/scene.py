@@ -266,10 +266,11 @@ def segment_objects(
                                     min_area_px, max_background_fraction), None
     height, thr, above, support = _support(pts, ok, look, plane, min_height_m, noise_k,
                                            max_walls, wall_min_fraction, rng)
+    f_px = _focal_px(pts, ok)
     labels, keep = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel, crease_deg,
-                           min_area_m2, min_area_px)
+                           min_area_m2, min_area_px, f_px)
     return _objects(labels, keep, pts, look, plane, height, thr, above, support, stand_m,
-                    keep_cut_off, veil_deg), plane
+                    keep_cut_off, veil_deg, f_px), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -323,11 +324,11 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
 
 def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float,
             noise_k: float, jump_slope: float, jump_rel: float | None, crease_deg: float,
-            min_area_m2: float, min_area_px: int) -> tuple[np.ndarray, list[int]]:
+            min_area_m2: float, min_area_px: int, f_px: float) -> tuple[np.ndarray, list[int]]:
     """Stage 3 of :func:`segment_objects`: cut ``above`` at depth steps and concave creases;
-    the labels of the pieces (:func:`_components`) and those large enough."""
+    the labels of the pieces (:func:`_components`) and those large enough. ``f_px``: the
+    focal length in pixels (:func:`_focal_px`)."""
     z = points[..., 2]
-    f_px = _focal_px(points, ok)
     pixel_sigma = _pixel_sigma(z, ok)
     step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
     cut = _step_edges(z, ok, step, f_px, jump_slope, jump_rel)
@@ -346,8 +347,8 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 
 def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.ndarray,
              plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
-             support: np.ndarray, stand_m: float, keep_cut_off: bool,
-             veil_deg: float = 60.0) -> np.ndarray:
+             support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
+             f_px: float) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
     grown back into the cut pixels, largest first."""
@@ -355,7 +356,6 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
-    f_px = _focal_px(points, look)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
     for k in keep:
@@ -483,15 +483,17 @@ def _pixel_sigma(z: np.ndarray, ok: np.ndarray, max_jump_m: float = 0.01) -> np.
 
 
 def _floor_peak(height: np.ndarray, z: np.ndarray, ok: np.ndarray, window_m: float = 0.01,
-                bin_m: float = 0.0005) -> tuple[float, float]:
+                bin_m: float = 0.0005, max_points: int = 100000) -> tuple[float, float]:
     """The floor's own level and noise about a plane: ``(offset_m, c)``, ``sigma(z) = c z**2``.
 
     Of the pixels within ``window_m`` of the plane, the floor is the most common height (the
     peak of a histogram of ``bin_m`` bins, smoothed over three). Things lying flat on the
     floor spread the heights above the peak, nothing lies below it: the noise is the robust
     spread (1.4826 times the median distance) of the pixels *below* the peak. With fewer
-    than 50 pixels, ``(0.0, 0.0)``.
+    than 50 pixels, ``(0.0, 0.0)``. A regular grid of about ``max_points`` pixels is used.
     """
+    step = max(1, int(math.sqrt(max(int(ok.sum()), 1) / max_points)))
+    height, z, ok = height[::step, ::step], z[::step, ::step], ok[::step, ::step]
     near = ok & (np.abs(height) < window_m)
     if near.sum() < 50:
         return 0.0, 0.0
