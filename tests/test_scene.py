@@ -8,6 +8,8 @@ from tools.analytic import Box, Plane, Sphere, make_frame, render, rotation_matr
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 
+from .conftest import REALDATA_REASON, realdata_files
+
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
 
 
@@ -204,3 +206,28 @@ def test_a_surface_seen_edge_on_is_not_an_object():
     masks, _ = segment_objects(points, valid, rng=0, veil_deg=89.0)
     assert masks.shape[0] == 2
     assert max((m & plate).sum() / (m | plate).sum() for m in masks) > 0.8
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+def test_real_frames_fingertip_veils_dropped_and_floor_refit_stable():
+    # The PrimeSense single-object frames: the robot fingers at the image's bottom edge are
+    # cut off, and the flying pixels between a fingertip and the table were two more
+    # segments per frame; the veil rule leaves the one object. A PhoXi bin: the refitted
+    # floor is the same plane for every seed (RANSAC's band alone moved it by 1 cm).
+    from geosuction import read_frame
+
+    files = {p.stem: p for p in realdata_files()}
+    singles = sorted(k for k in files if k.startswith("gqcnn_primesense_single_"))
+    if not singles or "gqcnn_phoxi_dexnet4_2" not in files:
+        pytest.skip("the PrimeSense single and PhoXi frames are not among the real frames")
+    for name in singles:
+        f = read_frame(files[name])
+        points, valid = depth_to_points(f.depth_m, f.intrinsics)
+        masks, _ = segment_objects(points, valid, rng=0)
+        assert masks.shape[0] == 1, name
+        assert (masks[0] & f.masks[0]).sum() > 0.8 * masks[0].sum(), name
+    f = read_frame(files["gqcnn_phoxi_dexnet4_2"])
+    points, valid = depth_to_points(f.depth_m, f.intrinsics)
+    offsets = [segment_objects(points, valid, rng=seed)[1].offset_m for seed in range(4)]
+    assert max(offsets) - min(offsets) < 0.001
