@@ -212,8 +212,8 @@ def segment_objects(
     4. **Objects**: connected components of what is left, of at least ``min_area_m2`` (metric
        area) and ``min_area_px``, rising above the support by more than its noise, with their
        centroid over the floor's extent seen from above (not the far background beyond a table's
-       edge), not seen edge-on (a median surface angle to the line of sight above
-       ``veil_deg``, or 10 degrees steeper than the floor there: a veil of flying pixels),
+       edge), not seen edge-on (a median surface angle to the line of sight above both
+       ``veil_deg`` and the floor's own angle there plus 10 degrees: a veil of flying pixels),
        their foot on the floor (or resting on such an object: a heap), and not cut off
        by the edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest
        object within 2 px.
@@ -244,7 +244,7 @@ def segment_objects(
         Keep components touching the edge of the region looked at.
     veil_deg : float
         Degrees: a component whose surface is seen at a larger median angle to the line of
-        sight (and 10 degrees steeper than the floor there) is no object.
+        sight, and at more than the floor's own angle there plus 10 degrees, is no object.
     rng : seed or Generator
 
     Returns
