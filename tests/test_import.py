@@ -237,3 +237,25 @@ def test_scoring_the_example_imports_nothing_slow_it_does_not_need(tmp_path):
     assert (tmp_path / "r.json").stat().st_size > 0
     assert json.loads(out.stdout.splitlines()[-1]) == []
 
+
+
+def _function_lengths() -> list[tuple[str, str, int]]:
+    """Every function and method under src/: (file, name, lines from ``def`` to its last line)."""
+    import ast
+
+    out = []
+    for path in sorted((ROOT / "src" / "geosuction").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                assert node.end_lineno is not None
+                out.append((str(path.relative_to(ROOT)), node.name,
+                            node.end_lineno - node.lineno + 1))
+    return out
+
+
+def test_no_function_is_longer_than_80_lines_nor_a_cli_function_than_40():
+    lengths = _function_lengths()
+    assert len(lengths) > 500  # the walk found the package
+    too_long = [(f, n, k) for f, n, k in lengths
+                if k > (40 if "/cli/" in f.replace("\\", "/") else 80)]
+    assert too_long == []

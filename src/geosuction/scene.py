@@ -193,30 +193,22 @@ def segment_objects(
 ) -> tuple[np.ndarray, Plane | None]:
     """Instance masks without a model: the objects that stand on the support.
 
-    The stages (docs/methods.md, "Offline segmentation"):
+    The stages (docs/methods.md, "Offline segmentation", gives each rule and its reason):
 
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
     2. **The support**: of up to four dominant planes, the one with least of the scene behind it
-       (floor, table, belt; not a heap's top), refitted on its own peak (RANSAC with a 2 mm
-       tolerance, then least squares within 2 sigma of the peak), its noise
-       ``sigma(z) = c z**2`` from the heights below the peak (nothing lies below a floor);
-       then up to ``max_walls`` walls: planes steeper than 45 degrees to the floor, of at least
-       ``wall_min_fraction`` of the pixels, reaching the edge of the region looked at. Pixels within
-       ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind one, are support.
-    3. **Cuts**: depth steps (4-neighbour, above ``max(s, jump_slope z / f) + s / 2`` with
-       ``s = max(jump_m, 2 noise_k sigma_px(z))``, ``sigma_px`` the pixel-to-pixel noise from
-       robust second differences; ``jump_slope z / f`` is the step of a surface seen at
-       ``atan(jump_slope)`` from the line of sight) and concave creases (neighbouring normals
-       turning toward each other by more than ``crease_deg``: the valley between touching
-       objects; convex edges, a box's own faces, are kept together).
-    4. **Objects**: connected components of what is left, of at least ``min_area_m2`` (metric
-       area) and ``min_area_px``, rising above the support by more than its noise, with their
-       centroid over the floor's extent seen from above (not the far background beyond a table's
-       edge), not seen edge-on (a median surface angle to the line of sight above both
-       ``veil_deg`` and the floor's own angle there plus 10 degrees: a veil of flying pixels),
-       their foot on the floor (or resting on such an object: a heap), and not cut off
-       by the edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest
-       object within 2 px.
+       (floor, table, belt; not a heap's top), refitted on its own peak, with its noise
+       ``sigma(z) = c z**2`` from the heights below the peak; then up to ``max_walls`` walls
+       (steeper than 45 degrees to the floor, reaching the edge of the region looked at).
+       Pixels within ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind
+       one, are support.
+    3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
+       creases (normals turning toward each other by more than ``crease_deg``).
+    4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
+       rise above the support by more than its noise, stand over the floor's extent, are not
+       seen edge-on (``veil_deg``), have their foot on the floor (or on such an object: a
+       heap) and are not cut off by the edge of the region looked at (``keep_cut_off``).
+       Cut pixels join the nearest object within 2 px.
 
     Parameters
     ----------
@@ -229,22 +221,21 @@ def segment_objects(
     min_height_m, noise_k, jump_m, jump_slope, crease_deg : float
         Thresholds (stages 2, 3): metres, the support's noise units, metres, slope, degrees.
     min_area_m2, min_area_px : float, int
-        Smaller components are dropped.
+        Smaller components are dropped (square metres, pixels).
     jump_rel : float, optional
         When given, 0.1's threshold ``jump_m + jump_rel z`` is used instead (for comparison).
     max_walls, wall_min_fraction : int, float
         Walls searched besides the floor (0: the floor only); a wall's least pixel fraction.
-    fill_px : int
-        Gaps of up to ``2 fill_px - 1`` pixels are closed (0: none).
-    max_background_fraction : float
-        Without a support plane, larger components (fraction of valid pixels) are background.
+    fill_px, max_background_fraction : int, float
+        Gaps of up to ``2 fill_px - 1`` pixels are closed (0: none). Without a support plane,
+        components above this fraction of the valid pixels are background.
     stand_m : float
         Stands on the floor: the lowest 2 % within this height of it (or seen touching it).
     keep_cut_off : bool
         Keep components touching the edge of the region looked at.
     veil_deg : float
-        Degrees: a component whose surface is seen at a larger median angle to the line of
-        sight, and at more than the floor's own angle there plus 10 degrees, is no object.
+        Degrees: a component seen at a larger median angle to the line of sight (and at more
+        than the floor's own angle there plus 10) is no object.
     rng : seed or Generator
 
     Returns
@@ -252,8 +243,7 @@ def segment_objects(
     masks : (N, H, W) bool, disjoint, largest first
     plane : the support (floor) plane used (None when none was found)
     """
-    rng = np.random.default_rng(rng)
-    valid = np.asarray(valid, dtype=bool)
+    rng, valid = np.random.default_rng(rng), np.asarray(valid, dtype=bool)
     look = valid if workspace is None else workspace.mask(points, valid, cam2base=cam2base)
     pts, ok = _close_gaps(points, look, fill_px)
     if not ok.any():
