@@ -346,6 +346,7 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
+    wall = floor is not None and _back_wall(points, plane, floor, look, height, above)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
     for k in keep:
@@ -357,15 +358,40 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
         centroid = points[sl][m].mean(axis=0)
         if _view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg):
             continue  # seen edge-on: a veil of flying pixels, not a surface
-        if hull is not None and not _over_support(centroid, plane, hull):
+        beside = np.count_nonzero(m & near_floor[sl]) >= 10
+        clear = wall and np.percentile(hk, 2) > stand_m  # before a back wall, off its relief
+        if hull is not None and not (_over_support(centroid, plane, hull) or (clear and beside)):
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
         candidates.append(k)
-        if np.percentile(hk, 2) <= stand_m or np.count_nonzero(m & near_floor[sl]) >= 10:
-            standing.append(k)  # its foot is seen on the support
+        if clear or np.percentile(hk, 2) <= stand_m or beside:
+            standing.append(k)  # its foot is seen on the support (before a back wall: unseen)
     objects = _stacked(labels, candidates, standing)
     return _masks(_grow(labels, objects, above), objects)
+
+
+def _back_wall(points: np.ndarray, plane: Plane, floor: np.ndarray, look: np.ndarray,
+               height: np.ndarray, above: np.ndarray, max_deg: float = 30.0,
+               depth_ratio: float = 0.25) -> bool:
+    """True when the support is a back wall seen from the front, its floor unseen.
+
+    The support region ``floor`` ((H, W) bool) is seen through an opening (it does not
+    reach the edge of ``look``, the region looked at), its normal lies within ``max_deg``
+    of the line of sight to its centre, and what rises above it (``above``; ``height``
+    (H, W) float32, metres) lies at the median more than ``depth_ratio`` of the wall's
+    distance in front of it: a shelf's frame and the objects on its floor (polished metal,
+    no depth), half-way to the camera. A floor seen from above holds things small against
+    the camera's height (at most 0.13 of it on the real frames, 0.41-0.49 in the shelf
+    views).
+    """
+    if not above.any() or _reaches_edge(floor, look):
+        return False
+    c = points[floor].astype(np.float64).mean(axis=0)
+    cos = abs(float(plane.normal @ c)) / max(float(np.linalg.norm(c)), 1e-9)
+    if cos < math.cos(math.radians(max_deg)):
+        return False
+    return float(np.median(height[above])) > depth_ratio * float(np.median(points[floor][:, 2]))
 
 
 def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
