@@ -1,10 +1,11 @@
 """Scene geometry (support plane, offline segmenter) and local RANSAC on analytic scenes."""
 
+import cv2
 import numpy as np
 import pytest
 
 from geosuction import Intrinsics, depth_to_points
-from tools.analytic import Box, Plane, Sphere, make_frame, render, rotation_matrix
+from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 
@@ -211,10 +212,8 @@ def test_a_surface_seen_edge_on_is_not_an_object():
 def _shelf(frame: bool) -> tuple[np.ndarray, np.ndarray]:
     """A shelf bin seen from the front, 0.4 mm noise: the back wall at 0.75 m, a box standing
     15 cm before it, a small box 25 cm before it whose surroundings (a polished metal floor)
-    give no depth, a 1.5 cm panel on the wall; with ``frame``, the shelf's frame 0.33 m from
+    give no depth (down to the view's edge), a 1.5 cm panel on the wall; with ``frame``, the shelf's frame 0.33 m from
     the camera around the opening. Returns ``depth (H, W)`` metres and the primitive ``ids``."""
-    import cv2
-
     prims = [Plane((0, 0, -1.0), 0.75), Box((-0.03, 0.0, 0.6), (0.08, 0.08, 0.08)),
              Box((0.06, 0.06, 0.5), (0.05, 0.03, 0.04)),
              Box((0.06, -0.06, 0.7425), (0.06, 0.04, 0.015))]
@@ -227,7 +226,9 @@ def _shelf(frame: bool) -> tuple[np.ndarray, np.ndarray]:
     noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
     depth = (depth + np.where(depth > 0, noise, 0.0)).astype(np.float32)
     around = cv2.dilate((ids == 2).astype(np.uint8), np.ones((21, 21), np.uint8)) > 0
-    depth[around & (ids != 2)] = 0.0  # the unseen floor around the small box
+    rows = np.flatnonzero(around.any(axis=1))
+    around[rows[0]:, around.any(axis=0)] = True  # down to the view's edge: no hidden foot
+    depth[around & (ids != 2)] = 0.0  # the unseen floor around and before the small box
     return depth, ids
 
 
@@ -246,6 +247,26 @@ def test_before_a_back_wall_seen_through_a_shelf_an_object_needs_no_seen_foot():
             (m & (ids == i)).sum() > 0.8 * (m | (ids == i)).sum() for m in masks)]
         assert masks.shape[0] == n and found == ([1, 2, 3] if frame else [1, 3])
         assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 4))).any()  # no wall, no frame
+
+
+def test_a_cap_on_a_body_without_depth_stands_on_the_floor():
+    # A clear bottle: its body gives no depth (a hole in the view reaching the table), its cap
+    # does, 12 cm above the table with no foot seen: the foot is hidden in the hole, an
+    # object. When the hole runs out of the view (no return beyond it, as past a table's
+    # edge) it hides nothing: the cap is dropped.
+    prims = [Plane((0, 0, -1.0), 0.7), Cylinder((0.03, 0.02, 0.64), 0.035, 0.12),
+             Cylinder((0.03, 0.02, 0.575), 0.015, 0.01)]
+    depth, ids = render(prims, K)
+    depth = depth + np.random.default_rng(3).normal(0.0, 0.0003, depth.shape)
+    for open_hole, n in ((False, 1), (True, 0)):
+        hole = ids == 1
+        if open_hole:
+            hole[np.flatnonzero(hole.any(axis=1))[0]:, 150:153] = True
+        points, valid = depth_to_points(np.where(hole, 0.0, depth).astype(np.float32), K)
+        masks, _ = segment_objects(points, valid, rng=0)
+        assert masks.shape[0] == n
+        if n:
+            assert (masks[0] & (ids == 2)).sum() / (masks[0] | (ids == 2)).sum() > 0.8
 
 
 @pytest.mark.realdata

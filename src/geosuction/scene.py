@@ -347,6 +347,7 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     wall = floor is not None and _back_wall(points, plane, floor, look, height, above)
+    holes, hole_area = _floor_holes(above | support, look, near_floor)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
     for k in keep:
@@ -367,8 +368,49 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
         candidates.append(k)
         if clear or np.percentile(hk, 2) <= stand_m or beside:
             standing.append(k)  # its foot is seen on the support (before a back wall: unseen)
+        elif _hidden_foot(labels, k, sl, holes, hole_area):
+            standing.append(k)  # its foot hidden in a hole of the depth reaching the floor
     objects = _stacked(labels, candidates, standing)
     return _masks(_grow(labels, objects, above), objects)
+
+
+def _floor_holes(ok: np.ndarray, look: np.ndarray, near_floor: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The holes in the depth (pixels without a point inside the bounding box of ``look``)
+    that could hide a foot: not touching the box's edge, and reaching ``near_floor``.
+
+    Returns the (H, W) int32 hole labels (8-connected) and, per label, its area in pixels
+    where it qualifies, else 0 (the background label 0 has area 0).
+    """
+    box = ~_edge_band(look, 1) & ~ok
+    rows, cols = np.flatnonzero(look.any(axis=1)), np.flatnonzero(look.any(axis=0))
+    if rows.size:
+        box[: rows[0]], box[rows[-1] + 1:], box[:, : cols[0]], box[:, cols[-1] + 1:] = (
+            False, False, False, False)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(box.astype(np.uint8), connectivity=8)
+    area = stats[:, cv2.CC_STAT_AREA].astype(np.int64)
+    area[0] = 0
+    outer = np.zeros(n, bool)
+    outer[np.unique(lab[cv2.dilate(_edge_band(look, 1).astype(np.uint8),
+                                   np.ones((3, 3), np.uint8)).astype(bool)])] = True
+    reach = np.zeros(n, bool)
+    reach[np.unique(lab[near_floor])] = True
+    area[outer | ~reach] = 0
+    return lab, area
+
+
+def _hidden_foot(labels: np.ndarray, k: int, sl: tuple[slice, slice], holes: np.ndarray,
+                 hole_area: np.ndarray, touch_px: int = 2) -> bool:
+    """True when piece ``k`` (bounding slices ``sl``) touches a hole of :func:`_floor_holes`
+    at least as large as itself: the body under a cap or a label that gives no depth (clear
+    plastic, glass) hides its foot, and the hole reaches the floor."""
+    pad = touch_px
+    r = slice(max(sl[0].start - pad, 0), sl[0].stop + pad)
+    c = slice(max(sl[1].start - pad, 0), sl[1].stop + pad)
+    m = labels[r, c] == k
+    ring = cv2.dilate(m.astype(np.uint8), np.ones((2 * pad + 1,) * 2, np.uint8)).astype(bool)
+    ids = np.unique(holes[r, c][ring & ~m])
+    return bool((hole_area[ids] >= np.count_nonzero(m)).any())
 
 
 def _back_wall(points: np.ndarray, plane: Plane, floor: np.ndarray, look: np.ndarray,
