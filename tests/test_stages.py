@@ -119,3 +119,25 @@ def test_a_flat_box_whose_checks_pass_draws_no_seal_floor():
     assert "seal_floor_m" not in st.diagnostics
     st_step = _run(frame, gs.ScoringParams(seal_residual_per_diameter=1e-6))  # every check fails
     assert "seal_floor_m" in st_step.diagnostics
+
+
+def test_the_lip_window_holds_every_pixel_under_the_lip(step_scene, monkeypatch):
+    # The window is bounded by the lip's geometry (stages._lip_reach); a window three times
+    # wider must find the same points, residual and normal, at any tilt of the lip.
+    st = _run(step_scene, gs.ScoringParams(cup_diameter_m=0.04))  # a lip 11 px in radius
+    rows, cols = np.nonzero(st.samples & st.crop_mask)
+    pick = np.random.default_rng(2).choice(rows.size, 30, replace=False)
+    valid = st.samples & st.crop_mask
+    approaches = [np.array([0.0, 0.0, 1.0])] + [
+        np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
+        for a, b in ((math.radians(60), 0.3), (math.radians(75), 2.0), (math.radians(45), 4.0))]
+    tight = [stages._disk_residual(st, valid, int(r), int(c), a)
+             for r, c in zip(rows[pick], cols[pick]) for a in approaches]
+    reach = stages._lip_reach
+    monkeypatch.setattr(stages, "_lip_reach", lambda s, p: tuple(3 * x for x in reach(s, p)))
+    wide = [stages._disk_residual(st, valid, int(r), int(c), a)
+            for r, c in zip(rows[pick], cols[pick]) for a in approaches]
+    assert [t[2] for t in tight] == [w[2] for w in wide] and max(t[2] for t in tight) > 0
+    for (res_t, n_t, _), (res_w, n_w, _) in zip(tight, wide):
+        assert res_t == res_w or (math.isinf(res_t) and math.isinf(res_w))
+        assert np.array_equal(n_t, n_w, equal_nan=True)

@@ -592,6 +592,29 @@ def _crop_rays(st: ObjectState) -> np.ndarray:
     return st.rays
 
 
+def _lip_reach(st: ObjectState, p: np.ndarray) -> tuple[int, int]:
+    """Rows and columns from the contact pixel that any pixel under a lip of radius ``r`` lies within.
+
+    A lip point ``q = p + d`` (``|d| <= r``) is imaged ``fx |d_x - a d_z| / (p_z + d_z)`` columns
+    from ``p``'s pixel, ``a = p_x / p_z``: at most ``fx r sqrt(1 + a**2) / (p_z - r)``, whatever
+    the lip's tilt (rows likewise with ``fy`` and ``p_y``). Without a depth beyond ``r``, the
+    window the steepest measurable surface gives.
+    """
+    assert st.ctx is not None
+    r_m = st.params.cup_radius_m
+    z = float(p[2])
+    k = st.frame.intrinsics
+    if not (math.isfinite(z) and z > 2.0 * r_m and np.isfinite(p).all()):
+        reach = math.ceil(radius_to_pixels(r_m, max(z - r_m, 1e-3) if math.isfinite(z) else 1e-3,
+                                           st.ctx.f_px)
+                          / max(math.cos(st.params.max_view_rad), 0.2)) + 1
+        return reach, reach
+    scale = r_m / (z - r_m)
+    reach_c = math.ceil(k.fx * scale * math.hypot(1.0, float(p[0]) / z)) + 1
+    reach_r = math.ceil(k.fy * scale * math.hypot(1.0, float(p[1]) / z)) + 1
+    return reach_r, reach_c
+
+
 def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
                    approach: np.ndarray) -> tuple[float, np.ndarray, int]:
     """The lip disk at crop pixel ``(row, col)``: 95th percentile |plane residual|, normal, points.
@@ -606,11 +629,10 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
     params = st.params
     p = st.raw_points[row, col].astype(np.float64)
     r_m = params.cup_radius_m
-    reach = math.ceil(radius_to_pixels(r_m, max(float(p[2]) - r_m, 1e-3), st.ctx.f_px)
-                      / max(math.cos(params.max_view_rad), 0.2)) + 1
+    reach_r, reach_c = _lip_reach(st, p)
     h, w = valid.shape
-    r0, r1 = max(row - reach, 0), min(row + reach + 1, h)
-    c0, c1 = max(col - reach, 0), min(col + reach + 1, w)
+    r0, r1 = max(row - reach_r, 0), min(row + reach_r + 1, h)
+    c0, c1 = max(col - reach_c, 0), min(col + reach_c + 1, w)
     rays = _crop_rays(st)[r0:r1, c0:c1]
     with np.errstate(divide="ignore", invalid="ignore"):
         t = float(approach @ p) / (rays @ approach)
