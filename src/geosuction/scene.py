@@ -206,9 +206,9 @@ def segment_objects(
        creases (normals turning toward each other by more than ``crease_deg``).
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
        rise above the support by more than its noise, stand over the floor's extent, are not
-       seen edge-on (``veil_deg``), have their foot on the floor (or on such an object: a
-       heap) and are not cut off by the edge of the region looked at (``keep_cut_off``).
-       Cut pixels join the nearest object within 2 px.
+       seen edge-on (``veil_deg``), have their foot on the floor (on such an object: a heap;
+       in a hole of the depth; unseen before a back wall) and are not cut off by the edge of
+       the region looked at (``keep_cut_off``). Cut pixels join the nearest object (2 px).
 
     Parameters
     ----------
