@@ -1,6 +1,5 @@
 """Scene geometry (support plane, offline segmenter) and local RANSAC on analytic scenes."""
 
-import cv2
 import numpy as np
 import pytest
 
@@ -209,44 +208,39 @@ def test_a_surface_seen_edge_on_is_not_an_object():
     assert max((m & plate).sum() / (m | plate).sum() for m in masks) > 0.8
 
 
-def _shelf(frame: bool) -> tuple[np.ndarray, np.ndarray]:
-    """A shelf bin seen from the front, 0.4 mm noise: the back wall at 0.75 m, a box standing
-    15 cm before it, a small box 25 cm before it whose surroundings (a polished metal floor)
-    give no depth (down to the view's edge), a 1.5 cm panel on the wall; with ``frame``, the shelf's frame 0.33 m from
-    the camera around the opening. Returns ``depth (H, W)`` metres and the primitive ``ids``."""
-    prims = [Plane((0, 0, -1.0), 0.75), Box((-0.03, 0.0, 0.6), (0.08, 0.08, 0.08)),
-             Box((0.06, 0.06, 0.5), (0.05, 0.03, 0.04)),
-             Box((0.06, -0.06, 0.7425), (0.06, 0.04, 0.015))]
-    if frame:
-        prims += [Box((0.0, -0.13, 0.35), (0.5, 0.14, 0.04)),
-                  Box((0.0, 0.13, 0.35), (0.5, 0.14, 0.04)),
-                  Box((-0.12, 0.0, 0.35), (0.1, 0.4, 0.04)),
-                  Box((0.12, 0.0, 0.35), (0.1, 0.4, 0.04))]
+def _shelf() -> tuple[np.ndarray, np.ndarray]:
+    """A shelf bin seen from the front through its frame (0.33 m from the camera), 0.4 mm
+    noise: the back wall at 0.75 m, a box as wide as the opening standing 11-19 cm before it
+    on a floor that gives no depth (polished metal), a 1.5 cm panel on the wall. Returns
+    ``depth (H, W)`` metres and the primitive ``ids`` (0 the wall, 1 the floor, 2 the box,
+    3 the panel, 4-7 the frame)."""
+    prims = [Plane((0, 0, -1.0), 0.75), Plane((0, -1.0, 0), 0.08),
+             Box((0.0, 0.04, 0.6), (0.3, 0.08, 0.08)),
+             Box((0.04, -0.06, 0.7425), (0.06, 0.04, 0.015)),
+             Box((0.0, -0.13, 0.35), (0.5, 0.14, 0.04)),
+             Box((0.0, 0.13, 0.35), (0.5, 0.14, 0.04)),
+             Box((-0.12, 0.0, 0.35), (0.1, 0.4, 0.04)),
+             Box((0.12, 0.0, 0.35), (0.1, 0.4, 0.04))]
     depth, ids = render(prims, K)
     noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
-    depth = (depth + np.where(depth > 0, noise, 0.0)).astype(np.float32)
-    around = cv2.dilate((ids == 2).astype(np.uint8), np.ones((21, 21), np.uint8)) > 0
-    rows = np.flatnonzero(around.any(axis=1))
-    around[rows[0]:, around.any(axis=0)] = True  # down to the view's edge: no hidden foot
-    depth[around & (ids != 2)] = 0.0  # the unseen floor around and before the small box
-    return depth, ids
+    return np.where(ids == 1, 0.0, depth + noise).astype(np.float32), ids
 
 
-def test_before_a_back_wall_seen_through_a_shelf_an_object_needs_no_seen_foot():
+def test_before_a_back_wall_an_object_seen_beside_it_need_not_lie_over_it():
     # Seen through the shelf's frame, the back wall is the support with least behind it and
-    # the shelf floor gives no depth: the small box's foot cannot be seen, yet it stands
-    # clear in front of the wall, over it: an object. Without the frame the wall reaches the
-    # view's edge: a floor seen from above, and a piece with no foot seen on it is dropped.
-    for frame, n in ((True, 3), (False, 2)):
-        depth, ids = _shelf(frame)
-        points, valid = depth_to_points(depth, K)
-        masks, plane = segment_objects(points, valid, rng=0)
-        assert plane is not None and abs(plane.normal[2]) > 0.999
-        assert abs(plane.offset_m - 0.75) < 1e-3  # the back wall
-        found = [i for i in (1, 2, 3) if any(
-            (m & (ids == i)).sum() > 0.8 * (m | (ids == i)).sum() for m in masks)]
-        assert masks.shape[0] == n and found == ([1, 2, 3] if frame else [1, 3])
-        assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 4))).any()  # no wall, no frame
+    # the shelf floor gives no depth. The wall is seen only above the box, so the box's
+    # centroid, seen along the wall's normal, lies 4 cm beyond the wall's visible extent;
+    # standing clear before the wall and seen beside it, it is an object. The panel touching
+    # the wall is judged as on a floor (its foot on it). The frame is cut off by the view.
+    depth, ids = _shelf()
+    points, valid = depth_to_points(depth, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.normal[2]) > 0.999
+    assert abs(plane.offset_m - 0.75) < 1e-3  # the back wall
+    assert masks.shape[0] == 2
+    for i in (2, 3):
+        assert max((m & (ids == i)).sum() / (m | (ids == i)).sum() for m in masks) > 0.8
+    assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 4))).any()  # no wall, no frame
 
 
 def test_a_cap_on_a_body_without_depth_stands_on_the_floor():

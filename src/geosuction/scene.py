@@ -205,10 +205,10 @@ def segment_objects(
     3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
        creases (normals turning toward each other by more than ``crease_deg``).
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
-       rise above the support by more than its noise, stand over the floor's extent, are not
-       seen edge-on (``veil_deg``), have their foot on the floor (on such an object: a heap;
-       in a hole of the depth; unseen before a back wall) and are not cut off by the edge of
-       the region looked at (``keep_cut_off``). Cut pixels join the nearest object (2 px).
+       rise above the support by more than its noise, stand over its extent (or, clear of a
+       back wall, beside it), are not seen edge-on (``veil_deg``), have their foot on the floor
+       (on such an object: a heap; or hidden in a hole of the depth) and are not cut off by the
+       edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest object.
 
     Parameters
     ----------
@@ -360,14 +360,16 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
         if _view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg):
             continue  # seen edge-on: a veil of flying pixels, not a surface
         beside = np.count_nonzero(m & near_floor[sl]) >= 10
-        clear = wall and np.percentile(hk, 2) > stand_m  # before a back wall, off its relief
+        # Clear of a back wall and seen beside it: standing before it on an unseen floor,
+        # its centroid may project beyond the part of the wall it leaves visible.
+        clear = wall and np.percentile(hk, 2) > stand_m
         if hull is not None and not (_over_support(centroid, plane, hull) or (clear and beside)):
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
         candidates.append(k)
-        if clear or np.percentile(hk, 2) <= stand_m or beside:
-            standing.append(k)  # its foot is seen on the support (before a back wall: unseen)
+        if np.percentile(hk, 2) <= stand_m or beside:
+            standing.append(k)  # its foot is seen on the support
         elif _hidden_foot(labels, k, sl, holes, hole_area):
             standing.append(k)  # its foot hidden in a hole of the depth reaching the floor
     objects = _stacked(labels, candidates, standing)
