@@ -597,17 +597,15 @@ def _lip_reach(st: ObjectState, p: np.ndarray) -> tuple[int, int]:
 
     A lip point ``q = p + d`` (``|d| <= r``) is imaged ``fx |d_x - a d_z| / (p_z + d_z)`` columns
     from ``p``'s pixel, ``a = p_x / p_z``: at most ``fx r sqrt(1 + a**2) / (p_z - r)``, whatever
-    the lip's tilt (rows likewise with ``fy`` and ``p_y``). Without a depth beyond ``r``, the
-    window the steepest measurable surface gives.
+    the lip's tilt (rows likewise with ``fy`` and ``p_y``). Without a finite point beyond
+    ``r``, a window of ``r`` at 1 mm (the crop, in practice: the check finds no points).
     """
     assert st.ctx is not None
     r_m = st.params.cup_radius_m
     z = float(p[2])
     k = st.frame.intrinsics
-    if not (math.isfinite(z) and z > 2.0 * r_m and np.isfinite(p).all()):
-        reach = math.ceil(radius_to_pixels(r_m, max(z - r_m, 1e-3) if math.isfinite(z) else 1e-3,
-                                           st.ctx.f_px)
-                          / max(math.cos(st.params.max_view_rad), 0.2)) + 1
+    if not (z > r_m and np.isfinite(p).all()):  # no finite point beyond the lip: no bound
+        reach = math.ceil(radius_to_pixels(r_m, 1e-3, st.ctx.f_px)) + 1
         return reach, reach
     scale = r_m / (z - r_m)
     reach_c = math.ceil(k.fx * scale * math.hypot(1.0, float(p[0]) / z)) + 1
