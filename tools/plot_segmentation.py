@@ -15,6 +15,12 @@ depth noise, seed 5:
 4. the same with a workspace (a pixel ROI, drawn): the box outside it is
    not looked at.
 
+It also draws docs/img/segmentation_shelf.png: a shelf bin seen from the front
+through its frame, the floor under the box without depth (polished metal) and
+the back wall seen only above it (the box is found though its centroid lies
+beyond the wall's visible extent); and a clear bottle whose body gives no depth
+while its cap does (the cap is found: its foot is hidden in the body's hole).
+
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
 
@@ -25,9 +31,10 @@ import numpy as np
 from geosuction import Intrinsics, depth_to_points
 from geosuction.scene import segment_objects
 from geosuction.workspace import Workspace
-from tools.analytic import Box, Plane, Sphere, make_frame, rotation_matrix
+from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "segmentation_tote.png"
+OUT_SHELF = OUT.with_name("segmentation_shelf.png")
 
 
 def scene() -> list:
@@ -92,5 +99,38 @@ def main() -> None:
           f"in the workspace {inside.shape[0]} (truth: {frame.masks.shape[0]} objects)")
 
 
+def shelf_and_bottle(plt) -> None:
+    """docs/img/segmentation_shelf.png (module docstring): depth and objects for each scene."""
+    K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
+    shelf = [Plane((0, 0, -1.0), 0.75), Plane((0, -1.0, 0), 0.08),         # wall, metal floor
+             Box((0.0, 0.04, 0.6), (0.3, 0.08, 0.08)),                     # the box on it
+             Box((0.04, -0.06, 0.7425), (0.06, 0.04, 0.015)),              # a panel on the wall
+             Box((0.0, -0.13, 0.35), (0.5, 0.14, 0.04)), Box((0.0, 0.13, 0.35), (0.5, 0.14, 0.04)),
+             Box((-0.12, 0.0, 0.35), (0.1, 0.4, 0.04)), Box((0.12, 0.0, 0.35), (0.1, 0.4, 0.04))]
+    bottle = [Plane((0, 0, -1.0), 0.7), Cylinder((0.03, 0.02, 0.64), 0.035, 0.12),
+              Cylinder((0.03, 0.02, 0.575), 0.015, 0.01)]                    # table, body, cap
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.4), constrained_layout=True)
+    for (prims, dark, name), pair in zip(((shelf, 1, "shelf"), (bottle, 1, "bottle")),
+                                         (axes[:2], axes[2:])):
+        depth, ids = render(prims, K)
+        noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
+        depth = np.where(ids == dark, 0.0, depth + noise).astype(np.float32)
+        points, valid = depth_to_points(depth, K)
+        masks, _ = segment_objects(points, valid, rng=0)
+        pair[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
+        pair[0].set_title(f"{name}: depth (white: none)")
+        pair[1].imshow(colour(masks, depth.shape))
+        pair[1].set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}")
+        print(f"{name}: {masks.shape[0]} objects")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.savefig(OUT_SHELF, dpi=80)
+    print(f"wrote {OUT_SHELF}")
+
+
 if __name__ == "__main__":
     main()
+    import matplotlib.pyplot as plt
+
+    shelf_and_bottle(plt)
