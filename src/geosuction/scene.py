@@ -347,7 +347,7 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     wall = floor is not None and _back_wall(points, plane, floor, look, height, above)
-    holes, hole_area = _floor_holes(above | support, look, near_floor)
+    holes, hole_area = _floor_holes(points[..., 2] > 0, look, near_floor)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
     for k in keep:
@@ -376,15 +376,16 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     return _masks(_grow(labels, objects, above), objects)
 
 
-def _floor_holes(ok: np.ndarray, look: np.ndarray, near_floor: np.ndarray
+def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The holes in the depth (pixels without a point inside the bounding box of ``look``)
-    that could hide a foot: not touching the box's edge, and reaching ``near_floor``.
+    """The holes in the depth (pixels without a point, ``~has_point``, inside the bounding box
+    of ``look``; pixels a workspace leaves out are no hole) that could hide a foot: not
+    touching the box's edge, and reaching ``near_floor``.
 
     Returns the (H, W) int32 hole labels (8-connected) and, per label, its area in pixels
     where it qualifies, else 0 (the background label 0 has area 0).
     """
-    box = ~_edge_band(look, 1) & ~ok
+    box = ~_edge_band(look, 1) & ~has_point
     rows, cols = np.flatnonzero(look.any(axis=1)), np.flatnonzero(look.any(axis=0))
     if rows.size:
         box[: rows[0]], box[rows[-1] + 1:], box[:, : cols[0]], box[:, cols[-1] + 1:] = (
