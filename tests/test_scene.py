@@ -230,17 +230,17 @@ def test_before_a_back_wall_an_object_seen_beside_it_need_not_lie_over_it():
     # Seen through the shelf's frame, the back wall is the support with least behind it and
     # the shelf floor gives no depth. The wall is seen only above the box, so the box's
     # centroid, seen along the wall's normal, lies 4 cm beyond the wall's visible extent;
-    # standing clear before the wall and seen beside it, it is an object. The panel touching
-    # the wall is judged as on a floor (its foot on it). The frame is cut off by the view.
+    # standing clear before the wall and seen beside it, it is an object. The panel 1.5 cm
+    # proud of the wall, touching it, is the wall's relief. The frame is cut off by the view.
     depth, ids = _shelf()
     points, valid = depth_to_points(depth, K)
     masks, plane = segment_objects(points, valid, rng=0)
     assert plane is not None and abs(plane.normal[2]) > 0.999
     assert abs(plane.offset_m - 0.75) < 1e-3  # the back wall
-    assert masks.shape[0] == 2
-    for i in (2, 3):
-        assert max((m & (ids == i)).sum() / (m | (ids == i)).sum() for m in masks) > 0.8
-    assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 4))).any()  # no wall, no frame
+    assert masks.shape[0] == 1
+    box = ids == 2
+    assert (masks[0] & box).sum() / (masks[0] | box).sum() > 0.8
+    assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 3))).any()  # no wall, relief, frame
 
 
 def test_a_cap_on_a_body_without_depth_stands_on_the_floor():

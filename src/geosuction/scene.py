@@ -205,10 +205,10 @@ def segment_objects(
     3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
        creases (normals turning toward each other by more than ``crease_deg``).
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
-       rise above the support by more than its noise, stand over its extent (or, clear of a
-       back wall, beside it), are not seen edge-on (``veil_deg``), have their foot on the floor
-       (on such an object: a heap; or hidden in a hole of the depth) and are not cut off by the
-       edge of the region looked at (``keep_cut_off``). Cut pixels join the nearest object.
+       rise above the support by more than its noise, stand over its extent (before a back
+       wall: clear of it, over or beside it), are not seen edge-on (``veil_deg``), have their foot
+       on the floor (on such an object: a heap; or hidden in a hole of the depth), and are
+       not cut off by the view's edge (``keep_cut_off``). Cut pixels join the nearest object.
 
     Parameters
     ----------
@@ -367,6 +367,8 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
+        if wall and not clear:
+            continue  # touching a back wall: its relief (a panel's edge, a lip), not standing
         candidates.append(k)
         if np.percentile(hk, 2) <= stand_m or beside:
             standing.append(k)  # its foot is seen on the support
