@@ -18,7 +18,7 @@ depth noise, seed 5:
 It also draws docs/img/segmentation_shelf.png: a shelf bin seen from the front
 through its frame, the floor under the box without depth (polished metal) and
 the back wall seen only above it (the box is found though its centroid lies
-beyond the wall's visible extent); and a clear bottle whose body gives no depth
+beyond the wall's visible extent; a panel on the wall is its relief); and a clear bottle whose body gives no depth
 while its cap does (the cap is found: its foot is hidden in the body's hole).
 
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
