@@ -192,6 +192,13 @@ def issue20_rows() -> list[dict]:
     add(row, "warm cache, default (auto) / numpy backend", _ratio(warm["auto"], warm["numpy"]),
         "x", g["cli_over_numpy"], goal="<= 1.00x (never slower)",
         peer=f"auto {_num(warm['auto'], 'ms')}, numpy {_num(warm['numpy'], 'ms')}")
+    il = RESULTS.get("oneshot/cli/warm_interleaved") or {}
+    il_timed = il.get("median_ms") is not None
+    add(row, "warm cache, rounds interleaved: default / numpy backend",
+        il.get("ratio") if il_timed else None, "x", g["cli_over_numpy"],
+        goal="<= 1.00x (never slower)",
+        peer=(f"auto {_num(il['auto_ms'], 'ms')}, numpy {_num(il['numpy_ms'], 'ms')}, numba "
+              f"{_num(il['numba_ms'], 'ms')}; {il['rounds']} rounds") if il_timed else "")
     cold = _get("oneshot/cli/cold/auto")
     add(row, "empty numba cache, default / numpy backend (warm)", _ratio(cold, warm["numpy"]),
         "x", g["cli_over_numpy"], goal="<= 1.00x (never slower)",

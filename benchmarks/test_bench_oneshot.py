@@ -71,6 +71,31 @@ def test_cli_warm_cache(benchmark, mode):
     record(f"oneshot/cli/warm/{mode}", benchmark)
 
 
+def test_cli_warm_interleaved(request):
+    """The warm-cache command with ``auto``, ``numpy`` and ``numba`` in interleaved rounds.
+
+    ``test_cli_warm_cache`` times each setting in its own benchmark, one after the
+    other, so a load change on this shared machine lands on one setting only; here
+    every round runs the three back to back (after one warm-up round each), so the
+    ratio ``auto / numpy`` (issue 20: "never slower") compares like with like.
+    """
+    path = _reference()
+    smoke = _disabled(request.config)
+    rounds = 1 if smoke else 2 * ROUNDS + 1
+    times: dict[str, list[float]] = {m: [] for m in MODES}
+    for m in MODES:
+        _score_process(path, _env(m))  # warm-up: the numba cache, the page cache
+    for _ in range(rounds):
+        for m, seen in times.items():
+            t = time.perf_counter()
+            _score_process(path, _env(m))
+            seen.append((time.perf_counter() - t) * 1e3)
+    med = {m: float(np.median(v)) for m, v in times.items()}
+    record("oneshot/cli/warm_interleaved", None, rounds=rounds,
+           **{f"{m}_ms": v for m, v in med.items()}, ratio=med["auto"] / med["numpy"])
+    RESULTS["oneshot/cli/warm_interleaved"]["median_ms"] = None if smoke else med["auto"]
+
+
 @pytest.mark.parametrize("mode", ["auto", "numba"])
 def test_cli_cold_cache(benchmark, request, tmp_path, mode):
     """The same with an empty numba cache in every round: the first run after an install."""
