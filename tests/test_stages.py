@@ -141,3 +141,20 @@ def test_the_lip_window_holds_every_pixel_under_the_lip(step_scene, monkeypatch)
     for (res_t, n_t, _), (res_w, n_w, _) in zip(tight, wide):
         assert res_t == res_w or (math.isinf(res_t) and math.isinf(res_w))
         assert np.array_equal(n_t, n_w, equal_nan=True)
+
+
+def test_the_plane_floor_on_a_grid_of_disks_is_the_full_median_to_sampling_precision(
+        step_scene, monkeypatch):
+    from geosuction.scene import estimate_approach
+
+    approach, _, plane = estimate_approach(step_scene, exclude=step_scene.masks[0], rng=0)
+    st = stages.start(step_scene, np.ascontiguousarray(step_scene.masks[0]), approach,
+                      gs.ScoringParams(), "sobel", np.random.default_rng(0), plane=plane)
+    assert plane is not None and stages.run(st) is None
+    disk = stages.disk_kernel(st.ctx.cup_radius_px)
+    n = int(np.count_nonzero(st.background))
+    full = stages._plane_floor(st, disk, np.zeros(st.eligible.shape, np.float32))
+    monkeypatch.setattr(stages, "PLANE_FLOOR_DISKS", n // 9)  # a grid of every third pixel
+    grid = stages._plane_floor(st, disk, np.zeros(st.eligible.shape, np.float32))
+    assert n > 2000 and full > 0.0
+    assert grid != full and abs(grid - full) <= 0.05 * full

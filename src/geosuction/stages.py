@@ -90,6 +90,10 @@ MAX_CUP_RADIUS_PX = 160
 MIN_FLOOR_PIXELS = 150
 #: At most this many of them are evaluated (the floor is a median).
 FLOOR_SAMPLES = 400
+#: The plane floor's median is taken over at most about this many support disks: above it,
+#: the disks on a regular grid of the background (a 12 MP crop has 100-300 thousand; every
+#: real frame tested has under 58 thousand, so they are all solved there).
+PLANE_FLOOR_DISKS = 65536
 #: Background within this distance of the support plane counts as flat support.
 FLOOR_PLANE_BAND_M = 0.005
 
@@ -455,14 +459,22 @@ def flatness(st: ObjectState) -> str | None:
 def _plane_floor(st: ObjectState, disk: np.ndarray, cup_rms: np.ndarray) -> float:
     """RMS from its plane of a cup disk on flat support beside the object (metres).
 
-    The median over the background pixels whose whole disk is background; the
+    The median over the background pixels whose whole disk is background (on a
+    grid of about :data:`PLANE_FLOOR_DISKS` of them when there are more); the
     object's flattest fifth when there is too little background.
     """
     assert st.eligible is not None and st.points is not None
     background = st.background
-    if background is not None and np.count_nonzero(background) >= MIN_FLOOR_PIXELS:
+    n_background = 0 if background is None else int(np.count_nonzero(background))
+    if background is not None and n_background >= MIN_FLOOR_PIXELS:
+        where = background
+        step = math.ceil(math.sqrt(n_background / PLANE_FLOOR_DISKS))
+        if step > 1:  # a regular grid of the disks: the same median to sampling precision
+            where = np.zeros_like(background)
+            where[::step, ::step] = background[::step, ::step]
         # Only the disks that are 95 % background are solved (min_count).
-        _, rms, _, ok = local_planes(st.points, background, disk, min_count=0.95 * disk.sum())
+        _, rms, _, ok = local_planes(st.points, background, disk, where=where,
+                                     min_count=0.95 * disk.sum())
         vals = rms[ok]
         if vals.size >= 20:
             return float(np.median(vals))
