@@ -257,10 +257,10 @@ def segment_objects(
     height, thr, above, support = _support(pts, ok, look, plane, min_height_m, noise_k,
                                            max_walls, wall_min_fraction, rng)
     f_px = _focal_px(pts, ok)
-    labels, keep = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel, crease_deg,
-                           min_area_m2, min_area_px, f_px)
-    return _objects(labels, keep, pts, look, plane, height, thr, above, support, stand_m,
-                    keep_cut_off, veil_deg, f_px), plane
+    labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
+                                  crease_deg, min_area_m2, min_area_px, f_px)
+    return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
+                    stand_m, keep_cut_off, veil_deg, f_px), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -272,7 +272,7 @@ def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump
     f_px = _focal_px(points, ok)
     edges = _step_edges(z, ok, np.full(z.shape, jump_m, np.float32), f_px, jump_slope,
                         jump_rel)
-    labels, keep = _components(ok & ~edges, z, f_px, min_area_m2, min_area_px)
+    labels, keep, _ = _components(ok & ~edges, z, f_px, min_area_m2, min_area_px)
     total = max(int(ok.sum()), 1)
     areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
     keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
@@ -314,10 +314,11 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
 
 def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float,
             noise_k: float, jump_slope: float, jump_rel: float | None, crease_deg: float,
-            min_area_m2: float, min_area_px: int, f_px: float) -> tuple[np.ndarray, list[int]]:
+            min_area_m2: float, min_area_px: int, f_px: float
+            ) -> tuple[np.ndarray, list[int], np.ndarray]:
     """Stage 3 of :func:`segment_objects`: cut ``above`` at depth steps and concave creases;
-    the labels of the pieces (:func:`_components`) and those large enough. ``f_px``: the
-    focal length in pixels (:func:`_focal_px`)."""
+    the labels of the pieces, those large enough and their boxes (:func:`_components`).
+    ``f_px``: the focal length in pixels (:func:`_focal_px`)."""
     z = points[..., 2]
     pixel_sigma = _pixel_sigma(z, ok)
     step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
@@ -335,8 +336,8 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
     return _components(fg, z, f_px, min_area_m2, min_area_px)
 
 
-def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.ndarray,
-             plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
+def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
+             look: np.ndarray, plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
              support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
              f_px: float) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
@@ -351,7 +352,7 @@ def _objects(labels: np.ndarray, keep: list[int], points: np.ndarray, look: np.n
     candidates, standing = [], []
     edge = _edge_band(look, 2)
     for k in keep:
-        sl = _label_box(labels, k)
+        sl = _label_box(boxes, k)
         m = labels[sl] == k
         hk = height[sl][m]
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
@@ -387,7 +388,8 @@ def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
     Returns the (H, W) int32 hole labels (8-connected) and, per label, its area in pixels
     where it qualifies, else 0 (the background label 0 has area 0).
     """
-    box = ~_edge_band(look, 1) & ~has_point
+    border = _edge_band(look, 1)
+    box = ~border & ~has_point
     rows, cols = np.flatnonzero(look.any(axis=1)), np.flatnonzero(look.any(axis=0))
     if rows.size:
         box[: rows[0]], box[rows[-1] + 1:], box[:, : cols[0]], box[:, cols[-1] + 1:] = (
@@ -396,7 +398,7 @@ def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
     area = stats[:, cv2.CC_STAT_AREA].astype(np.int64)
     area[0] = 0
     outer = np.zeros(n, bool)
-    outer[np.unique(lab[cv2.dilate(_edge_band(look, 1).astype(np.uint8),
+    outer[np.unique(lab[cv2.dilate(border.astype(np.uint8),
                                    np.ones((3, 3), np.uint8)).astype(bool)])] = True
     reach = np.zeros(n, bool)
     reach[np.unique(lab[near_floor])] = True
@@ -476,10 +478,9 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     return max((f for f in found if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
 
 
-def _label_box(labels: np.ndarray, k: int) -> tuple[slice, slice]:
-    """The bounding slices of label ``k`` in ``labels`` (as ``scipy.ndimage.find_objects``
-    gives; OpenCV here, since importing scipy.ndimage costs 0.3-1 s of every command)."""
-    c, r, w, h = cv2.boundingRect((labels == k).view(np.uint8))
+def _label_box(boxes: np.ndarray, k: int) -> tuple[slice, slice]:
+    """The bounding slices (rows, columns) of label ``k`` from :func:`_components`' boxes."""
+    c, r, w, h = (int(v) for v in boxes[k, :4])
     return slice(r, r + h), slice(c, c + w)
 
 
@@ -573,7 +574,8 @@ def _floor_peak(height: np.ndarray, z: np.ndarray, ok: np.ndarray, window_m: flo
 
 
 def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.random.Generator,
-                  *, search_m: float = 0.02, tight_tol_m: float = 0.002, iterations: int = 2, min_band_m: float = 0.001,
+                  *, search_m: float = 0.02, tight_tol_m: float = 0.002, iterations: int = 2,
+                  min_band_m: float = 0.001,
                   max_points: int = 20000) -> Plane:
     """The floor refitted on itself: RANSAC again with a ``tight_tol_m`` inlier distance
     among the pixels within ``search_m`` of ``plane``, then least squares on the pixels within
@@ -697,17 +699,18 @@ def _concave_creases(points: np.ndarray, ok: np.ndarray, f_px: float,
 
 
 def _components(fg: np.ndarray, z: np.ndarray, f_px: float, min_area_m2: float,
-                min_area_px: int) -> tuple[np.ndarray, list[int]]:
-    """Labels of 4-connected components and those of at least the minimum areas."""
-    n, labels = cv2.connectedComponents(fg.astype(np.uint8), connectivity=4)
+                min_area_px: int) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """Labels of 4-connected components, those of at least the minimum areas, and every
+    label's bounding box (OpenCV's ``(n, 5)`` stats: left, top, width, height, area)."""
+    n, labels, boxes, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=4)
     if n <= 1:
-        return labels, []
+        return labels, [], boxes
     lab = labels.ravel()
     px = np.bincount(lab, minlength=n)
     zz = np.where(fg, z, 0).astype(np.float64).ravel()
     area = np.bincount(lab, weights=(zz / f_px) ** 2, minlength=n)
     keep = [k for k in range(1, n) if px[k] >= min_area_px and area[k] >= min_area_m2]
-    return labels, keep
+    return labels, keep, boxes
 
 
 def _edge_band(look: np.ndarray, band_px: int) -> np.ndarray:

@@ -594,7 +594,9 @@ MIN_SEAL_POINTS = 12
 
 
 def _crop_rays(st: ObjectState) -> np.ndarray:
-    """The crop's pixel rays ``((u - cx) / fx, (v - cy) / fy, 1)``, ``(h, w, 3)`` float64, made once per object."""
+    """The crop's pixel rays ``((u - cx) / fx, (v - cy) / fy, 1)``, (h, w, 3) float64.
+
+    Made once per object, for every seal check's window."""
     if st.rays is None:
         assert st.points is not None
         k = st.frame.intrinsics
@@ -605,7 +607,7 @@ def _crop_rays(st: ObjectState) -> np.ndarray:
 
 
 def _lip_reach(st: ObjectState, p: np.ndarray) -> tuple[int, int]:
-    """Rows and columns from the contact pixel that any pixel under a lip of radius ``r`` lies within.
+    """Rows and columns from the contact pixel within which every pixel under the lip lies.
 
     A lip point ``q = p + d`` (``|d| <= r``) is imaged ``fx |d_x - a d_z| / (p_z + d_z)`` columns
     from ``p``'s pixel, ``a = p_x / p_z``: at most ``fx r sqrt(1 + a**2) / (p_z - r)``, whatever
