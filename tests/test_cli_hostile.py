@@ -21,7 +21,7 @@ import pytest
 
 from geosuction import Intrinsics
 from geosuction.methods import METHODS, Method, register, unregister
-from geosuction.methods.base import check_fields, spread_estimate, spread_flatness
+from geosuction.methods.base import check_fields, positive, spread_estimate, spread_flatness
 from geosuction.methods.knn import normals_pca_window
 
 from .conftest import ROOT, run_cli
@@ -318,10 +318,10 @@ def test_a_closed_stdout_with_out_finishes_the_run(frame_path, tmp_path, monkeyp
 class PlaneFitParams:
     """A trivial plane-fit method: PCA planes over the cup window, their normals' spread."""
 
-    sigma_tol: float = 0.3
+    sigma_tol: float = positive(0.3)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("sigma_tol",))
+        check_fields(self)
 
 
 def _estimate(points, valid, *, ctx, params, rng=None, query=None):

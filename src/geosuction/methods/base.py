@@ -142,9 +142,9 @@ def _check_number(owner: str, f: str, v: Any, lo: float, hi: float, positive: bo
         raise ValueError(f"{owner}.{f} must be in {what}, got {v!r}")
 
 
-def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None = None,
-                 ints: dict | None = None, bools: tuple[str, ...] = ()) -> None:
-    """Validate dataclass fields: positive finite numbers, choices, integer floors, bools.
+def check_fields(obj: Any, choices: dict | None = None, ints: dict | None = None,
+                 bools: tuple[str, ...] = ()) -> None:
+    """Validate dataclass fields: declared number rules, choices, integer floors, bools.
 
     The fields declared with :func:`positive` or :func:`bounded` are checked
     first, in field order, then those named here. Raises ``TypeError`` for a
@@ -163,8 +163,6 @@ def check_fields(obj: Any, positive: tuple[str, ...] = (), choices: dict | None 
     for fld in declared:
         if "range" in fld.metadata:
             _check_number(name, fld.name, getattr(obj, fld.name), *fld.metadata["range"])
-    for f in positive:
-        _check_number(name, f, getattr(obj, f), 0.0, math.inf, True, "")
     for f, allowed in (choices or {}).items():
         v = getattr(obj, f)
         if v not in allowed:

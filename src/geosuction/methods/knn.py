@@ -26,7 +26,7 @@ import numpy as np
 
 from ..cloud import disk_offsets, gather_relative, orient_to_camera, padded_channels
 from ..moments import local_planes, smallest_eigenvectors
-from .base import ObjectContext, check_fields, spread_method
+from .base import ObjectContext, check_fields, positive, spread_method
 
 __all__ = ["KNN_SEARCHES", "METHOD", "KnnParams", "normals_knn", "normals_pca_window"]
 
@@ -63,23 +63,17 @@ class KnnParams:
     """
 
     neighbourhood: str = "metric"
-    radius_scale: float = 0.5
+    radius_scale: float = positive(0.5, lo=0.05, hi=4.0)
     k: int = 30
     center: str = "mean"
     search: str = "exact"
-    window_radius_px: float = 4.5
-    sigma_tol: float = 0.25
+    window_radius_px: float = positive(4.5, lo=1.0, hi=50.0)
+    sigma_tol: float = positive(0.25)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("radius_scale", "sigma_tol", "window_radius_px"),
-                     choices={"neighbourhood": ("metric", "k"), "center": ("mean", "point"),
+        check_fields(self, choices={"neighbourhood": ("metric", "k"), "center": ("mean", "point"),
                               "search": KNN_SEARCHES},
                      ints={"k": 3})
-        if not 1.0 <= self.window_radius_px <= 50.0:
-            raise ValueError(f"KnnParams.window_radius_px must be in [1, 50], "
-                             f"got {self.window_radius_px!r}")
-        if not 0.05 <= self.radius_scale <= 4.0:
-            raise ValueError(f"KnnParams.radius_scale must be in [0.05, 4], got {self.radius_scale!r}")
 
     @classmethod
     def paper(cls) -> KnnParams:

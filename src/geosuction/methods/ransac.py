@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import kernels
 from ..cloud import disk_offsets, orient_to_camera, padded_channels, sphere_window_px
-from .base import Method, ObjectContext, SurfaceEstimate, check_fields
+from .base import Method, ObjectContext, SurfaceEstimate, check_fields, positive
 
 __all__ = ["MAX_SPHERE_OFFSETS", "METHOD", "RansacParams", "local_ransac", "sphere_window_px"]
 
@@ -59,13 +59,12 @@ class RansacParams:
     hypotheses: int = 50
     eval_points: int = 48
     stride: int = 1
-    inlier_tol_m: float = 0.003
-    seal_tol_m: float = 0.003
+    inlier_tol_m: float = positive(0.003)
+    seal_tol_m: float = positive(0.003)
     edge_penalty: bool = False
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("inlier_tol_m", "seal_tol_m"),
-                     ints={"hypotheses": 1, "eval_points": 0, "stride": 1},
+        check_fields(self, ints={"hypotheses": 1, "eval_points": 0, "stride": 1},
                      bools=("edge_penalty",))
         if self.hypotheses > 1000 or self.stride > 16 or self.eval_points > 4096:
             raise ValueError(f"RansacParams: hypotheses <= 1000, eval_points <= 4096 and "

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import kernels
 from ..cloud import orient_to_camera
-from .base import ObjectContext, check_fields, spread_method
+from .base import ObjectContext, check_fields, positive, spread_method
 
 __all__ = ["METHOD", "SobelParams", "normals_sobel", "normals_sobel_pixel"]
 
@@ -45,12 +45,11 @@ class SobelParams:
     """
 
     baseline: str = "metric"
-    baseline_scale: float = 0.5
-    sigma_tol: float = 0.25
+    baseline_scale: float = positive(0.5)
+    sigma_tol: float = positive(0.25)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("baseline_scale", "sigma_tol"),
-                     choices={"baseline": ("metric", "pixel")})
+        check_fields(self, choices={"baseline": ("metric", "pixel")})
         if not 0.05 <= self.baseline_scale <= 4.0:
             raise ValueError(f"SobelParams.baseline_scale must be in [0.05, 4], "
                              f"got {self.baseline_scale!r}")
