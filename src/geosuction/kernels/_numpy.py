@@ -131,6 +131,47 @@ def _filter(image: np.ndarray, kernel: np.ndarray | int) -> np.ndarray:
     return out
 
 
+def _moment_sums(points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int,
+                 origin: np.ndarray) -> list[np.ndarray]:
+    """The window sums of the ten moment layers of the valid points, centred on ``origin``.
+
+    Returns ten ``(h, w)`` float64 images: the count and the sums of x, y, z,
+    xx, xy, xz, yy, yz, zz (metres, m^2) over each pixel's window. Each layer
+    is filtered on its own (contiguous planes: OpenCV filters the channels of
+    an image independently, so the sums are those of a channel-last stack,
+    bit for bit).
+    """
+    invalid = ~valid
+    c = np.moveaxis(points, -1, 0).astype(np.float64)  # (3, h, w); float32 -> float64 exact
+    for i in range(3):
+        c[i] -= origin[i]
+        np.copyto(c[i], 0.0, where=invalid)
+    c0, c1, c2 = c
+    layers = [valid.astype(np.float64), c0, c1, c2, c0 * c0, c0 * c1, c0 * c2, c1 * c1,
+              c1 * c2, c2 * c2]
+    return [_filter(layer, kernel) for layer in layers]
+
+
+def _moments_from_sums(count: np.ndarray, sums: list[np.ndarray], origin: np.ndarray
+                       ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Mean ``(..., 3)`` and the six covariance entries from a window's count and nine sums.
+
+    Element by element (any shape): the same steps wherever they are taken.
+    """
+    inv = 1.0 / np.maximum(count, 1.0)
+    mx, my, mz = sums[0] * inv, sums[1] * inv, sums[2] * inv
+    cov = []
+    for j, (a, b) in enumerate(((mx, mx), (mx, my), (mx, mz), (my, my), (my, mz), (mz, mz))):
+        cj = np.multiply(sums[3 + j], inv)
+        cj -= a * b
+        cov.append(cj)
+    mean = np.empty(count.shape + (3,))
+    np.add(mx, origin[0], out=mean[..., 0])
+    np.add(my, origin[1], out=mean[..., 1])
+    np.add(mz, origin[2], out=mean[..., 2])
+    return mean, cov
+
+
 def window_moments(
     points: np.ndarray, valid: np.ndarray, kernel: np.ndarray | int, *,
     origin: np.ndarray | None = None,
@@ -156,40 +197,15 @@ def window_moments(
     cov : (6, H, W) float64, m^2: xx, xy, xz, yy, yz, zz of the population
         covariance (divided by count).
     """
-    h, w = valid.shape
     if not valid.any():
         z = np.zeros(valid.shape)
         return z, np.zeros(valid.shape + (3,)), np.zeros((6,) + valid.shape)
     if origin is None:
         origin = points[valid].astype(np.float64).mean(axis=0)
-    # The ten moment layers, written straight into channel-last groups of
-    # four (cv2 filters at most 4 channels per call in some builds): no
-    # cv2.merge / cv2.split copies.
-    groups = [np.empty((h, w, 4)), np.empty((h, w, 4)), np.empty((h, w, 2))]
-    layer = [g[..., i] for g in groups for i in range(g.shape[2])]
-    np.copyto(layer[0], valid)
-    for i in range(3):
-        np.subtract(points[..., i], origin[i], out=layer[1 + i], dtype=np.float64)
-        layer[1 + i][~valid] = 0.0
-    c0, c1, c2 = layer[1], layer[2], layer[3]
-    for j, (a, b) in enumerate(((c0, c0), (c0, c1), (c0, c2), (c1, c1), (c1, c2), (c2, c2))):
-        np.multiply(a, b, out=layer[4 + j])
-    out: list[np.ndarray] = []
-    for g in groups:
-        res = _filter(g, kernel)
-        out.extend(res[..., i] for i in range(res.shape[2]))
+    out = _moment_sums(points, valid, kernel, origin)
     count = out[0]
-    inv = 1.0 / np.maximum(count, 1.0)
-    mx, my, mz = out[1] * inv, out[2] * inv, out[3] * inv
-    cov = np.empty((6,) + valid.shape)
-    for j, (a, b) in enumerate(((mx, mx), (mx, my), (mx, mz), (my, my), (my, mz), (mz, mz))):
-        np.multiply(out[4 + j], inv, out=cov[j])
-        cov[j] -= a * b
-    mean = np.empty((h, w, 3))
-    np.add(mx, origin[0], out=mean[..., 0])
-    np.add(my, origin[1], out=mean[..., 1])
-    np.add(mz, origin[2], out=mean[..., 2])
-    return count, mean, cov
+    mean, cov_list = _moments_from_sums(count, out[1:], origin)
+    return count, mean, np.stack(cov_list)
 
 
 def _orient(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -229,18 +245,27 @@ def window_planes(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
     normals = np.zeros((h, w, 3), dtype=np.float32)
     rms = np.full((h, w), np.inf, dtype=np.float32)
     ok = np.zeros((h, w), dtype=bool)
-    count, mean, cov = window_moments(points, valid, kernel, origin=origin)
-    # A window of copies of one point has no plane (its covariance is rounding noise).
-    solve = where & (count >= min_count) & (cov[0] + cov[3] + cov[5] > MIN_SPREAD_M2)
-    if solve.any():
-        n, lam = smallest_eigenvectors(*(cv[solve] for cv in cov), return_eigenvalue=True)
-        n = _orient(n, mean[solve])
-        good = np.all(np.isfinite(n), axis=1)
-        rr, cc = np.nonzero(solve)
-        rr, cc = rr[good], cc[good]
-        normals[rr, cc] = n[good]
-        rms[rr, cc] = np.sqrt(lam[good])
-        ok[rr, cc] = True
+    if not valid.any():
+        return normals, rms, ok, np.zeros((h, w), dtype=bool), np.zeros((h, w), dtype=np.float32)
+    sums = _moment_sums(points, valid, kernel, origin)
+    count = sums[0]
+    # The mean and covariance only where they are read (element by element:
+    # the values :func:`window_moments` gives there).
+    at = np.flatnonzero(where & (count >= min_count))
+    if at.size:
+        cols = [np.take(layer, at) for layer in sums]
+        mean, cov = _moments_from_sums(cols[0], cols[1:], origin)
+        # A window of copies of one point has no plane (its covariance is rounding noise).
+        spread = cov[0] + cov[3] + cov[5] > MIN_SPREAD_M2
+        at = at[spread]
+        if at.size:
+            n, lam = smallest_eigenvectors(*(cv[spread] for cv in cov), return_eigenvalue=True)
+            n = _orient(n, mean[spread])
+            good = np.all(np.isfinite(n), axis=1)
+            at = at[good]
+            normals.reshape(-1, 3)[at] = n[good]
+            rms.reshape(-1)[at] = np.sqrt(lam[good])
+            ok.reshape(-1)[at] = True
     return normals, rms, ok, np.zeros((h, w), dtype=bool), count.astype(np.float32)
 
 
@@ -473,6 +498,48 @@ def _sphere_inliers(hyp: np.ndarray, rel: list[np.ndarray], inside: np.ndarray,
     return inl
 
 
+def _rows(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous ``(..., 3)`` array as a flat array of whole rows (one opaque item per row).
+
+    Gathers and scatters of rows by flat index (:func:`numpy.take`,
+    :func:`numpy.put`) then copy one item per row instead of walking a
+    three-element axis: several times faster than boolean-mask indexing on
+    crops, and the same bytes.
+    """
+    if not a.flags.c_contiguous:  # (a reshape would copy, and a scatter would be lost)
+        raise ValueError("_rows needs a C-contiguous array")
+    flat = a.reshape(-1, a.shape[-1])
+    return flat.view(np.dtype((np.void, flat.itemsize * flat.shape[1]))).reshape(-1)
+
+
+def _take_rows(a: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Rows ``at`` (flat pixel indices) of a C-contiguous ``(..., c)`` array, as ``(n, c)``."""
+    out: np.ndarray = np.take(_rows(a), at).view(a.dtype).reshape(-1, a.shape[-1])
+    return out
+
+
+def _put_rows(a: np.ndarray, at: np.ndarray, values: np.ndarray) -> None:
+    """``a``'s rows ``at`` (flat pixel indices) set to ``values (n, c)`` (same dtype), in place."""
+    np.put(_rows(a), at, _rows(np.ascontiguousarray(values, dtype=a.dtype)))
+
+
+def _fill_rows(shape: tuple[int, ...], row: np.ndarray) -> np.ndarray:
+    """A new float32 array of ``shape (..., c)`` whose every row is ``row (c,)``."""
+    out = np.empty(shape, dtype=np.float32)
+    for i in range(shape[-1]):  # one channel at a time: no three-element inner loop
+        out[..., i] = row[i]
+    return out
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a . b`` of ``(n, 3)`` arrays (``b`` may be ``(3,)``): ``(a0 b0 + a1 b1) + a2 b2``."""
+    bt = b[None, :] if b.ndim == 1 else b
+    out: np.ndarray = a[:, 0] * bt[:, 0]
+    out += a[:, 1] * bt[:, 1]
+    out += a[:, 2] * bt[:, 2]
+    return out
+
+
 def cone_approaches(normals: np.ndarray, support: np.ndarray, cos_cone: float, sin_cone: float,
                     free: bool) -> np.ndarray:
     """Per-normal approaches: minus the normal (``free``, or inside the cone), else the cone's edge.
@@ -492,27 +559,28 @@ def cone_approaches(normals: np.ndarray, support: np.ndarray, cos_cone: float, s
     or one exactly opposite it).
     """
     a_s = np.asarray(support, dtype=np.float32)
-    n = np.asarray(normals, dtype=np.float32)
-    out = np.empty(n.shape, dtype=np.float32)
-    out[...] = a_s
+    n = np.ascontiguousarray(normals, dtype=np.float32)
+    out = _fill_rows(n.shape, a_s)
     d = -n
-    has = np.einsum("...i,...i->...", d, d) > 0.5
+    has = _dot3(d, d) > 0.5
     if free:
-        out[has] = d[has]
+        at = np.flatnonzero(has)
+        _put_rows(out, at, _take_rows(d, at))
         return out
-    cos_phi = np.einsum("...i,i->...", d, a_s)
+    cos_phi = _dot3(d, a_s)
     inside = has & (cos_phi >= np.float32(cos_cone))
-    out[inside] = d[inside]
-    lean = has & ~inside
-    if lean.any():
-        dl, cl = d[lean], cos_phi[lean]
+    at = np.flatnonzero(inside)
+    _put_rows(out, at, _take_rows(d, at))
+    lean = np.flatnonzero(has & ~inside)
+    if lean.size:
+        dl, cl = _take_rows(d, lean), cos_phi[lean]
         perp = dl - cl[:, None] * a_s[None, :]
         norm = np.linalg.norm(perp, axis=1)
         ok = norm > 1e-6
         perp[ok] /= norm[ok, None]
         a = np.float64(cos_cone) * a_s[None, :] + np.float64(sin_cone) * perp
         a[~ok] = a_s  # a normal exactly opposite the support approach
-        out[lean] = a.astype(np.float32)
+        _put_rows(out, lean, a.astype(np.float32))
     return out
 
 
@@ -529,24 +597,36 @@ def tilt_scores(ok: np.ndarray, eligible: np.ndarray, solved: np.ndarray,
     the method's elsewhere; ``theta = arccos(|n . a|)``, ``g = 1 - clip((theta
     - tilt_lo) / tilt_span, 0, 1)``, ``s = f g`` on ``ok`` pixels (0
     elsewhere). Returns ``approach (h, w, 3)``, ``theta (h, w)`` radians and
-    ``score (h, w)``, float32.
+    ``score (h, w)``, float32. Arrays C-contiguous, as
+    :func:`geosuction.kernels.tilt_scores` passes them.
     """
-    a_field = np.empty(method_normals.shape, dtype=np.float32)
-    a_field[...] = support
+    a_field = _fill_rows(method_normals.shape, support)
+    at = np.flatnonzero(ok)
     if policy != 0:
         # Elsewhere the cup normal is zero, whose approach is the support approach.
-        a_field[solved] = cone_approaches(cup_normals[solved], support, cos_cone, sin_cone,
-                                          policy == 1)
-    tilt_normals = method_normals[ok]
-    tilt_normals[eligible[ok]] = cup_normals[eligible & ok]
-    cos = np.einsum("...i,...i->...", tilt_normals, a_field[ok])
+        at_solved = at if np.array_equal(solved, ok) else np.flatnonzero(solved)
+        a_solved = cone_approaches(_take_rows(cup_normals, at_solved), support, cos_cone,
+                                   sin_cone, policy == 1)
+        _put_rows(a_field, at_solved, a_solved)
+        a_ok = a_solved if at_solved is at else _take_rows(a_field, at)
+    else:
+        a_ok = _take_rows(a_field, at)
+    from_cup = np.take(eligible, at)
+    if from_cup.all():
+        tilt_normals = _take_rows(cup_normals, at)
+    else:
+        tilt_normals = _take_rows(method_normals, at)
+        cup_at = np.flatnonzero(from_cup)
+        _put_rows(tilt_normals, cup_at, _take_rows(cup_normals, at[cup_at]))
+    cos = _dot3(tilt_normals, a_ok)
     np.abs(cos, out=cos)
+    th = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
     theta = np.zeros(ok.shape, dtype=np.float32)
-    theta[ok] = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
-    t = theta[ok] - np.float32(tilt_lo)
+    np.put(theta, at, th)
+    t = th - np.float32(tilt_lo)
     g = (1.0 - np.clip(t / np.float32(tilt_span), 0.0, 1.0)).astype(np.float32)
     s = np.zeros(ok.shape, dtype=np.float32)
-    s[ok] = (flat[ok] * g).astype(np.float32)
+    np.put(s, at, (np.take(flat, at) * g).astype(np.float32))
     return a_field, theta, s
 
 
@@ -590,7 +670,9 @@ def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.nda
     ``points (h, w, 3) float32`` metres, ``valid (h, w) bool``, ``b >= 1``
     pixels; ``S`` counts only where at least half of its ``2 b + 1`` square is
     valid. Returns ``normals (h, w, 3) float32`` (unit, facing the camera,
-    zeros where not ok) and ``ok (h, w) bool``.
+    zeros where not ok) and ``ok (h, w) bool``. The means, tangents and
+    normals are computed at the pixels whose four neighbours at ``b`` have a
+    mean (element by element: the values a whole-image pass gives there).
     """
     size = 2 * b + 1
     h, w = valid.shape
@@ -605,26 +687,35 @@ def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.nda
     count = box(m)
     sums = box(pts)
     good = count >= 0.5 * size * size
-    mean = sums / np.maximum(count, 1.0)[..., None]
+    # ok: valid, and a mean at all four neighbours b pixels away (inside the image).
+    ok = np.zeros((h, w), dtype=bool)
+    if h > 2 * b and w > 2 * b:
+        inner = (slice(b, h - b), slice(b, w - b))
+        ok[inner] = (valid[inner] & good[b:h - b, 2 * b:] & good[b:h - b, : w - 2 * b]
+                     & good[2 * b:, b:w - b] & good[: h - 2 * b, b:w - b])
+    at = np.flatnonzero(ok)
+    flat_count = count.reshape(-1)
 
-    def shift(a: np.ndarray, dr: int, dc: int) -> np.ndarray:  # a zero border
-        out = np.zeros_like(a)
-        rs = slice(max(dr, 0), h + min(dr, 0))
-        rd = slice(max(-dr, 0), h + min(-dr, 0))
-        cs = slice(max(dc, 0), w + min(dc, 0))
-        cd = slice(max(-dc, 0), w + min(-dc, 0))
-        out[rd, cd] = a[rs, cs]
-        return out
+    def mean_at(idx: np.ndarray) -> np.ndarray:
+        res: np.ndarray = _take_rows(sums, idx) / np.maximum(np.take(flat_count, idx), 1.0)[:, None]
+        return res
 
-    tu = shift(mean, 0, b) - shift(mean, 0, -b)
-    tv = shift(mean, b, 0) - shift(mean, -b, 0)
-    ok = valid & shift(good, 0, b) & shift(good, 0, -b) & shift(good, b, 0) & shift(good, -b, 0)
-    n = np.cross(tu, tv).astype(np.float32)
-    norm = np.sqrt(np.einsum("...i,...i->...", n, n))
-    ok &= norm > _TINY
-    n /= np.where(ok, norm, 1.0)[..., None]
-    n[~ok] = 0.0
-    return _orient(n, points), ok
+    tu = mean_at(at + b) - mean_at(at - b)
+    tv = mean_at(at + b * w) - mean_at(at - b * w)
+    # The cross product tu x tv, component by component (numpy.cross's steps).
+    n = np.empty((at.size, 3), dtype=np.float32)
+    for i, (j, k) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(tu[:, j], tv[:, k], out=n[:, i])
+        n[:, i] -= tu[:, k] * tv[:, j]
+    norm = np.sqrt(_dot3(n, n))
+    good_n = norm > _TINY
+    at, n = at[good_n], n[good_n]
+    n /= norm[good_n][:, None]
+    ok.reshape(-1)[:] = False
+    np.put(ok, at, True)
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    _put_rows(normals, at, _orient(n, _take_rows(np.ascontiguousarray(points), at)))
+    return normals, ok
 
 
 def _box32(image: np.ndarray, size: int) -> np.ndarray:
@@ -640,25 +731,28 @@ def spread_at(normals: np.ndarray, valid: np.ndarray, where: np.ndarray, size: i
     Masked: only ``valid`` pixels enter a window. ``inf`` where the pixel is
     not valid, not in ``where``, or its window has fewer than ``min_count``
     valid pixels. ``normals (h, w, 3) float32``; returns ``(h, w) float32``.
+    The moments are filtered everywhere and finished where they are read.
     """
     m = valid.astype(np.float32)
     m3 = cv2.merge([m, m, m])
     nm = np.multiply(normals, m3, dtype=np.float32)
     count = _box32(m, size)
-    s1 = _box32(nm, size)
-    s2 = _box32(np.multiply(nm, nm, out=nm), size)
-    inv = np.float32(1.0) / np.maximum(count, np.float32(1.0))
-    inv3 = cv2.merge([inv, inv, inv])
-    s1 *= inv3
-    s2 *= inv3
+    s1_img = _box32(nm, size)
+    s2_img = _box32(np.multiply(nm, nm, out=nm), size)
+    sigma = np.full(valid.shape, np.inf, dtype=np.float32)
+    at = np.flatnonzero(valid & (count >= min_count) & where)
+    inv = np.float32(1.0) / np.maximum(np.take(count, at), np.float32(1.0))
+    s1 = _take_rows(s1_img, at)
+    s2 = _take_rows(s2_img, at)
+    s1 *= inv[:, None]
+    s2 *= inv[:, None]
     s2 -= s1 * s1
     np.maximum(s2, np.float32(0.0), out=s2)
     np.sqrt(s2, out=s2)
-    sigma: np.ndarray = s2[..., 0] + s2[..., 1]
-    sigma += s2[..., 2]
-    sigma *= np.float32(1.0 / 3.0)
-    enough = count >= min_count
-    sigma[~(valid & enough & where)] = np.inf
+    sig = s2[:, 0] + s2[:, 1]
+    sig += s2[:, 2]
+    sig *= np.float32(1.0 / 3.0)
+    np.put(sigma, at, sig)
     return sigma
 
 
