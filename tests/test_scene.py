@@ -191,6 +191,24 @@ def test_a_thin_box_on_a_floor_strewn_with_flat_things_is_found():
     assert not (masks.any(axis=0) & (ids == 0)).any()  # nothing of the floor itself
 
 
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+def test_real_table_floor_does_not_depend_on_the_seed():
+    # m2t2_real_01: two refit steps left the floor 0.04-0.51 mm apart over four seeds (enough
+    # to move a piece across a threshold); iterated to its fixed point, within 0.01 mm.
+    from geosuction import read_frame
+
+    files = {p.stem: p for p in realdata_files()}
+    if "m2t2_real_01" not in files:
+        pytest.skip("m2t2_real_01 is not among the real frames")
+    f = read_frame(files["m2t2_real_01"])
+    points, valid = depth_to_points(f.depth_m, f.intrinsics)
+    planes = [segment_objects(points, valid, rng=seed)[1] for seed in range(4)]
+    offsets = [p.offset_m for p in planes]
+    assert max(offsets) - min(offsets) < 1e-5
+    assert min(abs(p.normal @ planes[0].normal) for p in planes) > 1 - 1e-8
+
+
 def test_a_surface_seen_edge_on_is_not_an_object():
     # A plate tilted 75 degrees: seen from above its face is at 75 degrees to the line of
     # sight, like the veil of flying pixels between a robot finger and the table. A box

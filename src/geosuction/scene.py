@@ -574,16 +574,20 @@ def _floor_peak(height: np.ndarray, z: np.ndarray, ok: np.ndarray, window_m: flo
 
 
 def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.random.Generator,
-                  *, search_m: float = 0.02, tight_tol_m: float = 0.002, iterations: int = 2,
-                  min_band_m: float = 0.001,
+                  *, search_m: float = 0.02, tight_tol_m: float = 0.002,
+                  max_iterations: int = 30, tol_m: float = 2e-5, min_band_m: float = 0.001,
                   max_points: int = 20000) -> Plane:
     """The floor refitted on itself: RANSAC again with a ``tight_tol_m`` inlier distance
     among the pixels within ``search_m`` of ``plane``, then least squares on the pixels within
-    2 sigma (at least ``min_band_m``) of its peak (:func:`_floor_peak`), ``iterations`` times.
+    2 sigma (at least ``min_band_m``) of its peak (:func:`_floor_peak`), repeated until the
+    plane moves less than ``tol_m`` over the points used (at most ``max_iterations`` times).
 
     RANSAC's 1 cm inlier band lets the plane tilt by a degree or two over a bin floor, and
     things lying flat on it pull it up; a floor threshold of a few sigma needs the floor
-    itself, not a plane through the band.
+    itself, not a plane through the band. Iterated to its fixed point, the refit no longer
+    depends on where RANSAC's random samples started it (two refits stopped after two
+    steps differed by 0.5 mm in offset with the seed on ``m2t2_real_01``, enough to move a
+    piece across a threshold; at the fixed point they agree to 0.01 mm).
     """
     step = max(1, int(np.sqrt(max(int(ok.sum()), 1) / max_points)))
     p = points[::step, ::step]
@@ -595,7 +599,7 @@ def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.rand
                               min_inlier_fraction=0.0, rng=rng)
     if tight is not None and abs(float(tight.normal @ normal)) > math.cos(math.radians(10)):
         normal, offset = tight.normal, float(tight.offset_m)
-    for _ in range(iterations):
+    for _ in range(max_iterations):
         h = p @ normal.astype(np.float32) + np.float32(offset)
         mode, c = _floor_peak(h, z, good)
         band = max(2.0 * c * float(np.median(z[good]) ** 2), min_band_m)
@@ -607,7 +611,11 @@ def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.rand
         n = np.linalg.svd(q - centre, full_matrices=False)[2][2]
         if n @ centre > 0:  # facing the camera
             n = -n
+        # The largest move of a used point between the two planes.
+        moved = float(np.max(np.abs(q @ (n - normal) + (float(-n @ centre) - offset))))
         normal, offset = n, float(-n @ centre)
+        if moved < tol_m:
+            break
     if normal is plane.normal:
         return plane
     h = p @ normal.astype(np.float32) + np.float32(offset)
