@@ -67,20 +67,26 @@ def local_planes(
     """
     h, w = valid.shape
     where = valid if where is None else where
-    normals = np.zeros((h, w, 3), dtype=np.float32)
-    rms = np.full((h, w), np.inf, dtype=np.float32)
-    count_full = np.zeros((h, w), dtype=np.float32)
-    ok = np.zeros((h, w), dtype=bool)
     bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(where, dtype=bool).view(np.uint8))
     if bw == 0 or not valid.any():
-        return normals, rms, count_full, ok
+        return (np.zeros((h, w, 3), dtype=np.float32), np.full((h, w), np.inf, dtype=np.float32),
+                np.zeros((h, w), dtype=np.float32), np.zeros((h, w), dtype=bool))
     ry, rx = _kernel_reach(kernel)
     r0, r1 = max(br - ry, 0), min(br + bh + ry, h)
     c0, c1 = max(bc - rx, 0), min(bc + bw + rx, w)
     box = (slice(r0, r1), slice(c0, c1))
-    origin = points[valid].astype(np.float64).mean(axis=0)
+    # The valid points by flat index (np.take: the rows boolean indexing
+    # gives, several times faster).
+    rows = np.take(np.ascontiguousarray(points).reshape(-1, 3), np.flatnonzero(valid), axis=0)
+    origin = rows.astype(np.float64).mean(axis=0)
     nrm, rms_b, cnt, ok_b = kernels.window_planes(points[box], valid[box], where[box], kernel,
                                                   min_count=min_count, origin=origin)
+    if (r1 - r0, c1 - c0) == (h, w):  # the box is the whole image
+        return nrm, rms_b, cnt, ok_b
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    rms = np.full((h, w), np.inf, dtype=np.float32)
+    count_full = np.zeros((h, w), dtype=np.float32)
+    ok = np.zeros((h, w), dtype=bool)
     normals[box] = nrm
     rms[box] = rms_b
     ok[box] = ok_b

@@ -214,7 +214,9 @@ def _orient(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
     facing += normals[..., 1] * points[..., 1]
     facing += normals[..., 2] * points[..., 2]
     sign = np.where(facing > 0, -1.0, 1.0).astype(normals.dtype)
-    flipped: np.ndarray = normals * sign[..., None]
+    flipped = np.empty(normals.shape, dtype=np.result_type(normals, sign))
+    for i in range(normals.shape[-1]):  # one channel at a time: no three-element inner loop
+        np.multiply(normals[..., i], sign, out=flipped[..., i])
     return flipped
 
 
@@ -260,12 +262,13 @@ def window_planes(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
         at = at[spread]
         if at.size:
             n, lam = smallest_eigenvectors(*(cv[spread] for cv in cov), return_eigenvalue=True)
-            n = _orient(n, mean[spread])
-            good = np.all(np.isfinite(n), axis=1)
+            n = _orient(n, _take_rows(mean, np.flatnonzero(spread)))
+            good = np.flatnonzero(np.isfinite(n[:, 0]) & np.isfinite(n[:, 1])
+                                  & np.isfinite(n[:, 2]))
             at = at[good]
-            normals.reshape(-1, 3)[at] = n[good]
-            rms.reshape(-1)[at] = np.sqrt(lam[good])
-            ok.reshape(-1)[at] = True
+            _put_rows(normals, at, _take_rows(n, good))
+            np.put(rms, at, np.sqrt(lam[good]))
+            np.put(ok, at, True)
     return normals, rms, ok, np.zeros((h, w), dtype=bool), count.astype(np.float32)
 
 
@@ -677,7 +680,8 @@ def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.nda
     size = 2 * b + 1
     h, w = valid.shape
     m = valid.astype(np.float32)
-    pts = np.where(valid[..., None], points, 0.0).astype(np.float32)
+    pts = np.array(points, dtype=np.float32, order="C")
+    _put_rows(pts, np.flatnonzero(~valid), np.zeros((1, 3), dtype=np.float32))
 
     def box(img: np.ndarray) -> np.ndarray:
         out: np.ndarray = cv2.boxFilter(img, cv2.CV_32F, (size, size), normalize=False,
