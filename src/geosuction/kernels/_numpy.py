@@ -646,10 +646,15 @@ def disk_average(score: np.ndarray, valid: np.ndarray, support: np.ndarray, wher
     """
     k = kernel_from_spans(col_lo, col_hi)
     m = valid.astype(np.float32)
-    sup = support.astype(np.float32)
-    stack = cv2.merge([np.multiply(score, m, dtype=np.float32), m, sup])
-    out = cv2.filter2D(stack, cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
-    num, den, cov = out[..., 0], out[..., 1], out[..., 2]
+    # Each channel is filtered on its own: when the coverage counts the valid
+    # pixels (the usual call) their filtered plane serves both.
+    same = support is valid or np.array_equal(support, valid)
+    layers = [np.multiply(score, m, dtype=np.float32), m]
+    if not same:
+        layers.append(support.astype(np.float32))
+    out = cv2.filter2D(cv2.merge(layers), cv2.CV_32F, k, borderType=cv2.BORDER_CONSTANT)
+    num, den = out[..., 0], out[..., 1]
+    cov = den if same else out[..., 2]
     avg = np.zeros(num.shape, dtype=np.float32)
     np.divide(num, den, out=avg, where=den > 1e-6)
     np.clip(avg, 0.0, 1.0, out=avg)
