@@ -522,3 +522,230 @@ def test_a_window_of_copies_of_one_point_has_no_plane(reference, kernel):
         _, _, _, ok = local_planes(points, valid, k)
         assert not ok[14:26, 14:26].any()
         assert ok[40:55, 10:30].sum() > 100  # the rough surface still has planes
+
+
+# The reference path's whole-image formulations (the code before it finished its sums only at
+# the pixels it reads): the reference must give their results byte for byte.
+
+def _grouped_moments(points, valid, kernel, origin):
+    """Count, mean (h, w, 3), cov (6, h, w) from channel-last 4-channel filter2D stacks."""
+    import cv2
+    h, w = valid.shape
+    groups = [np.empty((h, w, 4)), np.empty((h, w, 4)), np.empty((h, w, 2))]
+    layer = [g[..., i] for g in groups for i in range(g.shape[2])]
+    np.copyto(layer[0], valid)
+    for i in range(3):
+        np.subtract(points[..., i], origin[i], out=layer[1 + i], dtype=np.float64)
+        layer[1 + i][~valid] = 0.0
+    pairs = ((1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
+    for j, (a, b) in enumerate(pairs):
+        np.multiply(layer[a], layer[b], out=layer[4 + j])
+    out = []
+    for g in groups:
+        if isinstance(kernel, int):
+            res = cv2.boxFilter(g, cv2.CV_64F, (kernel, kernel), normalize=False,
+                                borderType=cv2.BORDER_CONSTANT)
+        else:
+            res = cv2.filter2D(g, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
+        out.extend(res[..., i] for i in range(res.shape[2]))
+    inv = 1.0 / np.maximum(out[0], 1.0)
+    m = [out[1] * inv, out[2] * inv, out[3] * inv]
+    cov = np.stack([out[4 + j] * inv - m[a - 1] * m[b - 1] for j, (a, b) in enumerate(pairs)])
+    return out[0], np.stack([m[i] + origin[i] for i in range(3)], -1), cov
+
+
+def _whole_image_planes(points, valid, where, kernel, min_count, origin):
+    from geosuction.kernels import _numpy
+    count, mean, cov = _grouped_moments(points, valid, kernel, origin)
+    h, w = valid.shape
+    normals = np.zeros((h, w, 3), np.float32)
+    rms = np.full((h, w), np.inf, np.float32)
+    ok = np.zeros((h, w), bool)
+    solve = where & (count >= min_count) & (cov[0] + cov[3] + cov[5] > _numpy.MIN_SPREAD_M2)
+    n, lam = _numpy.smallest_eigenvectors(*(c[solve] for c in cov), return_eigenvalue=True)
+    n = n * np.where(np.einsum("ij,ij->i", n, mean[solve]) > 0, -1.0, 1.0)[:, None]
+    good = np.all(np.isfinite(n), axis=1)
+    rr, cc = np.nonzero(solve)
+    normals[rr[good], cc[good]] = n[good]
+    rms[rr[good], cc[good]] = np.sqrt(lam[good])
+    ok[rr[good], cc[good]] = True
+    return normals, rms, ok, count.astype(np.float32)
+
+
+def _assert_bytes_equal(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape
+    assert a.tobytes() == b.tobytes(), f"{np.count_nonzero(a != b)} of {a.size} differ"
+
+
+_GAP_ROW = np.zeros((9, 9), np.float32)  # a window with an empty row and a short one
+_GAP_ROW[[0, 1, 2, 3, 5, 6, 7], 1:8] = 1.0
+_GAP_ROW[8, 4] = 1.0
+
+
+@pytest.mark.parametrize("kernel", [3, 7, "disk1.5", "disk6.3", "disk11", "gap"])
+@pytest.mark.parametrize("shape", [(60, 80), (270, 300)])  # one DFT tile, several tiles
+def test_reference_planes_equal_the_whole_image_moments_byte_for_byte(kernel, shape):
+    """Per-layer filters (OpenCV filters channels independently) and the covariance taken only
+    at the candidates give the whole-image result exactly, at the borders and with holes."""
+    from geosuction.kernels import _numpy
+    points, valid, rng = _rough_cloud(12, *shape)
+    where = valid & (rng.random(shape) < 0.6)
+    where[0, :] = where[-1, :] = where[:, 0] = where[:, -1] = True  # border windows too
+    if isinstance(kernel, str):
+        kernel = _GAP_ROW if kernel == "gap" else disk_kernel(float(kernel[4:]))
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    area = kernel * kernel if isinstance(kernel, int) else float(kernel.sum())
+    for min_count in (6.0, 0.9 * area):
+        n1, r1, ok1, deg, c1 = _numpy.window_planes(points, valid, where, kernel, min_count,
+                                                    origin)
+        n0, r0, ok0, c0 = _whole_image_planes(points, valid, where, kernel, min_count, origin)
+        assert ok0.sum() > 100 and not deg.any()
+        for a, b in ((n0, n1), (r0, r1), (ok0, ok1), (c0, c1)):
+            _assert_bytes_equal(a, b)
+    count, mean, cov = _numpy.window_moments(points, valid, kernel, origin=origin)
+    for a, b in zip(_grouped_moments(points, valid, kernel, origin), (count, mean, cov)):
+        _assert_bytes_equal(a, b)
+
+
+def test_reference_planes_of_an_empty_mask_are_empty():
+    from geosuction.kernels import _numpy
+    points, valid, _ = _rough_cloud(13)
+    none = np.zeros(valid.shape, bool)
+    n, r, ok, _, c = _numpy.window_planes(points, none, valid, disk_kernel(3.0), 6.0,
+                                          np.zeros(3))
+    assert not ok.any() and not n.any() and np.isinf(r).all() and not c.any()
+    n, r, ok, _, c = _numpy.window_planes(points, valid, none, disk_kernel(3.0), 6.0,
+                                          np.zeros(3))
+    assert not ok.any() and c.max() == disk_kernel(3.0).sum()
+
+
+def _whole_image_sobel(points, valid, b):
+    import cv2
+    size = 2 * b + 1
+    h, w = valid.shape
+    pts = np.where(valid[..., None], points, 0.0).astype(np.float32)
+    box = lambda img: cv2.boxFilter(img, cv2.CV_32F, (size, size), normalize=False,
+                                    borderType=cv2.BORDER_CONSTANT)
+    count = box(valid.astype(np.float32))
+    good = count >= 0.5 * size * size
+    mean = box(pts) / np.maximum(count, 1.0)[..., None]
+
+    def shift(a, dr, dc):
+        out = np.zeros_like(a)
+        out[max(-dr, 0):h + min(-dr, 0), max(-dc, 0):w + min(-dc, 0)] = \
+            a[max(dr, 0):h + min(dr, 0), max(dc, 0):w + min(dc, 0)]
+        return out
+    tu = shift(mean, 0, b) - shift(mean, 0, -b)
+    tv = shift(mean, b, 0) - shift(mean, -b, 0)
+    ok = valid & shift(good, 0, b) & shift(good, 0, -b) & shift(good, b, 0) & shift(good, -b, 0)
+    n = np.cross(tu, tv).astype(np.float32)
+    norm = np.sqrt(np.einsum("...i,...i->...", n, n))
+    ok &= norm > np.float32(1e-12)
+    n /= np.where(ok, norm, 1.0)[..., None]
+    n[~ok] = 0.0
+    sign = np.where(np.einsum("...i,...i->...", n, points) > 0, -1.0, 1.0).astype(np.float32)
+    return n * sign[..., None], ok
+
+
+@pytest.mark.parametrize("b", [1, 3, 40])  # 40: wider than half the crop, no normal at all
+def test_reference_sobel_normals_equal_the_whole_image_pass_byte_for_byte(b):
+    from geosuction.kernels import _numpy
+    points, valid, _ = _rough_cloud(14)
+    n1, ok1 = _numpy.sobel_normals(points, valid, b)
+    n0, ok0 = _whole_image_sobel(points, valid, b)
+    assert ok0.any() == (b < 30)
+    _assert_bytes_equal(ok0, ok1)
+    _assert_bytes_equal(n0 + 0.0, n1 + 0.0)  # (+ 0.0: a zero's sign is no difference)
+
+
+def _whole_image_spread(normals, valid, where, size, min_count):
+    import cv2
+    box = lambda img: cv2.boxFilter(img, cv2.CV_32F, (size, size), normalize=False,
+                                    borderType=cv2.BORDER_CONSTANT)
+    m = valid.astype(np.float32)
+    nm = normals * m[..., None]
+    count = box(m)
+    inv = (np.float32(1.0) / np.maximum(count, np.float32(1.0)))[..., None]
+    s1, s2 = box(nm) * inv, box(nm * nm) * inv
+    sd = np.sqrt(np.maximum(s2 - s1 * s1, np.float32(0.0)))
+    sigma = (sd[..., 0] + sd[..., 1] + sd[..., 2]) * np.float32(1.0 / 3.0)
+    sigma[~(valid & (count >= min_count) & where)] = np.inf
+    return sigma
+
+
+def test_reference_spread_equals_the_whole_image_pass_byte_for_byte():
+    from geosuction.kernels import _numpy
+    points, valid, rng = _rough_cloud(15)
+    normals, ok = _numpy.sobel_normals(points, valid, 2)
+    where = rng.random(valid.shape) < 0.5
+    for size, min_count in ((5, 10.0), (9, 60.0)):
+        _assert_bytes_equal(_whole_image_spread(normals, ok, where, size, min_count),
+                            _numpy.spread_at(normals, ok, where, size, min_count))
+
+
+def _whole_image_tilt(ok, eligible, solved, method, cup, flat, support, policy, cos_c, sin_c,
+                      lo, span):
+    from geosuction.kernels import _numpy
+    a_field = np.empty(method.shape, np.float32)
+    a_field[...] = support
+    if policy != 0:
+        a_field[solved] = _numpy.cone_approaches(cup[solved], support, cos_c, sin_c, policy == 1)
+    tn = method[ok]
+    tn[eligible[ok]] = cup[eligible & ok]
+    cos = np.abs(np.einsum("...i,...i->...", tn, a_field[ok]))
+    theta = np.zeros(ok.shape, np.float32)
+    theta[ok] = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+    g = (1.0 - np.clip((theta[ok] - lo) / span, 0.0, 1.0)).astype(np.float32)
+    s = np.zeros(ok.shape, np.float32)
+    s[ok] = (flat[ok] * g).astype(np.float32)
+    return a_field, theta, s
+
+
+@pytest.mark.parametrize("policy", [0, 1, 2])
+@pytest.mark.parametrize("masks", ["same", "different"])
+def test_reference_tilt_scores_equal_the_whole_image_pass_byte_for_byte(policy, masks):
+    from geosuction.kernels import _numpy
+    rng = np.random.default_rng(16)
+    h, w = 30, 40
+    method = rng.standard_normal((h, w, 3)).astype(np.float32)
+    method /= np.linalg.norm(method, axis=-1, keepdims=True)
+    method[method[..., 2] > 0] *= -1
+    cup = method + np.float32(0.3) * rng.standard_normal((h, w, 3)).astype(np.float32)
+    cup /= np.linalg.norm(cup, axis=-1, keepdims=True)
+    cup[0, :3] = 0.0  # no cup normal: the support approach
+    ok = rng.random((h, w)) < 0.8
+    eligible = ok if masks == "same" else ok & (rng.random((h, w)) < 0.5)
+    solved = ok if masks == "same" else eligible
+    flat = rng.random((h, w)).astype(np.float32)
+    support = np.array([0.05, -0.1, 0.99], np.float32)
+    support /= np.linalg.norm(support)
+    args = (ok, eligible, solved, method, cup, flat, support, policy, float(np.cos(0.4)),
+            float(np.sin(0.4)), np.float32(0.4), np.float32(0.2))
+    for a, b in zip(_whole_image_tilt(*args), _numpy.tilt_scores(*args)):
+        _assert_bytes_equal(a, b)
+
+
+@pytest.mark.parametrize("support", ["valid", "other"])
+def test_reference_disk_average_equals_the_three_channel_filter_byte_for_byte(support):
+    """A coverage of the valid pixels reuses their filtered plane: the same bytes."""
+    import cv2
+
+    from geosuction.kernels import _numpy
+    rng = np.random.default_rng(17)
+    score = rng.random((70, 90)).astype(np.float32)
+    valid = rng.random(score.shape) < 0.8
+    sup = valid if support == "valid" else rng.random(score.shape) < 0.6
+    for radius in (4.2, 7.5):  # filter2D's direct path (11 x 11) and its DFT (15 x 15)
+        k = disk_kernel(radius)
+        lo, hi = kernels.row_spans(k)
+        m = valid.astype(np.float32)
+        out = cv2.filter2D(cv2.merge([score * m, m, sup.astype(np.float32)]), cv2.CV_32F, k,
+                           borderType=cv2.BORDER_CONSTANT)
+        avg0 = np.zeros(score.shape, np.float32)
+        np.divide(out[..., 0], out[..., 1], out=avg0, where=out[..., 1] > 1e-6)
+        cover0 = np.clip(out[..., 2] * np.float32(1.0 / k.sum()), 0.0, 1.0)
+        avg1, cover1 = _numpy.disk_average(score, valid, sup, valid, lo, hi,
+                                           np.float32(k.sum()))
+        _assert_bytes_equal(np.clip(avg0, 0.0, 1.0), avg1)
+        _assert_bytes_equal(cover0, cover1)
