@@ -158,3 +158,68 @@ def test_the_plane_floor_on_a_grid_of_disks_is_the_full_median_to_sampling_preci
     grid = stages._plane_floor(st, disk, np.zeros(st.eligible.shape, np.float32))
     assert n > 2000 and full > 0.0
     assert grid != full and abs(grid - full) <= 0.05 * full
+
+
+def test_the_seal_quantile_is_numpys_percentile_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for n in [1, 2, 3, 12, 13, 20, 21, 45, 101, 1000]:
+        for q in (0.0, 2.0, 20.0, 50.0, 95.0, 99.9, 100.0):
+            x = np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(-6, 0)
+            x[: n // 3] = x[0]  # ties
+            assert stages._percentile(x.copy(), q) == float(np.percentile(x, q))
+    assert math.isnan(stages._percentile(np.array([1.0, np.nan, 2.0] * 8), 95))
+
+
+def test_the_bridge_reach_is_the_distance_transforms(monkeypatch):
+    # _near dilates by a disk where the transform's float32 root cannot straddle the gap.
+    import cv2
+
+    rng = np.random.default_rng(4)
+    for gap in [0.5, 1.04, 1.17, 1.63, 2.51, 2.93, 4.4, 7.9, 9.5]:
+        for p in (0.0, 0.05, 0.5, 0.95):
+            seen = rng.random(tuple(rng.integers(5, 90, 2))) < p
+            dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            assert np.array_equal(stages._near(seen, gap), dist <= np.float32(gap))
+    calls = []
+    dt = cv2.distanceTransform
+    monkeypatch.setattr(cv2, "distanceTransform", lambda *a: calls.append(1) or dt(*a))
+    stages._near(seen, 2.5)
+    assert calls == []
+    stages._near(seen, float(np.float32(math.sqrt(5.0))))  # on a root: the transform decides
+    assert calls == [1]
+
+
+def test_the_batched_seal_floor_is_the_median_of_the_disk_residuals(step_scene):
+    import cv2
+
+    from geosuction.scene import estimate_approach
+
+    approach, _, plane = estimate_approach(step_scene, exclude=step_scene.masks[0], rng=0)
+    st = stages.start(step_scene, np.ascontiguousarray(step_scene.masks[0]), approach,
+                      gs.ScoringParams(), "sobel", np.random.default_rng(0), plane=plane)
+    assert stages.run(st) is None
+    for seed in range(3):
+        st.diagnostics.pop("seal_floor_m", None)
+        st.rng = np.random.default_rng(seed)
+        floor = stages._seal_floor(st)
+        # The same disks one at a time (the generator's draw repeated).
+        inner = cv2.erode(st.background.view(np.uint8), np.ones((3, 3), np.uint8),
+                          iterations=math.ceil(st.ctx.cup_radius_px)).view(bool)
+        rows, cols = np.nonzero(inner)
+        pick = np.random.default_rng(seed).choice(rows.size, stages.SEAL_FLOOR_DISKS,
+                                                  replace=False)
+        vals = [stages._disk_residual(st, st.background & st.samples, int(rows[i]),
+                                      int(cols[i]), st.approach)[0] for i in pick]
+        assert floor > 0.0 and floor == float(np.median([v for v in vals if math.isfinite(v)]))
+
+
+def test_the_support_distance_kept_for_the_noise_floor_is_the_bridged_points(step_scene):
+    from geosuction.scene import estimate_approach
+
+    approach, _, plane = estimate_approach(step_scene, exclude=step_scene.masks[0], rng=0)
+    st = stages.start(step_scene, np.ascontiguousarray(step_scene.masks[0]), approach,
+                      gs.ScoringParams(gap_bridge_m=0.004), "sobel", np.random.default_rng(0),
+                      plane=plane)
+    assert stages.run(st) is None
+    assert not np.array_equal(st.points, st.raw_points)  # some gap was bridged
+    assert np.array_equal(st.plane_distance, plane.distance(st.points))

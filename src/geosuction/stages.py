@@ -134,6 +134,7 @@ class ObjectState:
     seen: np.ndarray | None = None  # (h, w) bool: mask pixels with a sample of that surface
     samples: np.ndarray | None = None  # (h, w) bool: the crop's raw depth samples
     raw_points: np.ndarray | None = None  # (h, w, 3) float32: the crop's points before bridging
+    plane_distance: np.ndarray | None = None  # (h, w) float64 metres: points' support-plane distance
     see_through: float = 0.0  # share of the mask's valid depth on or behind the support
     # surface
     est: SurfaceEstimate | None = None
@@ -161,6 +162,7 @@ class ObjectState:
     grasps: list[Grasp] = field(default_factory=list)
     fallback: bool = False
     rays: np.ndarray | None = None  # (h, w, 3) float64: the crop's pixel rays, for the seal check
+    lip_samples: np.ndarray | None = None  # (h, w) bool: the mask's raw samples, for the seal check
 
     @property
     def method_name(self) -> str:
@@ -281,6 +283,37 @@ def _discontinuities(z: np.ndarray, valid: np.ndarray, pitch: np.float32, noise:
     return edge
 
 
+#: The widest gap (pixels) bridged by a dilation instead of a distance transform: the
+#: dilation's cost grows with its disk's area, the transform's does not.
+MAX_DILATION_GAP_PX = 8.0
+
+
+def _near(seen: np.ndarray, gap_px: float) -> np.ndarray:
+    """(h, w) bool: the pixels within ``gap_px`` (Euclidean) of a ``seen`` pixel.
+
+    The same pixels as ``cv2.distanceTransform(~seen, DIST_L2, DIST_MASK_PRECISE) <=
+    float32(gap_px)``: a pixel is in when the squared distance ``m`` (an integer) to its
+    nearest ``seen`` pixel has ``sqrt(m) <= gap``. The transform computes that root in
+    float32, within an ulp (its rounding depends on the image's size), so a small gap
+    far from every ``sqrt(m)`` is the dilation of ``seen`` by the offsets with
+    ``dr**2 + dc**2 < gap**2``, which costs a fraction of the transform; a gap within a
+    few ulps of a root, or wider than :data:`MAX_DILATION_GAP_PX`, runs the transform.
+    """
+    gap = np.float32(gap_px)
+    if 0.0 < gap <= MAX_DILATION_GAP_PX:
+        reach = int(gap) + 1
+        roots = np.sqrt(np.arange((reach + 1) ** 2 + 1, dtype=np.float64))
+        if np.abs(roots - float(gap)).min() > 4 * float(np.spacing(gap)):
+            d = np.arange(-reach, reach + 1)
+            disk = ((d[:, None] ** 2 + d[None, :] ** 2) < float(gap) ** 2).astype(np.uint8)
+            near: np.ndarray = cv2.dilate(seen.view(np.uint8), disk, borderType=cv2.BORDER_CONSTANT,
+                                          borderValue=0).view(bool)
+            return near
+    dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    within: np.ndarray = dist <= gap
+    return within
+
+
 def _bridge(points: np.ndarray, seen: np.ndarray, region: np.ndarray, gap_px: float
             ) -> tuple[np.ndarray, np.ndarray]:
     """The pixels of ``region`` within ``gap_px`` of a ``seen`` sample, and the points there.
@@ -288,14 +321,14 @@ def _bridge(points: np.ndarray, seen: np.ndarray, region: np.ndarray, gap_px: fl
     The gaps get the mean of the ``seen`` points in the ``2 ceil(gap_px) + 1``
     square around them (a copy of ``points`` when any is filled).
     """
-    dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    measured = region & (dist <= np.float32(gap_px))
+    measured = region & _near(seen, gap_px)
     fill = measured & ~seen
     if fill.any():
         side = 2 * math.ceil(gap_px) + 1
-        weight = cv2.boxFilter(seen.view(np.uint8).astype(np.float32), -1, (side, side),
-                               normalize=False, borderType=cv2.BORDER_CONSTANT)
-        sums = cv2.boxFilter(points * seen[..., None], -1, (side, side), normalize=False,
+        seen_f = seen.view(np.uint8).astype(np.float32)
+        weight = cv2.boxFilter(seen_f, -1, (side, side), normalize=False,
+                               borderType=cv2.BORDER_CONSTANT)
+        sums = cv2.boxFilter(points * seen_f[..., None], -1, (side, side), normalize=False,
                              borderType=cv2.BORDER_CONSTANT)
         points = points.copy()
         points[fill] = sums[fill] / weight[fill][:, None]
@@ -334,7 +367,8 @@ def visibility(st: ObjectState) -> str | None:
     if st.plane is not None:
         r0, r1, c0, c1 = st.crop
         objects = st.crop_mask if st.others is None else (st.others[r0:r1, c0:c1] | st.crop_mask)
-        distance = st.plane.distance(points).astype(np.float32)
+        plane_distance = st.plane.distance(points)  # float64: kept for the noise floor
+        distance = plane_distance.astype(np.float32)
         offset, sigma = _support_noise(st, distance, objects)
         band = offset + max(3.0 * sigma, MIN_SUPPORT_BAND_M)
         through = valid & (distance < np.float32(band))
@@ -349,8 +383,15 @@ def visibility(st: ObjectState) -> str | None:
     # The object and what lies around it are bridged apart: no gap of the mask is
     # filled from the support's samples, nor the other way round.
     st.measured, points = _bridge(points, seen, st.crop_mask, gap_px)
-    around, points = _bridge(points, st.crop_valid & ~st.crop_mask & ~edge, ~st.crop_mask,
-                             gap_px)
+    around_seen = st.crop_valid & ~st.crop_mask & ~edge
+    around, points = _bridge(points, around_seen, ~st.crop_mask, gap_px)
+    if st.plane is not None:
+        # The bridged points' distances, the others' as measured: the distance of
+        # every point is the plane's own (per point), so the flatness stage reuses it.
+        moved = (st.measured & ~seen) | (around & ~around_seen)
+        if moved.any():
+            plane_distance[moved] = st.plane.distance(points[moved])
+        st.plane_distance = plane_distance
     st.samples, st.raw_points = st.crop_valid, st.points
     st.points, st.valid, st.crop_valid = points, st.measured, st.measured | around
     st.seen = seen
@@ -446,8 +487,9 @@ def flatness(st: ObjectState) -> str | None:
         r0, r1, c0, c1 = st.crop
         assert st.crop_mask is not None
         objects = st.crop_mask if st.others is None else (st.others[r0:r1, c0:c1] | st.crop_mask)
-        st.background = (st.crop_valid & ~objects
-                         & (np.abs(st.plane.distance(st.points)) < FLOOR_PLANE_BAND_M))
+        distance = (st.plane.distance(st.points) if st.plane_distance is None
+                    else st.plane_distance)
+        st.background = st.crop_valid & ~objects & (np.abs(distance) < FLOOR_PLANE_BAND_M)
     if params.noise == "estimate":
         st.floor, st.floor_source = _noise_floor(st)
     f = st.method.flatness(st.est.statistic, st.floor, ctx=st.ctx, params=st.method_params,
@@ -498,7 +540,9 @@ def cup_plane(st: ObjectState) -> str | None:
     cup_normals, cup_rms, _, cup_ok = local_planes(st.points, st.valid, disk, where=st.eligible)
     # A surface seen nearly edge-on is not measured by any depth sensor (its
     # footprint is a sliver of pixels, its depth the flank of a stereo match).
-    p_s, n_s = st.points[st.solved], cup_normals[st.solved]
+    solved = np.flatnonzero(st.solved)  # flat indices: a faster gather of (h, w, 3) rows
+    p_s = np.take(st.points.reshape(-1, 3), solved, axis=0)
+    n_s = np.take(cup_normals.reshape(-1, 3), solved, axis=0)
     ray = p_s / np.maximum(np.linalg.norm(p_s, axis=-1, keepdims=True), 1e-9)
     cos_view = np.abs(np.einsum("...i,...i->...", n_s, ray))
     cup_ok[st.solved] &= cos_view >= np.float32(np.cos(params.max_view_rad))
@@ -529,8 +573,10 @@ def tilt(st: ObjectState) -> str | None:
     assert st.f is not None and st.solved is not None
     params, ok, est = st.params, st.ok, st.est
     normals = None
-    if st.cup_normals is not None:
-        normals = np.where(st.eligible[..., None], st.cup_normals, est.normals)
+    if st.cup_normals is not None:  # the cup normals at the candidates, the method's elsewhere
+        normals = est.normals.astype(np.result_type(st.cup_normals, est.normals))
+        at = np.flatnonzero(st.eligible)
+        normals.reshape(-1, 3)[at] = st.cup_normals.reshape(-1, 3)[at]
     st.a_field, st.theta, st.s = kernels.tilt_scores(
         est.normals, st.f, ok, st.approach, policy=params.approach, cone_rad=params.cone_rad,
         max_tilt_rad=params.max_tilt_rad, tilt_band_rad=params.tilt_band_rad,
@@ -601,8 +647,11 @@ def _crop_rays(st: ObjectState) -> np.ndarray:
         assert st.points is not None
         k = st.frame.intrinsics
         h, w = st.points.shape[:2]
-        v, u = np.mgrid[st.crop[0] : st.crop[0] + h, st.crop[2] : st.crop[2] + w]
-        st.rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(u.shape)], axis=-1)
+        rays = np.empty((h, w, 3))
+        rays[..., 0] = ((np.arange(st.crop[2], st.crop[2] + w) - k.cx) / k.fx)[None, :]
+        rays[..., 1] = ((np.arange(st.crop[0], st.crop[0] + h) - k.cy) / k.fy)[:, None]
+        rays[..., 2] = 1.0
+        st.rays = rays
     return st.rays
 
 
@@ -616,15 +665,72 @@ def _lip_reach(st: ObjectState, p: np.ndarray) -> tuple[int, int]:
     """
     assert st.ctx is not None
     r_m = st.params.cup_radius_m
-    z = float(p[2])
+    x, y, z = p.tolist()
     k = st.frame.intrinsics
-    if not (z > r_m and np.isfinite(p).all()):  # no finite point beyond the lip: no bound
+    if not (z > r_m and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        # No finite point beyond the lip: no bound.
         reach = math.ceil(radius_to_pixels(r_m, 1e-3, st.ctx.f_px)) + 1
         return reach, reach
     scale = r_m / (z - r_m)
-    reach_c = math.ceil(k.fx * scale * math.hypot(1.0, float(p[0]) / z)) + 1
-    reach_r = math.ceil(k.fy * scale * math.hypot(1.0, float(p[1]) / z)) + 1
+    reach_c = math.ceil(k.fx * scale * math.hypot(1.0, x / z)) + 1
+    reach_r = math.ceil(k.fy * scale * math.hypot(1.0, y / z)) + 1
     return reach_r, reach_c
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, q)`` of 1-D float64 ``values`` (numpy's default linear method).
+
+    Bit for bit numpy's arithmetic (the virtual index ``(n - 1) q / 100``, its
+    two neighbours in order, interpolated from the nearer one; NaN when any
+    value is NaN), with one partition instead of its general machinery: the
+    seal check takes this quantile of every lip disk it fits.
+    """
+    n = int(values.shape[0])
+    index = (n - 1) * (q / 100)
+    if index >= n - 1:  # numpy takes the last value at indexes -1 and -1
+        lo = hi = n - 1
+        gamma = index + 1
+    else:
+        lo = math.floor(index)
+        hi, gamma = lo + 1, index - lo
+    part = np.partition(values, sorted({lo, hi, n - 1}))
+    last = float(part[n - 1])
+    if math.isnan(last):
+        return last
+    below, above = float(part[lo]), float(part[hi])
+    diff = above - below
+    value: float = above - diff * (1 - gamma) if gamma >= 0.5 else below + diff * gamma
+    return value
+
+
+def _lip_points(st: ObjectState, valid: np.ndarray, row: int, col: int,
+                approach: np.ndarray) -> np.ndarray:
+    """(n, 3) float64: the ``valid`` raw points under the lip at crop pixel ``(row, col)``, metres.
+
+    Relative to the contact point, in row-major pixel order (see :func:`_disk_residual`).
+    """
+    assert st.raw_points is not None
+    p = st.raw_points[row, col].astype(np.float64)
+    r_m = st.params.cup_radius_m
+    reach_r, reach_c = _lip_reach(st, p)
+    h, w = valid.shape
+    r0, r1 = max(row - reach_r, 0), min(row + reach_r + 1, h)
+    c0, c1 = max(col - reach_c, 0), min(col + reach_c + 1, w)
+    rays = _crop_rays(st)[r0:r1, c0:c1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = float(approach @ p) / (rays @ approach)
+    hit = rays * t[..., None] - p
+    under = np.einsum("ijk,ijk->ij", hit, hit) <= r_m * r_m
+    under &= t > 0
+    under &= valid[r0:r1, c0:c1]
+    q: np.ndarray = st.raw_points[r0:r1, c0:c1][under].astype(np.float64) - p
+    return q
+
+
+def _plane_residual(q: np.ndarray, vecs: np.ndarray) -> tuple[float, np.ndarray, int]:
+    """The 95th percentile |residual| of centred points ``q`` from the plane of normal ``vecs[:, 0]``."""
+    normal = vecs[:, 0]
+    return _percentile(np.abs(q @ normal), 95), normal, int(q.shape[0])
 
 
 def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
@@ -637,26 +743,11 @@ def _disk_residual(st: ObjectState, valid: np.ndarray, row: int, col: int,
     any gap was bridged) are fitted.
     Fewer than :data:`MIN_SEAL_POINTS` give ``(inf, nan, n)``.
     """
-    assert st.raw_points is not None and st.ctx is not None
-    params = st.params
-    p = st.raw_points[row, col].astype(np.float64)
-    r_m = params.cup_radius_m
-    reach_r, reach_c = _lip_reach(st, p)
-    h, w = valid.shape
-    r0, r1 = max(row - reach_r, 0), min(row + reach_r + 1, h)
-    c0, c1 = max(col - reach_c, 0), min(col + reach_c + 1, w)
-    rays = _crop_rays(st)[r0:r1, c0:c1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = float(approach @ p) / (rays @ approach)
-    hit = rays * t[..., None] - p
-    under = (t > 0) & (np.einsum("ijk,ijk->ij", hit, hit) <= r_m * r_m)
-    q = st.raw_points[r0:r1, c0:c1][under & valid[r0:r1, c0:c1]].astype(np.float64) - p
+    q = _lip_points(st, valid, row, col, approach)
     if q.shape[0] < MIN_SEAL_POINTS:
         return math.inf, np.full(3, np.nan), int(q.shape[0])
     q = q - q.mean(axis=0)
-    _, vecs = np.linalg.eigh(q.T @ q)
-    normal = vecs[:, 0]
-    return float(np.percentile(np.abs(q @ normal), 95)), normal, int(q.shape[0])
+    return _plane_residual(q, np.linalg.eigh(q.T @ q)[1])
 
 
 #: Support disks beside the object whose residual quantile gives the seal check's floor.
@@ -668,7 +759,8 @@ def _seal_floor(st: ObjectState) -> float:
 
     The median over up to :data:`SEAL_FLOOR_DISKS` disks wholly on the
     support; without enough of them, 0 (nothing is taken off: the check is
-    then stricter, never looser). Computed once per object.
+    then stricter, never looser). Computed once per object; the disks' planes
+    are solved in one batch.
     """
     if "seal_floor_m" in st.diagnostics:
         return float(st.diagnostics["seal_floor_m"])
@@ -682,8 +774,14 @@ def _seal_floor(st: ObjectState) -> float:
         if rows.size >= SEAL_FLOOR_DISKS:
             pick = st.rng.choice(rows.size, SEAL_FLOOR_DISKS, replace=False)
             assert st.samples is not None  # the support's own raw samples
-            vals = [_disk_residual(st, background & st.samples, int(rows[i]), int(cols[i]),
-                                   st.approach)[0] for i in pick]
+            support = background & st.samples
+            disks = [_lip_points(st, support, int(rows[i]), int(cols[i]), st.approach)
+                     for i in pick]
+            disks = [q - q.mean(axis=0) for q in disks if q.shape[0] >= MIN_SEAL_POINTS]
+            vals = []  # as _disk_residual's, the planes solved in one batch
+            if disks:
+                vecs = np.linalg.eigh(np.stack([q.T @ q for q in disks]))[1]
+                vals = [_plane_residual(q, v)[0] for q, v in zip(disks, vecs)]
             finite = [v for v in vals if math.isfinite(v)]
             if len(finite) >= SEAL_FLOOR_DISKS // 2:
                 floor = float(np.median(finite))
@@ -705,7 +803,9 @@ def seal_check(st: ObjectState, row: int, col: int, approach: np.ndarray) -> Sea
     # Every raw sample of the object under the lip, as the sensor gave it: a bridged
     # gap is a mean, which would hide a residual, and a discontinuity or the support
     # seen through the object under the lip is what the lip meets or leaks over.
-    residual, normal, n = _disk_residual(st, st.samples & st.crop_mask, row, col, approach)
+    if st.lip_samples is None:
+        st.lip_samples = st.samples & st.crop_mask
+    residual, normal, n = _disk_residual(st, st.lip_samples, row, col, approach)
     if not math.isfinite(residual):
         return SealCheck(False, math.inf, math.pi, n)
     tilt_rad = math.acos(min(abs(float(normal @ approach)), 1.0))
@@ -765,9 +865,10 @@ def select(st: ObjectState) -> str | None:
     assert st.est is not None and st.valid is not None
     params, frame = st.params, st.frame
     r0, _, c0, _ = st.crop
-    cand_pts = st.points[st.eligible].astype(np.float64)
+    at = np.flatnonzero(st.eligible)  # row-major, as a boolean mask would gather them
+    cand_pts = np.take(st.points.reshape(-1, 3), at, axis=0).astype(np.float64)
     cand_score = st.smooth[st.eligible]
-    er, ec = np.nonzero(st.eligible)
+    er, ec = np.divmod(at, st.eligible.shape[1])
     centroid = np.array(cv2.mean(st.points, mask=st.valid.view(np.uint8))[:3])
     first, fallback = _verified_pick(st, cand_pts, cand_score, centroid, er, ec)
     picks = rank_candidates(cand_pts, cand_score, first, radius_m=params.cup_radius_m,
