@@ -151,6 +151,14 @@ class ScoringParams:
     seal_tilt_rad : float
         Largest angle between the disk's plane normal and the approach that
         the bellows follow (30 degrees).
+    min_cup_radius_px : float
+        The scoring grid (:mod:`geosuction.grid`): :func:`~geosuction.score_frame`
+        scores a frame on every k-th pixel of every k-th row, k the largest
+        integer that leaves the cup at least this many pixels of radius on
+        every object (10: about 300 samples under the cup; the real frames'
+        sensors give 5-15 px, a 12 MP camera 22 px at 0.8 m). Every rule is
+        metric, so only the cost changes with the grid. 0: every pixel (the
+        paper preset).
     method_params : mapping of method name to its parameter dataclass
         Per-method parameters; a method not named uses its defaults
         (:meth:`for_method`).
@@ -188,6 +196,7 @@ class ScoringParams:
     verify_attempts: int = 8
     seal_residual_per_diameter: float = positive(0.1, hi=1.0)
     seal_tilt_rad: float = positive(30.0 * _DEG, hi=_RIGHT, what="(0, 90] degrees")
+    min_cup_radius_px: float = bounded(10.0, hi=1000.0, what="[0, 1000] pixels")
     method_params: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -241,7 +250,7 @@ class ScoringParams:
         """
         return cls(
             approach="support", selection="centroid", support="fraction", mask_margin_px=0.0,
-            fill_holes=False, noise="none", visibility="none", verify="none",
+            fill_holes=False, noise="none", visibility="none", verify="none", min_cup_radius_px=0.0,
             method_params={name: m.params_type.paper() if hasattr(m.params_type, "paper")
                            else m.params_type() for name, m in METHODS.items()},
         )

@@ -21,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from . import kernels, stages
+from . import grid, kernels, stages
 from .approach import check_approach, check_support_approach
 from .cloud import depth_to_points
 from .frame import Frame, check_masks
@@ -230,20 +230,21 @@ def score_frame(
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     notes: list[str] = []
+    k, scored = _scoring_grid(frame, params, timings, notes)
     # One backend for the whole frame, chosen from its size (kernels.choose).
-    work_px = (int(np.count_nonzero(frame.masks)) if frame.masks is not None
-               else int(frame.depth_m.size))
+    work_px = (int(np.count_nonzero(scored.masks)) if scored.masks is not None
+               else int(scored.depth_m.size))
     with kernels.session(work_px, also=METHODS[method].kernels, timings=timings):
-        masks, labels, plane, mask_source = _frame_masks(frame, workspace, scene_rng, timings,
-                                                         notes)
+        masks, labels, plane, mask_source = _frame_masks(
+            scored, grid.subsample_workspace(workspace, k), scene_rng, timings, notes)
         t = time.perf_counter()
-        a, source, plane = _support_approach(frame, params, approach, masks, plane, scene_rng,
+        a, source, plane = _support_approach(scored, params, approach, masks, plane, scene_rng,
                                              notes)
         timings["approach"] = _ms(t)
         others: np.ndarray | None = np.asarray(masks.any(axis=0)) if masks.shape[0] > 1 else None
-        done = _score_objects(frame, masks, labels, a, params, method, seq, others, plane,
+        done = _score_objects(scored, masks, labels, a, params, method, seq, others, plane,
                               _worker_count(workers, masks.shape[0]))
-    objects = [obj for obj, _ in done]
+    masks, objects = _on_frame_pixels(frame, k, masks, [obj for obj, _ in done])
     timings["objects"] = sum(o.timings_ms.get("total", 0.0) for o in objects)
     timings["total"] = _ms(t0)
     return FrameResult(
@@ -255,10 +256,37 @@ def score_frame(
         timings_ms=timings,
         source=frame.meta.get("source"),
         mask_source=mask_source,
-        score_map=_score_map(frame.shape, done),
+        score_map=grid.upsample(_score_map(scored.shape, done), k, frame.shape),
         masks=masks,
         notes=tuple(notes),
     )
+
+
+def _on_frame_pixels(frame: Frame, k: int, masks: np.ndarray, objects: list[ObjectResult]
+                     ) -> tuple[np.ndarray, list[ObjectResult]]:
+    """The masks and results of grid step ``k`` on the frame's pixels (as they are for 1)."""
+    if k == 1:
+        return masks, objects
+    masks = frame.masks if frame.masks is not None else grid.upsample_masks(masks, k,
+                                                                             frame.shape)
+    return masks, [grid.to_frame_grid(obj, k, masks[i], frame.depth_m)
+                   for i, obj in enumerate(objects)]
+
+
+def _scoring_grid(frame: Frame, params: ScoringParams, timings: dict[str, float],
+                  notes: list[str]) -> tuple[int, Frame]:
+    """The grid step (:func:`geosuction.grid.grid_step`) and the frame on that grid."""
+    t = time.perf_counter()
+    k, radius = grid.grid_step(frame, params)
+    if k == 1 or radius is None:
+        return 1, frame
+    scored = grid.subsample(frame, k)
+    timings["grid"] = _ms(t)
+    nth = {2: "2nd", 3: "3rd"}.get(k, f"{k}th")
+    notes.append(f"scored on every {nth} pixel of every {nth} row: the cup covers at least "
+                 f"{radius:.1f} px of radius on every object, {radius / k:.1f} on that grid "
+                 f"(min_cup_radius_px={params.min_cup_radius_px:g})")
+    return k, scored
 
 
 def _score_map(shape: tuple[int, int], done: list[tuple[ObjectResult, Any]]) -> np.ndarray:

@@ -1,0 +1,94 @@
+"""The scoring grid: a frame whose cup covers many pixels is scored on every k-th pixel."""
+
+import numpy as np
+import pytest
+from tools.analytic import Box, Plane, make_frame
+
+from geosuction import Intrinsics, depth_to_points, score_frame
+from geosuction.grid import grid_step, subsample, subsample_workspace
+from geosuction.params import ScoringParams, preset
+from geosuction.workspace import Workspace
+
+from .conftest import REALDATA_REASON, realdata_files
+
+
+def _boxes(f_px: float, size: tuple[int, int] = (480, 640)):
+    """Two 8 x 6 cm boxes on a table 0.6 m away, seen by a camera of focal ``f_px``."""
+    h, w = size
+    K = Intrinsics(f_px, f_px, (w - 1) / 2, (h - 1) / 2, w, h)
+    prims = [Plane((0, 0, -1.0), 0.6),
+             Box((-0.07, 0.0, 0.56), (0.08, 0.06, 0.08)),
+             Box((0.07, 0.01, 0.57), (0.08, 0.06, 0.06))]
+    return make_frame(prims, K, noise_m=0.0003, rng=1)
+
+
+def test_grid_step_keeps_the_cup_at_least_min_cup_radius_px():
+    p = ScoringParams()
+    small = _boxes(600.0)  # cup 7.5 mm at 0.52-0.54 m: about 8.5 px
+    k, radius = grid_step(small, p)
+    assert k == 1 and 8.0 < radius < 9.0
+    big = _boxes(1800.0, (1440, 1920))  # the same scene at 3x the resolution: about 25 px
+    k, radius = grid_step(big, p)
+    assert k == 2 and radius / k >= p.min_cup_radius_px
+    assert grid_step(big, p.replace(min_cup_radius_px=8.0))[0] == 3
+    assert grid_step(big, p.replace(min_cup_radius_px=0.0)) == (1, None)
+    assert preset("paper").min_cup_radius_px == 0.0
+
+
+def test_a_grid_pixel_back_projects_to_its_frame_pixel():
+    frame = _boxes(1800.0, (1440, 1920))
+    for k in (2, 3):
+        sub = subsample(frame, k)
+        assert sub.depth_m.shape == (-(-1440 // k), -(-1920 // k))
+        p_full, _ = depth_to_points(frame.depth_m, frame.intrinsics)
+        p_sub, _ = depth_to_points(sub.depth_m, sub.intrinsics)
+        np.testing.assert_allclose(p_sub, p_full[::k, ::k], rtol=1e-6, atol=1e-7)
+        assert np.array_equal(sub.masks, frame.masks[:, ::k, ::k])
+
+
+def test_workspace_rectangle_on_the_grid_holds_the_grid_pixels_of_its_frame_pixels():
+    ws = Workspace(roi_px=(101, 50, 603, 331))
+    for k in (2, 3, 4):
+        u0, v0, u1, v1 = subsample_workspace(ws, k).roi_px
+        us = np.arange(0, 700 // k)
+        inside = (us * k >= 101) & (us * k < 603)
+        assert np.array_equal(inside, (us >= u0) & (us < u1)), k
+        vs = np.arange(0, 400 // k)
+        assert np.array_equal((vs * k >= 50) & (vs * k < 331), (vs >= v0) & (vs < v1)), k
+    depth_only = Workspace(depth_range_m=(0.3, 0.9))
+    assert subsample_workspace(depth_only, 3) is depth_only
+
+
+def test_a_high_resolution_frame_is_scored_on_the_grid_with_the_full_grid_picks():
+    frame = _boxes(1800.0, (1440, 1920))
+    grid = score_frame(frame, method="sobel", rng=0, workers=1)
+    full = score_frame(frame, ScoringParams(min_cup_radius_px=0.0), method="sobel", rng=0,
+                       workers=1)
+    assert any("every 2nd pixel" in n for n in grid.notes)
+    assert not any("every" in n for n in full.notes)
+    assert grid.score_map.shape == frame.depth_m.shape and grid.masks.shape == frame.masks.shape
+    points, _ = depth_to_points(frame.depth_m, frame.intrinsics)
+    for g_obj, f_obj, mask in zip(grid.objects, full.objects, frame.masks):
+        g, f = g_obj.grasp, f_obj.grasp
+        assert not g.fallback and not f.fallback
+        u, v = g.pixel_uv
+        assert u % 2 == 0 and v % 2 == 0 and mask[v, u]
+        np.testing.assert_allclose(g.point_m, points[v, u], atol=1e-6)  # a sample of the frame
+        assert np.linalg.norm(g.point_m - f.point_m) < 0.003  # within a fifth of the cup
+        assert abs(g.score - f.score) < 0.05
+        assert (g_obj.n_pixels, g_obj.n_valid) == (f_obj.n_pixels, f_obj.n_valid)
+        assert g_obj.diagnostics["grid_step"] == 2
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+def test_the_real_frames_are_scored_on_every_pixel():
+    # Their sensors give the cup 5-15 px of radius: the grid is the frame (the judge's table
+    # and the picks do not move).
+    from geosuction import read_frame
+
+    for path in realdata_files():
+        frame = read_frame(path)
+        if frame.masks is None:
+            continue
+        assert grid_step(frame, ScoringParams())[0] == 1, path.name
