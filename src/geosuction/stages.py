@@ -300,12 +300,16 @@ def _near(seen: np.ndarray, gap_px: float) -> np.ndarray:
     few ulps of a root, or wider than :data:`MAX_DILATION_GAP_PX`, runs the transform.
     """
     gap = np.float32(gap_px)
-    if 0.0 < gap <= MAX_DILATION_GAP_PX:
-        reach = int(gap) + 1
-        roots = np.sqrt(np.arange((reach + 1) ** 2 + 1, dtype=np.float64))
-        if np.abs(roots - float(gap)).min() > 4 * float(np.spacing(gap)):
-            d = np.arange(-reach, reach + 1)
-            disk = ((d[:, None] ** 2 + d[None, :] ** 2) < float(gap) ** 2).astype(np.uint8)
+    g = float(gap)
+    if 0.0 < g <= MAX_DILATION_GAP_PX:
+        # The roots nearest the gap are those of floor(g**2) and the next integer (g**2
+        # is exact in float64); an ulp of a float32 g is 2**(e - 24) for g = m 2**e.
+        m = math.floor(g * g)
+        ulp = math.ldexp(1.0, math.frexp(g)[1] - 24)
+        if min(abs(math.sqrt(m) - g), abs(math.sqrt(m + 1) - g)) > 4 * ulp:
+            reach = int(g) + 1
+            d = np.arange(-reach, reach + 1) ** 2
+            disk = ((d[:, None] + d[None, :]) < g * g).astype(np.uint8)
             near: np.ndarray = cv2.dilate(seen.view(np.uint8), disk, borderType=cv2.BORDER_CONSTANT,
                                           borderValue=0).view(bool)
             return near
@@ -330,8 +334,10 @@ def _bridge(points: np.ndarray, seen: np.ndarray, region: np.ndarray, gap_px: fl
                                borderType=cv2.BORDER_CONSTANT)
         sums = cv2.boxFilter(points * seen_f[..., None], -1, (side, side), normalize=False,
                              borderType=cv2.BORDER_CONSTANT)
-        points = points.copy()
-        points[fill] = sums[fill] / weight[fill][:, None]
+        at = np.flatnonzero(fill)  # flat indices: a faster gather of (h, w, 3) rows
+        points = points.copy()  # C order: its reshape is a view
+        points.reshape(-1, 3)[at] = (np.take(sums.reshape(-1, 3), at, axis=0)
+                                     / np.take(weight, at)[:, None])
     return measured, points
 
 
@@ -388,9 +394,9 @@ def visibility(st: ObjectState) -> str | None:
     if st.plane is not None:
         # The bridged points' distances, the others' as measured: the distance of
         # every point is the plane's own (per point), so the flatness stage reuses it.
-        moved = (st.measured & ~seen) | (around & ~around_seen)
-        if moved.any():
-            plane_distance[moved] = st.plane.distance(points[moved])
+        moved = np.flatnonzero((st.measured & ~seen) | (around & ~around_seen))
+        np.put(plane_distance, moved,
+               st.plane.distance(np.take(points.reshape(-1, 3), moved, axis=0)))
         st.plane_distance = plane_distance
     st.samples, st.raw_points = st.crop_valid, st.points
     st.points, st.valid, st.crop_valid = points, st.measured, st.measured | around
@@ -574,9 +580,9 @@ def tilt(st: ObjectState) -> str | None:
     params, ok, est = st.params, st.ok, st.est
     normals = None
     if st.cup_normals is not None:  # the cup normals at the candidates, the method's elsewhere
-        normals = est.normals.astype(np.result_type(st.cup_normals, est.normals))
+        normals = est.normals.astype(np.result_type(st.cup_normals, est.normals), order="C")
         at = np.flatnonzero(st.eligible)
-        normals.reshape(-1, 3)[at] = st.cup_normals.reshape(-1, 3)[at]
+        normals.reshape(-1, 3)[at] = st.cup_normals.reshape(-1, 3)[at]  # a view: C order
     st.a_field, st.theta, st.s = kernels.tilt_scores(
         est.normals, st.f, ok, st.approach, policy=params.approach, cone_rad=params.cone_rad,
         max_tilt_rad=params.max_tilt_rad, tilt_band_rad=params.tilt_band_rad,
