@@ -236,7 +236,8 @@ def window_planes(points: np.ndarray, valid: np.ndarray, where: np.ndarray,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The planes of :func:`disk_planes_at` for any window (an odd side, or any 0/1 footprint).
 
-    Filtered moments of every pixel (:func:`window_moments`), solved at the
+    The moment sums of every pixel's window (:func:`window_moments`'s
+    filters), their mean and covariance taken and solved only at the
     ``where`` pixels whose window holds ``min_count`` valid pixels spread
     more than ``MIN_SPREAD_M2`` (the trace of their covariance). The same
     outputs as :func:`disk_planes_at`; ``degenerate`` is all False (the few
