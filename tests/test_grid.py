@@ -92,3 +92,16 @@ def test_the_real_frames_are_scored_on_every_pixel():
         if frame.masks is None:
             continue
         assert grid_step(frame, ScoringParams())[0] == 1, path.name
+
+
+def test_an_object_too_small_for_the_grid_says_its_counts_are_the_grids():
+    frame = _boxes(1800.0, (1440, 1920))
+    tiny = np.zeros((1,) + frame.depth_m.shape, bool)
+    tiny[0, 11, 11:14] = True  # 3 px on the table: none of them on the grid of step 2
+    frame = type(frame)(frame.rgb, frame.depth_m, frame.intrinsics,
+                        masks=np.concatenate([frame.masks, tiny]))
+    res = score_frame(frame, method="sobel", rng=0, workers=1)
+    last = res.objects[-1]
+    assert last.grasp is None and (last.n_pixels, last.n_valid) == (3, 3)
+    assert "min_object_pixels" in last.reason and "scoring grid of step 2" in last.reason
+    assert all(o.grasp is not None and o.reason is None for o in res.objects[:-1])

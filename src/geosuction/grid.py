@@ -151,8 +151,9 @@ def upsample_masks(masks: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndar
 
 def to_frame_grid(obj: ObjectResult, k: int, mask: np.ndarray, depth_m: np.ndarray
                   ) -> ObjectResult:
-    """An object's result on the grid, on the frame's pixels: grasp pixels times ``k`` and
-    the mask's pixel counts at the frame's resolution (``mask``, ``depth_m``: the frame's)."""
+    """An object's result on the grid, on the frame's pixels: grasp pixels times ``k``, the
+    mask's pixel counts at the frame's resolution (``mask``, ``depth_m``: the frame's), and
+    the reason of an object left without a grasp marked as counted on the grid."""
     if k == 1:
         return obj
 
@@ -161,8 +162,11 @@ def to_frame_grid(obj: ObjectResult, k: int, mask: np.ndarray, depth_m: np.ndarr
 
     bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
     box = (slice(br, br + bh), slice(bc, bc + bw))
+    # A reason's counts are the grid's: said so.
+    reason = obj.reason if obj.grasp is not None or obj.reason is None else (
+        f"{obj.reason} (on the scoring grid of step {k})")
     return dataclasses.replace(
-        obj, grasp=None if obj.grasp is None else moved(obj.grasp),
+        obj, grasp=None if obj.grasp is None else moved(obj.grasp), reason=reason,
         candidates=tuple(moved(g) for g in obj.candidates),
         n_pixels=int(np.count_nonzero(mask[box])),
         n_valid=int(np.count_nonzero(mask[box] & valid_depth(depth_m[box]))),
