@@ -223,11 +223,9 @@ def _orient(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
 def kernel_from_spans(col_lo: np.ndarray, col_hi: np.ndarray) -> np.ndarray:
     """The (k, k) float32 0/1 window whose row ``d`` holds columns ``col_lo[d] .. col_hi[d]``."""
     k = col_lo.shape[0]
-    half = k // 2
-    kernel = np.zeros((k, k), dtype=np.float32)
-    for d in range(k):
-        if col_lo[d] <= col_hi[d]:
-            kernel[d, col_lo[d] + half : col_hi[d] + half + 1] = 1.0
+    offset = np.arange(k) - k // 2  # column offsets of the window
+    inside = (offset >= col_lo[:, None]) & (offset <= col_hi[:, None])
+    kernel: np.ndarray = inside.astype(np.float32)
     return kernel
 
 
@@ -527,6 +525,12 @@ def _put_rows(a: np.ndarray, at: np.ndarray, values: np.ndarray) -> None:
     np.put(_rows(a), at, _rows(np.ascontiguousarray(values, dtype=a.dtype)))
 
 
+def _div_rows(a: np.ndarray, d: np.ndarray) -> None:
+    """``a (n, c) /= d (n,)`` in place, a channel at a time (``a / d[:, None]``'s values)."""
+    for i in range(a.shape[1]):
+        a[:, i] /= d
+
+
 def _fill_rows(shape: tuple[int, ...], row: np.ndarray) -> np.ndarray:
     """A new float32 array of ``shape (..., c)`` whose every row is ``row (c,)``."""
     out = np.empty(shape, dtype=np.float32)
@@ -707,7 +711,8 @@ def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.nda
     flat_count = count.reshape(-1)
 
     def mean_at(idx: np.ndarray) -> np.ndarray:
-        res: np.ndarray = _take_rows(sums, idx) / np.maximum(np.take(flat_count, idx), 1.0)[:, None]
+        res = _take_rows(sums, idx)
+        _div_rows(res, np.maximum(np.take(flat_count, idx), 1.0))
         return res
 
     tu = mean_at(at + b) - mean_at(at - b)
@@ -719,8 +724,10 @@ def sobel_normals(points: np.ndarray, valid: np.ndarray, b: int) -> tuple[np.nda
         n[:, i] -= tu[:, k] * tv[:, j]
     norm = np.sqrt(_dot3(n, n))
     good_n = norm > _TINY
-    at, n = at[good_n], n[good_n]
-    n /= norm[good_n][:, None]
+    if not good_n.all():
+        keep = np.flatnonzero(good_n)
+        at, n, norm = at[keep], _take_rows(n, keep), norm[keep]
+    _div_rows(n, norm)
     ok.reshape(-1)[:] = False
     np.put(ok, at, True)
     normals = np.zeros((h, w, 3), dtype=np.float32)
@@ -754,8 +761,9 @@ def spread_at(normals: np.ndarray, valid: np.ndarray, where: np.ndarray, size: i
     inv = np.float32(1.0) / np.maximum(np.take(count, at), np.float32(1.0))
     s1 = _take_rows(s1_img, at)
     s2 = _take_rows(s2_img, at)
-    s1 *= inv[:, None]
-    s2 *= inv[:, None]
+    for i in range(3):  # one channel at a time: no three-element inner loop
+        s1[:, i] *= inv
+        s2[:, i] *= inv
     s2 -= s1 * s1
     np.maximum(s2, np.float32(0.0), out=s2)
     np.sqrt(s2, out=s2)
