@@ -73,6 +73,8 @@ def test_a_high_resolution_frame_is_scored_on_the_grid_with_the_full_grid_picks(
         assert not g.fallback and not f.fallback
         u, v = g.pixel_uv
         assert u % 2 == 0 and v % 2 == 0 and mask[v, u]
+        assert g is g_obj.candidates[0] and len(g_obj.candidates) == len(f_obj.candidates)
+        assert all(c.pixel_uv[0] % 2 == 0 and c.pixel_uv[1] % 2 == 0 for c in g_obj.candidates)
         np.testing.assert_allclose(g.point_m, points[v, u], atol=1e-6)  # a sample of the frame
         assert np.linalg.norm(g.point_m - f.point_m) < 0.003  # within a fifth of the cup
         assert abs(g.score - f.score) < 0.05

@@ -165,9 +165,12 @@ def to_frame_grid(obj: ObjectResult, k: int, mask: np.ndarray, depth_m: np.ndarr
     # A reason's counts are the grid's: said so.
     reason = obj.reason if obj.grasp is not None or obj.reason is None else (
         f"{obj.reason} (on the scoring grid of step {k})")
+    candidates = tuple(moved(g) for g in obj.candidates)
+    # The grasp stays one of the candidates (the same object, as the scorer returns it).
+    grasp = next((c for g, c in zip(obj.candidates, candidates) if g is obj.grasp),
+                 None if obj.grasp is None else moved(obj.grasp))
     return dataclasses.replace(
-        obj, grasp=None if obj.grasp is None else moved(obj.grasp), reason=reason,
-        candidates=tuple(moved(g) for g in obj.candidates),
+        obj, grasp=grasp, reason=reason, candidates=candidates,
         n_pixels=int(np.count_nonzero(mask[box])),
         n_valid=int(np.count_nonzero(mask[box] & valid_depth(depth_m[box]))),
         diagnostics={**obj.diagnostics, "grid_step": k})
