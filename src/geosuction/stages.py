@@ -310,8 +310,8 @@ def _near(seen: np.ndarray, gap_px: float) -> np.ndarray:
             reach = int(g) + 1
             d = np.arange(-reach, reach + 1) ** 2
             disk = ((d[:, None] + d[None, :]) < g * g).astype(np.uint8)
-            near: np.ndarray = cv2.dilate(seen.view(np.uint8), disk, borderType=cv2.BORDER_CONSTANT,
-                                          borderValue=0).view(bool)
+            near: np.ndarray = cv2.dilate(np.ascontiguousarray(seen).view(np.uint8), disk,
+                                          borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
             return near
     dist = cv2.distanceTransform((~seen).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     within: np.ndarray = dist <= gap
