@@ -749,3 +749,206 @@ def test_reference_disk_average_equals_the_three_channel_filter_byte_for_byte(su
                                            np.float32(k.sum()))
         _assert_bytes_equal(np.clip(avg0, 0.0, 1.0), avg1)
         _assert_bytes_equal(cover0, cover1)
+
+
+# The compiled disk kernels as they were before they summed one image row at a time (per pixel,
+# window rows inner), kept to show the row loops give the same bytes. They reuse the module's
+# helpers, which did not change.
+
+from geosuction.kernels import _numba as nb  # numba is there: importorskip above
+
+
+def _disk_planes_per_pixel(points, valid, where, col_lo, col_hi, min_count, origin):
+    h, w = valid.shape
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    prefix = nb._row_prefix(points, valid, ox, oy, oz)
+    normals, rms, ok, degenerate, count = nb._plane_outputs(h, w)
+    reach = col_lo.shape[0] // 2
+    size = 0
+    for d in range(col_lo.shape[0]):
+        size += max(col_hi[d] - col_lo[d] + 1, 0)
+    precheck = min_count > 0.5 * size
+    for r0 in range(h):
+        for c0 in range(w):
+            if not where[r0, c0]:
+                continue
+            if precheck:
+                s0 = 0.0
+                for dr in range(col_lo.shape[0]):
+                    rr = r0 + dr - reach
+                    if rr < 0 or rr >= h:
+                        continue
+                    lo = max(c0 + col_lo[dr], 0)
+                    hi = min(c0 + col_hi[dr], w - 1)
+                    if hi < lo:
+                        continue
+                    s0 += prefix[rr, hi + 1, 0] - prefix[rr, lo, 0]
+                if s0 < min_count:
+                    count[r0, c0] = s0
+                    continue
+            s = np.zeros(10)
+            for dr in range(col_lo.shape[0]):
+                rr = r0 + dr - reach
+                if rr < 0 or rr >= h:
+                    continue
+                lo = max(c0 + col_lo[dr], 0)
+                hi = min(c0 + col_hi[dr], w - 1)
+                if hi < lo:
+                    continue
+                for k in range(10):
+                    s[k] += prefix[rr, hi + 1, k] - prefix[rr, lo, k]
+            count[r0, c0] = s[0]
+            status, x, y, z, r = nb._solve_window(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7],
+                                                  s[8], s[9], ox, oy, oz, min_count)
+            nb._store(status, x, y, z, r, r0, c0, normals, rms, ok, degenerate)
+    return normals, rms, ok, degenerate, count
+
+
+def _disk_average_per_pixel(score, valid, support, where, col_lo, col_hi, size):
+    h, w = valid.shape
+    num = np.zeros((h, w + 1))
+    den = np.zeros((h, w + 1))
+    sup = np.zeros((h, w + 1))
+    for r in range(h):
+        a = b = e = 0.0
+        for c in range(w):
+            if valid[r, c]:
+                a += np.float64(score[r, c])
+                b += 1.0
+            if support[r, c]:
+                e += 1.0
+            num[r, c + 1], den[r, c + 1], sup[r, c + 1] = a, b, e
+    out = np.zeros((h, w), dtype=np.float32)
+    cover = np.zeros((h, w), dtype=np.float32)
+    reach = col_lo.shape[0] // 2
+    for r in range(h):
+        for c in range(w):
+            if not where[r, c]:
+                continue
+            sn = sd = ss = 0.0
+            for d in range(col_lo.shape[0]):
+                rr = r + d - reach
+                if rr < 0 or rr >= h:
+                    continue
+                lo = max(c + col_lo[d], 0)
+                hi = min(c + col_hi[d], w - 1)
+                if hi < lo:
+                    continue
+                sn += num[rr, hi + 1] - num[rr, lo]
+                sd += den[rr, hi + 1] - den[rr, lo]
+                ss += sup[rr, hi + 1] - sup[rr, lo]
+            if sd > 0.5:
+                v = np.float32(sn) / np.float32(sd)
+                out[r, c] = min(max(v, np.float32(0.0)), np.float32(1.0))
+            cover[r, c] = min(np.float32(ss) / size, np.float32(1.0))
+    return out, cover
+
+
+@pytest.fixture(scope="module")
+def per_pixel_kernels():
+    """The per-pixel loops compiled (not cached) for the kernels' signatures, and the kernels."""
+    old = {name: numba.njit(nb.KERNELS[name], nogil=True)(fn) for name, fn in (
+        ("disk_planes_at", _disk_planes_per_pixel), ("disk_average", _disk_average_per_pixel))}
+    new = {name: nb.load(name)[0] for name in old}
+    return old, new
+
+
+def _windows():
+    """Row spans of disks (small, the cup's, wider than the image), a gap row, a square and a
+    lopsided window (runs of one pixel and runs off the centre: clipped to one column)."""
+    from geosuction.kernels import row_spans
+    lopsided = np.zeros((7, 7))
+    for d, (a, b) in enumerate([(0, 0), (3, 3), (3, 6), (5, 6), (0, 2), (0, 3), (6, 6)]):
+        lopsided[d, a:b + 1] = 1.0
+    shapes = [disk_kernel(r) for r in (1.5, 4.2, 11.0, 30.0)] + [_GAP_ROW, np.ones((5, 5)),
+                                                                  lopsided]
+    return [row_spans(k) for k in shapes]
+
+
+def _where_masks(valid, rng):
+    h, w = valid.shape
+    border = np.zeros((h, w), bool)
+    border[[0, 0, -1, -1], [0, -1, 0, -1]] = True  # the corners
+    border[h // 2, np.clip([0, 1, w - 2, w - 1], 0, w - 1)] = True  # a span of the whole width
+    rows = valid.copy()
+    rows[::3] = False  # rows without candidates between rows with
+    return {"dense": valid & (rng.random((h, w)) < 0.9), "sparse": rng.random((h, w)) < 0.03,
+            "all": np.ones((h, w), bool), "border": border, "rows": rows,
+            "none": np.zeros((h, w), bool)}
+
+
+@pytest.mark.parametrize("seed,shape", [(0, (60, 80)), (1, (37, 53)), (2, (7, 12)), (3, (1, 40)),
+                                        (4, (30, 1))])
+def test_disk_planes_by_rows_give_the_per_pixel_bytes(per_pixel_kernels, seed, shape):
+    """Every output (NaN, inf and -0.0 included) of the row loops is the per-pixel loop's, at the
+    borders, with empty window rows, sparse or dense candidates, and the count precheck."""
+    old, new = per_pixel_kernels
+    points, valid, rng = _rough_cloud(seed, *shape)
+    points = points.copy()
+    if shape[0] > 20 and shape[1] > 50:
+        points[2:14, 30:44] = points[8, 36]  # copies of one point: windows without spread
+        valid[2:14, 30:44] = True
+    origin = points[valid].astype(np.float64).mean(axis=0)
+    checked = 0
+    for lo, hi in _windows():
+        size = float(np.maximum(hi - lo + 1, 0).sum())
+        for where in _where_masks(valid, rng).values():
+            for min_count in (0.0, 6.0, 0.5 * size + 1, 0.95 * size, 10 * size):
+                args = (points, valid, where, lo, hi, min_count, origin)
+                for a, b in zip(old["disk_planes_at"](*args), new["disk_planes_at"](*args)):
+                    _assert_bytes_equal(a, b)
+                checked += 1
+    assert checked == 7 * 6 * 5
+
+
+def test_disk_planes_by_rows_give_the_per_pixel_bytes_on_real_frames(per_pixel_kernels):
+    """The same on every object of the real frames, with the cup plane's windows and floors."""
+    from geosuction.kernels import row_spans
+    old, new = per_pixel_kernels
+    files = realdata_files()
+    if not files:
+        pytest.skip(REALDATA_REASON)
+    for path in files[:3]:
+        frame = gs.read_frame(path)
+        points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+        origin = points[valid].astype(np.float64).mean(axis=0)
+        lo, hi = row_spans(disk_kernel(9.0))
+        size = float(np.maximum(hi - lo + 1, 0).sum())
+        for mask in ([] if frame.masks is None else frame.masks[:6]):
+            rr, cc = np.nonzero(mask)
+            box = np.s_[max(rr.min() - 12, 0):rr.max() + 13, max(cc.min() - 12, 0):cc.max() + 13]
+            args0 = (np.ascontiguousarray(points[box]), np.ascontiguousarray(valid[box]),
+                     np.ascontiguousarray(mask[box] & valid[box]), lo, hi)
+            for min_count in (6.0, 0.95 * size):
+                args = (*args0, min_count, origin)
+                for a, b in zip(old["disk_planes_at"](*args), new["disk_planes_at"](*args)):
+                    _assert_bytes_equal(a, b)
+
+
+@pytest.mark.parametrize("seed,shape", [(0, (60, 80)), (1, (9, 31)), (2, (1, 25)), (3, (20, 1))])
+def test_disk_average_by_rows_gives_the_per_pixel_bytes(per_pixel_kernels, seed, shape):
+    """The footprint average and coverage of the row loops are the per-pixel loop's bytes; with
+    scores that are NaN or inf at valid pixels, NaN at the same pixels."""
+    old, new = per_pixel_kernels
+    rng = np.random.default_rng(seed)
+    finite = rng.random(shape).astype(np.float32)
+    broken = finite.copy()
+    broken.flat[rng.integers(0, finite.size, 3)] = np.nan
+    broken.flat[rng.integers(0, finite.size, 2)] = np.inf
+    valid = rng.random(shape) < 0.8
+    support = rng.random(shape) < 0.6
+    for lo, hi in _windows():
+        size = np.float32(np.maximum(hi - lo + 1, 0).sum())
+        for where in _where_masks(valid, rng).values():
+            for score in (finite, broken):
+                args = (score, valid, support, where, lo, hi, size)
+                out0, cover0 = old["disk_average"](*args)
+                out1, cover1 = new["disk_average"](*args)
+                _assert_bytes_equal(cover0, cover1)
+                if score is finite:
+                    _assert_bytes_equal(out0, out1)
+                    continue
+                # LLVM keeps no NaN's sign bit (inf - inf may come out either way)
+                nan = np.isnan(out0)
+                np.testing.assert_array_equal(np.isnan(out1), nan)
+                _assert_bytes_equal(np.where(nan, 0, out0), np.where(nan, 0, out1))

@@ -69,10 +69,10 @@ def _row_prefix(points, valid, ox, oy, oz):  # pragma: no cover - compiled
     return prefix
 
 
-# The clipping of a window row to the image (rr, lo, hi) is written out here,
-# in disk_planes_at (twice) and in disk_average on purpose: an inline="always"
-# helper returning the span gave bit-identical results but made this kernel
-# about 2.4 times and the disk-planes count precheck about 20 % slower.
+# The clipping of a window row to the image (rr, lo, hi) is written out here
+# on purpose: an inline="always" helper returning the span gave bit-identical
+# results but made the per-pixel loops about 2.4 times slower. The disk
+# kernels sum a whole image row at a time instead (_add_window_rows).
 def window_sums_at(points, valid, origin, col_lo, col_hi, rows, cols):  # pragma: no cover - compiled
     """Count and raw moment sums of the valid points in a row-convex window at given pixels.
 
@@ -253,6 +253,77 @@ def box_planes_at(points, valid, where, half, min_count, origin):  # pragma: no 
     return normals, rms, ok, degenerate, count
 
 
+@njit(nogil=True)
+def _span(mask_row, w):  # pragma: no cover - compiled
+    """The first and last True column of a (w,) bool row (first > last when none)."""
+    first, last = w, -1
+    for c in range(w):
+        if mask_row[c]:
+            first = c
+            break
+    for c in range(w - 1, first - 1, -1):
+        if mask_row[c]:
+            last = c
+            break
+    return first, last
+
+
+@njit(nogil=True)
+def _add_window_rows(prefix, acc, r0, first, last, col_lo, col_hi):  # pragma: no cover
+    """Set ``acc[c] = `` the window sums at pixel ``(r0, c)`` for ``c`` in ``first .. last``.
+
+    ``prefix (h, w + 1, K)`` float64 row prefix sums (:func:`_row_prefix`),
+    ``acc (w, K)``; the window is that of :func:`window_sums_at`. Each sum
+    starts at 0 and takes one term per window row ``d``, in ascending ``d``:
+    for every pixel the additions of a per-pixel loop, in its order. The
+    columns whose window row lies inside the image are one contiguous loop
+    over ``(c, K)`` (the K channels of a column are adjacent in both arrays,
+    and so are the columns); the few at the image borders are clipped.
+    """
+    h, w1, nk = prefix.shape
+    w = w1 - 1
+    reach = col_lo.shape[0] // 2
+    flat = prefix.reshape(h * w1 * nk)
+    out = acc.reshape(w * nk)
+    out[first * nk:(last + 1) * nk] = 0.0
+    for d in range(col_lo.shape[0]):
+        rr = r0 + d - reach
+        if rr < 0 or rr >= h:
+            continue
+        lo_off, hi_off = col_lo[d], col_hi[d]
+        if hi_off < lo_off:  # an empty window row
+            continue
+        a = max(first, -lo_off)  # the columns [a, b] need no clipping
+        b = min(last, w - 1 - hi_off)
+        if a > b:  # no such column: all clipped
+            a, b = last + 1, last
+        for c in range(first, a):
+            _add_clipped(prefix, acc, rr, c, lo_off, hi_off, w, nk)
+        if a <= b:
+            # Slices indexed from 0: numba drops the negative-index wraparound
+            # and LLVM vectorizes (indexing flat[t + i] directly does not).
+            n = (b + 1 - a) * nk
+            t = (rr * w1 + a + hi_off + 1) * nk
+            u = (rr * w1 + a + lo_off) * nk
+            into = out[a * nk:a * nk + n]
+            top = flat[t:t + n]
+            bottom = flat[u:u + n]
+            for i in range(n):
+                into[i] += top[i] - bottom[i]
+        for c in range(b + 1, last + 1):
+            _add_clipped(prefix, acc, rr, c, lo_off, hi_off, w, nk)
+
+
+@njit(nogil=True, inline="always")
+def _add_clipped(prefix, acc, rr, c, lo_off, hi_off, w, nk):  # pragma: no cover - compiled
+    """One window row's term at column ``c``, the row clipped to the image (see above)."""
+    lo = max(c + lo_off, 0)
+    hi = min(c + hi_off, w - 1)
+    if hi >= lo:
+        for k in range(nk):
+            acc[c, k] += prefix[rr, hi + 1, k] - prefix[rr, lo, k]
+
+
 _PLANES_SIG = ("Tuple((float32[:, :, ::1], float32[:, ::1], boolean[:, ::1], boolean[:, ::1],"
                " float32[:, ::1]))"
                "(float32[:, :, ::1], boolean[:, ::1], boolean[:, ::1], int64[::1], int64[::1],"
@@ -279,58 +350,49 @@ def disk_planes_at(points, valid, where, col_lo, col_hi, min_count, origin):  # 
     ox, oy, oz = origin[0], origin[1], origin[2]
     prefix = _row_prefix(points, valid, ox, oy, oz)
     normals, rms, ok, degenerate, count = _plane_outputs(h, w)
-    reach = col_lo.shape[0] // 2
-    flat = prefix.ravel()
-    row_len = (w + 1) * 10
     size = 0
     for d in range(col_lo.shape[0]):
         size += max(col_hi[d] - col_lo[d] + 1, 0)
-    # A demanding count (the plane floor asks for 95 % of the disk) is checked
+    # A demanding count (the plane floor asks for 95 % of the disk) is summed
     # first, on the count channel alone: most failing windows skip the rest.
     precheck = min_count > 0.5 * size
+    # The count channel alone, contiguous (only the precheck reads it).
+    counts = prefix[:, :, 0:1].copy() if precheck else prefix[:1, :1, 0:1].copy()
+    count_acc = np.zeros((w, 1))
+    # One image row at a time: the window sums of its span of `where` pixels
+    # into a row buffer, window row d outer and the columns inner (contiguous
+    # reads, SIMD). Each pixel's sums take their terms in the same order (d
+    # ascending) as a per-pixel loop, so they are the same numbers.
+    acc = np.zeros((w, 10))
     for r0 in range(h):
-        for c0 in range(w):
+        first, last = _span(where[r0], w)
+        if first > last:
+            continue
+        if precheck:
+            _add_window_rows(counts, count_acc, r0, first, last, col_lo, col_hi)
+            lo_pass, hi_pass = w, -1
+            for c0 in range(first, last + 1):
+                if where[r0, c0]:
+                    if count_acc[c0, 0] < min_count:
+                        count[r0, c0] = count_acc[c0, 0]
+                    else:
+                        lo_pass = min(lo_pass, c0)
+                        hi_pass = c0
+            first, last = lo_pass, hi_pass
+            if first > last:
+                continue
+        _add_window_rows(prefix, acc, r0, first, last, col_lo, col_hi)
+        for c0 in range(first, last + 1):
             if not where[r0, c0]:
                 continue
-            if precheck:
-                s0 = 0.0
-                for dr in range(col_lo.shape[0]):
-                    rr = r0 + dr - reach
-                    if rr < 0 or rr >= h:
-                        continue
-                    lo = max(c0 + col_lo[dr], 0)
-                    hi = min(c0 + col_hi[dr], w - 1)
-                    if hi < lo:
-                        continue
-                    s0 += flat[rr * row_len + (hi + 1) * 10] - flat[rr * row_len + lo * 10]
-                if s0 < min_count:
-                    count[r0, c0] = s0
-                    continue
-            # Ten scalar accumulators (registers), two prefix reads per window row.
-            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
-            for dr in range(col_lo.shape[0]):
-                rr = r0 + dr - reach
-                if rr < 0 or rr >= h:
-                    continue
-                lo = max(c0 + col_lo[dr], 0)
-                hi = min(c0 + col_hi[dr], w - 1)
-                if hi < lo:
-                    continue
-                t = rr * row_len + (hi + 1) * 10
-                u = rr * row_len + lo * 10
-                s0 += flat[t] - flat[u]
-                s1 += flat[t + 1] - flat[u + 1]
-                s2 += flat[t + 2] - flat[u + 2]
-                s3 += flat[t + 3] - flat[u + 3]
-                s4 += flat[t + 4] - flat[u + 4]
-                s5 += flat[t + 5] - flat[u + 5]
-                s6 += flat[t + 6] - flat[u + 6]
-                s7 += flat[t + 7] - flat[u + 7]
-                s8 += flat[t + 8] - flat[u + 8]
-                s9 += flat[t + 9] - flat[u + 9]
+            sums = acc[c0]
+            s0 = sums[0]
+            if precheck and s0 < min_count:
+                continue
             count[r0, c0] = s0
-            status, x, y, z, r = _solve_window(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9,
-                                               ox, oy, oz, min_count)
+            status, x, y, z, r = _solve_window(s0, sums[1], sums[2], sums[3], sums[4], sums[5],
+                                               sums[6], sums[7], sums[8], sums[9], ox, oy, oz,
+                                               min_count)
             _store(status, x, y, z, r, r0, c0, normals, rms, ok, degenerate)
     return normals, rms, ok, degenerate, count
 
@@ -558,9 +620,7 @@ def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma:
     (exact counts); and the coverage ``sum(support) / size`` clipped to [0, 1].
     """
     h, w = valid.shape
-    num = np.zeros((h, w + 1))
-    den = np.zeros((h, w + 1))
-    sup = np.zeros((h, w + 1))
+    prefix = np.zeros((h, w + 1, 3))  # num, den, sup: the row sums of a pixel adjacent
     for r in range(h):
         a = 0.0
         b = 0.0
@@ -571,30 +631,21 @@ def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma:
                 b += 1.0
             if support[r, c]:
                 e += 1.0
-            num[r, c + 1] = a
-            den[r, c + 1] = b
-            sup[r, c + 1] = e
+            prefix[r, c + 1, 0] = a
+            prefix[r, c + 1, 1] = b
+            prefix[r, c + 1, 2] = e
     out = np.zeros((h, w), dtype=np.float32)
     cover = np.zeros((h, w), dtype=np.float32)
-    reach = col_lo.shape[0] // 2
+    acc = np.zeros((w, 3))  # one image row's window sums (see disk_planes_at)
     for r in range(h):
-        for c in range(w):
+        first, last = _span(where[r], w)
+        if first > last:
+            continue
+        _add_window_rows(prefix, acc, r, first, last, col_lo, col_hi)
+        for c in range(first, last + 1):
             if not where[r, c]:
                 continue
-            sn = 0.0
-            sd = 0.0
-            ss = 0.0
-            for d in range(col_lo.shape[0]):
-                rr = r + d - reach
-                if rr < 0 or rr >= h:
-                    continue
-                lo = max(c + col_lo[d], 0)
-                hi = min(c + col_hi[d], w - 1)
-                if hi < lo:
-                    continue
-                sn += num[rr, hi + 1] - num[rr, lo]
-                sd += den[rr, hi + 1] - den[rr, lo]
-                ss += sup[rr, hi + 1] - sup[rr, lo]
+            sn, sd, ss = acc[c, 0], acc[c, 1], acc[c, 2]
             if sd > 0.5:
                 v = np.float32(sn) / np.float32(sd)
                 out[r, c] = min(max(v, np.float32(0.0)), np.float32(1.0))
