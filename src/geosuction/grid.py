@@ -22,10 +22,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .cloud import MIN_SIZING_DEPTH_M, radius_to_pixels, sizing_depth, valid_depth
+from .cloud import radius_to_pixels, sizing_depth, valid_depth
 from .frame import Frame, Intrinsics
 from .params import ScoringParams
 from .result import Grasp, ObjectResult
+from .stages import sizing_floor_m
 from .workspace import Workspace
 
 __all__ = ["grid_step", "subsample", "subsample_workspace", "to_frame_grid", "upsample",
@@ -44,7 +45,7 @@ def _cup_radius_px(depth_m: np.ndarray, f_px: float, params: ScoringParams) -> f
     :func:`geosuction.stages.object_context` sizes it; None when no depth sizes it."""
     r = params.cup_radius_m
     try:
-        z = sizing_depth(depth_m, min_depth_m=max(MIN_SIZING_DEPTH_M, 2.5 * r))
+        z = sizing_depth(depth_m, min_depth_m=sizing_floor_m(r))
     except ValueError:  # no depth far enough to size anything
         return None
     return float(radius_to_pixels(r, z, f_px))
@@ -72,12 +73,11 @@ def grid_step(frame: Frame, params: ScoringParams) -> tuple[int, float | None]:
             bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             if bw == 0:
                 continue
-            m = mask[br:br + bh, bc:bc + bw]
             s = max(1, int(math.sqrt(bw * bh / SIZING_SAMPLES)))
-            m_s = m[::s, ::s]
-            d = depth[br:br + bh:s, bc:bc + bw:s][m_s] if m_s.any() else depth[br:br + bh,
-                                                                                bc:bc + bw][m]
-            r = _cup_radius_px(d, f_px, params)
+            box = (slice(br, br + bh, s), slice(bc, bc + bw, s))
+            if not mask[box].any():  # a thin mask the regular subsample misses
+                box = (slice(br, br + bh), slice(bc, bc + bw))
+            r = _cup_radius_px(depth[box][mask[box]], f_px, params)
             if r is not None and r < 2.0 * limit:
                 return 1, r  # one object too small for a coarser grid decides it
             if r is not None:

@@ -169,19 +169,24 @@ class ObjectState:
         return self.method.name
 
 
+def sizing_floor_m(cup_radius_m: float) -> float:
+    """The nearest depth (metres) that sizes an object's windows: ``max(MIN_SIZING_DEPTH_M,
+    2.5 * cup radius)`` (:func:`object_context`, :func:`geosuction.grid.grid_step`)."""
+    return max(MIN_SIZING_DEPTH_M, 2.5 * cup_radius_m)
+
+
 def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
                    max_offaxis: float = 0.0) -> ObjectContext:
     """The object's scales in pixels, from its valid depths (metres).
 
     The sizing depth is the median of the depths that are at least
-    ``max(MIN_SIZING_DEPTH_M, 2.5 * cup radius)``; the sphere window (the
+    :func:`sizing_floor_m`; the sphere window (the
     image radius holding any cup-radius sphere on the object) is sized from
     their 2nd percentile and the off-axis factor, so one stray near pixel
     never sizes a window. Raises ``ValueError`` when no depth qualifies.
     """
     r = params.cup_radius_m
-    floor = max(MIN_SIZING_DEPTH_M, 2.5 * r)
-    z, z_near = sizing_depth(depth_m, min_depth_m=floor, percentile=(50.0, 2.0))
+    z, z_near = sizing_depth(depth_m, min_depth_m=sizing_floor_m(r), percentile=(50.0, 2.0))
     cup_px = max(radius_to_pixels(r, z, f_px), 0.5)
     window = max(3, round(params.window_scale * 2.0 * cup_px) | 1)
     sphere = max(sphere_window_px(r, z_near, f_px, max_offaxis), 1.0)
