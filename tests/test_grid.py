@@ -107,3 +107,18 @@ def test_an_object_too_small_for_the_grid_says_its_counts_are_the_grids():
     assert last.grasp is None and (last.n_pixels, last.n_valid) == (3, 3)
     assert "min_object_pixels" in last.reason and "scoring grid of step 2" in last.reason
     assert all(o.grasp is not None and o.reason is None for o in res.objects[:-1])
+
+
+def test_without_masks_the_segments_come_back_on_the_frames_pixels():
+    frame = _boxes(1800.0, (1440, 1920))
+    bare = type(frame)(frame.rgb, frame.depth_m, frame.intrinsics)
+    res = score_frame(bare, method="sobel", rng=0, workers=1)
+    assert any("every 2nd pixel" in n for n in res.notes)
+    assert res.masks.shape == (2,) + frame.depth_m.shape
+    for obj, mask in zip(res.objects, res.masks):
+        u, v = obj.grasp.pixel_uv
+        assert mask[v, u] and not obj.grasp.fallback
+        # each segment is its grid's mask filled in 2 x 2 blocks
+        assert np.array_equal(mask, np.repeat(np.repeat(mask[::2, ::2], 2, 0), 2, 1))
+        best = max(frame.masks, key=lambda m: (m & mask).sum())
+        assert (best & mask).sum() / (best | mask).sum() > 0.8

@@ -29,8 +29,7 @@ from .result import Grasp, ObjectResult
 from .stages import sizing_floor_m
 from .workspace import Workspace
 
-__all__ = ["grid_step", "subsample", "subsample_workspace", "to_frame_grid", "upsample",
-           "upsample_masks"]
+__all__ = ["grid_step", "subsample", "subsample_workspace", "to_frame_grid", "upsample"]
 
 #: The grid's shorter side is never cut below this many pixels.
 MIN_GRID_SIDE_PX = 64
@@ -132,21 +131,16 @@ def subsample_workspace(workspace: Workspace | None, k: int) -> Workspace | None
     return dataclasses.replace(workspace, roi_px=roi)
 
 
-def upsample(image: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
-    """A grid image (h, w, ...) on the frame's pixels ``shape``: each grid pixel fills its
-    ``k x k`` block (the frame pixel ``(k u, k v)`` and the ones after it)."""
+def upsample(image: np.ndarray, k: int, shape: tuple[int, int], *, axis: int = 0
+             ) -> np.ndarray:
+    """A grid image on the frame's pixels ``shape``: each grid pixel fills its ``k x k``
+    block (the frame pixel ``(k u, k v)`` and the ones after it). Its rows are axis
+    ``axis`` and its columns the next (0 for an (h, w, ...) map, 1 for (N, h, w) masks)."""
     if k == 1:
         return image
-    out = np.repeat(np.repeat(image, k, axis=0), k, axis=1)
-    return np.ascontiguousarray(out[: shape[0], : shape[1]])
-
-
-def upsample_masks(masks: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
-    """(N, h, w) grid masks on the frame's pixels ``shape`` as :func:`upsample` does."""
-    if k == 1:
-        return masks
-    out = np.repeat(np.repeat(masks, k, axis=1), k, axis=2)
-    return np.ascontiguousarray(out[:, : shape[0], : shape[1]])
+    out = np.repeat(np.repeat(image, k, axis=axis), k, axis=axis + 1)
+    crop = (slice(None),) * axis + (slice(0, shape[0]), slice(0, shape[1]))
+    return np.ascontiguousarray(out[crop])
 
 
 def to_frame_grid(obj: ObjectResult, k: int, mask: np.ndarray, depth_m: np.ndarray

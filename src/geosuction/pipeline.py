@@ -267,8 +267,8 @@ def _on_frame_pixels(frame: Frame, k: int, masks: np.ndarray, objects: list[Obje
     """The masks and results of grid step ``k`` on the frame's pixels (as they are for 1)."""
     if k == 1:
         return masks, objects
-    masks = frame.masks if frame.masks is not None else grid.upsample_masks(masks, k,
-                                                                             frame.shape)
+    masks = frame.masks if frame.masks is not None else grid.upsample(masks, k, frame.shape,
+                                                                       axis=1)
     return masks, [grid.to_frame_grid(obj, k, masks[i], frame.depth_m)
                    for i, obj in enumerate(objects)]
 
