@@ -276,9 +276,10 @@ def _add_window_rows(prefix, acc, r0, first, last, col_lo, col_hi):  # pragma: n
     ``acc (w, K)``; the window is that of :func:`window_sums_at`. Each sum
     starts at 0 and takes one term per window row ``d``, in ascending ``d``:
     for every pixel the additions of a per-pixel loop, in its order. The
-    columns whose window row lies inside the image are one contiguous loop
+    columns whose window rows lie inside the image are one contiguous loop
     over ``(c, K)`` (the K channels of a column are adjacent in both arrays,
-    and so are the columns); the few at the image borders are clipped.
+    and so are the columns), up to four window rows per pass (fewer trips
+    through ``acc``); the few columns at the image borders are clipped.
     """
     h, w1, nk = prefix.shape
     w = w1 - 1
@@ -286,32 +287,65 @@ def _add_window_rows(prefix, acc, r0, first, last, col_lo, col_hi):  # pragma: n
     flat = prefix.reshape(h * w1 * nk)
     out = acc.reshape(w * nk)
     out[first * nk:(last + 1) * nk] = 0.0
+    rows = np.empty(col_lo.shape[0], dtype=np.int64)  # the window rows with a term, ascending
+    m = 0
     for d in range(col_lo.shape[0]):
         rr = r0 + d - reach
-        if rr < 0 or rr >= h:
-            continue
-        lo_off, hi_off = col_lo[d], col_hi[d]
-        if hi_off < lo_off:  # an empty window row
-            continue
-        a = max(first, -lo_off)  # the columns [a, b] need no clipping
-        b = min(last, w - 1 - hi_off)
+        if 0 <= rr < h and col_lo[d] <= col_hi[d]:  # in the image, not an empty window row
+            rows[m] = d
+            m += 1
+    j = 0
+    while j < m:
+        g = 4 if m - j >= 4 else (2 if m - j >= 2 else 1)
+        # The columns [a, b] need no clipping in any of the g rows.
+        a, b = first, last
+        for q in range(g):
+            d = rows[j + q]
+            a = max(a, -col_lo[d])
+            b = min(b, w - 1 - col_hi[d])
         if a > b:  # no such column: all clipped
             a, b = last + 1, last
         for c in range(first, a):
-            _add_clipped(prefix, acc, rr, c, lo_off, hi_off, w, nk)
+            for q in range(g):
+                d = rows[j + q]
+                _add_clipped(prefix, acc, r0 + d - reach, c, col_lo[d], col_hi[d], w, nk)
         if a <= b:
             # Slices indexed from 0: numba drops the negative-index wraparound
             # and LLVM vectorizes (indexing flat[t + i] directly does not).
             n = (b + 1 - a) * nk
-            t = (rr * w1 + a + hi_off + 1) * nk
-            u = (rr * w1 + a + lo_off) * nk
             into = out[a * nk:a * nk + n]
-            top = flat[t:t + n]
-            bottom = flat[u:u + n]
-            for i in range(n):
-                into[i] += top[i] - bottom[i]
+            d = rows[j]
+            t = ((r0 + d - reach) * w1 + a + col_hi[d] + 1) * nk
+            u = ((r0 + d - reach) * w1 + a + col_lo[d]) * nk
+            t0, u0 = flat[t:t + n], flat[u:u + n]
+            if g == 1:
+                for i in range(n):
+                    into[i] += t0[i] - u0[i]
+            else:
+                d = rows[j + 1]
+                t = ((r0 + d - reach) * w1 + a + col_hi[d] + 1) * nk
+                u = ((r0 + d - reach) * w1 + a + col_lo[d]) * nk
+                t1, u1 = flat[t:t + n], flat[u:u + n]
+                if g == 2:
+                    for i in range(n):
+                        into[i] = (into[i] + (t0[i] - u0[i])) + (t1[i] - u1[i])
+                else:
+                    d = rows[j + 2]
+                    t = ((r0 + d - reach) * w1 + a + col_hi[d] + 1) * nk
+                    u = ((r0 + d - reach) * w1 + a + col_lo[d]) * nk
+                    t2, u2 = flat[t:t + n], flat[u:u + n]
+                    d = rows[j + 3]
+                    t = ((r0 + d - reach) * w1 + a + col_hi[d] + 1) * nk
+                    u = ((r0 + d - reach) * w1 + a + col_lo[d]) * nk
+                    t3, u3 = flat[t:t + n], flat[u:u + n]
+                    for i in range(n):
+                        into[i] = ((((into[i] + (t0[i] - u0[i])) + (t1[i] - u1[i]))
+                                    + (t2[i] - u2[i])) + (t3[i] - u3[i]))
         for c in range(b + 1, last + 1):
-            _add_clipped(prefix, acc, rr, c, lo_off, hi_off, w, nk)
+            for q in range(g):
+                d = rows[j + q]
+                _add_clipped(prefix, acc, r0 + d - reach, c, col_lo[d], col_hi[d], w, nk)
+        j += g
 
 
 @njit(nogil=True, inline="always")
