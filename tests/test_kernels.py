@@ -429,15 +429,22 @@ def test_ransac_planes_equal_the_reference(reference):
         np.testing.assert_allclose(r1[1][r1[2]], r0[1][r0[2]], rtol=1e-4, atol=1e-7)
 
 
+def _method_and_cup_normals(rng: np.random.Generator, h: int, w: int, spread: float
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """(h, w, 3) float32 unit normals facing the camera, and cup normals ``spread`` off them."""
+    method = rng.standard_normal((h, w, 3)).astype(np.float32)
+    method /= np.linalg.norm(method, axis=-1, keepdims=True)
+    method[method[..., 2] > 0] *= -1
+    cup = method + np.float32(spread) * rng.standard_normal((h, w, 3)).astype(np.float32)
+    cup /= np.linalg.norm(cup, axis=-1, keepdims=True)
+    return method, cup
+
+
 @pytest.mark.parametrize("policy", ["support", "normal", "cone"])
 def test_tilt_scores_equal_the_reference(reference, policy):
     rng = np.random.default_rng(8)
     h, w = 30, 40
-    method = rng.standard_normal((h, w, 3)).astype(np.float32)
-    method /= np.linalg.norm(method, axis=-1, keepdims=True)
-    method[method[..., 2] > 0] *= -1
-    cup = method + np.float32(0.1) * rng.standard_normal((h, w, 3)).astype(np.float32)
-    cup /= np.linalg.norm(cup, axis=-1, keepdims=True)
+    method, cup = _method_and_cup_normals(rng, h, w, 0.1)
     eligible = rng.random((h, w)) < 0.5
     cup[~eligible] = 0.0
     ok = rng.random((h, w)) < 0.8
@@ -708,11 +715,7 @@ def test_reference_tilt_scores_equal_the_whole_image_pass_byte_for_byte(policy, 
     from geosuction.kernels import _numpy
     rng = np.random.default_rng(16)
     h, w = 30, 40
-    method = rng.standard_normal((h, w, 3)).astype(np.float32)
-    method /= np.linalg.norm(method, axis=-1, keepdims=True)
-    method[method[..., 2] > 0] *= -1
-    cup = method + np.float32(0.3) * rng.standard_normal((h, w, 3)).astype(np.float32)
-    cup /= np.linalg.norm(cup, axis=-1, keepdims=True)
+    method, cup = _method_and_cup_normals(rng, h, w, 0.3)
     cup[0, :3] = 0.0  # no cup normal: the support approach
     ok = rng.random((h, w)) < 0.8
     eligible = ok if masks == "same" else ok & (rng.random((h, w)) < 0.5)
