@@ -756,9 +756,19 @@ def test_reference_disk_average_equals_the_three_channel_filter_byte_for_byte(su
 
 # The compiled disk kernels as they were before they summed one image row at a time (per pixel,
 # window rows inner), kept to show the row loops give the same bytes. They reuse the module's
-# helpers, which did not change.
+# helpers (prefix sums, solve, store), which did not change.
 
 from geosuction.kernels import _numba as nb  # numba is there: importorskip above
+
+
+@numba.njit(inline="always")
+def _row_span(r, c, d, reach, col_lo, col_hi, h, w):
+    """Window row ``d`` around ``(r, c)``: its image row and column span clipped to the image
+    (``hi < lo`` when either lies outside), as the kernels clip it."""
+    rr = r + d - reach
+    if rr < 0 or rr >= h:
+        return rr, 0, -1
+    return rr, max(c + col_lo[d], 0), min(c + col_hi[d], w - 1)
 
 
 def _disk_planes_per_pixel(points, valid, where, col_lo, col_hi, min_count, origin):
@@ -778,11 +788,7 @@ def _disk_planes_per_pixel(points, valid, where, col_lo, col_hi, min_count, orig
             if precheck:
                 s0 = 0.0
                 for dr in range(col_lo.shape[0]):
-                    rr = r0 + dr - reach
-                    if rr < 0 or rr >= h:
-                        continue
-                    lo = max(c0 + col_lo[dr], 0)
-                    hi = min(c0 + col_hi[dr], w - 1)
+                    rr, lo, hi = _row_span(r0, c0, dr, reach, col_lo, col_hi, h, w)
                     if hi < lo:
                         continue
                     s0 += prefix[rr, hi + 1, 0] - prefix[rr, lo, 0]
@@ -791,11 +797,7 @@ def _disk_planes_per_pixel(points, valid, where, col_lo, col_hi, min_count, orig
                     continue
             s = np.zeros(10)
             for dr in range(col_lo.shape[0]):
-                rr = r0 + dr - reach
-                if rr < 0 or rr >= h:
-                    continue
-                lo = max(c0 + col_lo[dr], 0)
-                hi = min(c0 + col_hi[dr], w - 1)
+                rr, lo, hi = _row_span(r0, c0, dr, reach, col_lo, col_hi, h, w)
                 if hi < lo:
                     continue
                 for k in range(10):
@@ -809,18 +811,8 @@ def _disk_planes_per_pixel(points, valid, where, col_lo, col_hi, min_count, orig
 
 def _disk_average_per_pixel(score, valid, support, where, col_lo, col_hi, size):
     h, w = valid.shape
-    num = np.zeros((h, w + 1))
-    den = np.zeros((h, w + 1))
-    sup = np.zeros((h, w + 1))
-    for r in range(h):
-        a = b = e = 0.0
-        for c in range(w):
-            if valid[r, c]:
-                a += np.float64(score[r, c])
-                b += 1.0
-            if support[r, c]:
-                e += 1.0
-            num[r, c + 1], den[r, c + 1], sup[r, c + 1] = a, b, e
+    prefix = nb._score_prefix(score, valid, support)
+    num, den, sup = prefix[..., 0], prefix[..., 1], prefix[..., 2]
     out = np.zeros((h, w), dtype=np.float32)
     cover = np.zeros((h, w), dtype=np.float32)
     reach = col_lo.shape[0] // 2
@@ -830,11 +822,7 @@ def _disk_average_per_pixel(score, valid, support, where, col_lo, col_hi, size):
                 continue
             sn = sd = ss = 0.0
             for d in range(col_lo.shape[0]):
-                rr = r + d - reach
-                if rr < 0 or rr >= h:
-                    continue
-                lo = max(c + col_lo[d], 0)
-                hi = min(c + col_hi[d], w - 1)
+                rr, lo, hi = _row_span(r, c, d, reach, col_lo, col_hi, h, w)
                 if hi < lo:
                     continue
                 sn += num[rr, hi + 1] - num[rr, lo]

@@ -646,15 +646,12 @@ def cone_approaches(normals, support, cos_cone, sin_cone, free):  # pragma: no c
     return out
 
 
-def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma: no cover
-    """Masked mean of ``score`` over a row-convex window at the ``where`` pixels, clipped to [0, 1].
-
-    ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
-    pixel, and outside ``where``), the sums from float64 row prefix sums
-    (exact counts); and the coverage ``sum(support) / size`` clipped to [0, 1].
-    """
+@njit(nogil=True)
+def _score_prefix(score, valid, support):  # pragma: no cover - compiled
+    """Per-row prefix sums (h, w + 1, 3) of the valid scores, the valid count and the support
+    count (float64: exact counts), for :func:`disk_average`."""
     h, w = valid.shape
-    prefix = np.zeros((h, w + 1, 3))  # num, den, sup: the row sums of a pixel adjacent
+    prefix = np.zeros((h, w + 1, 3))
     for r in range(h):
         a = 0.0
         b = 0.0
@@ -668,6 +665,18 @@ def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma:
             prefix[r, c + 1, 0] = a
             prefix[r, c + 1, 1] = b
             prefix[r, c + 1, 2] = e
+    return prefix
+
+
+def disk_average(score, valid, support, where, col_lo, col_hi, size):  # pragma: no cover
+    """Masked mean of ``score`` over a row-convex window at the ``where`` pixels, clipped to [0, 1].
+
+    ``sum(score * valid) / sum(valid)`` over the window (0 where no valid
+    pixel, and outside ``where``), the sums from float64 row prefix sums
+    (exact counts); and the coverage ``sum(support) / size`` clipped to [0, 1].
+    """
+    h, w = valid.shape
+    prefix = _score_prefix(score, valid, support)
     out = np.zeros((h, w), dtype=np.float32)
     cover = np.zeros((h, w), dtype=np.float32)
     acc = np.zeros((w, 3))  # one image row's window sums (see disk_planes_at)
