@@ -39,12 +39,14 @@ MIN_GRID_SIDE_PX = 64
 SIZING_SAMPLES = 2000
 
 
-def _cup_radius_px(depth_m: np.ndarray, f_px: float, params: ScoringParams) -> float | None:
-    """The cup radius (pixels) at the depth that sizes an object with these depths, as
-    :func:`geosuction.stages.object_context` sizes it; None when no depth sizes it."""
+def _cup_radius_px(depth_m: np.ndarray, f_px: float, params: ScoringParams,
+                   percentile: float = 50.0) -> float | None:
+    """The cup radius (pixels) at the depth that sizes an object with these depths (their
+    median, as :func:`geosuction.stages.object_context` sizes it, or another ``percentile``);
+    None when no depth sizes it."""
     r = params.cup_radius_m
     try:
-        z = sizing_depth(depth_m, min_depth_m=sizing_floor_m(r))
+        z = sizing_depth(depth_m, min_depth_m=sizing_floor_m(r), percentile=percentile)
     except ValueError:  # no depth far enough to size anything
         return None
     return float(radius_to_pixels(r, z, f_px))
@@ -83,12 +85,9 @@ def grid_step(frame: Frame, params: ScoringParams) -> tuple[int, float | None]:
                 radii.append(r)
     else:
         s = max(1, int(math.sqrt(depth.size / (4 * SIZING_SAMPLES))))
-        d = depth[::s, ::s]
-        d = d[np.isfinite(d) & (d > 0)]
-        if d.size:
-            r = _cup_radius_px(np.array([np.percentile(d, 90.0)]), f_px, params)
-            if r is not None:
-                radii.append(r)
+        r = _cup_radius_px(depth[::s, ::s], f_px, params, percentile=90.0)
+        if r is not None:
+            radii.append(r)
     if not radii:
         return 1, None
     radius = min(radii)
