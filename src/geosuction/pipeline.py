@@ -28,7 +28,7 @@ from .frame import Frame, check_masks
 from .methods import METHODS
 from .params import ScoringParams
 from .result import FrameResult, ObjectResult
-from .scene import Plane, estimate_approach, segment_objects
+from .scene import Plane, estimate_approach, segment_objects, unseen_fractions
 from .stages import object_context
 from .workspace import Workspace
 
@@ -85,16 +85,18 @@ def _seed_sequence(rng: Any, frame: Frame | None = None) -> np.random.SeedSequen
 def _score_one(frame: Frame, mask: np.ndarray, approach: np.ndarray, params: ScoringParams,
                method: str, *, index: int, label: str | None, rng: Any,
                others: np.ndarray | None, plane: Plane | None,
-               box: tuple[int, int, int, int] | None
+               box: tuple[int, int, int, int] | None, unseen: float | None = None
                ) -> tuple[ObjectResult, tuple[int, int, np.ndarray, np.ndarray] | None]:
     """One object through :data:`geosuction.stages.STAGES`: its result and its score-map patch.
 
     The patch is ``(r0, c0, ok, smooth)``: the footprint-averaged scores of the
     crop's scored pixels, for the caller to write (None when no score exists).
+    ``unseen``: the share of an offline segment's extent without depth
+    (:func:`geosuction.scene.unseen_fractions`), None for a given mask.
     """
     t0 = time.perf_counter()
     st = stages.start(frame, mask, approach, params, method, np.random.default_rng(rng),
-                      box=box, others=others, plane=plane)
+                      box=box, others=others, plane=plane, unseen=unseen)
     reason = stages.run(st)
     st.timings["total"] = _ms(t0)
     patch = None
@@ -235,7 +237,7 @@ def score_frame(
     work_px = (int(np.count_nonzero(scored.masks)) if scored.masks is not None
                else int(scored.depth_m.size))
     with kernels.session(work_px, also=METHODS[method].kernels, timings=timings):
-        masks, labels, plane, mask_source = _frame_masks(
+        masks, labels, plane, mask_source, unseen = _frame_masks(
             scored, grid.subsample_workspace(workspace, k), scene_rng, timings, notes)
         t = time.perf_counter()
         a, source, plane = _support_approach(scored, params, approach, masks, plane, scene_rng,
@@ -243,7 +245,7 @@ def score_frame(
         timings["approach"] = _ms(t)
         others: np.ndarray | None = np.asarray(masks.any(axis=0)) if masks.shape[0] > 1 else None
         done = _score_objects(scored, masks, labels, a, params, method, seq, others, plane,
-                              _worker_count(workers, masks.shape[0]))
+                              _worker_count(workers, masks.shape[0]), unseen)
     masks, objects = _on_frame_pixels(frame, k, masks, [obj for obj, _ in done])
     timings["objects"] = sum(o.timings_ms.get("total", 0.0) for o in objects)
     timings["total"] = _ms(t0)
@@ -315,17 +317,20 @@ def _checked_inputs(frame: Any, params: Any, method: Any, workspace: Any) -> Sco
 
 def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Generator,
                  timings: dict[str, float], notes: list[str]
-                 ) -> tuple[np.ndarray, Any, Plane | None, str]:
-    """The frame's masks and labels, or the offline segmenter's (and its support plane)."""
+                 ) -> tuple[np.ndarray, Any, Plane | None, str, np.ndarray | None]:
+    """The frame's masks and labels, or the offline segmenter's (and its support plane), and
+    the share of each offline segment's extent without depth (None for the frame's masks:
+    a given mask holds its own holes, and the visibility model judges them)."""
     if frame.masks is not None:
-        return frame.masks, frame.labels, None, "frame"
+        return frame.masks, frame.labels, None, "frame", None
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
     masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
                                    cam2base=frame.cam2base)
+    unseen = unseen_fractions(masks, valid)
     timings["segment"] = _ms(t)
     notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
-    return masks, None, plane, "offline"
+    return masks, None, plane, "offline", unseen
 
 
 def _support_approach(frame: Frame, params: ScoringParams, approach: Any, masks: np.ndarray,
@@ -358,9 +363,10 @@ def _worker_count(workers: Any, n_obj: int) -> int:
 
 def _score_objects(frame: Frame, masks: np.ndarray, labels: Any, a: np.ndarray,
                    params: ScoringParams, method: str, seq: np.random.SeedSequence,
-                   others: np.ndarray | None, plane: Plane | None, workers: int
-                   ) -> list[tuple[ObjectResult, Any]]:
-    """Every mask through :func:`_score_one`, on ``workers`` threads; results in mask order."""
+                   others: np.ndarray | None, plane: Plane | None, workers: int,
+                   unseen: np.ndarray | None = None) -> list[tuple[ObjectResult, Any]]:
+    """Every mask through :func:`_score_one`, on ``workers`` threads; results in mask order
+    (``unseen`` (N,): each offline segment's share without depth, or None)."""
 
     def one(i: int) -> tuple[ObjectResult, Any]:
         bc, br, bw, bh = cv2.boundingRect(np.ascontiguousarray(masks[i]).view(np.uint8))
@@ -369,6 +375,7 @@ def _score_objects(frame: Frame, masks: np.ndarray, labels: Any, a: np.ndarray,
             frame, np.ascontiguousarray(masks[i]), a, params, method, index=i,
             label=None if labels is None else labels[i], rng=object_rng(seq, key),
             others=others, plane=plane, box=(bc, br, bw, bh),
+            unseen=None if unseen is None else float(unseen[i]),
         )
 
     n_obj = masks.shape[0]

@@ -30,6 +30,7 @@ __all__ = [
     "fraction_support",
     "segment_objects",
     "support_plane_from_points",
+    "unseen_fractions",
 ]
 
 #: The camera's viewing direction: the approach when no support plane is found.
@@ -418,6 +419,74 @@ def _hidden_foot(labels: np.ndarray, k: int, sl: tuple[slice, slice], holes: np.
     ring = cv2.dilate(m.astype(np.uint8), np.ones((2 * pad + 1,) * 2, np.uint8)).astype(bool)
     ids = np.unique(holes[r, c][ring & ~m])
     return bool((hole_area[ids] >= np.count_nonzero(m)).any())
+
+
+def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = 1) -> np.ndarray:
+    """The share of each object's extent that gives no depth: its mask and its hidden body.
+
+    A pixel without depth is the continuation of the nearest surface that gives some: its
+    *hidden body* is every pixel without depth whose nearest pixel with depth lies in the
+    mask, within the mask's equivalent radius ``sqrt(area / pi)`` of it (a hole farther away
+    is no part of it). A clear bottle found by its cap, or by the one patch of its body the
+    sensor returns, has a body of missing depth larger than itself around that piece (share
+    above 0.5), and the depth it does give lies behind its surface (the sensor sees partly
+    through: 14-51 mm on ClearGrasp's frame). An opaque object keeps at most a thin band of
+    missing depth (a stereo shadow, its dark edges) along a side: a band on one side of a
+    square piece, however deep, is at most 0.36 of the extent.
+
+    Parameters
+    ----------
+    masks : (N, H, W) bool
+        Disjoint object masks (those of :func:`segment_objects`).
+    valid : (H, W) bool
+        Pixels with depth.
+    fill_px : int
+        Gaps of up to ``2 fill_px - 1`` pixels are depth, as :func:`segment_objects` closes
+        them (grid-sparse depth is no hole).
+
+    Returns
+    -------
+    (N,) float64 in [0, 1): ``hidden / (hidden + area)`` per mask, pixels.
+    """
+    masks, valid = np.asarray(masks, dtype=bool), np.asarray(valid, dtype=bool)
+    if valid.ndim != 2 or masks.ndim != 3 or masks.shape[1:] != valid.shape:
+        raise ValueError(f"masks must be (N, H, W) and valid (H, W) of the same H, W; got "
+                         f"masks {masks.shape} and valid {valid.shape}")
+    n = masks.shape[0]
+    out = np.zeros(n, dtype=np.float64)
+    area = masks.sum(axis=(1, 2))
+    if n == 0 or not area.any():
+        return out
+    seen = valid | masks.any(axis=0)
+    if fill_px > 0:
+        size = 2 * fill_px + 1
+        seen = cv2.morphologyEx(seen.astype(np.uint8), cv2.MORPH_CLOSE,
+                                np.ones((size, size), np.uint8)).astype(bool)
+    radius = np.sqrt(area / math.pi)
+    # Only around the masks: a hole pixel within r of a mask has its nearest pixel with
+    # depth within r of itself, so within 2 r of the mask.
+    pad = int(math.ceil(2.0 * float(radius.max()))) + 2
+    union = np.any(masks, axis=0)
+    rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
+    r0, r1 = max(int(rows[0]) - pad, 0), min(int(rows[-1]) + 1 + pad, union.shape[0])
+    c0, c1 = max(int(cols[0]) - pad, 0), min(int(cols[-1]) + 1 + pad, union.shape[1])
+    hole = ~seen[r0:r1, c0:c1]
+    if not hole.any():
+        return out
+    owner = np.zeros(hole.shape, dtype=np.int32)  # 1 + the mask's index, 0 for none
+    for i in range(n):
+        owner[masks[i, r0:r1, c0:c1]] = i + 1
+    # The discrete Voronoi diagram of the pixels with depth (each its own label).
+    dist, near = cv2.distanceTransformWithLabels(hole.astype(np.uint8), cv2.DIST_L2, 5,
+                                                 labelType=cv2.DIST_LABEL_PIXEL)
+    by_label = np.zeros(int(near.max()) + 1, dtype=np.int32)
+    by_label[near[~hole]] = owner[~hole]
+    who = by_label[near]
+    reach = np.concatenate([[0.0], radius]).astype(np.float32)
+    hidden = np.bincount(who[hole & (who > 0) & (dist <= reach[who])], minlength=n + 1)[1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(area > 0, hidden / np.maximum(hidden + area, 1), 0.0)
+    return out.astype(np.float64)
 
 
 def _back_wall(points: np.ndarray, plane: Plane, floor: np.ndarray, look: np.ndarray,

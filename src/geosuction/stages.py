@@ -117,6 +117,9 @@ class ObjectState:
     box: tuple[int, int, int, int]  # (x, y, w, h): the mask's bounding rectangle
     others: np.ndarray | None = None  # (H, W) bool: every object of the frame
     plane: Plane | None = None  # the support plane
+    # Share of an offline segment's extent without depth (scene.unseen_fractions); None
+    # for a given mask, which holds its own holes.
+    unseen: float | None = None
     n_pixels: int = 0
     n_valid: int = 0
     notes: list[str] = field(default_factory=list)
@@ -196,14 +199,18 @@ def object_context(depth_m: np.ndarray, f_px: float, params: ScoringParams,
 
 def start(frame: Frame, mask: np.ndarray, approach: np.ndarray, params: ScoringParams,
           method: str, rng: np.random.Generator, *, box: tuple[int, int, int, int] | None = None,
-          others: np.ndarray | None = None, plane: Plane | None = None) -> ObjectState:
-    """The state before the first stage: inputs checked by the caller, counts taken."""
+          others: np.ndarray | None = None, plane: Plane | None = None,
+          unseen: float | None = None) -> ObjectState:
+    """The state before the first stage: inputs checked by the caller, counts taken.
+
+    ``unseen`` is the share of an offline segment's extent without depth
+    (:func:`geosuction.scene.unseen_fractions`); None for a given mask."""
     bc, br, bw, bh = cv2.boundingRect(mask.view(np.uint8)) if box is None else box
     box_mask = mask[br : br + bh, bc : bc + bw]
     box_valid = box_mask & valid_depth(frame.depth_m[br : br + bh, bc : bc + bw])
     return ObjectState(frame=frame, mask=mask, approach=approach, params=params,
                        method=METHODS[method], method_params=params.for_method(method), rng=rng,
-                       box=(bc, br, bw, bh), others=others, plane=plane,
+                       box=(bc, br, bw, bh), others=others, plane=plane, unseen=unseen,
                        n_pixels=int(np.count_nonzero(box_mask)),
                        n_valid=int(np.count_nonzero(box_valid)))
 
@@ -363,6 +370,9 @@ def visibility(st: ObjectState) -> str | None:
     depth around the object (``crop_valid``, where the noise floor is
     measured) is bridged the same way, from its own samples.
     ``see_through`` is the share of the valid depth on or behind the support.
+    An offline segment most of whose extent gives no depth (``unseen`` above
+    ``max_see_through_fraction``: a clear body around the piece the sensor
+    returns) gets no confident grasp either: that depth lies behind its surface.
     """
     assert st.points is not None and st.valid is not None and st.crop_valid is not None
     assert st.crop_mask is not None and st.ctx is not None
@@ -412,6 +422,13 @@ def visibility(st: ObjectState) -> str | None:
         st.notes.append(f"depth shows the surface behind this object (transparent or "
                         f"specular?): {st.see_through:.0%} of its depth lies on or behind the "
                         "support; no confident grasp")
+    if st.unseen is not None:
+        st.diagnostics["unseen_fraction"] = st.unseen
+        if st.unseen > params.max_see_through_fraction:
+            st.notes.append(f"most of this object gives no depth (transparent?): "
+                            f"{st.unseen:.0%} of its extent has none around the part that does, "
+                            "and the depth a clear body gives lies behind its surface; "
+                            "no confident grasp")
     if not seen.any():
         return ("no measured surface: every depth pixel of the mask lies on or behind the "
                 "support or at a depth discontinuity")
@@ -623,7 +640,8 @@ def _visibility_caps(st: ObjectState, smooth: np.ndarray) -> None:
     cap = 1.0 - (1.0 - params.s_min) * unmeasured / np.float32(params.max_unmeasured_fraction)
     st.measured_term = np.clip(cap, 0.0, 1.0).astype(np.float32)
     smooth[st.eligible] = np.minimum(smooth[st.eligible], st.measured_term)
-    if st.see_through > params.max_see_through_fraction:
+    limit = params.max_see_through_fraction
+    if st.see_through > limit or (st.unseen is not None and st.unseen > limit):
         # Every grasp of the object stays below s_min, in the same order.
         smooth *= np.float32(0.99 * params.s_min)
 
