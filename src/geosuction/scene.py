@@ -454,38 +454,44 @@ def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = 1) 
                          f"masks {masks.shape} and valid {valid.shape}")
     n = masks.shape[0]
     out = np.zeros(n, dtype=np.float64)
-    area = masks.sum(axis=(1, 2))
+    boxes = [cv2.boundingRect(np.ascontiguousarray(m).view(np.uint8)) for m in masks]
+    area = np.array([np.count_nonzero(m[y:y + h, x:x + w]) for m, (x, y, w, h) in
+                     zip(masks, boxes)], dtype=np.int64)
     if n == 0 or not area.any():
         return out
-    seen = valid | masks.any(axis=0)
-    if fill_px > 0:
-        size = 2 * fill_px + 1
-        seen = cv2.morphologyEx(seen.astype(np.uint8), cv2.MORPH_CLOSE,
-                                np.ones((size, size), np.uint8)).astype(bool)
     radius = np.sqrt(area / math.pi)
     # Only around the masks: a hole pixel within r of a mask has its nearest pixel with
     # depth within r of itself, so within 2 r of the mask.
     pad = int(math.ceil(2.0 * float(radius.max()))) + 2
-    union = np.any(masks, axis=0)
-    rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
-    r0, r1 = max(int(rows[0]) - pad, 0), min(int(rows[-1]) + 1 + pad, union.shape[0])
-    c0, c1 = max(int(cols[0]) - pad, 0), min(int(cols[-1]) + 1 + pad, union.shape[1])
-    hole = ~seen[r0:r1, c0:c1]
+    hh, ww = valid.shape
+    used = [b for b, a in zip(boxes, area) if a]
+    r0 = max(min(y for _, y, _, _ in used) - pad, 0)
+    r1 = min(max(y + h for _, y, _, h in used) + pad, hh)
+    c0 = max(min(x for x, _, _, _ in used) - pad, 0)
+    c1 = min(max(x + w for x, _, w, _ in used) + pad, ww)
+    owner = np.zeros((r1 - r0, c1 - c0), dtype=np.int32)  # 1 + the mask's index, 0 for none
+    for i, (x, y, w, h) in enumerate(boxes):
+        if area[i]:
+            sub = owner[y - r0:y - r0 + h, x - c0:x - c0 + w]
+            sub[masks[i, y:y + h, x:x + w]] = i + 1
+    seen = valid[r0:r1, c0:c1] | (owner > 0)
+    if fill_px > 0:
+        size = 2 * fill_px + 1
+        seen = cv2.morphologyEx(seen.view(np.uint8), cv2.MORPH_CLOSE,
+                                np.ones((size, size), np.uint8)).view(bool)
+    hole = ~seen
     if not hole.any():
         return out
-    owner = np.zeros(hole.shape, dtype=np.int32)  # 1 + the mask's index, 0 for none
-    for i in range(n):
-        owner[masks[i, r0:r1, c0:c1]] = i + 1
     # The discrete Voronoi diagram of the pixels with depth (each its own label).
-    dist, near = cv2.distanceTransformWithLabels(hole.astype(np.uint8), cv2.DIST_L2, 5,
+    dist, near = cv2.distanceTransformWithLabels(hole.view(np.uint8), cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_PIXEL)
     by_label = np.zeros(int(near.max()) + 1, dtype=np.int32)
-    by_label[near[~hole]] = owner[~hole]
-    who = by_label[near]
-    reach = np.concatenate([[0.0], radius]).astype(np.float32)
-    hidden = np.bincount(who[hole & (who > 0) & (dist <= reach[who])], minlength=n + 1)[1:]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(area > 0, hidden / np.maximum(hidden + area, 1), 0.0)
+    by_label[near[seen]] = owner[seen]
+    at = np.flatnonzero(hole)
+    who = by_label[near.ravel()[at]]
+    reach = np.concatenate([[-1.0], radius]).astype(np.float32)
+    hidden = np.bincount(who[dist.ravel()[at] <= reach[who]], minlength=n + 1)[1:]
+    out = np.where(area > 0, hidden / np.maximum(hidden + area, 1), 0.0)
     return out.astype(np.float64)
 
 
