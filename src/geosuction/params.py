@@ -133,7 +133,8 @@ class ScoringParams:
     max_see_through_fraction : float
         An object whose valid depth lies on or behind the support for more
         than this share gets no confident grasp ("depth shows the surface
-        behind this object").
+        behind this object"); so does an offline segment more than this share
+        of whose extent gives no depth (:func:`geosuction.scene.offline_objects`).
     verify : {"seal", "none"}
         ``"seal"``: a confident pick is held to the cup's physics on its own
         lip disk before it is returned (:func:`geosuction.stages.seal_check`):
