@@ -116,7 +116,7 @@ def test_offline_objects_is_segment_objects_with_its_defaults_and_the_unseen_sha
 
     assert inspect.signature(_segment).parameters == inspect.signature(
         segment_objects).parameters
-    depth, ids = _scene()
+    depth, _ = _scene()
     points, valid = depth_to_points(depth, K)
     masks, plane, unseen = offline_objects(points, valid, rng=0)
     ref, ref_plane = segment_objects(points, valid, rng=0)
@@ -131,7 +131,7 @@ def test_before_a_back_wall_missing_depth_is_the_unseen_floor_not_a_body():
     # of the box: its share is 0, and with the floor's missing depth it would not be.
     from .test_scene import _shelf
 
-    depth, ids = _shelf()
+    depth, _ = _shelf()
     points, valid = depth_to_points(depth, K)
     masks, plane, unseen = offline_objects(points, valid, rng=0)
     assert masks.shape[0] == 1 and abs(plane.offset_m - 0.75) < 1e-3  # the back wall

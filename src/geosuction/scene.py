@@ -509,7 +509,7 @@ def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = 1) 
     radius = np.sqrt(area / math.pi)
     # Only around the masks: a hole pixel within r of a mask has its nearest pixel with
     # depth within r of itself, so within 2 r of the mask.
-    pad = int(math.ceil(2.0 * float(radius.max()))) + 2
+    pad = math.ceil(2.0 * float(radius.max())) + 2
     hh, ww = valid.shape
     used = [b for b, a in zip(boxes, area) if a]
     r0 = max(min(y for _, y, _, _ in used) - pad, 0)
