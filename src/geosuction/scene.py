@@ -9,7 +9,6 @@ and concave creases, inside an optional workspace.
 
 from __future__ import annotations
 
-import inspect
 import math
 from dataclasses import dataclass
 
@@ -34,6 +33,10 @@ __all__ = [
     "support_plane_from_points",
     "unseen_fractions",
 ]
+
+#: Gaps of up to ``2 FILL_PX - 1`` pixels in the depth are closed before segmenting
+#: (grid-sparse depth is no hole): :func:`segment_objects`' and :func:`unseen_fractions`' default.
+FILL_PX = 1
 
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
@@ -190,7 +193,7 @@ def segment_objects(
     min_height_m: float = 0.004, noise_k: float = 4.0, min_area_m2: float = 3e-4,
     min_area_px: int = 40, jump_m: float = 0.006, jump_slope: float = 3.0,
     jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
-    wall_min_fraction: float = 0.04, fill_px: int = 1, max_background_fraction: float = 0.3,
+    wall_min_fraction: float = 0.04, fill_px: int = FILL_PX, max_background_fraction: float = 0.3,
     stand_m: float = 0.035, keep_cut_off: bool = False, veil_deg: float = 60.0,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
@@ -270,8 +273,7 @@ def offline_objects(points: np.ndarray, valid: np.ndarray, *,
     """
     masks, plane, floor_seen = _segment(points, valid, workspace=workspace, cam2base=cam2base,
                                         rng=rng)
-    fill_px = inspect.signature(segment_objects).parameters["fill_px"].default
-    unseen = (unseen_fractions(masks, valid, fill_px=fill_px) if floor_seen
+    unseen = (unseen_fractions(masks, valid, fill_px=FILL_PX) if floor_seen
               else np.zeros(masks.shape[0], dtype=np.float64))
     return masks, plane, unseen
 
@@ -282,7 +284,7 @@ def _segment(
     min_height_m: float = 0.004, noise_k: float = 4.0, min_area_m2: float = 3e-4,
     min_area_px: int = 40, jump_m: float = 0.006, jump_slope: float = 3.0,
     jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
-    wall_min_fraction: float = 0.04, fill_px: int = 1, max_background_fraction: float = 0.3,
+    wall_min_fraction: float = 0.04, fill_px: int = FILL_PX, max_background_fraction: float = 0.3,
     stand_m: float = 0.035, keep_cut_off: bool = False, veil_deg: float = 60.0,
     rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None, bool]:
@@ -468,7 +470,7 @@ def _hidden_foot(labels: np.ndarray, k: int, sl: tuple[slice, slice], holes: np.
     return bool((hole_area[ids] >= np.count_nonzero(m)).any())
 
 
-def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = 1) -> np.ndarray:
+def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = FILL_PX) -> np.ndarray:
     """The share of each object's extent that gives no depth: its mask and its hidden body.
 
     A pixel without depth is the continuation of the nearest surface that gives some: its
