@@ -19,7 +19,9 @@ It also draws docs/img/segmentation_shelf.png: a shelf bin seen from the front
 through its frame, the floor under the box without depth (polished metal) and
 the back wall seen only above it (the box is found though its centroid lies
 beyond the wall's visible extent; a panel on the wall is its relief); and a clear bottle whose body gives no depth
-while its cap does (the cap is found: its foot is hidden in the body's hole).
+while its cap does (the cap is found: its foot is hidden in the body's hole). Each
+object's title gives its unseen share (:func:`geosuction.scene.offline_objects`): above 0.5
+the scorer gives it no confident grasp; 0 before a back wall, whose floor gives no depth.
 
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from geosuction import Intrinsics, depth_to_points
-from geosuction.scene import segment_objects
+from geosuction.scene import offline_objects, segment_objects
 from geosuction.workspace import Workspace
 from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
 
@@ -116,12 +118,14 @@ def shelf_and_bottle(plt) -> None:
         noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
         depth = np.where(ids == dark, 0.0, depth + noise).astype(np.float32)
         points, valid = depth_to_points(depth, K)
-        masks, _ = segment_objects(points, valid, rng=0)
+        masks, _, unseen = offline_objects(points, valid, rng=0)
         pair[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
         pair[0].set_title(f"{name}: depth (white: none)")
         pair[1].imshow(colour(masks, depth.shape))
-        pair[1].set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}")
-        print(f"{name}: {masks.shape[0]} objects")
+        shares = ", ".join(f"{u:.2f}" for u in unseen)
+        pair[1].set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}, "
+                          f"unseen share {shares}")
+        print(f"{name}: {masks.shape[0]} objects, unseen share {shares}")
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
