@@ -11,7 +11,7 @@ import pytest
 from tools.analytic import Box, Cylinder, Plane, render
 
 from geosuction import Frame, Intrinsics, depth_to_points, score_frame
-from geosuction.scene import offline_objects, segment_objects, unseen_fractions
+from geosuction.scene import segment_objects, unseen_fractions
 
 from .conftest import REALDATA_REASON, realdata_files
 
@@ -109,34 +109,24 @@ def test_without_masks_the_clear_bottle_gets_no_confident_grasp_the_box_does():
     assert "unseen_fraction" not in cap_given.diagnostics
 
 
-def test_offline_objects_is_segment_objects_with_its_defaults_and_the_unseen_shares():
-    import inspect
-
-    from geosuction.scene import _segment
-
-    assert inspect.signature(_segment).parameters == inspect.signature(
-        segment_objects).parameters
-    depth, _ = _scene()
-    points, valid = depth_to_points(depth, K)
-    masks, plane, unseen = offline_objects(points, valid, rng=0)
-    ref, ref_plane = segment_objects(points, valid, rng=0)
-    np.testing.assert_array_equal(masks, ref)
-    np.testing.assert_array_equal(plane.normal, ref_plane.normal)
-    np.testing.assert_array_equal(unseen, unseen_fractions(masks, valid))
-
-
-def test_before_a_back_wall_missing_depth_is_the_unseen_floor_not_a_body():
+def test_before_a_back_wall_the_unseen_floor_is_no_hidden_body():
     # A shelf seen from the front (tests/test_scene.py's bin): the floor the box stands on
-    # is polished metal and gives no depth, so the missing depth beside the box says nothing
-    # of the box: its share is 0, and with the floor's missing depth it would not be.
+    # is polished metal and gives no depth. That missing depth lies along one side of the
+    # box, like a stereo shadow: its share stays far below the rule's 0.5, and the box keeps
+    # its confident grasp.
     from .test_scene import _shelf
 
     depth, _ = _shelf()
     points, valid = depth_to_points(depth, K)
-    masks, plane, unseen = offline_objects(points, valid, rng=0)
+    masks, plane = segment_objects(points, valid, rng=0)
     assert masks.shape[0] == 1 and abs(plane.offset_m - 0.75) < 1e-3  # the back wall
-    assert unseen[0] == 0.0
-    assert unseen_fractions(masks, valid)[0] > 0.0
+    share = unseen_fractions(masks, valid)[0]
+    assert 0.0 < share < 0.36
+    res = score_frame(Frame(rgb=np.zeros(depth.shape + (3,), np.uint8), depth_m=depth,
+                            intrinsics=K), rng=0, workers=1)
+    assert len(res.objects) == 1 and res.objects[0].grasp is not None
+    assert not res.objects[0].grasp.fallback
+    assert res.objects[0].diagnostics["unseen_fraction"] == pytest.approx(share)
 
 
 @pytest.mark.realdata

@@ -20,8 +20,8 @@ through its frame, the floor under the box without depth (polished metal) and
 the back wall seen only above it (the box is found though its centroid lies
 beyond the wall's visible extent; a panel on the wall is its relief); and a clear bottle whose body gives no depth
 while its cap does (the cap is found: its foot is hidden in the body's hole). Each
-object's title gives its unseen share (:func:`geosuction.scene.offline_objects`): above 0.5
-the scorer gives it no confident grasp; 0 before a back wall, whose floor gives no depth.
+object's title gives its unseen share (:func:`geosuction.scene.unseen_fractions`): above 0.5
+the scorer gives it no confident grasp.
 
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from geosuction import Intrinsics, depth_to_points
-from geosuction.scene import offline_objects, segment_objects
+from geosuction.scene import segment_objects, unseen_fractions
 from geosuction.workspace import Workspace
 from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
 
@@ -118,7 +118,8 @@ def shelf_and_bottle(plt) -> None:
         noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
         depth = np.where(ids == dark, 0.0, depth + noise).astype(np.float32)
         points, valid = depth_to_points(depth, K)
-        masks, _, unseen = offline_objects(points, valid, rng=0)
+        masks, _ = segment_objects(points, valid, rng=0)
+        unseen = unseen_fractions(masks, valid)
         pair[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
         pair[0].set_title(f"{name}: depth (white: none)")
         pair[1].imshow(colour(masks, depth.shape))

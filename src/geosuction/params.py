@@ -134,7 +134,7 @@ class ScoringParams:
         An object whose valid depth lies on or behind the support for more
         than this share gets no confident grasp ("depth shows the surface
         behind this object"); so does an offline segment more than this share
-        of whose extent gives no depth (:func:`geosuction.scene.offline_objects`).
+        of whose extent gives no depth (:func:`geosuction.scene.unseen_fractions`).
     verify : {"seal", "none"}
         ``"seal"``: a confident pick is held to the cup's physics on its own
         lip disk before it is returned (:func:`geosuction.stages.seal_check`):

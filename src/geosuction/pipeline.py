@@ -28,7 +28,7 @@ from .frame import Frame, check_masks
 from .methods import METHODS
 from .params import ScoringParams
 from .result import FrameResult, ObjectResult
-from .scene import Plane, estimate_approach, offline_objects
+from .scene import Plane, estimate_approach, segment_objects, unseen_fractions
 from .stages import object_context
 from .workspace import Workspace
 
@@ -319,15 +319,16 @@ def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Gener
                  timings: dict[str, float], notes: list[str]
                  ) -> tuple[np.ndarray, Any, Plane | None, str, np.ndarray | None]:
     """The frame's masks and labels, or the offline segmenter's (and its support plane), and
-    the share of each offline segment's extent without depth (``scene.offline_objects``;
+    the share of each offline segment's extent without depth (``scene.unseen_fractions``;
     None for the frame's masks: a given mask holds its own holes, and the visibility model
     judges them)."""
     if frame.masks is not None:
         return frame.masks, frame.labels, None, "frame", None
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    masks, plane, unseen = offline_objects(points, valid, rng=rng, workspace=workspace,
-                                           cam2base=frame.cam2base)
+    masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
+                                   cam2base=frame.cam2base)
+    unseen = unseen_fractions(masks, valid)
     timings["segment"] = _ms(t)
     notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
     return masks, None, plane, "offline", unseen

@@ -28,7 +28,6 @@ __all__ = [
     "estimate_approach",
     "fit_support_plane",
     "fraction_support",
-    "offline_objects",
     "segment_objects",
     "support_plane_from_points",
     "unseen_fractions",
@@ -249,67 +248,24 @@ def segment_objects(
     masks : (N, H, W) bool, disjoint, largest first
     plane : the support (floor) plane used (None when none was found)
     """
-    masks, plane, _ = _segment(
-        points, valid, plane=plane, workspace=workspace, cam2base=cam2base,
-        min_height_m=min_height_m, noise_k=noise_k, min_area_m2=min_area_m2,
-        min_area_px=min_area_px, jump_m=jump_m, jump_slope=jump_slope, jump_rel=jump_rel,
-        crease_deg=crease_deg, max_walls=max_walls, wall_min_fraction=wall_min_fraction,
-        fill_px=fill_px, max_background_fraction=max_background_fraction, stand_m=stand_m,
-        keep_cut_off=keep_cut_off, veil_deg=veil_deg, rng=rng)
-    return masks, plane
-
-
-def offline_objects(points: np.ndarray, valid: np.ndarray, *,
-                    workspace: Workspace | None = None, cam2base: np.ndarray | None = None,
-                    rng: int | np.random.Generator | None = None
-                    ) -> tuple[np.ndarray, Plane | None, np.ndarray]:
-    """:func:`segment_objects` with its defaults, and how much of each object gives no depth.
-
-    Returns ``(masks, plane, unseen)``: ``unseen`` (N,) float64 is
-    :func:`unseen_fractions` of the masks where the floor the objects stand on is seen, and
-    0 where it is not (before a back wall, stage 6 of :func:`segment_objects`: the floor gives
-    no depth, so missing depth beside an object is the floor's, not a clear body's; and
-    without any support plane).
-    """
-    masks, plane, floor_seen = _segment(points, valid, workspace=workspace, cam2base=cam2base,
-                                        rng=rng)
-    unseen = (unseen_fractions(masks, valid, fill_px=FILL_PX) if floor_seen
-              else np.zeros(masks.shape[0], dtype=np.float64))
-    return masks, plane, unseen
-
-
-def _segment(
-    points: np.ndarray, valid: np.ndarray, *, plane: Plane | None = None,
-    workspace: Workspace | None = None, cam2base: np.ndarray | None = None,
-    min_height_m: float = 0.004, noise_k: float = 4.0, min_area_m2: float = 3e-4,
-    min_area_px: int = 40, jump_m: float = 0.006, jump_slope: float = 3.0,
-    jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
-    wall_min_fraction: float = 0.04, fill_px: int = FILL_PX, max_background_fraction: float = 0.3,
-    stand_m: float = 0.035, keep_cut_off: bool = False, veil_deg: float = 60.0,
-    rng: int | np.random.Generator | None = None,
-) -> tuple[np.ndarray, Plane | None, bool]:
-    """:func:`segment_objects` (the same options and defaults, which a test holds equal), and
-    whether the floor the objects stand on is seen (False before a back wall, stage 6, and
-    without a support plane)."""
     rng, valid = np.random.default_rng(rng), np.asarray(valid, dtype=bool)
     look = valid if workspace is None else workspace.mask(points, valid, cam2base=cam2base)
     pts, ok = _close_gaps(points, look, fill_px)
     if not ok.any():
-        return np.zeros((0, *ok.shape), dtype=bool), plane, plane is not None
+        return np.zeros((0, *ok.shape), dtype=bool), plane
     if plane is None:
         plane = _find_floor(pts, ok, rng)
         plane = None if plane is None else _refine_floor(pts, ok, plane, rng)
     if plane is None:
         return _unsupported_objects(pts, ok, jump_m, jump_slope, jump_rel, min_area_m2,
-                                    min_area_px, max_background_fraction), None, False
+                                    min_area_px, max_background_fraction), None
     height, thr, above, support = _support(pts, ok, look, plane, min_height_m, noise_k,
                                            max_walls, wall_min_fraction, rng)
     f_px = _focal_px(pts, ok)
     labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
                                   crease_deg, min_area_m2, min_area_px, f_px)
-    masks, wall = _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
-                           stand_m, keep_cut_off, veil_deg, f_px)
-    return masks, plane, not wall
+    return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
+                    stand_m, keep_cut_off, veil_deg, f_px), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -388,11 +344,10 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
              look: np.ndarray, plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
              support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
-             f_px: float) -> tuple[np.ndarray, bool]:
+             f_px: float) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
-    grown back into the cut pixels, largest first; and whether the support is a back wall
-    seen from the front (stage 6, :func:`_back_wall`)."""
+    grown back into the cut pixels, largest first."""
     floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
@@ -426,7 +381,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         elif _hidden_foot(labels, k, sl, holes, hole_area):
             standing.append(k)  # its foot hidden in a hole of the depth reaching the floor
     objects = _stacked(labels, candidates, standing)
-    return _masks(_grow(labels, objects, above), objects), wall
+    return _masks(_grow(labels, objects, above), objects)
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
@@ -482,6 +437,8 @@ def unseen_fractions(masks: np.ndarray, valid: np.ndarray, *, fill_px: int = FIL
     through: 14-51 mm on ClearGrasp's frame). An opaque object keeps at most a thin band of
     missing depth (a stereo shadow, its dark edges) along a side: a band on one side of a
     square piece, however deep, is at most 0.36 of the extent.
+    So does a floor that gives no depth (a shelf's polished metal before a back wall): it
+    lies along one side of what stands on it (0.09-0.18 on the shelf frames here).
 
     Parameters
     ----------
