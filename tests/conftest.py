@@ -53,6 +53,17 @@ def realdata_files() -> list[Path]:
 REALDATA_REASON = "no real frames: set GEOSUCTION_REALDATA or place ../shared/realdata beside the checkout"
 
 
+def read_real_frame(stem: str):
+    """The real frame ``<stem>.npz`` read with :func:`geosuction.read_frame`; the test is
+    skipped when it is not among the real frames (the set grows and may be absent)."""
+    from geosuction import read_frame
+
+    files = {p.stem: p for p in realdata_files()}
+    if stem not in files:
+        pytest.skip(f"{stem} is not among the real frames")
+    return read_frame(files[stem])
+
+
 @pytest.fixture
 def intrinsics() -> Intrinsics:
     """A small 160x120 camera (focal 200 px)."""

@@ -13,7 +13,7 @@ from tools.analytic import Box, Cylinder, Plane, render
 from geosuction import Frame, Intrinsics, depth_to_points, score_frame
 from geosuction.scene import segment_objects, unseen_fractions
 
-from .conftest import REALDATA_REASON, realdata_files
+from .conftest import REALDATA_REASON, read_real_frame, realdata_files
 
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
 
@@ -135,12 +135,7 @@ def test_real_transparent_frame_no_confident_grasp_inside_a_bottle():
     # ClearGrasp's transparent frame without masks: the three standing bottles are found by
     # a cap or a patch of body whose depth lies 14-51 mm behind their surface; none of them
     # is a confident grasp, and the two opaque cases beside them still are.
-    from geosuction import read_frame
-
-    files = {p.stem: p for p in realdata_files()}
-    if "cleargrasp_d435_080_transparent" not in files:
-        pytest.skip("cleargrasp_d435_080_transparent is not among the real frames")
-    f = read_frame(files["cleargrasp_d435_080_transparent"])
+    f = read_real_frame("cleargrasp_d435_080_transparent")
     res = score_frame(f.with_masks(None), method="sobel", rng=0)
     inside, outside = [], []
     for o in res.objects:

@@ -8,7 +8,7 @@ from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rot
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 
-from .conftest import REALDATA_REASON, realdata_files
+from .conftest import REALDATA_REASON, read_real_frame, realdata_files
 
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
 
@@ -196,12 +196,7 @@ def test_a_thin_box_on_a_floor_strewn_with_flat_things_is_found():
 def test_real_table_floor_does_not_depend_on_the_seed():
     # m2t2_real_01: two refit steps left the floor 0.04-0.51 mm apart over four seeds (enough
     # to move a piece across a threshold); iterated to its fixed point, within 0.01 mm.
-    from geosuction import read_frame
-
-    files = {p.stem: p for p in realdata_files()}
-    if "m2t2_real_01" not in files:
-        pytest.skip("m2t2_real_01 is not among the real frames")
-    f = read_frame(files["m2t2_real_01"])
+    f = read_real_frame("m2t2_real_01")
     points, valid = depth_to_points(f.depth_m, f.intrinsics)
     planes = [segment_objects(points, valid, rng=seed)[1] for seed in range(4)]
     offsets = [p.offset_m for p in planes]
