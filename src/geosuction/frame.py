@@ -684,6 +684,10 @@ class Frame:
         judge (``geosuction.evaluate.realframes``), e.g. ClearGrasp's capture
         with the transparent objects replaced by opaque copies; 0, NaN or inf
         where it was not measured. The scorer never reads it.
+    depth_background_m : (H, W) float32, metres, optional
+        Depth of the same view with nothing on the support (the empty tote or belt), 0, NaN
+        or inf where it was not measured. Without masks the offline segmentation takes
+        what lies nearer than it as the objects (:func:`geosuction.scene.segment_objects`).
     """
 
     rgb: UInt8Array
@@ -695,6 +699,7 @@ class Frame:
     timestamp_s: float | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     depth_ref_m: Float32Array | None = None
+    depth_background_m: Float32Array | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.meta, Mapping):
@@ -753,14 +758,15 @@ class Frame:
             if not math.isfinite(ts):
                 raise ValueError(f"timestamp_s must be finite, got {self.timestamp_s}")
             object.__setattr__(self, "timestamp_s", ts)
-        if self.depth_ref_m is not None:
-            ref = check_depth(self.depth_ref_m, "depth_ref_m")
-            if ref.shape != depth.shape:
-                raise ValueError(
-                    f"depth_ref_m is {ref.shape[1]}x{ref.shape[0]} but the depth is "
-                    f"{depth.shape[1]}x{depth.shape[0]}: they must share one grid"
-                )
-            object.__setattr__(self, "depth_ref_m", ref)
+        for name in ("depth_ref_m", "depth_background_m"):
+            if getattr(self, name) is not None:
+                ref = check_depth(getattr(self, name), name)
+                if ref.shape != depth.shape:
+                    raise ValueError(
+                        f"{name} is {ref.shape[1]}x{ref.shape[0]} but the depth is "
+                        f"{depth.shape[1]}x{depth.shape[0]}: they must share one grid"
+                    )
+                object.__setattr__(self, name, ref)
 
     @classmethod
     def from_arrays(

@@ -103,7 +103,7 @@ def subsample(frame: Frame, k: int) -> Frame:
     Pixel ``(u, v)`` of the result is pixel ``(k u, k v)`` of ``frame``;
     ``fx / k, fy / k, cx / k, cy / k`` make it back-project to the same point.
     Masks, labels, the colour (none for a depth-only frame), the pose, the
-    time stamp, the reference depth and the meta are carried.
+    time stamp, the reference and background depths and the meta are carried.
     """
     if k == 1:
         return frame
@@ -113,10 +113,12 @@ def subsample(frame: Frame, k: int) -> Frame:
     grid = Intrinsics(K.fx / k, K.fy / k, K.cx / k, K.cy / k, w, h)
     masks = None if frame.masks is None else np.ascontiguousarray(frame.masks[:, ::k, ::k])
     ref = None if frame.depth_ref_m is None else np.ascontiguousarray(frame.depth_ref_m[::k, ::k])
+    bg = (None if frame.depth_background_m is None
+          else np.ascontiguousarray(frame.depth_background_m[::k, ::k]))
     rgb: Any = np.ascontiguousarray(frame.rgb[::k, ::k]) if frame.has_rgb else None
     return Frame(rgb=rgb, depth_m=depth, intrinsics=grid, masks=masks, labels=frame.labels,
                  cam2base=frame.cam2base, timestamp_s=frame.timestamp_s, meta=frame.meta,
-                 depth_ref_m=ref)
+                 depth_ref_m=ref, depth_background_m=bg)
 
 
 def subsample_workspace(workspace: Workspace | None, k: int) -> Workspace | None:

@@ -4,24 +4,26 @@ This is the only core module that touches the file system.
 
 Frame schema (``docs/conventions.md`` has the full table):
 
-=============== ================= ==========================================
-key             shape, dtype      meaning
-=============== ================= ==========================================
-``rgb``         (H, W, 3) uint8   colour registered to the depth grid
-``depth``       (H, W) float      metres; NaN, inf, <= 0 are invalid
-``depth_raw``   (H, W) uint16     instead of ``depth``: raw units ...
-``depth_scale`` () float          ... times this many metres per unit (0.001
-                                  for mm; Open3D's depth_scale is the inverse:
-                                  store that as ``depth_units_per_m``)
-``K``           (3, 3) float      pinhole intrinsics of the grid
-``masks``       (N, H, W) bool    optional instance masks
-``labels``      (N,) str          optional, one per mask
-``cam2base``    (4, 4) float      optional camera pose in the robot base
-``timestamp_s`` () float          optional capture time, seconds
-``meta``        () str            optional JSON provenance
-``depth_ref``   (H, W) float      optional reference depth, metres, 0 = not
-                                  measured (``depth_opaque_ref`` also read)
-=============== ================= ==========================================
+==================== ================= ==========================================
+key                  shape, dtype      meaning
+==================== ================= ==========================================
+``rgb``              (H, W, 3) uint8   colour registered to the depth grid
+``depth``            (H, W) float      metres; NaN, inf, <= 0 are invalid
+``depth_raw``        (H, W) uint16     instead of ``depth``: raw units ...
+``depth_scale``      () float          ... times this many metres per unit (0.001
+                                       for mm; Open3D's depth_scale is the inverse:
+                                       store that as ``depth_units_per_m``)
+``K``                (3, 3) float      pinhole intrinsics of the grid
+``masks``            (N, H, W) bool    optional instance masks
+``labels``           (N,) str          optional, one per mask
+``cam2base``         (4, 4) float      optional camera pose in the robot base
+``timestamp_s``      () float          optional capture time, seconds
+``meta``             () str            optional JSON provenance
+``depth_ref``        (H, W) float      optional reference depth, metres, 0 = not
+                                       measured (``depth_opaque_ref`` also read)
+``depth_background`` (H, W) float      optional depth of the empty scene, metres,
+                                       0 = not measured (offline segmentation)
+==================== ================= ==========================================
 
 Any other key is kept out of the frame and named in ``frame.meta["ignored_keys"]``.
 """
@@ -72,7 +74,7 @@ RECORDING_SUFFIXES = (".db3", ".bag")
 
 FRAME_KEYS = (
     "rgb", "depth", "depth_raw", "depth_scale", "depth_units_per_m", "K", "masks", "labels",
-    "cam2base", "timestamp_s", "meta", "depth_ref", "depth_opaque_ref",
+    "cam2base", "timestamp_s", "meta", "depth_ref", "depth_opaque_ref", "depth_background",
 )
 #: Keys read as ``Frame.depth_ref_m`` (the second is ClearGrasp's name for it).
 DEPTH_REF_KEYS = ("depth_ref", "depth_opaque_ref")
@@ -481,7 +483,7 @@ def _check_image_headers(members: dict[str, _Member], max_pixels: int) -> tuple[
     refs = [members[k] for k in DEPTH_REF_KEYS if k in members]
     if len(refs) > 1:
         raise ValueError("both 'depth_ref' and 'depth_opaque_ref' given: keep one")
-    for ref in refs:
+    for ref in refs + [members[k] for k in ("depth_background",) if k in members]:
         if ref.shape != (h, w):
             raise ValueError(f"{ref.key} must have the depth's shape ({h}, {w}), got {ref.shape}")
         if ref.dtype.kind != "f":
@@ -905,6 +907,8 @@ def _frame_from_arrays(arrays: dict[str, np.ndarray], others: list[str], path: P
         timestamp_s=timestamp,
         meta=meta,
         depth_ref_m=None if ref is None else ref.astype(np.float32, copy=False),
+        depth_background_m=(arrays["depth_background"].astype(np.float32, copy=False)
+                            if "depth_background" in arrays else None),
     )
 
 
@@ -925,6 +929,8 @@ def frame_to_arrays(frame: Frame) -> dict[str, np.ndarray | np.float64]:
         arrays["timestamp_s"] = np.float64(frame.timestamp_s)
     if frame.depth_ref_m is not None:
         arrays["depth_ref"] = frame.depth_ref_m.astype(np.float32, copy=False)
+    if frame.depth_background_m is not None:
+        arrays["depth_background"] = frame.depth_background_m.astype(np.float32, copy=False)
     meta = {k: v for k, v in frame.meta.items() if k not in ("source", "ignored_keys")}
     if meta:
         arrays["meta"] = np.asarray(json.dumps(meta, default=str))

@@ -28,7 +28,7 @@ from .frame import Frame, check_masks
 from .methods import METHODS
 from .params import ScoringParams
 from .result import FrameResult, ObjectResult
-from .scene import Plane, estimate_approach, segment_objects, unseen_fractions
+from .scene import Plane, estimate_approach, frame_background, segment_objects, unseen_fractions
 from .stages import object_context
 from .workspace import Workspace
 
@@ -326,8 +326,11 @@ def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Gener
         return frame.masks, frame.labels, None, "frame", None
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+    background, note = frame_background(frame, points, valid)
+    if note:
+        notes.append(note)
     masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
-                                   cam2base=frame.cam2base)
+                                   cam2base=frame.cam2base, background=background)
     unseen = unseen_fractions(masks, valid)
     timings["segment"] = _ms(t)
     notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")

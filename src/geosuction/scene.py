@@ -24,10 +24,12 @@ from .workspace import Workspace
 __all__ = [
     "OPTICAL_AXIS",
     "Plane",
+    "background_behind",
     "depth_edges",
     "estimate_approach",
     "fit_support_plane",
     "fraction_support",
+    "frame_background",
     "segment_objects",
     "support_plane_from_points",
     "unseen_fractions",
@@ -36,6 +38,14 @@ __all__ = [
 #: Gaps of up to ``2 FILL_PX - 1`` pixels in the depth are closed before segmenting
 #: (grid-sparse depth is no hole): :func:`segment_objects`' and :func:`unseen_fractions`' default.
 FILL_PX = 1
+
+#: A background (the empty scene) with more than this share of the pixels both show lying
+#: behind it is of another view (:func:`background_behind`): the tote or the camera moved.
+MAX_BACKGROUND_BEHIND = 0.02
+
+#: Pixels an empty scene may be put back off by (a tote after a conveyor's stop): each pixel
+#: is compared with the nearest (farthest) background this many pixels around it.
+BACKGROUND_SHIFT_PX = 3
 
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
@@ -194,9 +204,13 @@ def segment_objects(
     jump_rel: float | None = None, crease_deg: float = 40.0, max_walls: int = 4,
     wall_min_fraction: float = 0.04, fill_px: int = FILL_PX, max_background_fraction: float = 0.3,
     stand_m: float = 0.035, keep_cut_off: bool = False, veil_deg: float = 60.0,
-    rng: int | np.random.Generator | None = None,
+    background: np.ndarray | None = None, rng: int | np.random.Generator | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
     """Instance masks without a model: the objects that stand on the support.
+
+    With ``background``, the points of the same view with nothing on the support (the empty
+    tote or belt, captured once), stage 2 is replaced: the objects are what lies nearer the
+    camera than the background by more than its noise (:func:`_background_objects`).
 
     The stages (docs/methods.md, "Offline segmentation", gives each rule and its reason):
 
@@ -241,6 +255,9 @@ def segment_objects(
     veil_deg : float
         Degrees: a component seen at a larger median angle to the line of sight (and at more
         than the floor's own angle there plus 10) is no object.
+    background : (H, W, 3) float32, metres, optional
+        The empty scene's points on the same grid (zeros where it has no depth, as
+        :func:`geosuction.cloud.depth_to_points` returns them).
     rng : seed or Generator
 
     Returns
@@ -253,6 +270,10 @@ def segment_objects(
     pts, ok = _close_gaps(points, look, fill_px)
     if not ok.any():
         return np.zeros((0, *ok.shape), dtype=bool), plane
+    if background is not None:
+        return _background_objects(pts, ok, look, background, plane, min_height_m, noise_k,
+                                   jump_m, jump_slope, jump_rel, crease_deg, min_area_m2,
+                                   min_area_px, fill_px, keep_cut_off, veil_deg, rng)
     if plane is None:
         plane = _find_floor(pts, ok, rng)
         plane = None if plane is None else _refine_floor(pts, ok, plane, rng)
@@ -282,6 +303,114 @@ def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump
     areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
     keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
     return _masks(labels, keep)
+
+
+def background_behind(points: np.ndarray, valid: np.ndarray, background: np.ndarray, *,
+                      tol_m: float = 0.006, shift_px: int = BACKGROUND_SHIFT_PX) -> float:
+    """The share of the pixels with depth in both views that lie farther than the empty
+    scene ``background`` ((H, W, 3) points, zeros without depth) by more than ``tol_m``,
+    against the farthest background within ``shift_px``.
+
+    Objects put into a scene only bring surfaces nearer; a frame that sees behind its
+    background in more than :data:`MAX_BACKGROUND_BEHIND` of its pixels is of another view,
+    and :func:`segment_objects` should not be given that background.
+    """
+    bg = np.asarray(background, dtype=np.float32)
+    if bg.shape != points.shape:
+        raise ValueError(f"background has shape {bg.shape}, the points {points.shape}")
+    b_ok = np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
+    size = 2 * shift_px + 1
+    far = cv2.dilate(np.where(b_ok, bg[..., 2], -np.inf).astype(np.float32),
+                     np.ones((size, size), np.uint8))
+    both = np.asarray(valid, dtype=bool) & b_ok
+    n = int(both.sum())
+    if n == 0:
+        return 0.0
+    return float(np.count_nonzero(both & (points[..., 2] - far > tol_m))) / n
+
+
+def frame_background(frame: Frame, points: np.ndarray, valid: np.ndarray
+                     ) -> tuple[np.ndarray | None, str | None]:
+    """The points of ``frame.depth_background_m`` for :func:`segment_objects` and a note:
+    ``(None, None)`` without one; ``(None, why)`` when the frame sees behind it in more than
+    :data:`MAX_BACKGROUND_BEHIND` of its pixels (:func:`background_behind`)."""
+    if frame.depth_background_m is None:
+        return None, None
+    background, _ = depth_to_points(frame.depth_background_m, frame.intrinsics)
+    behind = background_behind(points, valid, background)
+    if behind > MAX_BACKGROUND_BEHIND:
+        return None, (f"background depth ignored: {behind:.1%} of the pixels lie behind it "
+                      f"(more than {MAX_BACKGROUND_BEHIND:.0%}: the scene or camera moved)")
+    return background, "offline segmentation against the background depth (the empty scene)"
+
+
+def _background_objects(points: np.ndarray, ok: np.ndarray, look: np.ndarray,
+                        background: np.ndarray, plane: Plane | None, min_height_m: float,
+                        noise_k: float, jump_m: float, jump_slope: float,
+                        jump_rel: float | None, crease_deg: float, min_area_m2: float,
+                        min_area_px: int, fill_px: int, keep_cut_off: bool, veil_deg: float,
+                        rng: np.random.Generator, shift_px: int = BACKGROUND_SHIFT_PX
+                        ) -> tuple[np.ndarray, Plane | None]:
+    """:func:`segment_objects` against an empty scene: ``(masks, plane)``.
+
+    The support plane (when not given) is the empty scene's floor (:func:`_find_floor`,
+    refitted), and its noise ``sigma(z) = c z**2`` is measured there. A pixel rises when it
+    lies nearer than the background by more than ``max(min_height_m, noise_k sqrt(2)
+    sigma(z))`` (two noisy readings are compared), or, where the empty scene gave no depth,
+    above the plane by more than ``max(min_height_m, noise_k sigma(z))``. What rises is cut
+    as in stage 3; a piece is an object unless it barely rises (a patch: its 90th
+    percentile within 1.5 thresholds), is seen edge-on (``veil_deg``) or is cut off by the
+    view's edge. Nothing in the empty scene (walls, rims, the floor) can be an object, so
+    the tests of standing on the support are not needed.
+    """
+    bg = np.asarray(background, dtype=np.float32)
+    if bg.shape != points.shape:
+        raise ValueError(f"background has shape {bg.shape}, the points {points.shape}")
+    bg_valid = np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
+    bpts, bok = _close_gaps(np.where(bg_valid[..., None], bg, 0), bg_valid, fill_px)
+    if plane is None and bok.any():
+        plane = _find_floor(bpts, bok, rng)
+        plane = None if plane is None else _refine_floor(bpts, bok, plane, rng)
+    z = points[..., 2]
+    # The nearest background within ``shift_px``: an empty tote put back a few pixels off
+    # (a conveyor's stop) must not make its own walls rise.
+    size = 2 * shift_px + 1
+    zb = -cv2.dilate(np.where(bok, -bpts[..., 2], -np.inf).astype(np.float32),
+                     np.ones((size, size), np.uint8))
+    bok = np.isfinite(zb) & bok
+    zb = np.where(bok, zb, 0).astype(np.float32)
+    sigma = np.float32(0.0)
+    height = np.zeros(z.shape, np.float32)
+    if plane is not None:
+        hb = bpts @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
+        offset, c = _floor_peak(hb, bpts[..., 2], bok)
+        sigma = np.float32(c)
+        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m - offset)
+    thr = np.maximum(np.float32(min_height_m), np.float32(noise_k) * sigma * z * z)
+    rise = np.where(bok, zb - z, height if plane is not None else 0).astype(np.float32)
+    limit = np.where(bok, np.maximum(np.float32(min_height_m), np.float32(math.sqrt(2)) * thr),
+                     thr)
+    above = ok & (rise > limit)
+    if plane is None:
+        above &= bok  # without a floor, only what the empty scene shows can be compared
+    f_px = _focal_px(points, ok)
+    labels, keep, boxes = _pieces(points, above, ok, jump_m, noise_k, jump_slope, jump_rel,
+                                  crease_deg, min_area_m2, min_area_px, f_px)
+    edge = _edge_band(look, 2)
+    objects = []
+    for k in keep:
+        sl = _label_box(boxes, k)
+        m = labels[sl] == k
+        if np.percentile(rise[sl][m], 90) <= 1.5 * float(np.median(limit[sl][m])):
+            continue  # barely nearer than the empty scene: a patch of it
+        centroid = points[sl][m].mean(axis=0)
+        if plane is not None and (_view_slope(points[sl][..., 2], m, f_px)
+                                  > _veil_slope(centroid, plane, veil_deg)):
+            continue  # seen edge-on: a veil of flying pixels, not a surface
+        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
+            continue  # cut off by the edge of the view: not seen whole
+        objects.append(k)
+    return _masks(_grow(labels, objects, above), objects), plane
 
 
 def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,

@@ -153,12 +153,14 @@ def _detect_plane(
     rng: np.random.Generator,
 ) -> BoxDetections:
     from ..cloud import depth_to_points
-    from ..scene import segment_objects
+    from ..scene import frame_background, segment_objects
 
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base, **options)
-    notes = []
+    background, note = frame_background(frame, points, valid)
+    masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base,
+                                   background=background, **options)
+    notes = [] if note is None else [f"plane detector: {note}"]
     if prompt is not None or template is not None:
         notes.append(
             "plane detector: the prompt is ignored "

@@ -1,0 +1,95 @@
+"""Offline segmentation against an empty-scene depth (``Frame.depth_background_m``)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from tools.analytic import Box, Plane, make_frame, render
+
+from geosuction import Frame, Intrinsics, depth_to_points, read_frame, score_frame, write_frame
+from geosuction.scene import MAX_BACKGROUND_BEHIND, background_behind, segment_objects
+
+K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
+
+
+def _tote() -> list:
+    """A tote: floor at z = 0.7 m, four walls flaring outward by 20 degrees."""
+    t = np.tan(np.radians(20.0))
+    return [Plane((0, 0, -1.0), 0.7),
+            Plane((1.0, 0.0, t), -(0.12 + 0.7 * t)), Plane((-1.0, 0.0, t), -(0.12 + 0.7 * t)),
+            Plane((0.0, 1.0, t), -(0.09 + 0.7 * t)), Plane((0.0, -1.0, t), -(0.09 + 0.7 * t))]
+
+
+def _full_tote() -> tuple[list, list]:
+    """A tote whose floor is hidden: a slab of cartons fills it, a box lies on the slab."""
+    contents = [Box((0.0, 0.0, 0.67), (0.30, 0.24, 0.06)), Box((0.02, 0.0, 0.615), (0.08, 0.06, 0.05))]
+    return contents, _tote()
+
+
+def _frames(shift_px: int = 0):
+    contents, tote = _full_tote()
+    frame = make_frame(contents + tote, K, object_ids=[0, 1], noise_m=0.0004, rng=3)
+    empty = make_frame(tote, K, object_ids=[], noise_m=0.0004, rng=4).depth_m
+    if shift_px:
+        empty = np.roll(empty, shift_px, axis=1)
+    _, ids = render(contents + tote, K)
+    return frame, empty, ids
+
+
+def test_a_full_tote_against_its_empty_depth_gives_every_carton_and_no_wall():
+    frame, empty, ids = _frames()
+    points, valid = depth_to_points(frame.depth_m, K)
+    background, _ = depth_to_points(empty, K)
+    assert background_behind(points, valid, background) < 0.001
+    masks, plane = segment_objects(points, valid, background=background, rng=0)
+    assert plane is not None and abs(plane.normal[2]) > 0.999  # the empty tote's floor
+    assert masks.shape[0] == 2
+    for truth in frame.masks:
+        assert max((m & truth).sum() / (m | truth).sum() for m in masks) > 0.8
+    assert not (masks.any(axis=0) & (ids >= 2)).any()  # nothing on the tote
+    # Without it the slab's top is taken for the floor: the slab is lost.
+    alone, _ = segment_objects(points, valid, rng=0)
+    slab = frame.masks[0]
+    assert all((m & slab).sum() / (m | slab).sum() < 0.5 for m in alone)
+
+
+def test_an_empty_tote_put_back_two_pixels_off_gives_no_wall():
+    frame, empty, ids = _frames(shift_px=2)
+    points, valid = depth_to_points(frame.depth_m, K)
+    background, _ = depth_to_points(empty, K)
+    # Compared pixel for pixel, 6 % of the frame lies behind it and 110 wall pixels rise.
+    assert background_behind(points, valid, background) < MAX_BACKGROUND_BEHIND
+    masks, _ = segment_objects(points, valid, background=background, rng=0)
+    assert masks.shape[0] == 2
+    assert not (masks.any(axis=0) & (ids >= 2)).any()
+
+
+def test_a_background_of_another_view_is_ignored_with_a_note():
+    frame, empty, _ = _frames()
+    # The tote moved 4 cm nearer: the floor and walls of the frame lie behind it.
+    moved = np.where(empty > 0, empty - 0.04, 0).astype(np.float32)
+    points, valid = depth_to_points(frame.depth_m, K)
+    assert background_behind(points, valid, depth_to_points(moved, K)[0]) > MAX_BACKGROUND_BEHIND
+    bare = dataclasses.replace(frame, masks=None, labels=None, depth_background_m=moved)
+    result = score_frame(bare, rng=0)
+    assert any(n.startswith("background depth ignored: ") for n in result.notes)
+    used = score_frame(dataclasses.replace(bare, depth_background_m=empty), rng=0)
+    assert any("against the background depth" in n for n in used.notes)
+    assert len(used.objects) == 2
+
+
+def test_background_depth_round_trips_and_is_checked(tmp_path):
+    frame, empty, _ = _frames()
+    with_bg = dataclasses.replace(frame, depth_background_m=empty)
+    path = tmp_path / "tote.npz"
+    write_frame(path, with_bg)
+    back = read_frame(path)
+    np.testing.assert_array_equal(back.depth_background_m, empty)
+    with pytest.raises(ValueError, match="depth_background_m is 10x10 but the depth is 240x180"):
+        dataclasses.replace(frame, depth_background_m=np.ones((10, 10), np.float32))
+    arrays = dict(np.load(path))
+    arrays["depth_background"] = np.ones((5, 5), np.float32)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ValueError, match="depth_background must have the depth's shape"):
+        read_frame(tmp_path / "bad.npz")
+    assert isinstance(back, Frame)
