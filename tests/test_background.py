@@ -22,7 +22,8 @@ def _tote() -> list:
 
 def _full_tote() -> tuple[list, list]:
     """A tote whose floor is hidden: a slab of cartons fills it, a box lies on the slab."""
-    contents = [Box((0.0, 0.0, 0.67), (0.30, 0.24, 0.06)), Box((0.02, 0.0, 0.615), (0.08, 0.06, 0.05))]
+    contents = [Box((0.0, 0.0, 0.67), (0.30, 0.24, 0.06)),
+                Box((0.02, 0.0, 0.615), (0.08, 0.06, 0.05))]
     return contents, _tote()
 
 

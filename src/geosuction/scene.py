@@ -286,7 +286,7 @@ def segment_objects(
     labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
                                   crease_deg, min_area_m2, min_area_px, f_px)
     return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
-                    stand_m, keep_cut_off, veil_deg, f_px), plane
+                    stand_m, keep_cut_off, veil_deg, f_px, _camera_up(cam2base)), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -473,10 +473,11 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
              look: np.ndarray, plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
              support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
-             f_px: float) -> np.ndarray:
+             f_px: float, up: np.ndarray) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
-    grown back into the cut pixels, largest first."""
+    grown back into the cut pixels, largest first. ``up``: the camera frame's up
+    (:func:`_camera_up`), for the unseen floor before a back wall."""
     floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
@@ -492,12 +493,15 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
             continue  # a patch of the support, not something standing on it
         centroid = points[sl][m].mean(axis=0)
-        if _view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg):
+        # Clear of a back wall: standing before it, on an unseen floor.
+        clear = wall and np.percentile(hk, 2) > stand_m
+        pose = _floor_pose(points[sl][m], up, plane) if clear else None
+        if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
+                and pose != "leaning"):
             continue  # seen edge-on: a veil of flying pixels, not a surface
         beside = np.count_nonzero(m & near_floor[sl]) >= 10
-        # Clear of a back wall and seen beside it: standing before it on an unseen floor,
-        # its centroid may project beyond the part of the wall it leaves visible.
-        clear = wall and np.percentile(hk, 2) > stand_m
+        # Clear of a back wall and seen beside it: its centroid may project beyond the part
+        # of the wall it leaves visible.
         if hull is not None and not (_over_support(centroid, plane, hull) or (clear and beside)):
             continue  # beyond the support's edge: the far background
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
@@ -509,8 +513,44 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
             standing.append(k)  # its foot is seen on the support
         elif _hidden_foot(labels, k, sl, holes, hole_area):
             standing.append(k)  # its foot hidden in a hole of the depth reaching the floor
+        elif pose is not None:
+            standing.append(k)  # lying on, or leaning from, the floor unseen before the wall
     objects = _stacked(labels, candidates, standing)
     return _masks(_grow(labels, objects, above), objects)
+
+
+def _camera_up(cam2base: np.ndarray | None) -> np.ndarray:
+    """(3,) float64: up in the camera frame: the base frame's +z with a pose, else the
+    image's up (minus the camera's y axis: an upright camera)."""
+    if cam2base is None:
+        return np.array([0.0, -1.0, 0.0])
+    up = np.asarray(cam2base, dtype=np.float64)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    return up / np.linalg.norm(up)
+
+
+def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, flat_deg: float = 20.0,
+                plumb_deg: float = 10.0, steep_deg: float = 45.0, across_deg: float = 60.0
+                ) -> str | None:
+    """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
+    ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``),
+    ``"leaning"`` when it is off plumb by ``plumb_deg`` to ``steep_deg`` (a book against a
+    bin's side wall; the walls themselves are built plumb), else None. Either runs from
+    the front of the bin to its back: its normal at least ``across_deg`` from the wall's
+    (a shelf's top plate and its lip face the camera)."""
+    q = p.astype(np.float64)
+    q = q[:: max(1, len(q) // 5000)]
+    if len(q) < 3:
+        return None
+    n = np.linalg.eigh(np.cov((q - q.mean(axis=0)).T))[1][:, 0]
+    if n @ q.mean(axis=0) > 0:  # facing the camera
+        n = -n
+    if abs(float(n @ wall.normal)) > math.cos(math.radians(across_deg)):
+        return None
+    along = float(n @ up)
+    if along >= math.cos(math.radians(flat_deg)):
+        return "lying"
+    off_plumb = math.degrees(math.asin(min(abs(along), 1.0)))
+    return "leaning" if plumb_deg <= off_plumb <= steep_deg else None
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
