@@ -109,6 +109,22 @@ def test_without_masks_the_clear_bottle_gets_no_confident_grasp_the_box_does():
     assert "unseen_fraction" not in cap_given.diagnostics
 
 
+def test_the_plane_detector_hands_on_no_segment_it_cannot_see():
+    # Its masks are scored as given (without the rule above), so the detector itself skips
+    # the cap, and says so; the box stays.
+    from geosuction.perception import detect_frame
+
+    depth, ids = _scene()
+    frame = Frame(rgb=np.full((*depth.shape, 3), 100, np.uint8), depth_m=depth, intrinsics=K)
+    found = detect_frame(frame, detector="plane", rng=0)
+    assert found.frame.masks.shape[0] == 1
+    assert _overlap(found.frame.masks[0], ids, 3) > 0.8
+    skipped = [n for n in found.notes if "skipped 1 segment(s)" in n]
+    assert len(skipped) == 1 and "transparent?" in skipped[0]
+    res = score_frame(found.frame, rng=0, workers=1)
+    assert [o.grasp.fallback for o in res.objects] == [False]
+
+
 def test_before_a_back_wall_the_unseen_floor_is_no_hidden_body():
     # A shelf seen from the front (tests/test_scene.py's bin): the floor the box stands on
     # is polished metal and gives no depth. That missing depth lies along one side of the

@@ -153,7 +153,8 @@ def _detect_plane(
     rng: np.random.Generator,
 ) -> BoxDetections:
     from ..cloud import depth_to_points
-    from ..scene import frame_background, segment_objects
+    from ..params import ScoringParams
+    from ..scene import frame_background, segment_objects, unseen_fractions
 
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
@@ -161,6 +162,19 @@ def _detect_plane(
     masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base,
                                    background=background, **options)
     notes = [] if note is None else [f"plane detector: {note}"]
+    # A segment most of whose extent gives no depth (a clear bottle's cap) is no object it
+    # can vouch for: the masks it hands on are scored as given, without the scorer's
+    # visibility rule for offline segments (docs/methods.md, "The visibility model").
+    limit = ScoringParams().max_see_through_fraction
+    unseen = unseen_fractions(masks, valid)
+    hidden = unseen > limit
+    if hidden.any():
+        notes.append(
+            f"plane detector: skipped {int(hidden.sum())} segment(s) most of whose extent "
+            f"gives no depth (unseen share {', '.join(f'{u:.2f}' for u in unseen[hidden])} "
+            f"> {limit:g}: transparent?)"
+        )
+        masks = masks[~hidden]
     if prompt is not None or template is not None:
         notes.append(
             "plane detector: the prompt is ignored "
