@@ -292,10 +292,13 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
     # Bins are built plumb; a steep surface off plumb by 10-45 degrees, running from the front
     # of the bin to its back, leans on the unseen floor: an object, though seen edge-on like
     # a veil and with no foot seen. Standing plumb against the wall it looks like the wall.
-    for lean, found in ((15.0, True), (0.0, False)):
-        depth, ids, _ = _open_shelf(lean_deg=lean)
+    # Plumb is gravity's, from the camera pose: without one, nothing is taken for leaning
+    # (a rolled camera shows plumb walls off plumb).
+    for lean, with_pose, found in ((15.0, True, True), (0.0, True, False), (15.0, False, False)):
+        depth, ids, cam2base = _open_shelf(lean_deg=lean)
         points, valid = depth_to_points(depth, K)
-        masks, plane = segment_objects(points, valid, rng=0)
+        masks, plane = segment_objects(points, valid, rng=0,
+                                       cam2base=cam2base if with_pose else None)
         assert plane is not None and abs(plane.offset_m - 0.75) < 2e-3  # the back wall
         book = ids == 5
         on_book = [m for m in masks if (m & book).sum() > 0.1 * m.sum()]
@@ -307,8 +310,9 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
 
 
 def test_before_a_back_wall_a_slab_lying_on_the_unseen_floor_is_an_object():
-    # Its top faces up (the base frame's +z, from the camera pose): lying on the floor that
-    # gives no depth, 20 cm before the wall, with no foot seen.
+    # Its top faces up (the base frame's +z, from the camera pose; without one the image's
+    # up, within 20 degrees): lying on the floor that gives no depth, 20 cm before the wall,
+    # with no foot seen.
     depth, ids, cam2base = _open_shelf(pitch_deg=12.0, slab_y=0.14)
     points, valid = depth_to_points(depth, K)
     masks, plane = segment_objects(points, valid, rng=0, cam2base=cam2base)

@@ -286,7 +286,7 @@ def segment_objects(
     labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
                                   crease_deg, min_area_m2, min_area_px, f_px)
     return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
-                    stand_m, keep_cut_off, veil_deg, f_px, _camera_up(cam2base)), plane
+                    stand_m, keep_cut_off, veil_deg, f_px, cam2base), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -473,11 +473,11 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
              look: np.ndarray, plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
              support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
-             f_px: float, up: np.ndarray) -> np.ndarray:
+             f_px: float, cam2base: np.ndarray | None) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
-    grown back into the cut pixels, largest first. ``up``: the camera frame's up
-    (:func:`_camera_up`), for the unseen floor before a back wall."""
+    grown back into the cut pixels, largest first. ``cam2base``: the camera pose, whose
+    base +z is up (for the unseen floor before a back wall), or None."""
     floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
     hull = None if floor is None else _support_hull(points, floor, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
@@ -486,6 +486,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
     holes, hole_area = _floor_holes(points[..., 2] > 0, look, near_floor)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
+    up = _camera_up(cam2base)
     for k in keep:
         sl = _label_box(boxes, k)
         m = labels[sl] == k
@@ -495,7 +496,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         centroid = points[sl][m].mean(axis=0)
         # Clear of a back wall: standing before it, on an unseen floor.
         clear = wall and np.percentile(hk, 2) > stand_m
-        pose = _floor_pose(points[sl][m], up, plane) if clear else None
+        pose = _floor_pose(points[sl][m], up, plane, plumb=cam2base is not None) if clear else None
         if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
                 and pose != "leaning"):
             continue  # seen edge-on: a veil of flying pixels, not a surface
@@ -528,15 +529,21 @@ def _camera_up(cam2base: np.ndarray | None) -> np.ndarray:
     return up / np.linalg.norm(up)
 
 
-def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, flat_deg: float = 20.0,
-                plumb_deg: float = 10.0, steep_deg: float = 45.0, across_deg: float = 60.0
-                ) -> str | None:
+def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
+                flat_deg: float = 20.0, plumb_deg: float = 10.0, steep_deg: float = 45.0,
+                across_deg: float = 60.0) -> str | None:
     """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
-    ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``),
-    ``"leaning"`` when it is off plumb by ``plumb_deg`` to ``steep_deg`` (a book against a
-    bin's side wall; the walls themselves are built plumb), else None. Either runs from
-    the front of the bin to its back: its normal at least ``across_deg`` from the wall's
-    (a shelf's top plate and its lip face the camera)."""
+    ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``);
+    with ``plumb`` (``up`` is gravity's, from a pose), ``"leaning"`` when it is off plumb by
+    ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall; the walls themselves
+    are built plumb); else None. Either runs from the front of the bin to its back: its
+    normal at least ``across_deg`` from the wall's (a shelf's top plate and its lip face
+    the camera).
+
+    The image's up stands in for a pose's only in the first test: a camera rolled by
+    10 degrees shows plumb side walls 10 degrees off plumb (on the shelf views, rolling
+    the points by 5-15 degrees made walls "leaning" objects: 1-7 segments off every
+    object), while a surface lying flat still faces up within ``flat_deg``."""
     q = p.astype(np.float64)
     q = q[:: max(1, len(q) // 5000)]
     if len(q) < 3:
@@ -550,7 +557,7 @@ def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, flat_deg: float = 20
     if along >= math.cos(math.radians(flat_deg)):
         return "lying"
     off_plumb = math.degrees(math.asin(min(abs(along), 1.0)))
-    return "leaning" if plumb_deg <= off_plumb <= steep_deg else None
+    return "leaning" if plumb and plumb_deg <= off_plumb <= steep_deg else None
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
