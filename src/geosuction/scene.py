@@ -208,26 +208,22 @@ def segment_objects(
 ) -> tuple[np.ndarray, Plane | None]:
     """Instance masks without a model: the objects that stand on the support.
 
-    With ``background``, the points of the same view with nothing on the support (the empty
-    tote or belt, captured once), stage 2 is replaced: the objects are what lies nearer the
-    camera than the background by more than its noise (:func:`_background_objects`).
-
     The stages (docs/methods.md, "Offline segmentation", gives each rule and its reason):
 
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
     2. **The support**: of up to four dominant planes, the one with least of the scene behind it
-       (floor, table, belt; not a heap's top), refitted on its own peak, with its noise
-       ``sigma(z) = c z**2`` from the heights below the peak; then up to ``max_walls`` walls
-       (steeper than 45 degrees to the floor, reaching the edge of the region looked at).
-       Pixels within ``max(min_height_m, noise_k sigma(z))`` of a support plane, or behind
-       one, are support.
+       (not a heap's top), refitted on its own peak, noise ``sigma(z) = c z**2`` from below it;
+       then up to ``max_walls`` walls (steep, reaching the edge of the region looked at). What
+       lies within ``max(min_height_m, noise_k sigma(z))`` of them, or behind, is support.
+       With ``background`` (the empty scene): what lies nearer than it is not.
     3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
        creases (normals turning toward each other by more than ``crease_deg``).
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
        rise above the support by more than its noise, stand over its extent (before a back
        wall: clear of it, over or beside it), are not seen edge-on (``veil_deg``), have their foot
-       on the floor (on such an object: a heap; or hidden in a hole of the depth), and are
-       not cut off by the view's edge (``keep_cut_off``). Cut pixels join the nearest object.
+       on the floor (on such an object: a heap; or hidden in a hole of the depth; before a
+       back wall, lying flat on it or leaning), and are not cut off by the view's edge
+       (``keep_cut_off``). Cut pixels join the nearest object.
 
     Parameters
     ----------
@@ -236,29 +232,24 @@ def segment_objects(
     plane : Plane, optional
         The support plane; searched for inside the workspace when omitted.
     workspace, cam2base : Workspace, (4, 4) float64, optional
-        Where to look (:class:`geosuction.workspace.Workspace`); the pose for a base-frame box.
+        Where to look (:class:`geosuction.workspace.Workspace`); the camera pose (a
+        base-frame box; its +z is up, for the floor unseen before a back wall).
     min_height_m, noise_k, jump_m, jump_slope, crease_deg : float
         Thresholds (stages 2, 3): metres, the support's noise units, metres, slope, degrees.
-    min_area_m2, min_area_px : float, int
-        Smaller components are dropped (square metres, pixels).
-    jump_rel : float, optional
-        When given, 0.1's threshold ``jump_m + jump_rel z`` is used instead (for comparison).
+    min_area_m2, min_area_px, jump_rel : float, int, float or None
+        Smaller components are dropped (square metres, pixels). With ``jump_rel``, 0.1's
+        threshold ``jump_m + jump_rel z`` is used instead (for comparison).
     max_walls, wall_min_fraction : int, float
         Walls searched besides the floor (0: the floor only); a wall's least pixel fraction.
     fill_px, max_background_fraction : int, float
         Gaps of up to ``2 fill_px - 1`` pixels are closed (0: none). Without a support plane,
         components above this fraction of the valid pixels are background.
-    stand_m : float
+    stand_m, veil_deg, keep_cut_off : float, float, bool
         Stands on the floor: the lowest 2 % within this height of it (or seen touching it).
-    keep_cut_off : bool
-        Keep components touching the edge of the region looked at.
-    veil_deg : float
-        Degrees: a component seen at a larger median angle to the line of sight (and at more
-        than the floor's own angle there plus 10) is no object.
-    background : (H, W, 3) float32, metres, optional
-        The empty scene's points on the same grid (zeros where it has no depth, as
-        :func:`geosuction.cloud.depth_to_points` returns them).
-    rng : seed or Generator
+        A component seen at more degrees to the line of sight (and more than the floor's own
+        plus 10) is no object. Keep components touching the edge of the region looked at.
+    background, rng : (H, W, 3) float32 (the empty scene's points, 0 without depth), seed
+        Stage 2 against an empty scene (:func:`_background_objects`); the random stages' seed.
 
     Returns
     -------
@@ -274,9 +265,7 @@ def segment_objects(
         return _background_objects(pts, ok, look, background, plane, min_height_m, noise_k,
                                    jump_m, jump_slope, jump_rel, crease_deg, min_area_m2,
                                    min_area_px, fill_px, keep_cut_off, veil_deg, rng)
-    if plane is None:
-        plane = _find_floor(pts, ok, rng)
-        plane = None if plane is None else _refine_floor(pts, ok, plane, rng)
+    plane = _floor(pts, ok, rng) if plane is None else plane
     if plane is None:
         return _unsupported_objects(pts, ok, jump_m, jump_slope, jump_rel, min_area_m2,
                                     min_area_px, max_background_fraction), None
@@ -369,8 +358,7 @@ def _background_objects(points: np.ndarray, ok: np.ndarray, look: np.ndarray,
     bg_valid = np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
     bpts, bok = _close_gaps(np.where(bg_valid[..., None], bg, 0), bg_valid, fill_px)
     if plane is None and bok.any():
-        plane = _find_floor(bpts, bok, rng)
-        plane = None if plane is None else _refine_floor(bpts, bok, plane, rng)
+        plane = _floor(bpts, bok, rng)
     z = points[..., 2]
     # The nearest background within ``shift_px``: an empty tote put back a few pixels off
     # (a conveyor's stop) must not make its own walls rise.
@@ -698,6 +686,12 @@ def _back_wall(points: np.ndarray, plane: Plane, floor: np.ndarray, look: np.nda
     if cos < math.cos(math.radians(max_deg)):
         return False
     return float(np.median(height[above])) > depth_ratio * float(np.median(points[floor][:, 2]))
+
+
+def _floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator) -> Plane | None:
+    """The support plane (:func:`_find_floor`) refitted on itself (:func:`_refine_floor`)."""
+    plane = _find_floor(points, ok, rng)
+    return None if plane is None else _refine_floor(points, ok, plane, rng)
 
 
 def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
