@@ -79,6 +79,18 @@ def test_a_background_of_another_view_is_ignored_with_a_note():
     assert len(used.objects) == 2
 
 
+def test_a_background_without_depth_is_ignored_with_a_note():
+    frame, empty, _ = _frames()
+    bare = dataclasses.replace(frame, masks=None, labels=None)
+    alone = score_frame(bare, rng=0)
+    for bad in (np.zeros_like(empty), np.full_like(empty, np.nan),
+                np.where(np.arange(empty.shape[1]) < 60, empty, 0).astype(np.float32)):
+        result = score_frame(dataclasses.replace(bare, depth_background_m=bad), rng=0)
+        ignored = [n for n in result.notes if n.startswith("background depth ignored: ")]
+        assert len(ignored) == 1 and "(fewer than 50%)" in ignored[0]
+        assert len(result.objects) == len(alone.objects)
+
+
 def test_background_depth_round_trips_and_is_checked(tmp_path):
     frame, empty, _ = _frames()
     with_bg = dataclasses.replace(frame, depth_background_m=empty)

@@ -43,6 +43,10 @@ FILL_PX = 1
 #: behind it is of another view (:func:`background_behind`): the tote or the camera moved.
 MAX_BACKGROUND_BEHIND = 0.02
 
+#: A background (the empty scene) measuring fewer than this share of the pixels a frame
+#: measures is too holey to compare against (:func:`frame_background`).
+MIN_BACKGROUND_COVER = 0.5
+
 #: Pixels an empty scene may be put back off by (a tote after a conveyor's stop): each pixel
 #: is compared with the nearest (farthest) background this many pixels around it.
 BACKGROUND_SHIFT_PX = 3
@@ -321,11 +325,17 @@ def background_behind(points: np.ndarray, valid: np.ndarray, background: np.ndar
 def frame_background(frame: Frame, points: np.ndarray, valid: np.ndarray
                      ) -> tuple[np.ndarray | None, str | None]:
     """The points of ``frame.depth_background_m`` for :func:`segment_objects` and a note:
-    ``(None, None)`` without one; ``(None, why)`` when the frame sees behind it in more than
-    :data:`MAX_BACKGROUND_BEHIND` of its pixels (:func:`background_behind`)."""
+    ``(None, None)`` without one; ``(None, why)`` when it measures fewer than
+    :data:`MIN_BACKGROUND_COVER` of the pixels the frame measures, or the frame sees behind it
+    in more than :data:`MAX_BACKGROUND_BEHIND` of them (:func:`background_behind`)."""
     if frame.depth_background_m is None:
         return None, None
-    background, _ = depth_to_points(frame.depth_background_m, frame.intrinsics)
+    background, b_valid = depth_to_points(frame.depth_background_m, frame.intrinsics)
+    n = max(int(np.count_nonzero(valid)), 1)
+    cover = np.count_nonzero(b_valid & valid) / n
+    if cover < MIN_BACKGROUND_COVER:
+        return None, (f"background depth ignored: it measures {cover:.0%} of the pixels the "
+                      f"frame does (fewer than {MIN_BACKGROUND_COVER:.0%})")
     behind = background_behind(points, valid, background)
     if behind > MAX_BACKGROUND_BEHIND:
         return None, (f"background depth ignored: {behind:.1%} of the pixels lie behind it "
