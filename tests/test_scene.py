@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 
 from geosuction import Intrinsics, depth_to_points
-from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
+from tools.analytic import (
+    Box,
+    Cylinder,
+    Plane,
+    Sphere,
+    make_frame,
+    open_shelf,
+    render,
+    rotation_matrix,
+)
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
 
@@ -256,38 +265,6 @@ def test_before_a_back_wall_an_object_seen_beside_it_need_not_lie_over_it():
     assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 3))).any()  # no wall, relief, frame
 
 
-def _open_shelf(lean_deg: float = 15.0, pitch_deg: float = 0.0, slab_y: float | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A shelf bin seen from the front (upright camera pitched down by ``pitch_deg``), 0.4 mm
-    noise: back wall at 0.75 m, plumb side walls at x = +-0.13 m, a top plate, the shelf's
-    frame at 0.4 m (no bottom beam: the floor, which gives no depth, runs out of the view),
-    and a book (0.15 x 0.2 m) leaning ``lean_deg`` on the left wall, or with ``slab_y`` a 2 cm
-    slab lying on a floor at that height instead. Returns ``depth``, ``ids`` (0 the back wall,
-    1 the floor, 2-3 the side walls, 4 the top plate, 5 the book or the slab, 6-8 the frame)
-    and the camera pose in a base frame with +z up."""
-    R = rotation_matrix((1, 0, 0), np.radians(pitch_deg))  # world (y down) to camera
-    floor_y = 0.08 if slab_y is None else slab_y
-    tilt = np.radians(lean_deg)
-    if slab_y is None:
-        h = 0.15
-        thing = Box((-0.114 + 0.5 * h * np.sin(tilt), floor_y - 0.5 * h * np.cos(tilt), 0.56),
-                    (0.012, h, 0.2), rotation_matrix((0, 0, 1), -tilt))
-    else:
-        thing = Box((0.03, slab_y - 0.01, 0.55), (0.10, 0.02, 0.12))
-    top_y, beam_y, beam_h = (0.10, -0.145, 0.15) if slab_y is None else (0.06, -0.115, 0.11)
-    world = [Plane((0, 0, -1.0), 0.75), Plane((0, -1.0, 0), floor_y),
-             Plane((1.0, 0, 0), 0.13), Plane((-1.0, 0, 0), 0.13), Plane((0, 1.0, 0), top_y),
-             thing, Box((0.0, beam_y, 0.40), (0.6, beam_h, 0.04)),
-             Box((-0.185, 0.0, 0.40), (0.15, 0.5, 0.04)), Box((0.185, 0.0, 0.40), (0.15, 0.5, 0.04))]
-    prims = [Plane(tuple(R @ np.asarray(p.normal, float)), p.offset) if isinstance(p, Plane)
-             else Box(tuple(R @ np.asarray(p.center, float)), p.size, R @ p.R) for p in world]
-    depth, ids = render(prims, K)
-    noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
-    cam2base = np.eye(4)
-    cam2base[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]) @ R.T
-    return np.where(ids == 1, 0.0, depth + noise).astype(np.float32), ids, cam2base
-
-
 def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_one_is_not():
     # Bins are built plumb; a steep surface off plumb by 10-45 degrees, running from the front
     # of the bin to its back, leans on the unseen floor: an object, though seen edge-on like
@@ -295,7 +272,7 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
     # Plumb is gravity's, from the camera pose: without one, nothing is taken for leaning
     # (a rolled camera shows plumb walls off plumb).
     for lean, with_pose, found in ((15.0, True, True), (0.0, True, False), (15.0, False, False)):
-        depth, ids, cam2base = _open_shelf(lean_deg=lean)
+        depth, ids, cam2base = open_shelf(K, lean_deg=lean)
         points, valid = depth_to_points(depth, K)
         masks, plane = segment_objects(points, valid, rng=0,
                                        cam2base=cam2base if with_pose else None)
@@ -313,7 +290,7 @@ def test_before_a_back_wall_a_slab_lying_on_the_unseen_floor_is_an_object():
     # Its top faces up (the base frame's +z, from the camera pose; without one the image's
     # up, within 20 degrees): lying on the floor that gives no depth, 20 cm before the wall,
     # with no foot seen.
-    depth, ids, cam2base = _open_shelf(pitch_deg=12.0, slab_y=0.14)
+    depth, ids, cam2base = open_shelf(K, pitch_deg=12.0, slab_y=0.14)
     points, valid = depth_to_points(depth, K)
     masks, plane = segment_objects(points, valid, rng=0, cam2base=cam2base)
     assert plane is not None and abs(plane.offset_m - 0.75) < 2e-3

@@ -23,6 +23,11 @@ while its cap does (the cap is found: its foot is hidden in the body's hole). Ea
 object's title gives its unseen share (:func:`geosuction.scene.unseen_fractions`): above 0.5
 the scorer gives it no confident grasp.
 
+And docs/img/segmentation_unseen_floor.png: the floor before a back wall gives no depth
+(:func:`tools.analytic.open_shelf`). A book leaning 15 degrees on a side wall is found only
+with the camera pose (gravity: a rolled camera would show plumb walls off plumb); standing
+plumb it is not told from the wall; a slab lying flat on the floor is found.
+
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
 
@@ -33,10 +38,20 @@ import numpy as np
 from geosuction import Intrinsics, depth_to_points
 from geosuction.scene import segment_objects, unseen_fractions
 from geosuction.workspace import Workspace
-from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
+from tools.analytic import (
+    Box,
+    Cylinder,
+    Plane,
+    Sphere,
+    make_frame,
+    open_shelf,
+    render,
+    rotation_matrix,
+)
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "segmentation_tote.png"
 OUT_SHELF = OUT.with_name("segmentation_shelf.png")
+OUT_FLOOR = OUT.with_name("segmentation_unseen_floor.png")
 
 
 def scene() -> list:
@@ -134,8 +149,36 @@ def shelf_and_bottle(plt) -> None:
     print(f"wrote {OUT_SHELF}")
 
 
+def unseen_floor(plt) -> None:
+    """docs/img/segmentation_unseen_floor.png (module docstring)."""
+    K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
+    cases = [("book leaning 15 deg, no pose", dict(lean_deg=15.0), False),
+             ("book leaning 15 deg, with pose", dict(lean_deg=15.0), True),
+             ("book standing plumb, with pose", dict(lean_deg=0.0), True),
+             ("slab lying flat, with pose", dict(pitch_deg=12.0, slab_y=0.14), True)]
+    fig, axes = plt.subplots(1, 5, figsize=(20, 3.4), constrained_layout=True)
+    for ax, (name, kw, with_pose) in zip(axes[1:], cases):
+        depth, ids, cam2base = open_shelf(K, **kw)
+        points, valid = depth_to_points(depth, K)
+        masks, _ = segment_objects(points, valid, rng=0, cam2base=cam2base if with_pose else None)
+        img = colour(masks, depth.shape)
+        img[(ids == 5) & ~masks.any(axis=0)] = (0.55, 0.1, 0.1)  # the object, not found
+        ax.imshow(img)
+        ax.set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}")
+        print(f"{name}: {masks.shape[0]} objects")
+        if kw.get("lean_deg") == 15.0 and not with_pose:
+            axes[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
+            axes[0].set_title("leaning book: depth (white: none)")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.savefig(OUT_FLOOR, dpi=80)
+    print(f"wrote {OUT_FLOOR} (dark red: the book or slab where it is not found)")
+
+
 if __name__ == "__main__":
     main()
     import matplotlib.pyplot as plt
 
     shelf_and_bottle(plt)
+    unseen_floor(plt)
