@@ -1,5 +1,6 @@
 """Scene geometry (support plane, offline segmenter) and local RANSAC on analytic scenes."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -269,9 +270,10 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
     # Bins are built plumb; a steep surface off plumb by 10-45 degrees, running from the front
     # of the bin to its back, leans on the unseen floor: an object, though seen edge-on like
     # a veil and with no foot seen. Standing plumb against the wall it looks like the wall.
-    # Plumb is gravity's, from the camera pose: without one, nothing is taken for leaning
-    # (a rolled camera shows plumb walls off plumb).
-    for lean, with_pose, found in ((15.0, True, True), (0.0, True, False), (15.0, False, False)):
+    # Plumb is gravity's: from the camera pose, else from the back wall's outline (square to
+    # gravity; a rolled camera shows plumb walls off plumb, test below).
+    for lean, with_pose, found in ((15.0, True, True), (0.0, True, False), (15.0, False, True),
+                                   (0.0, False, False)):
         depth, ids, cam2base = open_shelf(K, lean_deg=lean)
         points, valid = depth_to_points(depth, K)
         masks, plane = segment_objects(points, valid, rng=0,
@@ -284,6 +286,46 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
             assert (on_book[0] & book).sum() > 0.4 * book.sum()
             assert (on_book[0] & book).sum() > 0.85 * on_book[0].sum()
         assert not (masks.any(axis=0) & ((ids == 0) | (ids == 4) | (ids >= 6))).any()
+
+
+def test_a_back_walls_outline_gives_the_cameras_roll():
+    # The wall's region, seen through the shelf's frame, has straight edges square to
+    # gravity; the image rotated about the principal point rotates them. A region without
+    # straight edges gives none.
+    from geosuction.scene import _outline_roll
+
+    depth, ids, _ = open_shelf(K, lean_deg=15.0)
+    for roll in (0.0, 10.0, -12.0):
+        M = cv2.getRotationMatrix2D((K.cx, K.cy), roll, 1.0)
+        wall = cv2.warpAffine((ids == 0).astype(np.uint8), M, (K.width, K.height),
+                              flags=cv2.INTER_NEAREST) > 0
+        assert abs(_outline_roll(wall) + roll) < 1.0  # image axes: y down
+    disk = np.hypot(*np.mgrid[-90:90, -120:120]) < 60
+    assert _outline_roll(disk) is None
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+def test_real_shelf_views_rolled_give_no_segment_off_the_objects():
+    # A camera rolled about its optical axis (the depth and masks rotated about the principal
+    # point): the leaning rule takes plumb from the back wall's outline, not the image's axes,
+    # so the side walls never become "leaning" objects.
+    shelves = [p for p in realdata_files() if p.stem.startswith("apc2016_shelf_")]
+    if not shelves:
+        pytest.skip("no apc2016_shelf_* frames among the real frames")
+    for path in shelves:
+        frame = read_real_frame(path.stem)
+        K_real = frame.intrinsics
+        for roll in (10.0, -10.0):
+            M = cv2.getRotationMatrix2D((K_real.cx, K_real.cy), roll, 1.0)
+            size = (K_real.width, K_real.height)
+            depth = cv2.warpAffine(frame.depth_m, M, size, flags=cv2.INTER_NEAREST)
+            truth = cv2.warpAffine(frame.masks.any(axis=0).astype(np.uint8), M, size,
+                                   flags=cv2.INTER_NEAREST) > 0
+            points, valid = depth_to_points(depth, K_real)
+            masks, _ = segment_objects(points, valid, rng=0)
+            for m in masks:
+                assert (m & truth).sum() > 0.5 * m.sum(), (path.stem, roll)
 
 
 def test_before_a_back_wall_a_slab_lying_on_the_unseen_floor_is_an_object():

@@ -484,7 +484,11 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
     holes, hole_area = _floor_holes(points[..., 2] > 0, look, near_floor)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
-    up = _camera_up(cam2base)
+    up, plumb = _camera_up(cam2base), cam2base is not None
+    if wall and not plumb:
+        roll = _outline_roll(floor)  # a back wall's outline is square to gravity
+        if roll is not None:
+            up, plumb = _rolled_up(roll), True
     for k in keep:
         sl = _label_box(boxes, k)
         m = labels[sl] == k
@@ -494,7 +498,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         centroid = points[sl][m].mean(axis=0)
         # Clear of a back wall: standing before it, on an unseen floor.
         clear = wall and np.percentile(hk, 2) > stand_m
-        pose = _floor_pose(points[sl][m], up, plane, plumb=cam2base is not None) if clear else None
+        pose = _floor_pose(points[sl][m], up, plane, plumb=plumb) if clear else None
         if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
                 and pose != "leaning"):
             continue  # seen edge-on: a veil of flying pixels, not a surface
@@ -527,16 +531,55 @@ def _camera_up(cam2base: np.ndarray | None) -> np.ndarray:
     return up / np.linalg.norm(up)
 
 
+def _outline_roll(region: np.ndarray, within_deg: float = 3.0, min_share: float = 0.5
+                  ) -> float | None:
+    """The camera's roll, degrees, from the straight edges of a back wall's region (its top
+    where the top plate meets it, its sides at the bin's corners: square to gravity), or None.
+
+    Line segments (Hough) on the region's outline, their angles taken modulo 90 degrees: the
+    length-weighted mean of those within ``within_deg`` of the strongest direction, when they
+    hold at least ``min_share`` of the outline's segment length (an edge along a leaning
+    book is one of the others). On the shelf views, with their depth rotated about the
+    principal point by 0, 5, -10 and 15 degrees, it came within 1.1 degrees of the roll.
+    """
+    mask = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    edges = cv2.Canny(mask * 255, 50, 150)
+    min_len = max(20, int(0.05 * min(region.shape)))
+    lines = cv2.HoughLinesP(edges, 1, np.pi / 360, 30, minLineLength=min_len, maxLineGap=5)
+    if lines is None:
+        return None
+    x1, y1, x2, y2 = (lines.reshape(-1, 4).astype(np.float64)).T
+    ang = (np.degrees(np.arctan2(y2 - y1, x2 - x1)) + 45.0) % 90.0 - 45.0
+    length = np.hypot(x2 - x1, y2 - y1)
+    if length.sum() <= 0:
+        return None
+    hist, bins = np.histogram(ang, bins=90, range=(-45.0, 45.0), weights=length)
+    smooth = np.convolve(np.r_[hist[-2:], hist, hist[:2]], np.ones(5), mode="valid")
+    peak = float(bins[int(np.argmax(smooth))]) + 0.5
+    near = np.abs((ang - peak + 45.0) % 90.0 - 45.0) <= within_deg
+    if length[near].sum() < min_share * length.sum():
+        return None
+    return float(np.average(ang[near], weights=length[near]))
+
+
+def _rolled_up(roll_deg: float) -> np.ndarray:
+    """(3,) the up of an upright camera rolled so that a level line runs at ``roll_deg`` in
+    the image (degrees, image axes: x right, y down)."""
+    r = math.radians(roll_deg)
+    return np.array([math.sin(r), -math.cos(r), 0.0])
+
+
 def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
                 flat_deg: float = 20.0, plumb_deg: float = 10.0, steep_deg: float = 45.0,
-                across_deg: float = 60.0) -> str | None:
+                across_deg: float = 60.0, max_rms_m: float = 0.004) -> str | None:
     """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
     ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``);
     with ``plumb`` (``up`` is gravity's, from a pose), ``"leaning"`` when it is off plumb by
     ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall; the walls themselves
-    are built plumb); else None. Either runs from the front of the bin to its back: its
-    normal at least ``across_deg`` from the wall's (a shelf's top plate and its lip face
-    the camera).
+    are built plumb) and one plane (at most ``max_rms_m`` off its least-squares plane: a book
+    joined to the wall it leans on lies between the two, 7-10 degrees off plumb); else
+    None. Either runs from the front of the bin to its back: its normal at least
+    ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera).
 
     The image's up stands in for a pose's only in the first test: a camera rolled by
     10 degrees shows plumb side walls 10 degrees off plumb (on the shelf views, rolling
@@ -546,7 +589,8 @@ def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
     q = q[:: max(1, len(q) // 5000)]
     if len(q) < 3:
         return None
-    n = np.linalg.eigh(np.cov((q - q.mean(axis=0)).T))[1][:, 0]
+    w, v = np.linalg.eigh(np.cov((q - q.mean(axis=0)).T))
+    n = v[:, 0]
     if n @ q.mean(axis=0) > 0:  # facing the camera
         n = -n
     if abs(float(n @ wall.normal)) > math.cos(math.radians(across_deg)):
@@ -555,7 +599,8 @@ def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
     if along >= math.cos(math.radians(flat_deg)):
         return "lying"
     off_plumb = math.degrees(math.asin(min(abs(along), 1.0)))
-    return "leaning" if plumb and plumb_deg <= off_plumb <= steep_deg else None
+    flat = math.sqrt(max(float(w[0]), 0.0)) <= max_rms_m  # one slab, not joined to its wall
+    return "leaning" if plumb and flat and plumb_deg <= off_plumb <= steep_deg else None
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
