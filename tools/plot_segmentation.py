@@ -24,9 +24,9 @@ object's title gives its unseen share (:func:`geosuction.scene.unseen_fractions`
 the scorer gives it no confident grasp.
 
 And docs/img/segmentation_unseen_floor.png: the floor before a back wall gives no depth
-(:func:`tools.analytic.open_shelf`). A book leaning 15 degrees on a side wall is found only
-with the camera pose (gravity: a rolled camera would show plumb walls off plumb); standing
-plumb it is not told from the wall; a slab lying flat on the floor is found.
+(:func:`tools.analytic.open_shelf`). A book leaning 15 degrees on a side wall is found, with
+plumb from the camera pose or, without one, from the back wall's outline; standing plumb
+it is not told from the wall; a slab lying flat on the floor is found.
 
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
@@ -152,7 +152,7 @@ def shelf_and_bottle(plt) -> None:
 def unseen_floor(plt) -> None:
     """docs/img/segmentation_unseen_floor.png (module docstring)."""
     K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
-    cases = [("book leaning 15 deg, no pose", dict(lean_deg=15.0), False),
+    cases = [("book leaning 15 deg, plumb from the outline", dict(lean_deg=15.0), False),
              ("book leaning 15 deg, with pose", dict(lean_deg=15.0), True),
              ("book standing plumb, with pose", dict(lean_deg=0.0), True),
              ("slab lying flat, with pose", dict(pitch_deg=12.0, slab_y=0.14), True)]
@@ -166,7 +166,7 @@ def unseen_floor(plt) -> None:
         ax.imshow(img)
         ax.set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}")
         print(f"{name}: {masks.shape[0]} objects")
-        if kw.get("lean_deg") == 15.0 and not with_pose:
+        if kw.get("lean_deg") == 15.0 and not with_pose:  # the depth panel
             axes[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
             axes[0].set_title("leaning book: depth (white: none)")
     for ax in axes:
