@@ -540,7 +540,8 @@ def _outline_roll(region: np.ndarray, within_deg: float = 3.0, min_share: float 
     length-weighted mean of those within ``within_deg`` of the strongest direction, when they
     hold at least ``min_share`` of the outline's segment length (an edge along a leaning
     book is one of the others). On the shelf views, with their depth rotated about the
-    principal point by 0, 5, -10 and 15 degrees, it came within 1.1 degrees of the roll.
+    principal point by 0, +-5, +-10 and 15 degrees, it came within 1.0 degree of the roll
+    (or gave none: one view at 5 and one at 15 degrees).
     """
     mask = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     edges = cv2.Canny(mask * 255, 50, 150)
