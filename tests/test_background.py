@@ -2,11 +2,15 @@
 
 import dataclasses
 
+import json
+
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from tools.analytic import Box, Plane, make_frame, render
 
 from geosuction import Frame, Intrinsics, depth_to_points, read_frame, score_frame, write_frame
+from geosuction.cli import cli
 from geosuction.scene import MAX_BACKGROUND_BEHIND, background_behind, segment_objects
 
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
@@ -106,3 +110,31 @@ def test_background_depth_round_trips_and_is_checked(tmp_path):
     with pytest.raises(ValueError, match="depth_background must have the depth's shape"):
         read_frame(tmp_path / "bad.npz")
     assert isinstance(back, Frame)
+
+
+def test_score_background_option_segments_every_frame_against_the_empty_scene(tmp_path):
+    frame, empty, _ = _frames()
+    bare = dataclasses.replace(frame, masks=None, labels=None)
+    write_frame(tmp_path / "tote.npz", bare)
+    write_frame(tmp_path / "empty.npz", dataclasses.replace(bare, depth_m=empty))
+    runner = CliRunner()
+    alone = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "--json", "-j", "1"])
+    used = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "--json", "-j", "1",
+                               "--background", str(tmp_path / "empty.npz")])
+    assert alone.exit_code == 0 and used.exit_code == 0, used.output
+    n_alone = json.loads(alone.stdout.splitlines()[-1])["n_objects"]
+    doc = json.loads(used.stdout.splitlines()[-1])
+    assert (n_alone, doc["n_objects"]) == (1, 2)
+    assert any("against the background depth" in n for n in doc["notes"])
+    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
+                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
+    write_frame(tmp_path / "small.npz", small)
+    bad = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "-j", "1",
+                              "--background", str(tmp_path / "small.npz")])
+    assert bad.exit_code == 2
+    assert "depth_background_m is 12x10 but the depth is 240x180" in bad.stderr
+    missing = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"),
+                                  "--background", str(tmp_path / "nope.npz")])
+    assert missing.exit_code == 2
+    assert missing.stderr.strip().splitlines()[-1].endswith(
+        f"--background {tmp_path / 'nope.npz'}: no such frame file: {tmp_path / 'nope.npz'}")

@@ -384,6 +384,7 @@ def score_files(
     jobs: int | None = None, executor: Any = None, frame_workers: int | None = None,
     out: str | os.PathLike | None = None, overlay: str | os.PathLike | None = None,
     resume: bool = False, workspace: Any = None, ordered: bool = True,
+    background: np.ndarray | None = None,
 ) -> Iterator[ScoreReport]:
     """Score frame files, write the results as they come, and yield one report per frame.
 
@@ -425,6 +426,10 @@ def score_files(
         Reports in input order (default) or as frames finish.
     workspace : geosuction.workspace.Workspace, optional
         Where the offline segmentation looks (frames without masks).
+    background : (H, W) float32, metres, optional
+        The empty scene's depth from the same camera, set as every frame's
+        ``depth_background_m`` (frames without masks are segmented against it); a frame
+        of another size is that frame's error.
 
     Returns
     -------
@@ -448,7 +453,7 @@ def score_files(
                                             single)
     done = _resume_state(resume, stream, out_path)
     plan = None if overlay is None else _OverlayPlan(overlay, single)
-    prepare = _detect_step(detect)
+    prepare = _prepare_step(detect, background)
     input_keys = {_key(p) for p in inputs}
     return _score_run(pairs, params, methods, approach, rng, prepare, jobs, executor,
                       frame_workers, out_path, stream, plan, done, resume, ordered, input_keys,
@@ -484,6 +489,33 @@ def _resume_state(resume: bool, stream: bool, out_path: Path | None) -> dict[str
 
         done = prepare_resume(out_path)
     return done
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepare:
+    """The steps run on each frame before scoring (picklable): the background, then the
+    detection."""
+
+    background: np.ndarray | None = None
+    detect: _Detect | None = None
+
+    def __call__(self, frame):
+        notes: tuple[str, ...] = ()
+        timings: dict[str, float] = {}
+        if self.background is not None:
+            frame = frame.replace(depth_background_m=self.background)
+        if self.detect is not None:
+            frame, notes, timings = self.detect(frame)
+        return frame, notes, timings
+
+
+def _prepare_step(detect: dict | None, background: np.ndarray | None) -> _Prepare | None:
+    """:func:`score_files`' per-frame step, or None when there is nothing to do."""
+    step = _detect_step(detect)
+    if step is None and background is None:
+        return None
+    return _Prepare(background=None if background is None
+                    else np.asarray(background, dtype=np.float32), detect=step)
 
 
 def _detect_step(detect: dict | None) -> _Detect | None:

@@ -234,6 +234,19 @@ def workspace_options(func: Callable[..., Any]) -> Callable[..., Any]:
     return func
 
 
+def background_depth(path: str | os.PathLike[str] | None) -> Any:
+    """The (H, W) float32 depth of ``--background FILE`` (a frame ``.npz``), or None;
+    ``ValueError`` naming the option and what is wrong."""
+    if path is None:
+        return None
+    from ..io import read_frame
+
+    try:
+        return read_frame(path, rgb=False).depth_m
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"--background {path}: {exc}") from None
+
+
 def workspace_from_options(config: str | os.PathLike[str] | None, roi: str | None,
                            depth_range: str | None, box: str | None,
                            box_frame: str | None) -> Any:

@@ -194,6 +194,9 @@ the file is complete, and the code is the whole run's.
               help="Detector: gemini (default with a prompt), local, or plane (offline).")
 @click.option("--segmenter", type=_common.RegistryChoice(_common.segmenters), default=None,
               help="Box-to-mask segmenter for detected boxes (default grabcut).")
+@click.option("--background", "background_path", type=click.Path(dir_okay=False),
+              help="A frame .npz of the empty scene from the same camera: frames without "
+                   "masks are segmented against its depth.")
 @_common.workspace_options
 @_maybe_workers_option
 @verbosity_options
@@ -201,13 +204,15 @@ the file is complete, and the code is the whole run's.
 def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, scheduler,
           no_progress, config,
           preset_name, params_kv, approach, seed, profile, prompt, prompt_file, detector,
-          segmenter, frame_workers, ws_roi, ws_depth, ws_box, ws_frame, **overrides):
+          segmenter, background_path, frame_workers, ws_roi, ws_depth, ws_box, ws_frame,
+          **overrides):
     from ..service import expand_inputs, score_files
 
     try:
         params = load_params(config, overrides, preset_name, params_kv)
         approach_vec = _parse_vector(approach)
         workspace = _common.workspace_from_options(config, ws_roi, ws_depth, ws_box, ws_frame)
+        background = _common.background_depth(background_path)
     except ValueError as exc:
         _fail(str(exc))
     if out == "-":
@@ -226,7 +231,8 @@ def score(frames, method, as_json, out, resume, overlay, contact_sheet, jobs, sc
         reports = score_files(pairs, params, methods=list(_common.method_list(method)),
                               approach=approach_vec, rng=seed, detect=detect, jobs=jobs,
                               executor=executor, frame_workers=frame_workers, out=out,
-                              overlay=overlay, resume=resume, workspace=workspace)
+                              overlay=overlay, resume=resume, workspace=workspace,
+                              background=background)
     except (ValueError, ImportError) as exc:
         _close(client, sheet)
         _fail(exc)
