@@ -575,14 +575,15 @@ def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
                 across_deg: float = 60.0, max_rms_m: float = 0.004) -> str | None:
     """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
     ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``);
-    with ``plumb`` (``up`` is gravity's, from a pose), ``"leaning"`` when it is off plumb by
+    with ``plumb`` (``up`` is gravity's: from a pose, or square to the back wall's outline,
+    :func:`_outline_roll`), ``"leaning"`` when it is off plumb by
     ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall; the walls themselves
     are built plumb) and one plane (at most ``max_rms_m`` off its least-squares plane: a book
     joined to the wall it leans on lies between the two, 7-10 degrees off plumb); else
     None. Either runs from the front of the bin to its back: its normal at least
     ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera).
 
-    The image's up stands in for a pose's only in the first test: a camera rolled by
+    The image's own up (an upright camera) serves only the first test: a camera rolled by
     10 degrees shows plumb side walls 10 degrees off plumb (on the shelf views, rolling
     the points by 5-15 degrees made walls "leaning" objects: 1-7 segments off every
     object), while a surface lying flat still faces up within ``flat_deg``."""
