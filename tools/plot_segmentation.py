@@ -38,16 +38,8 @@ import numpy as np
 from geosuction import Intrinsics, depth_to_points
 from geosuction.scene import segment_objects, unseen_fractions
 from geosuction.workspace import Workspace
-from tools.analytic import (
-    Box,
-    Cylinder,
-    Plane,
-    Sphere,
-    make_frame,
-    open_shelf,
-    render,
-    rotation_matrix,
-)
+from tools import analytic
+from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "segmentation_tote.png"
 OUT_SHELF = OUT.with_name("segmentation_shelf.png")
@@ -158,7 +150,7 @@ def unseen_floor(plt) -> None:
              ("slab lying flat, with pose", dict(pitch_deg=12.0, slab_y=0.14), True)]
     fig, axes = plt.subplots(1, 5, figsize=(20, 3.4), constrained_layout=True)
     for ax, (name, kw, with_pose) in zip(axes[1:], cases):
-        depth, ids, cam2base = open_shelf(K, **kw)
+        depth, ids, cam2base = analytic.open_shelf(K, **kw)
         points, valid = depth_to_points(depth, K)
         masks, _ = segment_objects(points, valid, rng=0, cam2base=cam2base if with_pose else None)
         img = colour(masks, depth.shape)
