@@ -298,6 +298,16 @@ def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump
     return _masks(labels, keep)
 
 
+def _background_points(background: np.ndarray, points: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) float32 empty-scene points and where they have depth; ``ValueError`` when
+    they are not on the grid of ``points``."""
+    bg = np.asarray(background, dtype=np.float32)
+    if bg.shape != points.shape:
+        raise ValueError(f"background has shape {bg.shape}, the points {points.shape}")
+    return bg, np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
+
+
 def background_behind(points: np.ndarray, valid: np.ndarray, background: np.ndarray, *,
                       tol_m: float = 0.006, shift_px: int = BACKGROUND_SHIFT_PX) -> float:
     """The share of the pixels with depth in both views that lie farther than the empty
@@ -308,10 +318,7 @@ def background_behind(points: np.ndarray, valid: np.ndarray, background: np.ndar
     background in more than :data:`MAX_BACKGROUND_BEHIND` of its pixels is of another view,
     and :func:`segment_objects` should not be given that background.
     """
-    bg = np.asarray(background, dtype=np.float32)
-    if bg.shape != points.shape:
-        raise ValueError(f"background has shape {bg.shape}, the points {points.shape}")
-    b_ok = np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
+    bg, b_ok = _background_points(background, points)
     size = 2 * shift_px + 1
     far = cv2.dilate(np.where(b_ok, bg[..., 2], -np.inf).astype(np.float32),
                      np.ones((size, size), np.uint8))
@@ -362,10 +369,7 @@ def _background_objects(points: np.ndarray, ok: np.ndarray, look: np.ndarray,
     view's edge. Nothing in the empty scene (walls, rims, the floor) can be an object, so
     the tests of standing on the support are not needed.
     """
-    bg = np.asarray(background, dtype=np.float32)
-    if bg.shape != points.shape:
-        raise ValueError(f"background has shape {bg.shape}, the points {points.shape}")
-    bg_valid = np.isfinite(bg).all(axis=-1) & (bg[..., 2] > 0)
+    bg, bg_valid = _background_points(background, points)
     bpts, bok = _close_gaps(np.where(bg_valid[..., None], bg, 0), bg_valid, fill_px)
     if plane is None and bok.any():
         plane = _floor(bpts, bok, rng)
