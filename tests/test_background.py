@@ -1,7 +1,6 @@
 """Offline segmentation against an empty-scene depth (``Frame.depth_background_m``)."""
 
 import dataclasses
-
 import json
 
 import numpy as np
@@ -138,3 +137,56 @@ def test_score_background_option_segments_every_frame_against_the_empty_scene(tm
     assert missing.exit_code == 2
     assert missing.stderr.strip().splitlines()[-1].endswith(
         f"--background {tmp_path / 'nope.npz'}: no such frame file: {tmp_path / 'nope.npz'}")
+
+
+def test_detect_background_option_gives_the_plane_detector_every_carton(tmp_path):
+    frame, empty, _ = _frames()
+    bare = dataclasses.replace(frame, masks=None, labels=None)
+    write_frame(tmp_path / "tote.npz", bare)
+    write_frame(tmp_path / "empty.npz", dataclasses.replace(bare, depth_m=empty))
+    runner = CliRunner()
+    counts = []
+    for extra in ([], ["--background", str(tmp_path / "empty.npz")]):
+        out = tmp_path / f"masks{len(extra)}.npz"
+        run = runner.invoke(cli, ["detect", str(tmp_path / "tote.npz"), "--out", str(out),
+                                  "--json", *extra])
+        assert run.exit_code == 0, run.output
+        written = read_frame(out)
+        assert written.depth_background_m is None  # the option's depth is not written
+        counts.append(written.masks.shape[0])
+    assert counts[1] == 2 and counts[0] < 2
+    wrong = runner.invoke(cli, ["detect", str(tmp_path / "tote.npz"), "--out",
+                                str(tmp_path / "x.npz"), "--detector", "local",
+                                "--background", str(tmp_path / "empty.npz")])
+    assert wrong.exit_code == 2
+    assert wrong.stderr.strip().endswith("--background applies to --detector plane only")
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_evaluate_no_masks_background_option_judges_frames_against_the_empty_scene(tmp_path):
+    frame, empty, _ = _frames()
+    write_frame(tmp_path / "tote.npz", frame)  # with its ground-truth masks
+    write_frame(tmp_path / "empty.npz", dataclasses.replace(frame, depth_m=empty,
+                                                             masks=None, labels=None))
+    runner = CliRunner()
+    args = ["evaluate", "--no-masks", "--method", "sobel", "--preset", "default", "--json",
+            str(tmp_path / "tote.npz")]
+    tables = []
+    for extra in ([], ["--background", str(tmp_path / "empty.npz")]):
+        run = runner.invoke(cli, args + extra)
+        assert run.exit_code == 0, run.output
+        doc = json.loads(run.stdout.splitlines()[-1])
+        tables.append(doc["no_masks"][0]["table"][-1])
+    assert tables[0]["inside"] < 2 and tables[1]["inside"] == 2
+    assert tables[1]["background"] == 0
+    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
+                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
+    write_frame(tmp_path / "small.npz", small)
+    bad = runner.invoke(cli, args + ["--background", str(tmp_path / "small.npz")])
+    assert bad.exit_code == 2
+    assert (f"skipped {tmp_path / 'tote.npz'}: --background: depth_background_m is 12x10 "
+            "but the depth is 240x180") in bad.stderr
+    masked = runner.invoke(cli, ["evaluate", str(tmp_path / "tote.npz"),
+                                 "--background", str(tmp_path / "empty.npz")])
+    assert masked.exit_code == 2
+    assert masked.stderr.strip().endswith("and --background need --no-masks")

@@ -123,6 +123,7 @@ def detect_files(
     detector_options: dict | None = None, segmenter_options: dict | None = None,
     client: Any = None, segmenter_model: Any = None,
     rng: int | np.random.SeedSequence | np.random.Generator | None = None,
+    background: np.ndarray | None = None,
 ) -> list[DetectReport]:
     """Detect the prompted objects in frame files and write each frame with its masks.
 
@@ -147,6 +148,11 @@ client, segmenter_model
         An int or SeedSequence starts every file from the same seed (a file's
         masks do not depend on the other files); a Generator is drawn from in
         file order; None gives every file fresh entropy.
+    background : (H, W) float32, metres, optional
+        The empty scene's depth from the same camera, for the plane detector
+        (:func:`geosuction.scene.segment_objects`, "against an empty scene"); it replaces a
+        frame's own ``depth_background_m`` while detecting and is not written to ``out``. A
+        frame of another size fails with an error in its report.
 
     Returns
     -------
@@ -179,7 +185,9 @@ client, segmenter_model
                "segmenter": segmenter, "detector_options": detector_options,
                "segmenter_options": segmenter_options, "client": client,
                "segmenter_model": segmenter_model}
-    return [_detect_file(path, out, overlay, options, rng)
+    if background is not None:
+        background = np.asarray(background, dtype=np.float32)
+    return [_detect_file(path, out, overlay, options, rng, background)
             for path, out, overlay in zip(paths, outs, overlays)]
 
 
@@ -208,21 +216,29 @@ def _detect_file(
     overlay: Path | None,
     options: dict[str, Any],
     rng: int | np.random.SeedSequence | np.random.Generator | None,
+    background: np.ndarray | None = None,
 ) -> DetectReport:
     """One file of :func:`detect_files`: check its outputs, read it, ``detect_frame`` it
-    with ``options`` (its keywords but ``rng``), write the frame and the overlay; an
-    error of this file goes into its report."""
+    with ``options`` (its keywords but ``rng``) and ``background``, write the frame (with
+    its own background, if any) and the overlay; an error of this file goes into its
+    report."""
     from .perception import DetectionError, detect_frame, draw_detections
 
     detection = None
     try:
         _check_detect_outputs(out, overlay)
         frame = read_frame(path)
+        own = frame.depth_background_m
+        if background is not None:
+            frame = frame.replace(depth_background_m=background)
         detection = detect_frame(
             frame, **options,
             rng=rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng),
         )
-        write_frame(out, detection.frame)
+        written = detection.frame
+        if background is not None:
+            written = written.replace(depth_background_m=own)
+        write_frame(out, written)
         if overlay is not None:
             write_png(overlay, draw_detections(detection.frame.rgb, detection))
     except (ValueError, OSError, DetectionError) as exc:

@@ -72,6 +72,23 @@ def _detector_options(chosen: str, flags: dict, model, device, threshold) -> dic
     return {k: v for k, v in options.items() if v is not None}
 
 
+def _plane_only(chosen: str, options: dict, workspace_args: tuple, background_path):
+    """The plane detector's own options: the workspace (put into ``options``) and the
+    background depth (returned, or None); exits 2 when given to another detector."""
+    try:
+        workspace = _common.workspace_from_options(None, *workspace_args)
+        background = _common.background_depth(background_path)
+    except ValueError as exc:
+        _fail(exc)
+    if workspace is not None:
+        if chosen != "plane":
+            _fail("--roi, --depth-range and --workspace-box apply to --detector plane only")
+        options["workspace"] = workspace
+    if background is not None and chosen != "plane":
+        _fail("--background applies to --detector plane only")
+    return background
+
+
 def _echo_table(summary: dict, detection, out: str) -> None:
     t = detection.timings_ms
     click.echo(f"{'obj':>3} {'label':<28} {'box x0,y0,x1,y1 (px)':<26} {'pixels':>8}")
@@ -146,11 +163,14 @@ def _echo_table(summary: dict, detection, out: str) -> None:
     "--seed", type=int, default=0, show_default=True, help="Seed for plane fits and GrabCut."
 )
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@click.option("--background", "background_path", type=click.Path(dir_okay=False),
+              help="A frame .npz of the empty scene from the same camera: the plane detector "
+                   "segments against its depth.")
 @_common.workspace_options
 @verbosity_options
 def detect(frame_path, prompt, prompt_file, detector, segmenter, out, overlay, model, sam2_model,
            device, base_url, timeout_s, thinking_level, thinking_budget, max_side_px, threshold,
-           seed, as_json, ws_roi, ws_depth, ws_box, ws_frame):
+           seed, as_json, background_path, ws_roi, ws_depth, ws_box, ws_frame):
     from ..perception import DetectionError
     from ..service import detect_files
 
@@ -158,14 +178,8 @@ def detect(frame_path, prompt, prompt_file, detector, segmenter, out, overlay, m
     flags = dict(zip(GEMINI_FLAGS, (base_url, timeout_s, thinking_level, thinking_budget,
                                     max_side_px)))
     options = _detector_options(chosen, flags, model, device, threshold)
-    try:
-        workspace = _common.workspace_from_options(None, ws_roi, ws_depth, ws_box, ws_frame)
-    except ValueError as exc:
-        _fail(exc)
-    if workspace is not None:
-        if chosen != "plane":
-            _fail("--roi, --depth-range and --workspace-box apply to --detector plane only")
-        options["workspace"] = workspace
+    background = _plane_only(chosen, options, (ws_roi, ws_depth, ws_box, ws_frame),
+                             background_path)
     if sam2_model is not None and segmenter != "sam2":
         _fail("--sam2-model needs --segmenter sam2")
     seg_options = {}
@@ -174,7 +188,8 @@ def detect(frame_path, prompt, prompt_file, detector, segmenter, out, overlay, m
     try:
         (report,) = detect_files([frame_path], [out], overlays=[overlay], prompt=prompt,
                                  prompt_file=prompt_file, detector=chosen, segmenter=segmenter,
-                                 detector_options=options, segmenter_options=seg_options, rng=seed)
+                                 detector_options=options, segmenter_options=seg_options, rng=seed,
+                                 background=background)
     except (ValueError, ImportError, DetectionError) as exc:
         _fail(exc)
     if report.detection is not None:

@@ -23,8 +23,8 @@ import click
 
 from ..io import read_frame, write_json, write_png
 from ..params import PRESETS, ScoringParams, preset
-from ._common import (check_outputs, fail, load_params, method_choice, method_list,
-                      workspace_from_options, workspace_options)
+from ._common import (background_depth, check_outputs, fail, load_params, method_choice,
+                      method_list, workspace_from_options, workspace_options)
 
 
 def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
@@ -54,9 +54,12 @@ def _param_sets(which: str, config: str | None) -> dict[str, ScoringParams]:
               help="Score each frame without its masks (offline segmentation) and judge the "
                    "grasps against them: objects with a grasp inside, passing, grasps per "
                    "object, confident grasps on the support or background.")
+@click.option("--background", "background_path", type=click.Path(dir_okay=False),
+              help="With --no-masks: a frame .npz of the empty scene from the same camera, "
+                   "segmented against (it replaces each frame's own).")
 @workspace_options
 def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_masks,
-             ws_roi, ws_depth, ws_box, ws_frame):
+             background_path, ws_roi, ws_depth, ws_box, ws_frame):
     """Judge every pick on real frames with the independent seal check.
 
     Exit codes: 0 it ran, 2 bad input.
@@ -72,11 +75,13 @@ def evaluate(frames, method, which, config, as_json, out, overlay_dir, seed, no_
     if no_masks:
         try:
             workspace = workspace_from_options(config, ws_roi, ws_depth, ws_box, ws_frame)
+            background = background_depth(background_path)
         except ValueError as exc:
             fail("evaluate", exc)
-        _no_masks(frames, methods, param_sets, seed, workspace, as_json, out)
-    elif any(v is not None for v in (ws_roi, ws_depth, ws_box, ws_frame)):
-        fail("evaluate", "--roi, --depth-range and --workspace-box need --no-masks")
+        _no_masks(frames, methods, param_sets, seed, workspace, background, as_json, out)
+    elif any(v is not None for v in (ws_roi, ws_depth, ws_box, ws_frame, background_path)):
+        fail("evaluate", "--roi, --depth-range, --workspace-box and --background need "
+                         "--no-masks")
     total, bad = _evaluate_each(frames, methods, param_sets, seed, overlay_dir)
     _report(total, param_sets, seed, as_json, out)
     sys.exit(2 if bad else 0)
@@ -156,14 +161,27 @@ def _report(total, param_sets, seed, as_json, out) -> None:
         write_json(out, record)
 
 
-def _no_masks(frames, methods, param_sets, seed, workspace, as_json, out) -> None:
-    """``--no-masks``: :mod:`geosuction.evaluate.offline` per method and preset; exits."""
+def _with_background(frame, background):
+    """``frame`` with ``--background``'s depth as its empty scene; ``ValueError`` naming
+    the option when their grids differ."""
+    try:
+        return frame.replace(depth_background_m=background)
+    except ValueError as exc:
+        raise ValueError(f"--background: {exc}") from None
+
+
+def _no_masks(frames, methods, param_sets, seed, workspace, background, as_json, out) -> None:
+    """``--no-masks``: :mod:`geosuction.evaluate.offline` per method and preset, each frame
+    with ``background`` (a depth, or None: its own) as its empty scene; exits."""
     from ..evaluate.offline import evaluate_offline, format_offline, summarise_offline
 
     loaded, bad = [], 0
     for path in frames:
         try:
-            loaded.append((path, read_frame(path)))
+            frame = read_frame(path)
+            if background is not None:
+                frame = _with_background(frame, background)
+            loaded.append((path, frame))
         except ValueError as exc:
             bad += 1
             click.echo(f"geosuction evaluate: skipped {path}: {exc}", err=True)

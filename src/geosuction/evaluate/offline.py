@@ -159,7 +159,9 @@ def evaluate_offline(
 
     Returns
     -------
-    ``(frames, notes)``: one :class:`OfflineFrame` per judged frame, and notes.
+    ``(frames, notes)``: one :class:`OfflineFrame` per judged frame, and notes (frames
+    skipped, and each scored frame's own: what the segmentation found, a background
+    ignored and why).
     """
     params = ScoringParams() if params is None else params
     check = SealCheck.for_params(params)
@@ -175,6 +177,7 @@ def evaluate_offline(
         bare = dataclasses.replace(frame, masks=None, labels=None)
         res = score_frame(bare, params, method=method, rng=rng, workspace=workspace)
         seconds = time.perf_counter() - t
+        notes.extend(f"{name}: {note}" for note in res.notes)
         valid = np.isfinite(frame.depth_m) & (frame.depth_m > 0)
         n_valid = (gt & valid[None]).sum(axis=(1, 2))
         keep = [k for k in range(gt.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
