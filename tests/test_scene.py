@@ -267,13 +267,16 @@ def test_before_a_back_wall_an_object_seen_beside_it_need_not_lie_over_it():
 
 
 def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_one_is_not():
-    # Bins are built plumb; a steep surface off plumb by 10-45 degrees, running from the front
+    # Bins are built plumb; a steep surface off plumb by 5-45 degrees, running from the front
     # of the bin to its back, leans on the unseen floor: an object, though seen edge-on like
     # a veil and with no foot seen. Standing plumb against the wall it looks like the wall.
     # Plumb is gravity's: from the camera pose, else from the back wall's outline (square to
-    # gravity; a rolled camera shows plumb walls off plumb, test below).
+    # gravity; a rolled camera shows plumb walls off plumb, test below). The side walls,
+    # plumb and square to the back wall, are support: the book is cut from the wall it leans
+    # on (before they were, 8 degrees of lean was too little to tell the two apart).
     for lean, with_pose, found in ((15.0, True, True), (0.0, True, False), (15.0, False, True),
-                                   (0.0, False, False)):
+                                   (0.0, False, False), (8.0, True, True), (8.0, False, True),
+                                   (3.0, False, False)):
         depth, ids, cam2base = open_shelf(K, lean_deg=lean)
         points, valid = depth_to_points(depth, K)
         masks, plane = segment_objects(points, valid, rng=0,
@@ -281,11 +284,41 @@ def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_o
         assert plane is not None and abs(plane.offset_m - 0.75) < 2e-3  # the back wall
         book = ids == 5
         on_book = [m for m in masks if (m & book).sum() > 0.1 * m.sum()]
-        assert len(on_book) == int(found)
+        assert len(on_book) == int(found), (lean, with_pose)
         if found:
             assert (on_book[0] & book).sum() > 0.4 * book.sum()
-            assert (on_book[0] & book).sum() > 0.85 * on_book[0].sum()
+            assert (on_book[0] & book).sum() > 0.98 * on_book[0].sum()  # no side wall
         assert not (masks.any(axis=0) & ((ids == 0) | (ids == 4) | (ids >= 6))).any()
+
+
+def test_before_a_back_wall_a_book_held_up_by_nothing_is_no_object():
+    # What stands on the unseen floor reaches down to it: its lowest point lies below the
+    # middle of the back wall's visible height. A short book leaning on the side wall is
+    # found on the floor, and not when it hangs 9 cm above it (its foot then 1 cm above the
+    # bin's middle), as a panel's relief high in a real bin does.
+    for lift, found in ((0.0, True), (0.09, False)):
+        depth, ids, cam2base = open_shelf(K, lean_deg=15.0, book_h=0.06, lift_m=lift)
+        points, valid = depth_to_points(depth, K)
+        for pose in (cam2base, None):
+            masks, _ = segment_objects(points, valid, rng=0, cam2base=pose)
+            on_book = [m for m in masks if (m & (ids == 5)).sum() > 0.5 * m.sum()]
+            assert len(on_book) == int(found), (lift, pose is None)
+            assert not (masks.any(axis=0) & (ids != 5)).sum() > 0.02 * masks.sum()
+
+
+def test_a_leaning_pose_needs_its_foot_below_the_given_height():
+    from geosuction.scene import Plane, _floor_pose
+
+    # A board 15 degrees off plumb, square to the back wall (z = 0.75), its foot at up = -0.1.
+    t = np.radians(15.0)
+    s, h = np.meshgrid(np.linspace(0, 0.15, 40), np.linspace(0.5, 0.7, 40))
+    board = np.stack([-0.1 + s.ravel() * np.sin(t), 0.1 - s.ravel() * np.cos(t), h.ravel()], -1)
+    up = np.array([0.0, -1.0, 0.0])
+    wall = Plane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, 100)
+    assert _floor_pose(board, up, wall, plumb=True) == "leaning"
+    assert _floor_pose(board, up, wall, plumb=True, below_m=-0.09) == "leaning"
+    assert _floor_pose(board, up, wall, plumb=True, below_m=-0.11) is None
+    assert _floor_pose(board, up, wall, plumb=False) is None  # plumb unknown
 
 
 def test_a_back_walls_outline_gives_the_cameras_roll():
@@ -309,14 +342,15 @@ def test_a_back_walls_outline_gives_the_cameras_roll():
 def test_real_shelf_views_rolled_give_no_segment_off_the_objects():
     # A camera rolled about its optical axis (the depth and masks rotated about the principal
     # point): the leaning rule takes plumb from the back wall's outline, not the image's axes,
-    # so the side walls never become "leaning" objects.
+    # so the side walls never become "leaning" objects. Rolled by 15 degrees, a book in the
+    # next bin shows past the right side wall: behind that wall, it is not in this bin.
     shelves = [p for p in realdata_files() if p.stem.startswith("apc2016_shelf_")]
     if not shelves:
         pytest.skip("no apc2016_shelf_* frames among the real frames")
     for path in shelves:
         frame = read_real_frame(path.stem)
         K_real = frame.intrinsics
-        for roll in (10.0, -10.0):
+        for roll in (10.0, -10.0, 15.0):
             M = cv2.getRotationMatrix2D((K_real.cx, K_real.cy), roll, 1.0)
             size = (K_real.width, K_real.height)
             depth = cv2.warpAffine(frame.depth_m, M, size, flags=cv2.INTER_NEAREST)

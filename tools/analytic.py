@@ -198,20 +198,23 @@ def make_frame(
 
 
 def open_shelf(intrinsics: Intrinsics, lean_deg: float = 15.0, pitch_deg: float = 0.0,
-               slab_y: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               slab_y: float | None = None, book_h: float = 0.15, lift_m: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A shelf bin seen from the front (upright camera pitched down by ``pitch_deg``), 0.4 mm
     noise: back wall at 0.75 m, plumb side walls at x = +-0.13 m, a top plate, the shelf's
     frame at 0.4 m (no bottom beam: the floor, which gives no depth, runs out of the view),
-    and a book (0.15 x 0.2 m) leaning ``lean_deg`` on the left wall, or with ``slab_y`` a 2 cm
-    slab lying on a floor at that height instead. Returns ``depth``, ``ids`` (0 the back wall,
+    and a book (``book_h`` x 0.2 m) leaning ``lean_deg`` on the left wall (``lift_m`` above the
+    floor: held there by nothing), or with ``slab_y`` a 2 cm slab lying on a floor at that
+    height instead. Returns ``depth``, ``ids`` (0 the back wall,
     1 the floor, 2-3 the side walls, 4 the top plate, 5 the book or the slab, 6-8 the frame)
     and the camera pose in a base frame with +z up."""
     R = rotation_matrix((1, 0, 0), np.radians(pitch_deg))  # world (y down) to camera
     floor_y = 0.08 if slab_y is None else slab_y
     tilt = np.radians(lean_deg)
     if slab_y is None:
-        h = 0.15
-        thing = Box((-0.114 + 0.5 * h * np.sin(tilt), floor_y - 0.5 * h * np.cos(tilt), 0.56),
+        h = book_h
+        thing = Box((-0.114 + 0.5 * h * np.sin(tilt), floor_y - lift_m - 0.5 * h * np.cos(tilt),
+                     0.56),
                     (0.012, h, 0.2), rotation_matrix((0, 0, 1), -tilt))
     else:
         thing = Box((0.03, slab_y - 0.01, 0.55), (0.10, 0.02, 0.12))

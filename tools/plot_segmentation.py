@@ -25,7 +25,8 @@ the scorer gives it no confident grasp.
 
 And docs/img/segmentation_unseen_floor.png: the floor before a back wall gives no depth
 (:func:`tools.analytic.open_shelf`). A book leaning 15 degrees on a side wall is found, with
-plumb from the camera pose or, without one, from the back wall's outline; standing plumb
+plumb from the camera pose or, without one, from the back wall's outline, and so is one
+leaning 8 degrees (the side walls are support: it is cut from its wall); standing plumb
 it is not told from the wall; a slab lying flat on the floor is found.
 
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
@@ -146,9 +147,10 @@ def unseen_floor(plt) -> None:
     K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
     cases = [("book leaning 15 deg, plumb from the outline", dict(lean_deg=15.0), False),
              ("book leaning 15 deg, with pose", dict(lean_deg=15.0), True),
+             ("book leaning 8 deg, plumb from the outline", dict(lean_deg=8.0), False),
              ("book standing plumb, with pose", dict(lean_deg=0.0), True),
              ("slab lying flat, with pose", dict(pitch_deg=12.0, slab_y=0.14), True)]
-    fig, axes = plt.subplots(1, 5, figsize=(20, 3.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 6, figsize=(24, 3.4), constrained_layout=True)
     for ax, (name, kw, with_pose) in zip(axes[1:], cases):
         depth, ids, cam2base = analytic.open_shelf(K, **kw)
         points, valid = depth_to_points(depth, K)

@@ -217,16 +217,16 @@ def segment_objects(
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
     2. **The support**: of up to four dominant planes, the one with least of the scene behind it
        (not a heap's top), refitted on its own peak, noise ``sigma(z) = c z**2`` from below it;
-       then up to ``max_walls`` walls (steep, reaching the edge of the region looked at). What
-       lies within ``max(min_height_m, noise_k sigma(z))`` of them, or behind, is support.
-       With ``background`` (the empty scene): what lies nearer than it is not.
+       then up to ``max_walls`` walls (steep, reaching the edge looked at; before a back wall,
+       plumb and square to it). What lies within ``max(min_height_m, noise_k sigma(z))`` of
+       them, or behind, is support; with ``background`` (the empty scene), what is nearer not.
     3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
        creases (normals turning toward each other by more than ``crease_deg``).
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
        rise above the support by more than its noise, stand over its extent (before a back
-       wall: clear of it, over or beside it), are not seen edge-on (``veil_deg``), have their foot
-       on the floor (on such an object: a heap; or hidden in a hole of the depth; before a
-       back wall, lying flat on it or leaning), and are not cut off by the view's edge
+       wall: clear of it, between its side walls), are not seen edge-on (``veil_deg``), have
+       their foot on the floor (on such an object: a heap; hidden in a hole of the depth; before
+       a back wall, lying flat or leaning), and are not cut off by the view's edge
        (``keep_cut_off``). Cut pixels join the nearest object.
 
     Parameters
@@ -241,8 +241,7 @@ def segment_objects(
     min_height_m, noise_k, jump_m, jump_slope, crease_deg : float
         Thresholds (stages 2, 3): metres, the support's noise units, metres, slope, degrees.
     min_area_m2, min_area_px, jump_rel : float, int, float or None
-        Smaller components are dropped (square metres, pixels). With ``jump_rel``, 0.1's
-        threshold ``jump_m + jump_rel z`` is used instead (for comparison).
+        Smaller components are dropped (m^2, px); ``jump_rel``: 0.1's ``jump_m + jump_rel z``.
     max_walls, wall_min_fraction : int, float
         Walls searched besides the floor (0: the floor only); a wall's least pixel fraction.
     fill_px, max_background_fraction : int, float
@@ -257,8 +256,7 @@ def segment_objects(
 
     Returns
     -------
-    masks : (N, H, W) bool, disjoint, largest first
-    plane : the support (floor) plane used (None when none was found)
+    masks, plane : (N, H, W) bool, disjoint, largest first; the support plane used (or None)
     """
     rng, valid = np.random.default_rng(rng), np.asarray(valid, dtype=bool)
     look = valid if workspace is None else workspace.mask(points, valid, cam2base=cam2base)
@@ -275,11 +273,13 @@ def segment_objects(
                                     min_area_px, max_background_fraction), None
     height, thr, above, support = _support(pts, ok, look, plane, min_height_m, noise_k,
                                            max_walls, wall_min_fraction, rng)
+    above, where = _bin(pts, ok, look, plane, height, thr, above, support, cam2base,
+                        wall_min_fraction, rng)
     f_px = _focal_px(pts, ok)
     labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
                                   crease_deg, min_area_m2, min_area_px, f_px)
-    return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, support,
-                    stand_m, keep_cut_off, veil_deg, f_px, cam2base), plane
+    return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, stand_m,
+                    keep_cut_off, veil_deg, f_px, where), plane
 
 
 def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump_slope: float,
@@ -474,25 +474,23 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
 
 def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
              look: np.ndarray, plane: Plane, height: np.ndarray, thr: np.ndarray, above: np.ndarray,
-             support: np.ndarray, stand_m: float, keep_cut_off: bool, veil_deg: float,
-             f_px: float, cam2base: np.ndarray | None) -> np.ndarray:
+             stand_m: float, keep_cut_off: bool, veil_deg: float, f_px: float,
+             where: _Bin) -> np.ndarray:
     """Stage 4 of :func:`segment_objects`: (N, H, W) bool masks of the pieces that rise above
     the support, stand over it, are seen whole and stand on the floor (or on such a piece),
-    grown back into the cut pixels, largest first. ``cam2base``: the camera pose, whose
-    base +z is up (for the unseen floor before a back wall), or None."""
-    floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
-    hull = None if floor is None else _support_hull(points, floor, plane)
+    grown back into the cut pixels, largest first. ``where``: the floor region, and before
+    a back wall its side walls and up (:func:`_bin`)."""
+    floor, wall, up, plumb = where.floor, where.back_wall, where.up, where.plumb
+    # Before a back wall, the bin reaches out to its side walls.
+    hull = None if floor is None else _support_hull(
+        points, floor if where.side_walls is None else floor | where.side_walls, plane)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
-    wall = floor is not None and _back_wall(points, plane, floor, look, height, above)
     holes, hole_area = _floor_holes(points[..., 2] > 0, look, near_floor)
     candidates, standing = [], []
     edge = _edge_band(look, 2)
-    up, plumb = _camera_up(cam2base), cam2base is not None
-    if wall and not plumb:
-        roll = _outline_roll(floor)  # a back wall's outline is square to gravity
-        if roll is not None:
-            up, plumb = _rolled_up(roll), True
+    # The middle of the back wall's visible height: what stands on the floor reaches below.
+    middle = float(np.median(points[floor] @ up.astype(np.float32))) if wall else 0.0
     for k in keep:
         sl = _label_box(boxes, k)
         m = labels[sl] == k
@@ -502,7 +500,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         centroid = points[sl][m].mean(axis=0)
         # Clear of a back wall: standing before it, on an unseen floor.
         clear = wall and np.percentile(hk, 2) > stand_m
-        pose = _floor_pose(points[sl][m], up, plane, plumb=plumb) if clear else None
+        pose = (_floor_pose(points[sl][m], up, plane, plumb=plumb, below_m=middle)
+                if clear else None)
         if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
                 and pose != "leaning"):
             continue  # seen edge-on: a veil of flying pixels, not a surface
@@ -511,6 +510,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         # of the wall it leaves visible.
         if hull is not None and not (_over_support(centroid, plane, hull) or (clear and beside)):
             continue  # beyond the support's edge: the far background
+        if any(w.distance(centroid) < -0.01 for w in where.sides):
+            continue  # behind a side wall of the bin: in the next one
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
             continue  # cut off by the edge of the view: not seen whole
         if wall and not clear:
@@ -524,6 +525,84 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
             standing.append(k)  # lying on, or leaning from, the floor unseen before the wall
     objects = _stacked(labels, candidates, standing)
     return _masks(_grow(labels, objects, above), objects)
+
+
+@dataclass(frozen=True, eq=False)
+class _Bin:
+    """What stage 4 knows of the support besides its plane (:func:`_bin`).
+
+    ``floor``: (H, W) bool, the support's large connected region (or None); ``back_wall``:
+    it is a back wall seen from the front (:func:`_back_wall`); ``up``, ``plumb``: up in
+    the camera frame and whether it is gravity's (:func:`_camera_up`); ``sides``,
+    ``side_walls``: before a back wall, the side walls square to it (:func:`_side_walls`)
+    and their (H, W) bool pixels (None without any).
+    """
+
+    floor: np.ndarray | None
+    back_wall: bool
+    up: np.ndarray
+    plumb: bool
+    sides: tuple[Plane, ...] = ()
+    side_walls: np.ndarray | None = None
+
+
+def _bin(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
+         height: np.ndarray, thr: np.ndarray, above: np.ndarray, support: np.ndarray,
+         cam2base: np.ndarray | None, wall_min_fraction: float, rng: np.random.Generator
+         ) -> tuple[np.ndarray, _Bin]:
+    """Between stages 2 and 3 of :func:`segment_objects`: the floor region, whether it is a
+    back wall, up (``cam2base``'s +z; before a back wall without a pose, square to the
+    wall's outline, :func:`_outline_roll`) and, when up is gravity's, the side walls.
+
+    Returns ``above`` without the side walls' pixels, and the :class:`_Bin`.
+    """
+    floor = _support_region(support & (np.abs(height) <= np.maximum(thr, np.float32(0.01))))
+    wall = floor is not None and _back_wall(points, plane, floor, look, height, above)
+    up, plumb = _camera_up(cam2base), cam2base is not None
+    if wall and floor is not None and not plumb:
+        roll = _outline_roll(floor)  # a back wall's outline is square to gravity
+        if roll is not None:
+            up, plumb = _rolled_up(roll), True
+    if not (wall and plumb):
+        return above, _Bin(floor, wall, up, plumb)
+    sides, on = _side_walls(points, ok, plane, thr, above, up, wall_min_fraction, rng)
+    return above & ~on, _Bin(floor, wall, up, plumb, sides, on if sides else None)
+
+
+def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, thr: np.ndarray,
+                above: np.ndarray, up: np.ndarray, min_fraction: float,
+                rng: np.random.Generator, square_deg: float = 5.0, tries: int = 4
+                ) -> tuple[tuple[Plane, ...], np.ndarray]:
+    """The side walls of a bin before the ``back`` wall: planes among the pixels ``above``
+    it (RANSAC, 5 mm; ``tries`` planes, the largest first) that are plumb and square to the
+    back wall (their normal within ``square_deg`` of ``up x back.normal``: bins are built
+    square) and hold at least ``min_fraction`` of the ``ok`` pixels.
+
+    Returns the walls and their (H, W) bool pixels (within ``max(thr, 5 mm)`` of one). On
+    the shelf views the walls found lie 0.7-2.1 degrees off that direction, the nearest
+    other plane (a book leaning on a side wall) 7.6 degrees; a book joined to the wall it
+    leans on is cut from it once the wall is support.
+    """
+    side = np.cross(up, back.normal)
+    side /= np.linalg.norm(side)
+    cand = above.copy()
+    on_any = np.zeros_like(above)
+    walls: list[Plane] = []
+    for _ in range(tries):
+        if cand.sum() < min_fraction * ok.sum():
+            break
+        wall = support_plane_from_points(points, cand, inlier_tol_m=0.005, rng=rng,
+                                         max_points=8000, min_inlier_fraction=0.0)
+        if wall is None:
+            break
+        dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
+        on = cand & (np.abs(dist) < np.maximum(thr, np.float32(0.005)))
+        cand &= ~on
+        if (abs(float(wall.normal @ side)) >= math.cos(math.radians(square_deg))
+                and on.sum() >= min_fraction * ok.sum()):
+            walls.append(wall)
+            on_any |= on
+    return tuple(walls), on_any
 
 
 def _camera_up(cam2base: np.ndarray | None) -> np.ndarray:
@@ -575,26 +654,31 @@ def _rolled_up(roll_deg: float) -> np.ndarray:
 
 
 def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
-                flat_deg: float = 20.0, plumb_deg: float = 10.0, steep_deg: float = 45.0,
-                across_deg: float = 60.0, max_rms_m: float = 0.004) -> str | None:
+                below_m: float = math.inf, flat_deg: float = 20.0, plumb_deg: float = 5.0,
+                steep_deg: float = 45.0, across_deg: float = 60.0, max_rms_m: float = 0.004
+                ) -> str | None:
     """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
     ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``);
     with ``plumb`` (``up`` is gravity's: from a pose, or square to the back wall's outline,
     :func:`_outline_roll`), ``"leaning"`` when it is off plumb by
-    ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall; the walls themselves
-    are built plumb) and one plane (at most ``max_rms_m`` off its least-squares plane: a book
-    joined to the wall it leans on lies between the two, 7-10 degrees off plumb); else
-    None. Either runs from the front of the bin to its back: its normal at least
-    ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera).
+    ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall, or standing 9 degrees
+    off plumb; the walls are built plumb, and those square to the back wall are support
+    already, :func:`_side_walls`: what is left of them lies 0.5-2.1 degrees off plumb on
+    the shelf views) and one plane (at most ``max_rms_m`` off its least-squares plane: a
+    book joined to the wall it leans on lies between the two, 7-10 degrees off plumb);
+    else None. Either runs from the front of the bin to its back: its normal at least
+    ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera), and
+    reaches down to the floor: its lowest 1 % along ``up`` lies below ``below_m`` (the
+    middle of the back wall's visible height; a piece high in the bin stands on nothing).
 
     The image's own up (an upright camera) serves only the first test: a camera rolled by
     10 degrees shows plumb side walls 10 degrees off plumb (on the shelf views, rolling
     the points by 5-15 degrees made walls "leaning" objects: 1-7 segments off every
     object), while a surface lying flat still faces up within ``flat_deg``."""
     q = p.astype(np.float64)
-    q = q[:: max(1, len(q) // 5000)]
-    if len(q) < 3:
+    if len(q) < 3 or np.percentile(q @ up, 1) > below_m:
         return None
+    q = q[:: max(1, len(q) // 5000)]
     w, v = np.linalg.eigh(np.cov((q - q.mean(axis=0)).T))
     n = v[:, 0]
     if n @ q.mean(axis=0) > 0:  # facing the camera
