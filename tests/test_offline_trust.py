@@ -11,7 +11,8 @@ import pytest
 from tools.analytic import Box, Cylinder, Plane, render
 
 from geosuction import Frame, Intrinsics, depth_to_points, score_frame
-from geosuction.scene import segment_objects, unseen_fractions
+from geosuction.scene import Plane as SupportPlane
+from geosuction.scene import segment_objects, trim_edge_veils, unseen_fractions
 
 from .conftest import REALDATA_REASON, read_real_frame, realdata_files
 
@@ -164,3 +165,57 @@ def test_real_transparent_frame_no_confident_grasp_inside_a_bottle():
     assert all(o.diagnostics["unseen_fraction"] > 0.5 for o in inside)
     assert outside and not any(o.grasp.fallback for o in outside)
     assert all(o.diagnostics["unseen_fraction"] < 0.5 for o in outside)
+
+
+def test_a_segments_rim_loses_its_veil_of_flying_pixels_and_nothing_else():
+    # A box top 5 cm above a table, seen from above, and at its right edge the strip of
+    # mixed depth a sensor returns there (6 px running from the box back to the table, 8 mm
+    # a pixel: no step cut separates it). The strip is cut from the segment; the box top,
+    # a surface seen obliquely (a tilted slab, every pixel 50 degrees from the line of
+    # sight) and a mask that is all veil are kept.
+    depth = np.full((K.height, K.width), 0.8, np.float32)
+    box = np.zeros(depth.shape, bool)
+    box[60:120, 80:140] = True
+    depth[box] = 0.75
+    veil = np.zeros_like(box)
+    veil[60:120, 140:146] = True
+    depth[veil] = np.broadcast_to(np.linspace(0.755, 0.795, 6, dtype=np.float32), (60, 6)).ravel()
+    depth += np.random.default_rng(0).normal(0.0, 0.0003, depth.shape).astype(np.float32)
+    points, valid = depth_to_points(depth, K)
+    table = SupportPlane(np.array([0.0, 0.0, -1.0]), 0.8, 1.0, 0.0, 100)
+    out = trim_edge_veils(np.stack([box | veil, box, veil]), points, valid, table)
+    assert (out[0] & veil).sum() <= 0.05 * veil.sum()
+    assert (out[0] & box).sum() >= 0.98 * box.sum() and not (out[0] & ~(box | veil)).any()
+    assert (out[1] & box).sum() >= 0.98 * box.sum()
+    assert (out[2] == veil).all()  # all veil: less than half would stay, left whole
+    # A slab tilted 50 degrees about the x axis, filling the view: nothing but its rim goes.
+    v = np.arange(K.height, dtype=np.float32)[:, None]
+    slope = np.tan(np.radians(50.0))
+    tilted = (0.6 / (1.0 - slope * (v - K.cy) / K.fy)).astype(np.float32)
+    tilted = np.broadcast_to(tilted, depth.shape).copy()
+    p2, ok2 = depth_to_points(tilted, K)
+    slab = np.zeros(depth.shape, bool)
+    slab[40:140, 40:200] = True
+    kept = trim_edge_veils(slab[None], p2, ok2, table)[0]
+    assert kept.sum() >= 0.97 * slab.sum()
+    assert trim_edge_veils(np.zeros((0, *depth.shape), bool), points, valid, None).shape[0] == 0
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
+def test_real_table_frames_without_masks_every_confident_grasp_on_an_object_passes():
+    # The m2t2 table frames without their masks: a toy plane's tail fin stands before the
+    # table, and the pixels between its edge and the table beyond (8-80 mm behind it) ran
+    # on from its segment; the cup's footprint at the fin's edge counted on them and the
+    # seal check failed it ("overhang", at 0.74 and 0.81). Trimmed, every confident grasp
+    # that lies on a ground-truth object passes.
+    from geosuction.evaluate.offline import evaluate_offline
+
+    frames = [(s, read_real_frame(s)) for s in ("m2t2_real_00", "m2t2_real_01")
+              if s in {p.stem for p in realdata_files()}]
+    if not frames:
+        pytest.skip("no m2t2_real_* frames among the real frames")
+    rows, _ = evaluate_offline(frames, method="sobel", rng=0)
+    confident = [o for r in rows for o in r.objects if o.grasp_inside and o.fallback is False]
+    assert len(confident) >= 15
+    assert [(o.frame, o.object, o.reason) for o in confident if not o.passed] == []

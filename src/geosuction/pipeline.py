@@ -28,7 +28,8 @@ from .frame import Frame, check_masks
 from .methods import METHODS
 from .params import ScoringParams
 from .result import FrameResult, ObjectResult
-from .scene import Plane, estimate_approach, frame_background, segment_objects, unseen_fractions
+from .scene import (Plane, estimate_approach, frame_background, segment_objects, trim_edge_veils,
+                    unseen_fractions)
 from .stages import object_context
 from .workspace import Workspace
 
@@ -331,7 +332,8 @@ def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Gener
         notes.append(note)
     masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
                                    cam2base=frame.cam2base, background=background)
-    unseen = unseen_fractions(masks, valid)
+    unseen = unseen_fractions(masks, valid)  # before the trim: over the whole extent
+    masks = trim_edge_veils(masks, points, valid, plane)
     timings["segment"] = _ms(t)
     notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
     return masks, None, plane, "offline", unseen

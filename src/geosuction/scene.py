@@ -32,6 +32,7 @@ __all__ = [
     "frame_background",
     "segment_objects",
     "support_plane_from_points",
+    "trim_edge_veils",
     "unseen_fractions",
 ]
 
@@ -296,6 +297,67 @@ def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump
     areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
     keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
     return _masks(labels, keep)
+
+
+def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,
+                    plane: Plane | None, *, veil_deg: float = 60.0, rel_deg: float = 15.0,
+                    median_px: int = 5, min_keep: float = 0.5,
+                    fill_px: int = FILL_PX) -> np.ndarray:
+    """Offline segments without the veil of flying pixels at their rim.
+
+    Where an object's edge stands before something farther, the sensor returns pixels of
+    mixed depth between the two: a strip running from the edge away from the camera, seen
+    almost edge-on (on ``m2t2_real_01``, 8-80 mm behind a toy plane's tail fin, at 81
+    degrees to the line of sight at the median, the fin itself at 53). No step cuts it
+    (4-5 mm a pixel), so the segment runs on over it and a cup's footprint at the edge
+    counts on a surface that is not there. Each pixel's angle to the line of sight comes
+    from the depth gradient (as :func:`_view_slope`; 90 where it has no depth), median
+    filtered over ``median_px`` (a depth quantised in rows shows one-pixel stripes seen
+    steeper than the surface); a mask's pixels seen more than ``rel_deg`` more edge-on
+    than the mask's own median, and beyond the veil angle (``veil_deg``, or 10 more than
+    the support ``plane`` itself is seen there), that connect to the mask's rim are cut
+    from it. A mask that would keep less than ``min_keep`` of itself is left whole.
+
+    Parameters
+    ----------
+    masks : (N, H, W) bool
+    points, valid : (H, W, 3) float32 metres, (H, W) bool (gaps up to ``2 fill_px - 1``
+        pixels are closed first, as :func:`segment_objects` closes them)
+    plane : Plane or None
+
+    Returns
+    -------
+    (N, H, W) bool, each mask within its input
+    """
+    masks = np.asarray(masks, dtype=bool)
+    if masks.shape[0] == 0:
+        return masks
+    pts, ok = _close_gaps(points, np.asarray(valid, dtype=bool), fill_px)
+    z = np.where(ok, pts[..., 2], np.nan).astype(np.float32)
+    gy, gx = np.gradient(z)
+    t = np.hypot(gx, gy) * np.float32(_focal_px(pts, ok)) / np.maximum(z, np.float32(1e-3))
+    with np.errstate(invalid="ignore"):
+        deg = np.degrees(np.arctan(t))
+    deg = np.where(np.isfinite(deg), deg, 90.0).astype(np.float32)
+    if median_px > 1:
+        deg = cv2.medianBlur(deg, median_px)
+    out = masks.copy()
+    rim_kernel = np.ones((3, 3), np.uint8)
+    for i, m in enumerate(masks):
+        veil = veil_deg
+        if plane is not None:
+            c = pts[m & ok].mean(axis=0) if (m & ok).any() else np.array([0.0, 0.0, 1.0])
+            veil = math.degrees(math.atan(_veil_slope(c, plane, veil_deg)))
+        steep = m & (deg > max(veil, float(np.median(deg[m])) + rel_deg))
+        if not steep.any():
+            continue
+        _, lab = cv2.connectedComponents(steep.astype(np.uint8), connectivity=8)
+        rim = m & cv2.dilate((~m).astype(np.uint8), rim_kernel).astype(bool)
+        touching = np.unique(lab[rim & steep])
+        kept = m & ~np.isin(lab, touching[touching > 0])
+        if kept.sum() >= min_keep * m.sum():
+            out[i] = kept
+    return out
 
 
 def _background_points(background: np.ndarray, points: np.ndarray

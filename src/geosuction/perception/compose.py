@@ -154,7 +154,7 @@ def _detect_plane(
 ) -> BoxDetections:
     from ..cloud import depth_to_points
     from ..params import ScoringParams
-    from ..scene import frame_background, segment_objects, unseen_fractions
+    from ..scene import frame_background, segment_objects, trim_edge_veils, unseen_fractions
 
     t = time.perf_counter()
     points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
@@ -175,6 +175,7 @@ def _detect_plane(
             f"> {limit:g}: transparent?)"
         )
         masks = masks[~hidden]
+    masks = trim_edge_veils(masks, points, valid, plane)  # as the scorer's offline path
     if prompt is not None or template is not None:
         notes.append(
             "plane detector: the prompt is ignored "
