@@ -161,6 +161,14 @@ def test_detect_background_option_gives_the_plane_detector_every_carton(tmp_path
     assert wrong.exit_code == 2
     assert wrong.stderr.strip().endswith("--background applies to --detector plane only")
     assert not (tmp_path / "x.npz").exists()
+    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
+                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
+    write_frame(tmp_path / "small.npz", small)
+    size = runner.invoke(cli, ["detect", str(tmp_path / "tote.npz"), "--out",
+                               str(tmp_path / "x.npz"), "--background", str(tmp_path / "small.npz")])
+    assert size.exit_code == 2
+    assert "depth_background_m is 12x10 but the depth is 240x180" in size.stderr
+    assert not (tmp_path / "x.npz").exists()  # nothing half-written
 
 
 def test_evaluate_no_masks_background_option_judges_frames_against_the_empty_scene(tmp_path):

@@ -199,6 +199,8 @@ def test_a_segments_rim_loses_its_veil_of_flying_pixels_and_nothing_else():
     kept = trim_edge_veils(slab[None], p2, ok2, table)[0]
     assert kept.sum() >= 0.97 * slab.sum()
     assert trim_edge_veils(np.zeros((0, *depth.shape), bool), points, valid, None).shape[0] == 0
+    empty = np.zeros((1, *depth.shape), bool)
+    assert not trim_edge_veils(empty, points, valid, None).any()
 
 
 @pytest.mark.realdata

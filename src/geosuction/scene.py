@@ -344,10 +344,12 @@ def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,
     out = masks.copy()
     rim_kernel = np.ones((3, 3), np.uint8)
     for i, m in enumerate(masks):
+        if not (m & ok).any():
+            continue  # nothing measured in it: nothing to judge
         veil = veil_deg
         if plane is not None:
-            c = pts[m & ok].mean(axis=0) if (m & ok).any() else np.array([0.0, 0.0, 1.0])
-            veil = math.degrees(math.atan(_veil_slope(c, plane, veil_deg)))
+            veil = math.degrees(math.atan(_veil_slope(pts[m & ok].mean(axis=0), plane,
+                                                      veil_deg)))
         steep = m & (deg > max(veil, float(np.median(deg[m])) + rel_deg))
         if not steep.any():
             continue
