@@ -343,14 +343,19 @@ def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,
         deg = cv2.medianBlur(deg, median_px)
     out = masks.copy()
     rim_kernel = np.ones((3, 3), np.uint8)
-    for i, m in enumerate(masks):
-        if not (m & ok).any():
+    for i, whole in enumerate(masks):
+        rows, cols = np.flatnonzero(whole.any(axis=1)), np.flatnonzero(whole.any(axis=0))
+        if rows.size == 0:
+            continue
+        sl = (slice(max(rows[0] - 1, 0), rows[-1] + 2), slice(max(cols[0] - 1, 0), cols[-1] + 2))
+        m, d = whole[sl], deg[sl]
+        if not (m & ok[sl]).any():
             continue  # nothing measured in it: nothing to judge
         veil = veil_deg
         if plane is not None:
-            veil = math.degrees(math.atan(_veil_slope(pts[m & ok].mean(axis=0), plane,
+            veil = math.degrees(math.atan(_veil_slope(pts[sl][m & ok[sl]].mean(axis=0), plane,
                                                       veil_deg)))
-        steep = m & (deg > max(veil, float(np.median(deg[m])) + rel_deg))
+        steep = m & (d > max(veil, float(np.median(d[m])) + rel_deg))
         if not steep.any():
             continue
         _, lab = cv2.connectedComponents(steep.astype(np.uint8), connectivity=8)
@@ -358,7 +363,7 @@ def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,
         touching = np.unique(lab[rim & steep])
         kept = m & ~np.isin(lab, touching[touching > 0])
         if kept.sum() >= min_keep * m.sum():
-            out[i] = kept
+            out[i][sl] = kept
     return out
 
 
