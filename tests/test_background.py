@@ -111,11 +111,20 @@ def test_background_depth_round_trips_and_is_checked(tmp_path):
     assert isinstance(back, Frame)
 
 
-def test_score_background_option_segments_every_frame_against_the_empty_scene(tmp_path):
+def _tote_files(tmp_path, masks: bool = False):
+    """Write ``tote.npz`` (the full tote; with its masks or without) and ``empty.npz`` (the
+    empty tote's depth as a frame) and ``small.npz`` (a frame of another size)."""
     frame, empty, _ = _frames()
-    bare = dataclasses.replace(frame, masks=None, labels=None)
-    write_frame(tmp_path / "tote.npz", bare)
-    write_frame(tmp_path / "empty.npz", dataclasses.replace(bare, depth_m=empty))
+    tote = frame if masks else dataclasses.replace(frame, masks=None, labels=None)
+    write_frame(tmp_path / "tote.npz", tote)
+    write_frame(tmp_path / "empty.npz", dataclasses.replace(frame, depth_m=empty, masks=None,
+                                                             labels=None))
+    write_frame(tmp_path / "small.npz", Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
+                                              intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10)))
+
+
+def test_score_background_option_segments_every_frame_against_the_empty_scene(tmp_path):
+    _tote_files(tmp_path)
     runner = CliRunner()
     alone = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "--json", "-j", "1"])
     used = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "--json", "-j", "1",
@@ -125,9 +134,6 @@ def test_score_background_option_segments_every_frame_against_the_empty_scene(tm
     doc = json.loads(used.stdout.splitlines()[-1])
     assert (n_alone, doc["n_objects"]) == (1, 2)
     assert any("against the background depth" in n for n in doc["notes"])
-    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
-                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
-    write_frame(tmp_path / "small.npz", small)
     bad = runner.invoke(cli, ["score", str(tmp_path / "tote.npz"), "-j", "1",
                               "--background", str(tmp_path / "small.npz")])
     assert bad.exit_code == 2
@@ -140,10 +146,7 @@ def test_score_background_option_segments_every_frame_against_the_empty_scene(tm
 
 
 def test_detect_background_option_gives_the_plane_detector_every_carton(tmp_path):
-    frame, empty, _ = _frames()
-    bare = dataclasses.replace(frame, masks=None, labels=None)
-    write_frame(tmp_path / "tote.npz", bare)
-    write_frame(tmp_path / "empty.npz", dataclasses.replace(bare, depth_m=empty))
+    _tote_files(tmp_path)
     runner = CliRunner()
     counts = []
     for extra in ([], ["--background", str(tmp_path / "empty.npz")]):
@@ -161,9 +164,6 @@ def test_detect_background_option_gives_the_plane_detector_every_carton(tmp_path
     assert wrong.exit_code == 2
     assert wrong.stderr.strip().endswith("--background applies to --detector plane only")
     assert not (tmp_path / "x.npz").exists()
-    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
-                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
-    write_frame(tmp_path / "small.npz", small)
     size = runner.invoke(cli, ["detect", str(tmp_path / "tote.npz"), "--out",
                                str(tmp_path / "x.npz"), "--background", str(tmp_path / "small.npz")])
     assert size.exit_code == 2
@@ -172,10 +172,7 @@ def test_detect_background_option_gives_the_plane_detector_every_carton(tmp_path
 
 
 def test_evaluate_no_masks_background_option_judges_frames_against_the_empty_scene(tmp_path):
-    frame, empty, _ = _frames()
-    write_frame(tmp_path / "tote.npz", frame)  # with its ground-truth masks
-    write_frame(tmp_path / "empty.npz", dataclasses.replace(frame, depth_m=empty,
-                                                             masks=None, labels=None))
+    _tote_files(tmp_path, masks=True)  # the tote with its ground-truth masks
     runner = CliRunner()
     args = ["evaluate", "--no-masks", "--method", "sobel", "--preset", "default", "--json",
             str(tmp_path / "tote.npz")]
@@ -187,9 +184,6 @@ def test_evaluate_no_masks_background_option_judges_frames_against_the_empty_sce
         tables.append(doc["no_masks"][0]["table"][-1])
     assert tables[0]["inside"] < 2 and tables[1]["inside"] == 2
     assert tables[1]["background"] == 0
-    small = Frame(rgb=None, depth_m=np.ones((10, 12), np.float32),
-                  intrinsics=Intrinsics(10.0, 10.0, 5.5, 4.5, 12, 10))
-    write_frame(tmp_path / "small.npz", small)
     bad = runner.invoke(cli, args + ["--background", str(tmp_path / "small.npz")])
     assert bad.exit_code == 2
     assert (f"skipped {tmp_path / 'tote.npz'}: --background: depth_background_m is 12x10 "
