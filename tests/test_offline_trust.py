@@ -201,6 +201,8 @@ def test_a_segments_rim_loses_its_veil_of_flying_pixels_and_nothing_else():
     assert trim_edge_veils(np.zeros((0, *depth.shape), bool), points, valid, None).shape[0] == 0
     empty = np.zeros((1, *depth.shape), bool)
     assert not trim_edge_veils(empty, points, valid, None).any()
+    row = np.ones((1, 1, 5), bool)  # one row of pixels: no gradient, kept as it is
+    assert trim_edge_veils(row, points[:1, :5], valid[:1, :5], None).all()
 
 
 @pytest.mark.realdata

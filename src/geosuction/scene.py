@@ -330,8 +330,8 @@ def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,
     (N, H, W) bool, each mask within its input
     """
     masks = np.asarray(masks, dtype=bool)
-    if masks.shape[0] == 0:
-        return masks
+    if masks.shape[0] == 0 or min(masks.shape[1:]) < 2:
+        return masks  # no mask, or a view too thin for a depth gradient
     pts, ok = _close_gaps(points, np.asarray(valid, dtype=bool), fill_px)
     z = np.where(ok, pts[..., 2], np.nan).astype(np.float32)
     gy, gx = np.gradient(z)
