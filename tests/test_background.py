@@ -10,7 +10,8 @@ from tools.analytic import Box, Plane, make_frame, render
 
 from geosuction import Frame, Intrinsics, depth_to_points, read_frame, score_frame, write_frame
 from geosuction.cli import cli
-from geosuction.scene import MAX_BACKGROUND_BEHIND, background_behind, segment_objects
+from geosuction.scene import (MAX_BACKGROUND_BEHIND, background_behind, segment_frame,
+                              segment_objects)
 
 K = Intrinsics(300.0, 300.0, 119.5, 89.5, 240, 180)
 
@@ -192,3 +193,19 @@ def test_evaluate_no_masks_background_option_judges_frames_against_the_empty_sce
                                  "--background", str(tmp_path / "empty.npz")])
     assert masked.exit_code == 2
     assert masked.stderr.strip().endswith("and --background need --no-masks")
+
+
+def test_segment_frame_uses_the_frames_background_and_says_so():
+    # The one entry the scorer and the plane detector share: the frame's own background
+    # is used (or ignored with the reason), the unseen shares come one per mask.
+    frame, empty, _ = _frames()
+    bare = dataclasses.replace(frame, masks=None, labels=None)
+    masks, plane, unseen, notes = segment_frame(
+        dataclasses.replace(bare, depth_background_m=empty), rng=0)
+    assert masks.shape[0] == 2 and unseen.shape == (2,) and plane is not None
+    assert notes == ["offline segmentation against the background depth (the empty scene)"]
+    alone, _, unseen_alone, none = segment_frame(bare, rng=0)
+    assert none == [] and alone.shape[0] == unseen_alone.shape[0] == 1
+    moved = np.where(empty > 0, empty - 0.04, 0).astype(np.float32)
+    _, _, _, ignored = segment_frame(dataclasses.replace(bare, depth_background_m=moved), rng=0)
+    assert len(ignored) == 1 and ignored[0].startswith("background depth ignored: ")

@@ -23,13 +23,11 @@ import numpy as np
 
 from . import grid, kernels, stages
 from .approach import check_approach, check_support_approach
-from .cloud import depth_to_points
 from .frame import Frame, check_masks
 from .methods import METHODS
 from .params import ScoringParams
 from .result import FrameResult, ObjectResult
-from .scene import (Plane, estimate_approach, frame_background, segment_objects, trim_edge_veils,
-                    unseen_fractions)
+from .scene import Plane, estimate_approach, segment_frame
 from .stages import object_context
 from .workspace import Workspace
 
@@ -326,14 +324,8 @@ def _frame_masks(frame: Frame, workspace: Workspace | None, rng: np.random.Gener
     if frame.masks is not None:
         return frame.masks, frame.labels, None, "frame", None
     t = time.perf_counter()
-    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    background, note = frame_background(frame, points, valid)
-    if note:
-        notes.append(note)
-    masks, plane = segment_objects(points, valid, rng=rng, workspace=workspace,
-                                   cam2base=frame.cam2base, background=background)
-    unseen = unseen_fractions(masks, valid)  # before the trim: over the whole extent
-    masks = trim_edge_veils(masks, points, valid, plane)
+    masks, plane, unseen, segment_notes = segment_frame(frame, rng=rng, workspace=workspace)
+    notes.extend(segment_notes)
     timings["segment"] = _ms(t)
     notes.append(f"no masks in the frame: offline segmentation found {masks.shape[0]} objects")
     return masks, None, plane, "offline", unseen

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -30,6 +31,7 @@ __all__ = [
     "fit_support_plane",
     "fraction_support",
     "frame_background",
+    "segment_frame",
     "segment_objects",
     "support_plane_from_points",
     "trim_edge_veils",
@@ -297,6 +299,30 @@ def _unsupported_objects(points: np.ndarray, ok: np.ndarray, jump_m: float, jump
     areas = np.array([(labels == k).sum() for k in keep], dtype=np.int64)
     keep = [k for k, a in zip(keep, areas) if a <= max_background_fraction * total]
     return _masks(labels, keep)
+
+
+def segment_frame(frame: Frame, *, rng: int | np.random.Generator | None = None,
+                  **options: Any) -> tuple[np.ndarray, Plane | None, np.ndarray, list[str]]:
+    """A frame's offline segments as the scorer and the plane detector take them.
+
+    The frame is segmented (:func:`segment_objects`, with its ``cam2base`` and, when
+    usable, its background depth, :func:`frame_background`; ``options`` go to
+    :func:`segment_objects`), each segment's unseen share is measured on the whole
+    segment (:func:`unseen_fractions`), and then the segments' rims are trimmed
+    (:func:`trim_edge_veils`).
+
+    Returns
+    -------
+    masks, plane, unseen, notes : (N, H, W) bool; the support plane (or None); (N,) float64;
+        what became of the background depth (empty without one)
+    """
+    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+    background, note = frame_background(frame, points, valid)
+    masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base,
+                                   background=background, **options)
+    unseen = unseen_fractions(masks, valid)  # before the trim: over the whole extent
+    masks = trim_edge_veils(masks, points, valid, plane)
+    return masks, plane, unseen, [] if note is None else [note]
 
 
 def trim_edge_veils(masks: np.ndarray, points: np.ndarray, valid: np.ndarray,

@@ -152,21 +152,16 @@ def _detect_plane(
     frame: Frame, prompt: str | None, template: str | None, client: Any, options: dict,
     rng: np.random.Generator,
 ) -> BoxDetections:
-    from ..cloud import depth_to_points
     from ..params import ScoringParams
-    from ..scene import frame_background, segment_objects, trim_edge_veils, unseen_fractions
+    from ..scene import segment_frame
 
     t = time.perf_counter()
-    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    background, note = frame_background(frame, points, valid)
-    masks, plane = segment_objects(points, valid, rng=rng, cam2base=frame.cam2base,
-                                   background=background, **options)
-    notes = [] if note is None else [f"plane detector: {note}"]
+    masks, plane, unseen, segment_notes = segment_frame(frame, rng=rng, **options)
+    notes = [f"plane detector: {note}" for note in segment_notes]
     # A segment most of whose extent gives no depth (a clear bottle's cap) is no object it
     # can vouch for: the masks it hands on are scored as given, without the scorer's
     # visibility rule for offline segments (docs/methods.md, "The visibility model").
     limit = ScoringParams().max_see_through_fraction
-    unseen = unseen_fractions(masks, valid)
     hidden = unseen > limit
     if hidden.any():
         notes.append(
@@ -175,7 +170,6 @@ def _detect_plane(
             f"> {limit:g}: transparent?)"
         )
         masks = masks[~hidden]
-    masks = trim_edge_veils(masks, points, valid, plane)  # as the scorer's offline path
     if prompt is not None or template is not None:
         notes.append(
             "plane detector: the prompt is ignored "
