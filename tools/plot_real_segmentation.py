@@ -1,8 +1,8 @@
 """Draw the offline segmentation of real frames against their ground-truth masks.
 
-Each frame is segmented without its masks (:func:`geosuction.scene.segment_objects`,
-the frame's ``cam2base`` when it has one, seed 0; the rims trimmed as the scorer trims
-them, :func:`geosuction.scene.trim_edge_veils`) and drawn as one tile: the RGB,
+Each frame is segmented without its masks as the scorer segments it
+(:func:`geosuction.scene.segment_frame`: the frame's ``cam2base`` and background depth
+when it has them, the rims trimmed; seed 0) and drawn as one tile: the RGB,
 darkened where the sensor gave no depth; each segment filled in its own colour
 (outlined in red when most of it lies off every ground-truth mask); the ground-truth
 masks outlined in yellow. A frame without masks shows its segments only. The tiles
@@ -26,7 +26,7 @@ import numpy as np
 
 from geosuction import depth_to_points, read_frame
 from geosuction.io import write_png
-from geosuction.scene import segment_objects, trim_edge_veils
+from geosuction.scene import segment_frame
 
 TILE_W = 480
 YELLOW = (255, 230, 0)
@@ -36,9 +36,8 @@ RED = (255, 40, 40)
 def tile(path: Path) -> tuple[np.ndarray, str]:
     """One frame's tile (uint8 RGB, ``TILE_W`` wide) and its progress line."""
     frame = read_frame(path)
-    points, valid = depth_to_points(frame.depth_m, frame.intrinsics)
-    masks, plane = segment_objects(points, valid, rng=0, cam2base=frame.cam2base)
-    masks = trim_edge_veils(masks, points, valid, plane)  # as the scorer gets them
+    _, valid = depth_to_points(frame.depth_m, frame.intrinsics)
+    masks, _, _, _ = segment_frame(frame, rng=0)  # as the scorer gets them
     img = frame.rgb.copy()
     img[~valid] = (img[~valid] * 0.35).astype(np.uint8)
     colours = np.random.default_rng(3).integers(70, 256, (max(len(masks), 1), 3))
