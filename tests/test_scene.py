@@ -321,6 +321,82 @@ def test_a_leaning_pose_needs_its_foot_below_the_given_height():
     assert _floor_pose(board, up, wall, plumb=False) is None  # plumb unknown
 
 
+def test_up_from_a_pitched_cameras_roll_is_made_square_to_the_back_wall():
+    # The outline's roll gives up in the image plane, gravity's only for a level camera. A
+    # camera pitched down by 20 degrees sees the plumb back wall tilted by as much: up lies
+    # in the wall's plane, and the rolled image up made square to the wall's normal is it.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _plumb_up, _rolled_up
+
+    for pitch, roll in ((20.0, 0.0), (10.0, 8.0), (0.0, -5.0)):
+        # world: y down, the wall's normal -z; the camera pitched down, then rolled
+        R = rotation_matrix((0, 0, 1), np.radians(roll)) @ rotation_matrix(
+            (1, 0, 0), np.radians(pitch))
+        true_up = R @ np.array([0.0, -1.0, 0.0])
+        wall = ScenePlane(R @ np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, 100)
+        up = _plumb_up(_rolled_up(roll), wall)
+        assert np.degrees(np.arccos(min(1.0, float(up @ true_up)))) < 0.5, (pitch, roll)
+        assert abs(float(up @ wall.normal)) < 1e-9
+        if pitch:  # the image's up alone is off by the pitch
+            off = np.degrees(np.arccos(min(1.0, float(_rolled_up(roll) @ true_up))))
+            assert off > pitch - 0.5
+
+
+def test_a_standing_pose_faces_the_camera_upright_and_tall():
+    # A box's face before the back wall, facing the camera as the wall does and plumb, stands
+    # on the unseen floor; the shelf's front rail faces the camera too but is a strip a few
+    # cm tall; a face 20 degrees off plumb, or with plumb unknown, is not standing.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _floor_pose
+
+    up = np.array([0.0, -1.0, 0.0])
+    wall = ScenePlane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, 100)
+
+    def face(height, tilt_deg=0.0):
+        x, y = np.meshgrid(np.linspace(-0.06, 0.06, 30), np.linspace(0.1 - height, 0.1, 30))
+        t = np.radians(tilt_deg)  # about the x axis: the face leans back
+        z = 0.6 + (y - 0.1) * np.tan(t)
+        return np.stack([x.ravel(), y.ravel(), z.ravel()], -1)
+
+    assert _floor_pose(face(0.14), up, wall, plumb=True) == "standing"
+    assert _floor_pose(face(0.04), up, wall, plumb=True) is None  # a rail
+    assert _floor_pose(face(0.14, 20.0), up, wall, plumb=True) is None
+    assert _floor_pose(face(0.14), up, wall, plumb=False) is None
+    assert _floor_pose(face(0.14), up, wall, plumb=True, below_m=-0.12) is None  # held up
+
+
+def test_a_frame_around_the_back_wall_surrounds_it_a_face_before_it_does_not():
+    from geosuction.scene import _surrounds
+
+    wall = np.zeros((60, 80), bool)
+    wall[10:50, 15:65] = True
+    frame = np.zeros_like(wall)
+    frame[5:55, 8:14] = frame[5:55, 66:72] = frame[5:10, 8:72] = True  # a U around it
+    face = np.zeros_like(wall)
+    face[25:50, 30:50] = True  # hides the wall behind it
+    assert _surrounds(frame, wall)
+    assert not _surrounds(face, wall & ~face)
+
+
+def test_a_back_wall_reaches_down_to_the_lowest_point_seen():
+    # A box standing before the wall hides the wall's foot: the visible wall ends above the
+    # box's centroid. Reaching down to the lowest point seen, the bin's extent covers it.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _over_support, _support_hull
+
+    wall = ScenePlane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, 100)
+    x, y = np.meshgrid(np.linspace(-0.15, 0.15, 40), np.linspace(-0.2, -0.05, 20))
+    points = np.stack([x, y, np.full_like(x, 0.75)], -1).astype(np.float32)
+    floor = np.ones(x.shape, bool)
+    centroid = np.array([0.0, 0.05, 0.6])  # y down: below the visible wall
+    up = np.array([0.0, -1.0, 0.0])
+    assert not _over_support(centroid, wall, _support_hull(points, floor, wall))
+    hull = _support_hull(points, floor, wall, down_to=(up, -0.12))  # lowest seen: y = 0.12
+    assert _over_support(centroid, wall, hull)
+    beside = np.array([0.3, 0.05, 0.6])  # beside the bin: still outside
+    assert not _over_support(beside, wall, hull)
+
+
 def test_a_back_walls_outline_gives_the_cameras_roll():
     # The wall's region, seen through the shelf's frame, has straight edges square to
     # gravity; the image rotated about the principal point rotates them. A region without

@@ -576,9 +576,12 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
     grown back into the cut pixels, largest first. ``where``: the floor region, and before
     a back wall its side walls and up (:func:`_bin`)."""
     floor, wall, up, plumb = where.floor, where.back_wall, where.up, where.plumb
-    # Before a back wall, the bin reaches out to its side walls.
+    # Before a back wall, the bin reaches out to its side walls, and down to its floor:
+    # at least as low as the lowest point seen (a standing box hides the wall's foot).
     hull = None if floor is None else _support_hull(
-        points, floor if where.side_walls is None else floor | where.side_walls, plane)
+        points, floor if where.side_walls is None else floor | where.side_walls, plane,
+        down_to=(up, float(np.percentile(points[look] @ up.astype(np.float32), 1)))
+        if wall and plumb else None)
     near_floor = (np.zeros(look.shape, bool) if floor is None else
                   cv2.dilate(floor.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool))
     holes, hole_area = _floor_holes(points[..., 2] > 0, look, near_floor)
@@ -597,6 +600,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         clear = wall and np.percentile(hk, 2) > stand_m
         pose = (_floor_pose(points[sl][m], up, plane, plumb=plumb, below_m=middle)
                 if clear else None)
+        if pose == "standing" and _surrounds(m, floor[sl]):
+            pose = None  # the shelf's frame, around the opening the wall is seen through
         if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
                 and pose != "leaning"):
             continue  # seen edge-on: a veil of flying pixels, not a surface
@@ -657,7 +662,7 @@ def _bin(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
     if wall and floor is not None and not plumb:
         roll = _outline_roll(floor)  # a back wall's outline is square to gravity
         if roll is not None:
-            up, plumb = _rolled_up(roll), True
+            up, plumb = _plumb_up(_rolled_up(roll), plane), True
     if not (wall and plumb):
         return above, _Bin(floor, wall, up, plumb)
     sides, on = _side_walls(points, ok, plane, thr, above, up, wall_min_fraction, rng)
@@ -748,22 +753,38 @@ def _rolled_up(roll_deg: float) -> np.ndarray:
     return np.array([math.sin(r), -math.cos(r), 0.0])
 
 
+def _plumb_up(up: np.ndarray, wall: Plane) -> np.ndarray:
+    """(3,) ``up`` made square to a plumb ``wall``'s normal (unit): the image's up rolled by
+    the outline's roll is gravity's only for a level camera; a camera pitched down by 10 or
+    20 degrees (the shelf views' other poses) sees the back wall tilted by as much, and
+    gravity lies in the wall's plane. On those views this takes the error in up from 10-20
+    degrees to 1.4-2.4 (5.5 on one), measured against their camera poses."""
+    u = up - float(up @ wall.normal) * wall.normal
+    n = float(np.linalg.norm(u))
+    return up if n < 1e-6 else u / n
+
+
 def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
                 below_m: float = math.inf, flat_deg: float = 20.0, plumb_deg: float = 5.0,
-                steep_deg: float = 45.0, across_deg: float = 60.0, max_rms_m: float = 0.004
+                steep_deg: float = 45.0, across_deg: float = 60.0, max_rms_m: float = 0.004,
+                facing_deg: float = 30.0, upright_deg: float = 15.0, min_tall_m: float = 0.07
                 ) -> str | None:
     """How a piece's surface (its (n, 3) points) sits on the floor unseen before the back
     ``wall``: ``"lying"`` when it faces up (its normal within ``flat_deg`` of ``up``);
     with ``plumb`` (``up`` is gravity's: from a pose, or square to the back wall's outline,
-    :func:`_outline_roll`), ``"leaning"`` when it is off plumb by
+    :func:`_outline_roll`), ``"standing"`` when it faces the camera as the wall does (its
+    normal within ``facing_deg`` of the wall's) and is upright (within ``upright_deg`` of
+    plumb; a box before the wall: its face and the floor's mirror image of it below need
+    not be one flat slab) and at least ``min_tall_m`` tall (the shelf's front rail, a strip
+    a few centimetres tall, faces the camera too), ``"leaning"`` when it is off plumb by
     ``plumb_deg`` to ``steep_deg`` (a book against a bin's side wall, or standing 9 degrees
     off plumb; the walls are built plumb, and those square to the back wall are support
     already, :func:`_side_walls`: what is left of them lies 0.5-2.1 degrees off plumb on
     the shelf views) and one plane (at most ``max_rms_m`` off its least-squares plane: a
     book joined to the wall it leans on lies between the two, 7-10 degrees off plumb);
-    else None. Either runs from the front of the bin to its back: its normal at least
-    ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera), and
-    reaches down to the floor: its lowest 1 % along ``up`` lies below ``below_m`` (the
+    else None. Lying and leaning run from the front of the bin to its back: the normal at
+    least ``across_deg`` from the wall's (a shelf's top plate and its lip face the camera).
+    Every pose reaches down to the floor: its lowest 1 % along ``up`` lies below ``below_m`` (the
     middle of the back wall's visible height; a piece high in the bin stands on nothing).
 
     The image's own up (an upright camera) serves only the first test: a camera rolled by
@@ -778,14 +799,33 @@ def _floor_pose(p: np.ndarray, up: np.ndarray, wall: Plane, *, plumb: bool,
     n = v[:, 0]
     if n @ q.mean(axis=0) > 0:  # facing the camera
         n = -n
-    if abs(float(n @ wall.normal)) > math.cos(math.radians(across_deg)):
-        return None
     along = float(n @ up)
+    if abs(float(n @ wall.normal)) > math.cos(math.radians(across_deg)):
+        facing = abs(float(n @ wall.normal)) >= math.cos(math.radians(facing_deg))
+        upright = abs(along) <= math.sin(math.radians(upright_deg))
+        h = q @ up
+        tall = float(np.percentile(h, 98) - np.percentile(h, 2)) >= min_tall_m
+        return "standing" if plumb and facing and upright and tall else None
     if along >= math.cos(math.radians(flat_deg)):
         return "lying"
     off_plumb = math.degrees(math.asin(min(abs(along), 1.0)))
     flat = math.sqrt(max(float(w[0]), 0.0)) <= max_rms_m  # one slab, not joined to its wall
     return "leaning" if plumb and flat and plumb_deg <= off_plumb <= steep_deg else None
+
+
+def _surrounds(m: np.ndarray, wall: np.ndarray, max_share: float = 0.1) -> bool:
+    """True when the back ``wall``'s pixels fill more than ``max_share`` of the image convex
+    hull of piece ``m`` (both (h, w) bool over the piece's box): a frame around the opening
+    the wall is seen through, not a face standing before it (a face is convex and hides the
+    wall behind it)."""
+    ys, xs = np.nonzero(m)
+    if ys.size < 3:
+        return False
+    hull = cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32))
+    inside = np.zeros(m.shape, np.uint8)
+    cv2.fillConvexPoly(inside, hull, 1)
+    area = max(int(inside.sum()), 1)
+    return bool(np.count_nonzero(inside.astype(bool) & wall & ~m) > max_share * area)
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
@@ -1259,10 +1299,19 @@ def _support_region(support: np.ndarray) -> np.ndarray | None:
     return floor
 
 
-def _support_hull(points: np.ndarray, floor: np.ndarray, plane: Plane) -> np.ndarray:
-    """Convex hull (K, 1, 2) float32 of the floor's pixels in plane coordinates, metres."""
+def _support_hull(points: np.ndarray, floor: np.ndarray, plane: Plane,
+                  down_to: tuple[np.ndarray, float] | None = None) -> np.ndarray:
+    """Convex hull (K, 1, 2) float32 of the floor's pixels in plane coordinates, metres.
+
+    ``down_to = (up, low_m)``: each pixel also counts as reaching down (along ``-up``) to
+    the height ``low_m`` (a back wall reaches down to its floor, unseen behind what stands
+    before it)."""
     step = max(1, int(np.sqrt(floor.sum() / 20000)))
     p = points[::step, ::step][floor[::step, ::step]].astype(np.float64)
+    if down_to is not None:
+        up, low = np.asarray(down_to[0], dtype=np.float64), down_to[1]
+        drop = np.maximum(p @ up - low, 0.0)
+        p = np.concatenate([p, p - drop[:, None] * up])
     uv = (p @ _plane_axes(plane).T).astype(np.float32)
     hull: np.ndarray = cv2.convexHull(uv)
     return hull
