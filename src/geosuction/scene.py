@@ -600,7 +600,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         clear = wall and np.percentile(hk, 2) > stand_m
         pose = (_floor_pose(points[sl][m], up, plane, plumb=plumb, below_m=middle)
                 if clear else None)
-        if pose == "standing" and _surrounds(m, floor[sl]):
+        if pose == "standing" and floor is not None and _surrounds(m, floor[sl]):
             pose = None  # the shelf's frame, around the opening the wall is seen through
         if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
                 and pose != "leaning"):
