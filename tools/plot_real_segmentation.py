@@ -6,7 +6,7 @@ when it has them, the rims trimmed; seed 0) and drawn as one tile: the RGB,
 darkened where the sensor gave no depth; each segment filled in its own colour
 (outlined in red when most of it lies off every ground-truth mask); the ground-truth
 masks outlined in yellow. A frame without masks shows its segments only. The tiles
-go into one PNG, ``--columns`` to a row.
+go into one PNG, ``--columns`` to a row, each ``--tile-width`` pixels wide.
 
     python -m tools.plot_real_segmentation ../shared/realdata/apc2016_shelf_*.npz \\
         --out docs/img/segmentation_real_shelf.png          # from the checkout root
@@ -33,8 +33,8 @@ YELLOW = (255, 230, 0)
 RED = (255, 40, 40)
 
 
-def tile(path: Path) -> tuple[np.ndarray, str]:
-    """One frame's tile (uint8 RGB, ``TILE_W`` wide) and its progress line."""
+def tile(path: Path, width: int = TILE_W) -> tuple[np.ndarray, str]:
+    """One frame's tile (uint8 RGB, ``width`` wide) and its progress line."""
     frame = read_frame(path)
     _, valid = depth_to_points(frame.depth_m, frame.intrinsics)
     masks, _, _, _ = segment_frame(frame, rng=0)  # as the scorer gets them
@@ -47,8 +47,8 @@ def tile(path: Path) -> tuple[np.ndarray, str]:
     for i, m in enumerate(masks):
         img[m] = (0.45 * img[m] + 0.55 * colours[i]).astype(np.uint8)
         off.append(len(truth) > 0 and (m & union).sum() <= 0.5 * m.sum())
-    scale = TILE_W / img.shape[1]
-    img = cv2.resize(img, (TILE_W, round(img.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+    scale = width / img.shape[1]
+    img = cv2.resize(img, (width, round(img.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     small = [cv2.resize(m.astype(np.uint8), img.shape[1::-1], interpolation=cv2.INTER_NEAREST)
              for m in masks]
     for m, is_off in zip(small, off):
@@ -62,8 +62,9 @@ def tile(path: Path) -> tuple[np.ndarray, str]:
     found = sum(any((m & t).sum() > 0.5 * m.sum() for m in masks) for t in truth)
     label = f"{path.stem}: {len(masks)} segments" + (
         f", {found}/{len(truth)} objects found, {sum(off)} off" if len(truth) else "")
-    cv2.rectangle(img, (0, 0), (TILE_W, 18), (0, 0, 0), -1)
-    cv2.putText(img, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
+    cv2.rectangle(img, (0, 0), (width, 18), (0, 0, 0), -1)
+    cv2.putText(img, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42 * min(1.0, width / TILE_W),
+                (255, 255, 255), 1,
                 cv2.LINE_AA)
     return img, label
 
@@ -83,13 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("frames", nargs="+", type=Path, help="frame .npz files")
     parser.add_argument("--out", required=True, type=Path, help="the PNG to write")
     parser.add_argument("--columns", type=int, default=3, help="tiles per row (default 3)")
+    parser.add_argument("--tile-width", type=int, default=TILE_W,
+                        help=f"each tile's width in pixels (default {TILE_W})")
     args = parser.parse_args(argv)
     if args.columns < 1:
         parser.error("--columns must be at least 1")
+    if args.tile_width < 64:
+        parser.error("--tile-width must be at least 64")
     tiles = []
     for i, path in enumerate(args.frames, 1):
         try:
-            img, label = tile(path)
+            img, label = tile(path, args.tile_width)
         except (ValueError, OSError) as exc:
             print(f"[{i}/{len(args.frames)}] skipped {path}: {exc}", file=sys.stderr)
             continue
