@@ -229,8 +229,8 @@ def segment_objects(
        rise above the support by more than its noise, stand over its extent (before a back
        wall: clear of it, between its side walls), are not seen edge-on (``veil_deg``), have
        their foot on the floor (on such an object: a heap; hidden in a hole of the depth; before
-       a back wall, lying flat or leaning), and are not cut off by the view's edge
-       (``keep_cut_off``). Cut pixels join the nearest object.
+       a back wall, lying flat, leaning, or standing upright and facing the camera), and are
+       not cut off by the view's edge (``keep_cut_off``). Cut pixels join the nearest object.
 
     Parameters
     ----------
