@@ -451,6 +451,25 @@ def test_before_a_back_wall_a_slab_lying_on_the_unseen_floor_is_an_object():
     assert (masks[0] & slab).sum() / (masks[0] | slab).sum() > 0.75
 
 
+def test_an_object_joined_to_a_rim_cut_off_by_the_view_by_a_neck_is_cut_free():
+    # A box on the floor joined to a bin's rim, which runs out of the view, by a bar of the
+    # same height: one piece, cut off by the view's edge, dropped whole. Joined by a neck
+    # (a 12-14 mm bar: a few pixels once its edges' depth steps are cut) the box is cut
+    # free and found, with no pixel of the rim; joined broadly (16 mm and more) it is not.
+    for width, found in ((0.012, True), (0.014, True), (0.016, False), (0.04, False)):
+        prims = [Plane((0, 0, -1.0), 0.7), Box((0.0, -0.17, 0.66), (0.6, 0.08, 0.08)),
+                 Box((0.0, -0.05, 0.66), (0.08, 0.08, 0.08)),
+                 Box((0.0, -0.11, 0.66), (width, 0.06, 0.08))]
+        depth, ids = render(prims, K)
+        depth = depth + np.random.default_rng(3).normal(0.0, 0.0003, depth.shape)
+        points, valid = depth_to_points(depth.astype(np.float32), K)
+        masks, _ = segment_objects(points, valid, rng=0)
+        assert masks.shape[0] == int(found), width
+        if found:
+            assert (masks[0] & (ids == 2)).sum() / (ids == 2).sum() > 0.95
+            assert not (masks[0] & (ids == 1)).any()  # no rim
+
+
 def test_a_cap_on_a_body_without_depth_stands_on_the_floor():
     # A clear bottle: its body gives no depth (a hole in the view reaching the table), its cap
     # does, 12 cm above the table with no foot seen: the foot is hidden in the hole, an

@@ -54,6 +54,10 @@ MIN_BACKGROUND_COVER = 0.5
 #: is compared with the nearest (farthest) background this many pixels around it.
 BACKGROUND_SHIFT_PX = 3
 
+#: A piece with at least this many pixels in the edge band of the region looked at is cut
+#: off by it (not seen whole).
+CUT_OFF_PX = 10
+
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -223,8 +227,8 @@ def segment_objects(
        then up to ``max_walls`` walls (steep, reaching the edge looked at; before a back wall,
        plumb and square to it). What lies within ``max(min_height_m, noise_k sigma(z))`` of
        them, or behind, is support; with ``background`` (the empty scene), what is nearer not.
-    3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, and concave
-       creases (normals turning toward each other by more than ``crease_deg``).
+    3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, concave
+       creases (more than ``crease_deg``), necks of at most 4 px to a piece the view cuts off.
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
        rise above the support by more than its noise, stand over its extent (before a back
        wall: clear of it, between its side walls), are not seen edge-on (``veil_deg``), have
@@ -280,7 +284,7 @@ def segment_objects(
                         wall_min_fraction, rng)
     f_px = _focal_px(pts, ok)
     labels, keep, boxes = _pieces(pts, above, ok, jump_m, noise_k, jump_slope, jump_rel,
-                                  crease_deg, min_area_m2, min_area_px, f_px)
+                                  crease_deg, min_area_m2, min_area_px, f_px, look, keep_cut_off)
     return _objects(labels, keep, boxes, pts, look, plane, height, thr, above, stand_m,
                     keep_cut_off, veil_deg, f_px, where), plane
 
@@ -492,7 +496,7 @@ def _background_objects(points: np.ndarray, ok: np.ndarray, look: np.ndarray,
         above &= bok  # without a floor, only what the empty scene shows can be compared
     f_px = _focal_px(points, ok)
     labels, keep, boxes = _pieces(points, above, ok, jump_m, noise_k, jump_slope, jump_rel,
-                                  crease_deg, min_area_m2, min_area_px, f_px)
+                                  crease_deg, min_area_m2, min_area_px, f_px, look, keep_cut_off)
     edge = _edge_band(look, 2)
     objects = []
     for k in keep:
@@ -504,7 +508,7 @@ def _background_objects(points: np.ndarray, ok: np.ndarray, look: np.ndarray,
         if plane is not None and (_view_slope(points[sl][..., 2], m, f_px)
                                   > _veil_slope(centroid, plane, veil_deg)):
             continue  # seen edge-on: a veil of flying pixels, not a surface
-        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
+        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= CUT_OFF_PX:
             continue  # cut off by the edge of the view: not seen whole
         objects.append(k)
     return _masks(_grow(labels, objects, above), objects), plane
@@ -545,11 +549,13 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
 
 def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float,
             noise_k: float, jump_slope: float, jump_rel: float | None, crease_deg: float,
-            min_area_m2: float, min_area_px: int, f_px: float
-            ) -> tuple[np.ndarray, list[int], np.ndarray]:
+            min_area_m2: float, min_area_px: int, f_px: float, look: np.ndarray | None = None,
+            keep_cut_off: bool = False) -> tuple[np.ndarray, list[int], np.ndarray]:
     """Stage 3 of :func:`segment_objects`: cut ``above`` at depth steps and concave creases;
     the labels of the pieces, those large enough and their boxes (:func:`_components`).
-    ``f_px``: the focal length in pixels (:func:`_focal_px`)."""
+    ``f_px``: the focal length in pixels (:func:`_focal_px`). With ``look`` (the region
+    looked at) and not ``keep_cut_off``, pieces cut off by its edge give up what hangs on
+    them by a neck (:func:`_free_from_cut`)."""
     z = points[..., 2]
     pixel_sigma = _pixel_sigma(z, ok)
     step = np.maximum(np.float32(jump_m), np.float32(2.0 * noise_k) * pixel_sigma * z * z)
@@ -564,7 +570,47 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
             cut[sl] |= _concave_creases(points[sl], above[sl], f_px, crease_deg)
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
-    return _components(fg, z, f_px, min_area_m2, min_area_px)
+    labels, keep, boxes = _components(fg, z, f_px, min_area_m2, min_area_px)
+    if look is None or keep_cut_off:
+        return labels, keep, boxes
+    return _free_from_cut(labels, keep, boxes, points, look, f_px, min_area_m2, min_area_px)
+
+
+def _free_from_cut(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
+                   look: np.ndarray, f_px: float, min_area_m2: float, min_area_px: int,
+                   neck_px: int = 2) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """Between stages 3 and 4: a piece cut off by the edge of the region looked at (stage 4
+    drops it: not seen whole) gives up what hangs on it by a neck narrower than
+    ``2 neck_px + 1`` pixels and does not come near that edge: an object touching a bin's
+    rim, whose piece runs out of the view, across a strip of no depth step. Such a part
+    (what a morphological opening of the piece leaves of it, at least ``min_area_px``) is
+    cut free along a one-pixel ring and becomes a piece of its own; the rest of the piece
+    is left as it was. Returns the labels, the kept labels and their boxes
+    (:func:`_components`; all unchanged when nothing is cut free).
+    """
+    edge = _edge_band(look, 2)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * neck_px + 1,) * 2)
+    near_edge = cv2.dilate(edge.astype(np.uint8), kernel).astype(bool)
+    ring_kernel = np.ones((3, 3), np.uint8)
+    fg = np.isin(labels, keep)
+    freed = False
+    for k in keep:
+        sl = _label_box(boxes, k)
+        m = labels[sl] == k
+        if np.count_nonzero(m & edge[sl]) < CUT_OFF_PX:
+            continue
+        opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+        n, parts = cv2.connectedComponents(opened, connectivity=4)
+        for c in range(1, n if n > 2 else 1):
+            part = parts == c
+            if np.count_nonzero(part) < min_area_px or (part & near_edge[sl]).any():
+                continue
+            ring = cv2.dilate(part.astype(np.uint8), ring_kernel).astype(bool) & m & ~part
+            fg[sl][ring] = False
+            freed = True
+    if not freed:
+        return labels, keep, boxes
+    return _components(fg, points[..., 2], f_px, min_area_m2, min_area_px)
 
 
 def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
@@ -612,7 +658,7 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
             continue  # beyond the support's edge: the far background
         if any(w.distance(centroid) < -0.01 for w in where.sides):
             continue  # behind a side wall of the bin: in the next one
-        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= 10:
+        if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= CUT_OFF_PX:
             continue  # cut off by the edge of the view: not seen whole
         if wall and not clear:
             continue  # touching a back wall: its relief (a panel's edge, a lip), not standing
