@@ -171,6 +171,10 @@ def unseen_floor(plt) -> None:
 
 
 if __name__ == "__main__":
+    import argparse
+
+    # No options: --help says what is drawn (and where) before anything is written.
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()
     main()
     import matplotlib.pyplot as plt
 
