@@ -601,7 +601,9 @@ def _free_from_cut(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
             continue
         opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, kernel)
         n, parts = cv2.connectedComponents(opened, connectivity=4)
-        for c in range(1, n if n > 2 else 1):
+        if n <= 2:
+            continue  # the opening left the piece in one part (or none): no neck
+        for c in range(1, n):
             part = parts == c
             if np.count_nonzero(part) < min_area_px or (part & near_edge[sl]).any():
                 continue
