@@ -55,7 +55,7 @@ MIN_BACKGROUND_COVER = 0.5
 BACKGROUND_SHIFT_PX = 3
 
 #: A piece with at least this many pixels in the edge band of the region looked at is cut
-#: off by it (not seen whole).
+#: off by it (not seen whole); a wall with as many reaches it (:func:`_reaches_edge`).
 CUT_OFF_PX = 10
 
 #: The camera's viewing direction: the approach when no support plane is found.
@@ -549,12 +549,12 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
 
 def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float,
             noise_k: float, jump_slope: float, jump_rel: float | None, crease_deg: float,
-            min_area_m2: float, min_area_px: int, f_px: float, look: np.ndarray | None = None,
-            keep_cut_off: bool = False) -> tuple[np.ndarray, list[int], np.ndarray]:
+            min_area_m2: float, min_area_px: int, f_px: float, look: np.ndarray,
+            keep_cut_off: bool) -> tuple[np.ndarray, list[int], np.ndarray]:
     """Stage 3 of :func:`segment_objects`: cut ``above`` at depth steps and concave creases;
     the labels of the pieces, those large enough and their boxes (:func:`_components`).
-    ``f_px``: the focal length in pixels (:func:`_focal_px`). With ``look`` (the region
-    looked at) and not ``keep_cut_off``, pieces cut off by its edge give up what hangs on
+    ``f_px``: the focal length in pixels (:func:`_focal_px`). Unless ``keep_cut_off``,
+    pieces cut off by the edge of ``look`` (the region looked at) give up what hangs on
     them by a neck (:func:`_free_from_cut`)."""
     z = points[..., 2]
     pixel_sigma = _pixel_sigma(z, ok)
@@ -571,7 +571,7 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
     labels, keep, boxes = _components(fg, z, f_px, min_area_m2, min_area_px)
-    if look is None or keep_cut_off:
+    if keep_cut_off:
         return labels, keep, boxes
     return _free_from_cut(labels, keep, boxes, points, look, f_px, min_area_m2, min_area_px)
 
@@ -1319,7 +1319,7 @@ def _edge_band(look: np.ndarray, band_px: int) -> np.ndarray:
 
 def _reaches_edge(on: np.ndarray, look: np.ndarray, band_px: int = 4) -> bool:
     """True when ``on`` touches the edge of the region looked at (its bounding box)."""
-    return int(np.count_nonzero(on & _edge_band(look, band_px))) >= 10
+    return int(np.count_nonzero(on & _edge_band(look, band_px))) >= CUT_OFF_PX
 
 
 def _plane_axes(plane: Plane) -> np.ndarray:
