@@ -231,14 +231,15 @@ def test_a_surface_seen_edge_on_is_not_an_object():
     assert max((m & plate).sum() / (m | plate).sum() for m in masks) > 0.8
 
 
-def _shelf() -> tuple[np.ndarray, np.ndarray]:
+def _shelf(box_w: float = 0.3, box_z: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
     """A shelf bin seen from the front through its frame (0.33 m from the camera), 0.4 mm
-    noise: the back wall at 0.75 m, a box as wide as the opening standing 11-19 cm before it
+    noise: the back wall at 0.75 m, a box ``box_w`` wide (0.3: as the opening), 8 cm deep, its
+    centre at ``box_z`` (0.6: standing 11-19 cm before the wall)
     on a floor that gives no depth (polished metal), a 1.5 cm panel on the wall. Returns
     ``depth (H, W)`` metres and the primitive ``ids`` (0 the wall, 1 the floor, 2 the box,
     3 the panel, 4-7 the frame)."""
     prims = [Plane((0, 0, -1.0), 0.75), Plane((0, -1.0, 0), 0.08),
-             Box((0.0, 0.04, 0.6), (0.3, 0.08, 0.08)),
+             Box((0.0, 0.04, box_z), (box_w, 0.08, 0.08)),
              Box((0.04, -0.06, 0.7425), (0.06, 0.04, 0.015)),
              Box((0.0, -0.13, 0.35), (0.5, 0.14, 0.04)),
              Box((0.0, 0.13, 0.35), (0.5, 0.14, 0.04)),
@@ -264,6 +265,31 @@ def test_before_a_back_wall_an_object_seen_beside_it_need_not_lie_over_it():
     box = ids == 2
     assert (masks[0] & box).sum() / (masks[0] | box).sum() > 0.8
     assert not (masks.any(axis=0) & ((ids == 0) | (ids >= 3))).any()  # no wall, relief, frame
+
+
+def test_before_a_back_wall_a_box_with_its_mirror_image_hanging_below_is_clear_of_the_wall():
+    # A polished floor gives no depth but the box's mirror image in it: a tail hanging below
+    # the box, bending back to 15 mm before the wall (on a real shelf view, 3.8 % of the
+    # box's pixels came within 35 mm of the wall that way). The box still stands clear of
+    # the wall: its lowest 5 %, not 2 %, decide (scene.CLEAR_PCT).
+    depth, ids = _shelf(box_w=0.12, box_z=0.66)
+    box = ids == 2
+    rows, cols = np.flatnonzero(box.any(axis=1)), np.flatnonzero(box.any(axis=0))
+    depth[rows[-1] + 1:, cols[0]:cols[-1] + 1] = 0.0  # the floor and the beam below: no depth
+    c, z = (cols[0] + cols[-1]) // 2, float(np.median(depth[rows[-1], cols[0] + 3:cols[-1] - 3]))
+    tail = np.zeros_like(box)
+    for i in range(27):  # bending back smoothly (no step beyond the cut), then level
+        z = min(z + min(0.0085, 0.002 * (i + 1)), 0.735)
+        depth[rows[-1] + 1 + i, c - 3:c + 3] = z
+        tail[rows[-1] + 1 + i, c - 3:c + 3] = True
+    points, valid = depth_to_points(depth, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.offset_m - 0.75) < 1e-3  # the back wall
+    near = (np.abs(points[..., 2] - 0.75) < 0.035) & tail
+    assert 0.02 < near.sum() / (box | tail).sum() < 0.05  # within 35 mm: between 2 and 5 %
+    assert masks.shape[0] == 1
+    assert (masks[0] & box).sum() / (masks[0] | box).sum() > 0.8
+    assert not (masks.any(axis=0) & ~tail & ((ids == 0) | (ids >= 3))).any()
 
 
 def test_before_a_back_wall_a_book_leaning_on_a_side_wall_is_an_object_a_plumb_one_is_not():

@@ -58,6 +58,11 @@ BACKGROUND_SHIFT_PX = 3
 #: off by it (not seen whole); a wall with as many reaches it (:func:`_reaches_edge`).
 CUT_OFF_PX = 10
 
+#: Before a back wall, a piece stands clear of it when this percentile of its height above
+#: the wall exceeds ``stand_m``: the box in a shelf's bin has its mirror image in the
+#: polished floor hanging below it, nearer the wall (3.8 % of a box's pixels on one view).
+CLEAR_PCT = 5.0
+
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -644,8 +649,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         if np.percentile(hk, 90) <= 1.5 * float(np.median(thr[sl][m])):
             continue  # a patch of the support, not something standing on it
         centroid = points[sl][m].mean(axis=0)
-        # Clear of a back wall: standing before it, on an unseen floor.
-        clear = wall and np.percentile(hk, 2) > stand_m
+        # Clear of a back wall: standing before it, on an unseen floor (CLEAR_PCT).
+        clear = wall and np.percentile(hk, CLEAR_PCT) > stand_m
         pose = (_floor_pose(points[sl][m], up, plane, plumb=plumb, below_m=middle)
                 if clear else None)
         if pose == "standing" and floor is not None and _surrounds(m, floor[sl]):
