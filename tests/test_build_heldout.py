@@ -1,4 +1,4 @@
-"""tools.build_heldout on small stand-in clones laid out as the three repositories are."""
+"""tools.build_heldout on small stand-in clones laid out as the four repositories are."""
 
 import json
 import pickle
@@ -72,6 +72,30 @@ def _apc(root):
         segm[2:6, 2:6] = 6
         segm[6:10, 8:12] = 18
         _png(base / f"segm/frame-{i:06d}.segm.png", segm)
+
+
+def _uoc(root):
+    base = root / "data/demo"
+    base.mkdir(parents=True, exist_ok=True)
+    (base / "camera_params.json").write_text(json.dumps(
+        {"img_width": W, "img_height": H, "fx": 612.9, "fy": 613.2, "x_offset": 7.5,
+         "y_offset": 5.5}))
+    for i in range(9):
+        _png(base / f"{i:06d}-color.png", np.full((H, W, 3), 70, np.uint8))
+        _png(base / f"{i:06d}-depth.png", np.full((H, W), 876, np.uint16))  # mm
+
+
+def test_unseen_object_clustering_demo_frames_have_depth_in_metres_and_no_masks(tmp_path):
+    _uoc(tmp_path / "uoc")
+    out = tmp_path / "out"
+    assert main(["--uoc", str(tmp_path / "uoc"), "--out", str(out)]) == 0
+    assert len(list(out.glob("held_uoc_demo_*.npz"))) == 9
+    f = read_frame(out / "held_uoc_demo_8.npz")
+    np.testing.assert_allclose(f.depth_m, 0.876, atol=1e-6)
+    assert f.masks is None and f.intrinsics.fx == pytest.approx(612.9)
+    _png(tmp_path / "uoc/data/demo/000003-depth.png", np.full((H, W), 9, np.uint8))
+    with pytest.raises(SystemExit, match="000003-depth.png is not a 16-bit PNG"):
+        main(["--uoc", str(tmp_path / "uoc"), "--out", str(tmp_path / "out2")])
 
 
 def test_builds_every_held_out_frame_as_the_real_frame_set_lays_them_out(tmp_path, capsys):

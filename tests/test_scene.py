@@ -14,6 +14,7 @@ from tools.analytic import (
     open_shelf,
     render,
     rotation_matrix,
+    table_in_room,
 )
 from geosuction.methods.ransac import local_ransac
 from geosuction.scene import depth_edges, fit_support_plane, segment_objects
@@ -539,3 +540,17 @@ def test_real_frames_fingertip_veils_dropped_and_floor_refit_stable():
     points, valid = depth_to_points(f.depth_m, f.intrinsics)
     offsets = [segment_objects(points, valid, rng=seed)[1].offset_m for seed in range(4)]
     assert max(offsets) - min(offsets) < 0.001
+
+
+def test_a_table_in_a_room_is_the_support_not_the_floor_beyond_it():
+    # Seen from above at 35 degrees, the room's floor has least behind it and is the largest
+    # plane (63 % of the view), but it lies 0.5 m below the table, parallel to it, seen around
+    # it: the floor beyond a raised support. The table is the support, its boxes the objects.
+    depth, ids = table_in_room(K)
+    assert (ids == 0).mean() > 0.5 and (ids == 1).mean() > 0.2
+    points, valid = depth_to_points(depth, K)
+    masks, plane = segment_objects(points, valid, rng=0)
+    assert plane is not None and abs(plane.offset_m - 0.5) < 5e-3  # the table's top
+    assert masks.shape[0] == 2
+    for box in (ids == 2, ids == 3):
+        assert max((m & box).sum() / (m | box).sum() for m in masks) > 0.9

@@ -32,6 +32,7 @@ __all__ = [
     "rays",
     "make_frame",
     "open_shelf",
+    "table_in_room",
     "rotation_matrix",
 ]
 
@@ -223,10 +224,32 @@ def open_shelf(intrinsics: Intrinsics, lean_deg: float = 15.0, pitch_deg: float 
              Plane((1.0, 0, 0), 0.13), Plane((-1.0, 0, 0), 0.13), Plane((0, 1.0, 0), top_y),
              thing, Box((0.0, beam_y, 0.40), (0.6, beam_h, 0.04)),
              Box((-0.185, 0.0, 0.40), (0.15, 0.5, 0.04)), Box((0.185, 0.0, 0.40), (0.15, 0.5, 0.04))]
-    prims = [Plane(tuple(R @ np.asarray(p.normal, float)), p.offset) if isinstance(p, Plane)
-             else Box(tuple(R @ np.asarray(p.center, float)), p.size, R @ p.R) for p in world]
+    prims = _rotated(world, R)
     depth, ids = render(prims, intrinsics)
     noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
     cam2base = np.eye(4)
     cam2base[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]) @ R.T
     return np.where(ids == 1, 0.0, depth + noise).astype(np.float32), ids, cam2base
+
+
+def table_in_room(intrinsics: Intrinsics, pitch_deg: float = 35.0, table_y: float = 0.5
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """A table top ``table_y`` above the room's floor (no legs; 0.5 x 0.4 m, 4 cm thick)
+    with two boxes on it, seen by an upright camera 1 m above the floor pitched down by
+    ``pitch_deg``, the floor all around it; 0.4 mm noise. Returns ``depth`` and ``ids``
+    (0 the floor, 1 the table, 2-3 the boxes)."""
+    R = rotation_matrix((1, 0, 0), np.radians(pitch_deg))  # world (y down) to camera
+    top = 1.0 - table_y
+    world = [Plane((0, -1.0, 0), 1.0), Box((0.0, top + 0.02, 0.75), (0.5, 0.04, 0.4)),
+             Box((-0.1, top - 0.04, 0.7), (0.10, 0.08, 0.10)),
+             Box((0.1, top - 0.05, 0.82), (0.12, 0.10, 0.08))]
+    prims = _rotated(world, R)
+    depth, ids = render(prims, intrinsics)
+    noise = np.random.default_rng(7).normal(0.0, 0.0004, depth.shape)
+    return np.where(depth > 0, depth + noise, 0.0).astype(np.float32), ids
+
+
+def _rotated(world: list, R: np.ndarray) -> list:
+    """The planes and boxes of ``world`` turned by ``R`` about the camera (world to camera)."""
+    return [Plane(tuple(R @ np.asarray(p.normal, float)), p.offset) if isinstance(p, Plane)
+            else Box(tuple(R @ np.asarray(p.center, float)), p.size, R @ p.R) for p in world]

@@ -13,6 +13,14 @@ the segmenter was not built on (docs/evaluation.md, "Held-out frames")::
         --apc apc-vision-toolbox --out heldout/
     geosuction evaluate --no-masks heldout/*.npz
 
+``--uoc`` adds the nine demo frames of NVlabs/UnseenObjectClustering (tabletop
+scenes, three of them a table seen with the room's floor around it). They carry no
+masks, so ``evaluate`` has nothing to judge on them; score them and look::
+
+    git clone https://github.com/NVlabs/UnseenObjectClustering
+    python -m tools.build_heldout --uoc UnseenObjectClustering --out heldout/
+    geosuction score heldout/held_uoc_demo_*.npz --overlay uoc/
+
 What each frame holds, as the real-frame set's README gives it:
 
 - ``held_gqcnn_primesense_single_5..9``, ``held_gqcnn_primesense_clutter_2..4``:
@@ -29,6 +37,9 @@ What each frame holds, as the real-frame set's README gives it:
   nonzero value of ``segm/frame-*.segm.png``; ``K`` and ``camera_pose`` from
   ``cam.info.txt``. Views 5-9 look down by 10 degrees, 10-14 by 20 (the shipped
   views 0-4 are level).
+
+- ``held_uoc_demo_0..8``: ``data/demo/00000*-{color,depth}.png`` (depth in mm, as its
+  ``tools/test_images.py`` reads it) and ``data/demo/camera_params.json``; no masks.
 
 ``camera_pose`` is stored as an extra key (as in the real-frame set), not as the
 frame's ``cam2base``: the scorer does not read it. The frames' licences are the
@@ -73,18 +84,19 @@ def _components(seg: np.ndarray) -> list[np.ndarray]:
 
 
 def _save(out: Path, name: str, rgb: np.ndarray, depth: np.ndarray, K: Any,
-          masks: list[np.ndarray], meta: dict[str, Any],
+          masks: list[np.ndarray] | None, meta: dict[str, Any],
           extra: dict[str, np.ndarray] | None = None) -> None:
     depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
     h, w = depth.shape
     if rgb.shape[:2] != (h, w):
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
     frame = Frame(rgb=rgb, depth_m=depth, intrinsics=Intrinsics.from_K(K, w, h),
-                  masks=np.asarray(masks, dtype=bool).reshape(len(masks), h, w),
+                  masks=None if masks is None else
+                  np.asarray(masks, dtype=bool).reshape(len(masks), h, w),
                   meta=dict(meta, name=name))
     write_frame(out / f"{name}.npz", frame, extra=extra)
-    print(f"{name}: {w}x{h}, {len(masks)} masks, {np.mean(depth > 0):.0%} of the pixels "
-          "with depth", file=sys.stderr)
+    print(f"{name}: {w}x{h}, {'no' if masks is None else len(masks)} masks, "
+          f"{np.mean(depth > 0):.0%} of the pixels with depth", file=sys.stderr)
 
 
 def gqcnn(repo: Path, out: Path) -> None:
@@ -153,17 +165,34 @@ def apc(repo: Path, out: Path) -> None:
               extra={"camera_pose": pose})
 
 
+def uoc(repo: Path, out: Path) -> None:
+    """The nine demo frames of UnseenObjectClustering (no masks)."""
+    base = repo / "data/demo"
+    cam = json.loads(_need(base / "camera_params.json").read_text())
+    K = [[cam["fx"], 0.0, cam["x_offset"]], [0.0, cam["fy"], cam["y_offset"]], [0.0, 0.0, 1.0]]
+    for i in range(9):
+        raw = cv2.imread(str(_need(base / f"{i:06d}-depth.png")), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16:
+            raise SystemExit(f"build_heldout: {base / f'{i:06d}-depth.png'} is not a 16-bit PNG")
+        _save(out, f"held_uoc_demo_{i}", _rgb(base / f"{i:06d}-color.png"),
+              raw.astype(np.float32) / 1000.0, K, None,
+              {"source": "UnseenObjectClustering", "path": f"data/demo/{i:06d}",
+               "licence": "NVIDIA Source Code License (non-commercial research)"})
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gqcnn", type=Path, help="a clone of BerkeleyAutomation/gqcnn")
     ap.add_argument("--m2t2", type=Path, help="a clone of NVlabs/M2T2")
     ap.add_argument("--apc", type=Path, help="a clone of andyzeng/apc-vision-toolbox")
+    ap.add_argument("--uoc", type=Path, help="a clone of NVlabs/UnseenObjectClustering")
     ap.add_argument("--out", type=Path, required=True, help="directory for the .npz files")
     args = ap.parse_args(argv)
-    if not (args.gqcnn or args.m2t2 or args.apc):
-        ap.error("give at least one of --gqcnn, --m2t2, --apc")
+    if not (args.gqcnn or args.m2t2 or args.apc or args.uoc):
+        ap.error("give at least one of --gqcnn, --m2t2, --apc, --uoc")
     args.out.mkdir(parents=True, exist_ok=True)
-    for fn, repo in ((gqcnn, args.gqcnn), (m2t2, args.m2t2), (apc, args.apc)):
+    for fn, repo in ((gqcnn, args.gqcnn), (m2t2, args.m2t2), (apc, args.apc),
+                     (uoc, args.uoc)):
         if repo is not None:
             if not repo.is_dir():
                 ap.error(f"{repo} is not a directory")

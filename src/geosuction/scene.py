@@ -63,6 +63,11 @@ CUT_OFF_PX = 10
 #: polished floor hanging below it, nearer the wall (3.8 % of a box's pixels on one view).
 CLEAR_PCT = 5.0
 
+#: A dominant plane parallel to another and more than this far below it (metres) is the
+#: room's floor beyond a raised support (a table, a conveyor on its legs), not the support:
+#: what a suction cup picks off a support is shorter (three tables 0.50-0.74 m high).
+RAISED_M = 0.3
+
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -227,8 +232,8 @@ def segment_objects(
     The stages (docs/methods.md, "Offline segmentation", gives each rule and its reason):
 
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
-    2. **The support**: of up to four dominant planes, the one with least of the scene behind it
-       (not a heap's top), refitted on its own peak, noise ``sigma(z) = c z**2`` from below it;
+    2. **The support**: of up to four dominant planes, the one with least behind it (not a
+       heap's top, nor a room's floor beyond a table), refitted, ``sigma(z) = c z**2`` below it;
        then up to ``max_walls`` walls (steep, reaching the edge looked at; before a back wall,
        plumb and square to it). What lies within ``max(min_height_m, noise_k sigma(z))`` of
        them, or behind, is support; with ``background`` (the empty scene), what is nearer not.
@@ -1038,10 +1043,14 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     box face is a plane too, but much of the scene lies behind it; the floor
     has (almost) nothing more than ``behind_m`` behind it. Of the planes
     within ``behind_slack`` of the least such fraction, the largest wins.
+    A plane that is the room's floor beyond a raised support (:func:`_beyond`)
+    is none; then what lies more than ``RAISED_M`` behind a plane is not
+    counted against it (a table has the room's floor behind it, a heap's top
+    its bin's floor within reach).
     """
     cand = ok.copy()
     n_ok = max(int(ok.sum()), 1)
-    found: list[tuple[float, int, Plane]] = []
+    found: list[tuple[int, Plane, np.ndarray, np.ndarray]] = []  # size, plane, inliers, height
     for _ in range(n_planes):
         if cand.sum() < min_fraction * n_ok:
             break
@@ -1053,13 +1062,53 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
         n_in = int(inliers.sum())
         if n_in < min_fraction * n_ok:
             break
-        behind = np.count_nonzero(ok & (height < -behind_m)) / n_ok
-        found.append((behind, n_in, plane))
+        found.append((n_in, plane, inliers, height))
         cand &= ~inliers
     if not found:
         return None
-    least = min(b for b, _, _ in found)
-    return max((f for f in found if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
+    beyond = _beyond(found)
+    scored: list[tuple[float, int, Plane]] = []
+    for j, (n_in, plane, _, height) in enumerate(found):
+        if j in beyond:
+            continue
+        behind = ok & (height < -behind_m)
+        if beyond:
+            behind &= height >= -RAISED_M
+        scored.append((np.count_nonzero(behind) / n_ok, n_in, plane))
+    least = min(b for b, _, _ in scored)
+    return max((f for f in scored if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
+
+
+def _beyond(found: list[tuple[int, Plane, np.ndarray, np.ndarray]], parallel_deg: float = 10.0,
+            max_inside: float = 0.2) -> set[int]:
+    """The indices of the planes in ``found`` (size, plane, (H, W) bool inliers, (H, W) height
+    above it) that are the room's floor beyond a raised support (a table, a conveyor on its
+    legs): parallel to another plane (within ``parallel_deg``), more than ``RAISED_M`` below
+    its inliers (their median), and seen around it, not through it: at most ``max_inside``
+    of its inliers lie inside the image convex hull of the other's. A shelf's frame stands
+    0.41-0.43 m before its back wall, but the wall is seen through it (0.99-1.0 inside);
+    three tables 0.50-0.74 m above a carpet hold 0-0.03 of it."""
+    out: set[int] = set()
+    for j, (_, low, low_in, low_h) in enumerate(found):
+        for i, (_, high, high_in, _) in enumerate(found):
+            if (i != j and abs(float(high.normal @ low.normal))
+                    >= math.cos(math.radians(parallel_deg))
+                    and float(np.median(low_h[high_in])) > RAISED_M
+                    and _hull_share(high_in, low_in) <= max_inside):
+                out.add(j)
+                break
+    return out
+
+
+def _hull_share(region: np.ndarray, other: np.ndarray, max_points: int = 4000) -> float:
+    """The share of the ``other`` pixels inside the image convex hull of ``region``'s (both
+    (H, W) bool; ``region``'s pixels subsampled to about ``max_points``)."""
+    ys, xs = np.nonzero(region)
+    step = max(1, ys.size // max_points)
+    hull = cv2.convexHull(np.stack([xs[::step], ys[::step]], axis=1).astype(np.int32))
+    inside = np.zeros(region.shape, np.uint8)
+    cv2.fillConvexPoly(inside, hull, 1)
+    return np.count_nonzero(inside.view(bool) & other) / max(int(np.count_nonzero(other)), 1)
 
 
 def _label_box(boxes: np.ndarray, k: int) -> tuple[slice, slice]:
