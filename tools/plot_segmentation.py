@@ -29,6 +29,12 @@ plumb from the camera pose or, without one, from the back wall's outline, and so
 leaning 8 degrees (the side walls are support: it is cut from its wall); standing plumb
 it is not told from the wall; a slab lying flat on the floor is found.
 
+And docs/img/segmentation_table_room.png: a table 0.5 m high in a room, seen from above
+at 35 degrees with the floor all around it (:func:`tools.analytic.table_in_room`). The
+floor is the largest plane and has nothing behind it; taken for the support, the table is
+one piece cut off by the view and the boxes on it stand on it: nothing is found. It is the
+room's floor beyond a raised support (``scene.RAISED_M``): the table is the support.
+
     python -m tools.plot_segmentation          # from the checkout root (needs the sim extra: matplotlib)
 """
 
@@ -37,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from geosuction import Intrinsics, depth_to_points
-from geosuction.scene import segment_objects, unseen_fractions
+from geosuction.scene import segment_objects, support_plane_from_points, unseen_fractions
 from geosuction.workspace import Workspace
 from tools import analytic
 from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rotation_matrix
@@ -45,6 +51,7 @@ from tools.analytic import Box, Cylinder, Plane, Sphere, make_frame, render, rot
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "segmentation_tote.png"
 OUT_SHELF = OUT.with_name("segmentation_shelf.png")
 OUT_FLOOR = OUT.with_name("segmentation_unseen_floor.png")
+OUT_TABLE = OUT.with_name("segmentation_table_room.png")
 
 
 def scene() -> list:
@@ -170,6 +177,32 @@ def unseen_floor(plt) -> None:
     print(f"wrote {OUT_FLOOR} (dark red: the book or slab where it is not found)")
 
 
+def table_room(plt) -> None:
+    """docs/img/segmentation_table_room.png (module docstring)."""
+    K = Intrinsics(fx=300.0, fy=300.0, cx=119.5, cy=89.5, width=240, height=180)
+    depth, ids = analytic.table_in_room(K)
+    points, valid = depth_to_points(depth, K)
+    floor = support_plane_from_points(points, ids == 0, rng=0)
+    on_floor, _ = segment_objects(points, valid, rng=0, plane=floor)
+    now, plane = segment_objects(points, valid, rng=0)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), constrained_layout=True)
+    axes[0].imshow(np.where(valid, depth, np.nan), cmap="viridis")
+    axes[0].set_title("table in a room: depth")
+    for ax, masks, name in ((axes[1], on_floor, "the room's floor as support"),
+                            (axes[2], now, "now: the table is the support")):
+        img = colour(masks, depth.shape)
+        img[(ids >= 2) & ~masks.any(axis=0)] = (0.55, 0.1, 0.1)  # a box, not found
+        ax.imshow(img)
+        ax.set_title(f"{name}: {masks.shape[0]} object{'s' * (masks.shape[0] != 1)}")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.savefig(OUT_TABLE, dpi=80)
+    print(f"wrote {OUT_TABLE}: on the floor {on_floor.shape[0]} objects, now {now.shape[0]} "
+          f"(support {plane.offset_m if plane else float('nan'):.2f} m from the camera; "
+          "dark red: a box not found)")
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -180,3 +213,4 @@ if __name__ == "__main__":
 
     shelf_and_bottle(plt)
     unseen_floor(plt)
+    table_room(plt)
