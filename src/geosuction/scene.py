@@ -876,14 +876,23 @@ def _surrounds(m: np.ndarray, wall: np.ndarray, max_share: float = 0.1) -> bool:
     hull of piece ``m`` (both (h, w) bool over the piece's box): a frame around the opening
     the wall is seen through, not a face standing before it (a face is convex and hides the
     wall behind it)."""
-    ys, xs = np.nonzero(m)
-    if ys.size < 3:
+    if np.count_nonzero(m) < 3:
         return False
-    hull = cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32))
-    inside = np.zeros(m.shape, np.uint8)
-    cv2.fillConvexPoly(inside, hull, 1)
+    inside = _image_hull(m)
     area = max(int(inside.sum()), 1)
-    return bool(np.count_nonzero(inside.astype(bool) & wall & ~m) > max_share * area)
+    return bool(np.count_nonzero(inside & wall & ~m) > max_share * area)
+
+
+def _image_hull(m: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the image convex hull of the pixels of ``m`` (not empty), from the
+    first and last pixel of each of its rows (the hull of all of them)."""
+    rows = np.flatnonzero(m.any(axis=1))
+    first = m[rows].argmax(axis=1)
+    last = m.shape[1] - 1 - m[rows, ::-1].argmax(axis=1)
+    pts = np.concatenate([np.stack([first, rows], axis=1), np.stack([last, rows], axis=1)])
+    inside = np.zeros(m.shape, np.uint8)
+    cv2.fillConvexPoly(inside, cv2.convexHull(pts.astype(np.int32)), 1)
+    return inside.view(bool)
 
 
 def _floor_holes(has_point: np.ndarray, look: np.ndarray, near_floor: np.ndarray
@@ -1050,7 +1059,7 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     """
     cand = ok.copy()
     n_ok = max(int(ok.sum()), 1)
-    found: list[tuple[int, Plane, np.ndarray, np.ndarray]] = []  # size, plane, inliers, height
+    found: list[tuple[int, Plane, np.ndarray]] = []  # size, plane, (H, W) bool inliers
     for _ in range(n_planes):
         if cand.sum() < min_fraction * n_ok:
             break
@@ -1062,15 +1071,16 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
         n_in = int(inliers.sum())
         if n_in < min_fraction * n_ok:
             break
-        found.append((n_in, plane, inliers, height))
+        found.append((n_in, plane, inliers))
         cand &= ~inliers
     if not found:
         return None
-    beyond = _beyond(found)
+    beyond = _beyond(points, found)
     scored: list[tuple[float, int, Plane]] = []
-    for j, (n_in, plane, _, height) in enumerate(found):
+    for j, (n_in, plane, _) in enumerate(found):
         if j in beyond:
             continue
+        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
         behind = ok & (height < -behind_m)
         if beyond:
             behind &= height >= -RAISED_M
@@ -1079,36 +1089,26 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     return max((f for f in scored if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
 
 
-def _beyond(found: list[tuple[int, Plane, np.ndarray, np.ndarray]], parallel_deg: float = 10.0,
-            max_inside: float = 0.2) -> set[int]:
-    """The indices of the planes in ``found`` (size, plane, (H, W) bool inliers, (H, W) height
-    above it) that are the room's floor beyond a raised support (a table, a conveyor on its
-    legs): parallel to another plane (within ``parallel_deg``), more than ``RAISED_M`` below
-    its inliers (their median), and seen around it, not through it: at most ``max_inside``
-    of its inliers lie inside the image convex hull of the other's. A shelf's frame stands
-    0.41-0.43 m before its back wall, but the wall is seen through it (0.99-1.0 inside);
-    three tables 0.50-0.74 m above a carpet hold 0-0.03 of it."""
+def _beyond(points: np.ndarray, found: list[tuple[int, Plane, np.ndarray]],
+            parallel_deg: float = 10.0, max_inside: float = 0.2) -> set[int]:
+    """The indices of the planes in ``found`` (size, plane, (H, W) bool inliers among the
+    (H, W, 3) ``points``) that are the room's floor beyond a raised support (a table, a
+    conveyor on its legs): parallel to another plane (within ``parallel_deg``), more than
+    ``RAISED_M`` below its inliers (their median), and seen around it, not through it: at
+    most ``max_inside`` of its inliers lie inside the image convex hull of the other's. A
+    shelf's frame stands 0.41-0.43 m before its back wall, but the wall is seen through it
+    (0.99-1.0 inside); three tables 0.50-0.74 m above a carpet hold 0.001-0.044 of it."""
     out: set[int] = set()
-    for j, (_, low, low_in, low_h) in enumerate(found):
-        for i, (_, high, high_in, _) in enumerate(found):
+    for j, (_, low, low_in) in enumerate(found):
+        for i, (_, high, high_in) in enumerate(found):
             if (i != j and abs(float(high.normal @ low.normal))
                     >= math.cos(math.radians(parallel_deg))
-                    and float(np.median(low_h[high_in])) > RAISED_M
-                    and _hull_share(high_in, low_in) <= max_inside):
+                    and float(np.median(low.distance(points[high_in]))) > RAISED_M
+                    and np.count_nonzero(_image_hull(high_in) & low_in)
+                    <= max_inside * np.count_nonzero(low_in)):
                 out.add(j)
                 break
     return out
-
-
-def _hull_share(region: np.ndarray, other: np.ndarray, max_points: int = 4000) -> float:
-    """The share of the ``other`` pixels inside the image convex hull of ``region``'s (both
-    (H, W) bool; ``region``'s pixels subsampled to about ``max_points``)."""
-    ys, xs = np.nonzero(region)
-    step = max(1, ys.size // max_points)
-    hull = cv2.convexHull(np.stack([xs[::step], ys[::step]], axis=1).astype(np.int32))
-    inside = np.zeros(region.shape, np.uint8)
-    cv2.fillConvexPoly(inside, hull, 1)
-    return np.count_nonzero(inside.view(bool) & other) / max(int(np.count_nonzero(other)), 1)
 
 
 def _label_box(boxes: np.ndarray, k: int) -> tuple[slice, slice]:
