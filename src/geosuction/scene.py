@@ -1059,7 +1059,8 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     """
     cand = ok.copy()
     n_ok = max(int(ok.sum()), 1)
-    found: list[tuple[int, Plane, np.ndarray]] = []  # size, plane, (H, W) bool inliers
+    # size, plane, (H, W) bool inliers, pixels behind it: all, and within RAISED_M
+    found: list[tuple[int, Plane, np.ndarray, int, int]] = []
     for _ in range(n_planes):
         if cand.sum() < min_fraction * n_ok:
             break
@@ -1071,27 +1072,22 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
         n_in = int(inliers.sum())
         if n_in < min_fraction * n_ok:
             break
-        found.append((n_in, plane, inliers))
+        behind = ok & (height < -behind_m)
+        found.append((n_in, plane, inliers, int(np.count_nonzero(behind)),
+                      int(np.count_nonzero(behind & (height >= -RAISED_M)))))
         cand &= ~inliers
     if not found:
         return None
-    beyond = _beyond(points, found)
-    scored: list[tuple[float, int, Plane]] = []
-    for j, (n_in, plane, _) in enumerate(found):
-        if j in beyond:
-            continue
-        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
-        behind = ok & (height < -behind_m)
-        if beyond:
-            behind &= height >= -RAISED_M
-        scored.append((np.count_nonzero(behind) / n_ok, n_in, plane))
+    beyond = _beyond(points, [(plane, inliers) for _, plane, inliers, _, _ in found])
+    scored = [((near if beyond else every) / n_ok, n_in, plane)
+              for j, (n_in, plane, _, every, near) in enumerate(found) if j not in beyond]
     least = min(b for b, _, _ in scored)
     return max((f for f in scored if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
 
 
-def _beyond(points: np.ndarray, found: list[tuple[int, Plane, np.ndarray]],
+def _beyond(points: np.ndarray, found: list[tuple[Plane, np.ndarray]],
             parallel_deg: float = 10.0, max_inside: float = 0.2) -> set[int]:
-    """The indices of the planes in ``found`` (size, plane, (H, W) bool inliers among the
+    """The indices of the planes in ``found`` (plane, (H, W) bool inliers among the
     (H, W, 3) ``points``) that are the room's floor beyond a raised support (a table, a
     conveyor on its legs): parallel to another plane (within ``parallel_deg``), more than
     ``RAISED_M`` below its inliers (their median), and seen around it, not through it: at
@@ -1099,8 +1095,8 @@ def _beyond(points: np.ndarray, found: list[tuple[int, Plane, np.ndarray]],
     shelf's frame stands 0.41-0.43 m before its back wall, but the wall is seen through it
     (0.99-1.0 inside); three tables 0.50-0.74 m above a carpet hold 0.001-0.044 of it."""
     out: set[int] = set()
-    for j, (_, low, low_in) in enumerate(found):
-        for i, (_, high, high_in) in enumerate(found):
+    for j, (low, low_in) in enumerate(found):
+        for i, (high, high_in) in enumerate(found):
             if (i != j and abs(float(high.normal @ low.normal))
                     >= math.cos(math.radians(parallel_deg))
                     and float(np.median(low.distance(points[high_in]))) > RAISED_M
