@@ -333,6 +333,22 @@ def test_before_a_back_wall_a_book_held_up_by_nothing_is_no_object():
             assert not (masks.any(axis=0) & (ids != 5)).sum() > 0.02 * masks.sum()
 
 
+def test_before_a_back_wall_a_piece_within_a_centimetre_of_a_side_wall_is_the_walls_own():
+    # A side wall's front edge or a bend in it is left over by the wall fit and may lean
+    # a few degrees: a thin plate (3 mm, 10 cm tall, 5.5 degrees) whose top is 1 mm off the
+    # left wall holds its face's centroid 0.9 cm before the wall, and is no object. The
+    # same plate 1.5 cm off the wall leans on it, and is found (books on the shelf views:
+    # 1.8-3.7 cm).
+    for gap, found in ((0.001, False), (0.015, True)):
+        depth, ids, cam2base = open_shelf(K, lean_deg=5.5, book_h=0.10, book_t=0.003,
+                                          book_gap=gap)
+        points, valid = depth_to_points(depth, K)
+        for pose in (cam2base, None):
+            masks, _ = segment_objects(points, valid, rng=0, cam2base=pose)
+            on_plate = [m for m in masks if (m & (ids == 5)).sum() > 0.5 * m.sum()]
+            assert len(on_plate) == int(found), (gap, pose is None)
+
+
 def test_a_leaning_pose_needs_its_foot_below_the_given_height():
     from geosuction.scene import Plane, _floor_pose
 
@@ -554,3 +570,83 @@ def test_a_table_in_a_room_is_the_support_not_the_floor_beyond_it():
     assert masks.shape[0] == 2
     for box in (ids == 2, ids == 3):
         assert max((m & box).sum() / (m | box).sum() for m in masks) > 0.9
+
+
+def _tunnel_points(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(100, 100, 3) points: four walls of a tunnel (x = -+0.12, y = -+0.1; 20, 16, 13 and
+    11 % of the points), its back wall (z = 1.0, 9 %) and scattered points in the corners
+    beyond the walls (31 %): each wall has 15 % of the view behind it, the back wall none.
+    Returns the points, the valid mask and the back wall's pixels."""
+    n = 10000
+    counts = {"x-": 2000, "x+": 1600, "y-": 1300, "y+": 1100, "back": 900}
+    out = []
+    for name, c in counts.items():
+        u, z = rng.uniform(-0.09, 0.09, c), rng.uniform(0.5, 0.95, c)
+        if name == "back":
+            out.append(np.stack([rng.uniform(-0.1, 0.1, c), rng.uniform(-0.08, 0.08, c),
+                                 np.ones(c)], -1))
+        elif name[0] == "x":
+            out.append(np.stack([np.full(c, 0.12 if name == "x+" else -0.12), u, z], -1))
+        else:
+            out.append(np.stack([u * 1.2, np.full(c, 0.1 if name == "y+" else -0.1), z], -1))
+    c = n - sum(counts.values())
+    sx, sy = rng.choice([-1.0, 1.0], c), rng.choice([-1.0, 1.0], c)
+    out.append(np.stack([sx * rng.uniform(0.16, 0.3, c), sy * rng.uniform(0.13, 0.3, c),
+                         rng.uniform(0.5, 0.95, c)], -1))
+    points = np.concatenate(out).reshape(100, 100, 3).astype(np.float32)
+    back = np.zeros(n, bool)
+    start = sum(v for k, v in counts.items() if k != "back")
+    back[start:start + counts["back"]] = True
+    return points, np.ones((100, 100), bool), back.reshape(100, 100)
+
+
+def test_when_every_large_plane_has_much_behind_it_smaller_planes_are_tried():
+    # The floor has (almost) nothing behind it. A shelf bin seen at a yaw shows its side
+    # walls, a leaning book and the top plate first, each with 7-10 % of the view behind
+    # it; its back wall comes fifth with 9-12 %. Then up to two more planes of at least
+    # 5 % are peeled, and the back wall, with nothing behind it, is the support.
+    from geosuction.scene import _find_floor
+
+    points, ok, back = _tunnel_points(np.random.default_rng(4))
+    for seed in range(3):
+        plane = _find_floor(points, ok, np.random.default_rng(seed))
+        assert plane is not None and abs(plane.normal[2]) > 0.999, seed
+        assert abs(plane.offset_m - 1.0) < 1e-3
+        four_only = _find_floor(points, ok, np.random.default_rng(seed), more_planes=0)
+        assert four_only is not None and abs(four_only.normal[2]) < 0.01  # a wall
+    # Enough behind the walls' best is needed: with the corners gone, the largest wall
+    # (nothing behind it either) stays the support, as before.
+    near = np.linalg.norm(points[..., :2], axis=-1) < 0.16
+    plane = _find_floor(points, near, np.random.default_rng(0))
+    assert plane is not None and abs(plane.normal[0]) > 0.999 and plane.offset_m > 0.1
+
+
+def test_a_side_wall_bounds_the_bin_a_plumb_plane_through_it_does_not():
+    # Before a back wall (z = 0.75, seen between x = -0.13 and 0.13), the side walls are
+    # the plumb planes square to it with the whole back wall on the camera's side. A box's
+    # side face, plumb and square too (x = 0.02), has half the back wall beyond it.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _side_walls
+
+    rng = np.random.default_rng(0)
+    h, w = 60, 100
+    pts = np.zeros((h, w, 3), np.float32)
+    region = np.zeros((h, w), bool)
+    region[:, :40] = True  # the back wall
+    pts[:, :40] = np.stack([rng.uniform(-0.13, 0.13, (h, 40)),
+                            rng.uniform(-0.1, 0.1, (h, 40)), np.full((h, 40), 0.75)], -1)
+    for x, cols in ((0.13, slice(40, 70)), (0.02, slice(70, 100))):  # wall, box side
+        pts[:, cols] = np.stack([np.full((h, 30), x), rng.uniform(-0.1, 0.1, (h, 30)),
+                                 rng.uniform(0.55, 0.74, (h, 30))], -1)
+    ok, above = np.ones((h, w), bool), ~region
+    back = ScenePlane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, int(region.sum()))
+    thr = np.full((h, w), 0.003, np.float32)
+    up = np.array([0.0, -1.0, 0.0])
+    walls, on = _side_walls(pts, ok, back, region, thr, above, up, 0.04,
+                            np.random.default_rng(1))
+    assert [round(abs(float(wl.offset_m)), 2) for wl in walls] == [0.13]
+    assert on[:, 40:70].mean() > 0.99 and not on[:, 70:].any()
+    walls, _ = _side_walls(pts, ok, back, region, thr, above, up, 0.04,
+                           np.random.default_rng(1), max_beyond=1.0)
+    assert sorted(round(abs(float(wl.offset_m)), 2) for wl in walls) == [0.02, 0.13]
+

@@ -199,12 +199,14 @@ def make_frame(
 
 
 def open_shelf(intrinsics: Intrinsics, lean_deg: float = 15.0, pitch_deg: float = 0.0,
-               slab_y: float | None = None, book_h: float = 0.15, lift_m: float = 0.0
+               slab_y: float | None = None, book_h: float = 0.15, lift_m: float = 0.0,
+               book_t: float = 0.012, book_gap: float = 0.01
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A shelf bin seen from the front (upright camera pitched down by ``pitch_deg``), 0.4 mm
     noise: back wall at 0.75 m, plumb side walls at x = +-0.13 m, a top plate, the shelf's
     frame at 0.4 m (no bottom beam: the floor, which gives no depth, runs out of the view),
-    and a book (``book_h`` x 0.2 m) leaning ``lean_deg`` on the left wall (``lift_m`` above the
+    and a book (``book_h`` x 0.2 m, ``book_t`` thick, its top ``book_gap`` from the wall)
+    leaning ``lean_deg`` on the left wall (``lift_m`` above the
     floor: held there by nothing), or with ``slab_y`` a 2 cm slab lying on a floor at that
     height instead. Returns ``depth``, ``ids`` (0 the back wall,
     1 the floor, 2-3 the side walls, 4 the top plate, 5 the book or the slab, 6-8 the frame)
@@ -214,9 +216,10 @@ def open_shelf(intrinsics: Intrinsics, lean_deg: float = 15.0, pitch_deg: float 
     tilt = np.radians(lean_deg)
     if slab_y is None:
         h = book_h
-        thing = Box((-0.114 + 0.5 * h * np.sin(tilt), floor_y - lift_m - 0.5 * h * np.cos(tilt),
+        thing = Box((-0.13 + book_gap + 0.5 * book_t + 0.5 * h * np.sin(tilt),
+                     floor_y - lift_m - 0.5 * h * np.cos(tilt),
                      0.56),
-                    (0.012, h, 0.2), rotation_matrix((0, 0, 1), -tilt))
+                    (book_t, h, 0.2), rotation_matrix((0, 0, 1), -tilt))
     else:
         thing = Box((0.03, slab_y - 0.01, 0.55), (0.10, 0.02, 0.12))
     top_y, beam_y, beam_h = (0.10, -0.145, 0.15) if slab_y is None else (0.06, -0.115, 0.11)

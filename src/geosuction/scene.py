@@ -68,6 +68,12 @@ CLEAR_PCT = 5.0
 #: what a suction cup picks off a support is shorter (three tables 0.50-0.74 m high).
 RAISED_M = 0.3
 
+#: A piece whose centroid lies less than this (metres) before a side wall of a bin, or
+#: behind it, is no object in the bin: the wall's own edge or bend, or the next bin seen
+#: past the wall. What leans on a wall holds its centroid 1.8-3.7 cm before it on the
+#: shelf views, a strip of a wall's edge 0-0.1 cm.
+SIDE_CLEAR_M = 0.01
+
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -232,19 +238,19 @@ def segment_objects(
     The stages (docs/methods.md, "Offline segmentation", gives each rule and its reason):
 
     1. **Where to look**: the valid pixels inside ``workspace``, small gaps closed (``fill_px``).
-    2. **The support**: of up to four dominant planes, the one with least behind it (not a
-       heap's top, nor a room's floor beyond a table), refitted, ``sigma(z) = c z**2`` below it;
-       then up to ``max_walls`` walls (steep, reaching the edge looked at; before a back wall,
-       plumb and square to it). What lies within ``max(min_height_m, noise_k sigma(z))`` of
-       them, or behind, is support; with ``background`` (the empty scene), what is nearer not.
+    2. **The support**: of four dominant planes (six if all have much behind them), the one
+       with least behind it (no heap's top, no room's floor beyond a table), refitted, noise
+       ``c z**2``; up to ``max_walls`` walls (steep, reaching the edge looked at; before a back
+       wall: plumb, square, bounding the bin). What lies within ``max(min_height_m, noise_k
+       sigma(z))`` of them, or behind, is support; with ``background``, what is nearer not.
     3. **Cuts**: depth steps beyond the noise and the slope ``jump_slope`` allows, concave
        creases (more than ``crease_deg``), necks of at most 4 px to a piece the view cuts off.
     4. **Objects**: connected components of at least ``min_area_m2`` and ``min_area_px`` that
        rise above the support by more than its noise, stand over its extent (before a back
        wall: clear of it, between its side walls), are not seen edge-on (``veil_deg``), have
        their foot on the floor (on such an object: a heap; hidden in a hole of the depth; before
-       a back wall, lying flat, leaning, or standing upright and facing the camera), and are
-       not cut off by the view's edge (``keep_cut_off``). Cut pixels join the nearest object.
+       a back wall: lying flat, leaning, or upright and facing the camera, clear of its side
+       walls), not cut off by the view's edge (``keep_cut_off``). Cut pixels join the nearest.
 
     Parameters
     ----------
@@ -668,8 +674,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
         # of the wall it leaves visible.
         if hull is not None and not (_over_support(centroid, plane, hull) or (clear and beside)):
             continue  # beyond the support's edge: the far background
-        if any(w.distance(centroid) < -0.01 for w in where.sides):
-            continue  # behind a side wall of the bin: in the next one
+        if any(w.distance(centroid) < SIDE_CLEAR_M for w in where.sides):
+            continue  # within 1 cm of a side wall: its edge or a bend; behind it: the next bin
         if not keep_cut_off and np.count_nonzero(m & edge[sl]) >= CUT_OFF_PX:
             continue  # cut off by the edge of the view: not seen whole
         if wall and not clear:
@@ -721,28 +727,36 @@ def _bin(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
         roll = _outline_roll(floor)  # a back wall's outline is square to gravity
         if roll is not None:
             up, plumb = _plumb_up(_rolled_up(roll), plane), True
-    if not (wall and plumb):
+    if not (wall and plumb) or floor is None:
         return above, _Bin(floor, wall, up, plumb)
-    sides, on = _side_walls(points, ok, plane, thr, above, up, wall_min_fraction, rng)
+    sides, on = _side_walls(points, ok, plane, floor, thr, above, up, wall_min_fraction, rng)
     return above & ~on, _Bin(floor, wall, up, plumb, sides, on if sides else None)
 
 
-def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, thr: np.ndarray,
-                above: np.ndarray, up: np.ndarray, min_fraction: float,
-                rng: np.random.Generator, square_deg: float = 5.0, tries: int = 4
+def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np.ndarray,
+                thr: np.ndarray, above: np.ndarray, up: np.ndarray, min_fraction: float,
+                rng: np.random.Generator, square_deg: float = 6.5, tries: int = 4,
+                beyond_m: float = 0.01, max_beyond: float = 0.02
                 ) -> tuple[tuple[Plane, ...], np.ndarray]:
     """The side walls of a bin before the ``back`` wall: planes among the pixels ``above``
     it (RANSAC, 5 mm; ``tries`` planes, the largest first) that are plumb and square to the
     back wall (their normal within ``square_deg`` of ``up x back.normal``: bins are built
-    square) and hold at least ``min_fraction`` of the ``ok`` pixels.
+    square), hold at least ``min_fraction`` of the ``ok`` pixels and bound the bin: at most
+    ``max_beyond`` of the back wall's region (``back_region``, (H, W) bool) lies more than
+    ``beyond_m`` beyond them, on the side away from the camera. On the shelf views that
+    share is 0 on every wall, 0.02-0.04 on the leaning books, 0.11-0.81 on the other plumb
+    planes (through a standing box's side face and the next bin's contents, 6.5 degrees
+    off square at one seed).
 
     Returns the walls and their (H, W) bool pixels (within ``max(thr, 5 mm)`` of one). On
-    the shelf views the walls found lie 0.7-2.1 degrees off that direction, the nearest
-    other plane (a book leaning on a side wall) 7.6 degrees; a book joined to the wall it
-    leans on is cut from it once the wall is support.
+    the shelf views the walls lie 0.7-6.0 degrees off that direction (without a pose, up
+    comes from the back wall's outline and errs by 1-6.5 degrees), the nearest other
+    planes 7.2 (5.5 off square to the back wall) and 7.6 degrees (a book leaning on a side
+    wall); a book joined to the wall it leans on is cut from it once the wall is support.
     """
     side = np.cross(up, back.normal)
     side /= np.linalg.norm(side)
+    inner = points[back_region]
     cand = above.copy()
     on_any = np.zeros_like(above)
     walls: list[Plane] = []
@@ -756,8 +770,9 @@ def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, thr: np.ndarray
         dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
         on = cand & (np.abs(dist) < np.maximum(thr, np.float32(0.005)))
         cand &= ~on
+        beyond = np.count_nonzero(wall.distance(inner) < -beyond_m) / max(len(inner), 1)
         if (abs(float(wall.normal @ side)) >= math.cos(math.radians(square_deg))
-                and on.sum() >= min_fraction * ok.sum()):
+                and on.sum() >= min_fraction * ok.sum() and beyond <= max_beyond):
             walls.append(wall)
             on_any |= on
     return tuple(walls), on_any
@@ -1043,7 +1058,8 @@ def _floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator) -> Plan
 
 def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
                 n_planes: int = 4, min_fraction: float = 0.1, behind_m: float = 0.02,
-                behind_slack: float = 0.05) -> Plane | None:
+                behind_slack: float = 0.05, more_planes: int = 2, more_fraction: float = 0.05
+                ) -> Plane | None:
     """The support under everything: of the few dominant planes, the one with least behind it.
 
     Up to ``n_planes`` planes are peeled off one after the other (each
@@ -1055,34 +1071,50 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
     A plane that is the room's floor beyond a raised support (:func:`_beyond`)
     is none; then what lies more than ``RAISED_M`` behind a plane is not
     counted against it (a table has the room's floor behind it, a heap's top
-    its bin's floor within reach).
+    its bin's floor within reach). When all ``n_planes`` are found and even the
+    best has more than ``behind_slack`` behind it, it is no floor either:
+    ``more_planes`` smaller planes (at least ``more_fraction``) are peeled too.
+    A shelf bin seen at a yaw shows its side walls, a leaning book and the top
+    plate first; its back wall holds 9-12 % of the view and 0.5-1.1 % of the
+    view behind it, the side wall taken before 7-10 %.
     """
     cand = ok.copy()
     n_ok = max(int(ok.sum()), 1)
     # size, plane, (H, W) bool inliers, pixels behind it: all, and within RAISED_M
     found: list[tuple[int, Plane, np.ndarray, int, int]] = []
-    for _ in range(n_planes):
-        if cand.sum() < min_fraction * n_ok:
-            break
-        plane = support_plane_from_points(points, cand, min_inlier_fraction=0.0, rng=rng)
-        if plane is None:
-            break
-        height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
-        inliers = cand & (np.abs(height) < 0.01)
-        n_in = int(inliers.sum())
-        if n_in < min_fraction * n_ok:
-            break
-        behind = ok & (height < -behind_m)
-        found.append((n_in, plane, inliers, int(np.count_nonzero(behind)),
-                      int(np.count_nonzero(behind & (height >= -RAISED_M)))))
-        cand &= ~inliers
+
+    def peel(count: int, fraction: float) -> None:
+        for _ in range(count):
+            if cand.sum() < fraction * n_ok:
+                return
+            plane = support_plane_from_points(points, cand, min_inlier_fraction=0.0, rng=rng)
+            if plane is None:
+                return
+            height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
+            inliers = cand & (np.abs(height) < 0.01)
+            n_in = int(inliers.sum())
+            if n_in < fraction * n_ok:
+                return
+            behind = ok & (height < -behind_m)
+            found.append((n_in, plane, inliers, int(np.count_nonzero(behind)),
+                          int(np.count_nonzero(behind & (height >= -RAISED_M)))))
+            cand[inliers] = False
+
+    def best() -> tuple[float, int, Plane]:
+        beyond = _beyond(points, [(plane, inliers) for _, plane, inliers, _, _ in found])
+        scored = [((near if beyond else every) / n_ok, n_in, plane)
+                  for j, (n_in, plane, _, every, near) in enumerate(found) if j not in beyond]
+        least = min(b for b, _, _ in scored)
+        return max((f for f in scored if f[0] <= least + behind_slack), key=lambda f: f[1])
+
+    peel(n_planes, min_fraction)
     if not found:
         return None
-    beyond = _beyond(points, [(plane, inliers) for _, plane, inliers, _, _ in found])
-    scored = [((near if beyond else every) / n_ok, n_in, plane)
-              for j, (n_in, plane, _, every, near) in enumerate(found) if j not in beyond]
-    least = min(b for b, _, _ in scored)
-    return max((f for f in scored if f[0] <= least + behind_slack), key=lambda f: f[1])[2]
+    chosen = best()
+    if len(found) == n_planes and chosen[0] > behind_slack:
+        peel(more_planes, more_fraction)
+        chosen = best()
+    return chosen[2]
 
 
 def _beyond(points: np.ndarray, found: list[tuple[Plane, np.ndarray]],
