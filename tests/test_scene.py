@@ -650,3 +650,38 @@ def test_a_side_wall_bounds_the_bin_a_plumb_plane_through_it_does_not():
                            np.random.default_rng(1), max_beyond=1.0)
     assert sorted(round(abs(float(wl.offset_m)), 2) for wl in walls) == [0.02, 0.13]
 
+
+def test_a_piece_of_two_planes_meeting_in_a_valley_is_split_a_ridge_is_not():
+    # Where depth is sparse the pixel-wise crease test finds no normals at the valley
+    # between a book and a box lying against its foot; the piece is then two planes, each
+    # before the other (seen from the camera), 90 degrees apart here: two pieces. A box's
+    # two faces (a ridge: each behind the other's plane) stay one.
+    from geosuction.scene import _split_valleys
+
+    h, w = 60, 60
+    v, u = np.mgrid[0:h, 0:w]
+    x, y = (u - 29.5) * 0.004, (v - 29.5) * 0.004
+    valley = np.stack([x, y, 0.66 - np.abs(x)], -1)  # the middle farthest
+    ridge = np.stack([x, y, 0.60 + np.abs(x)], -1)  # the middle nearest
+    noise = np.random.default_rng(0).normal(0.0, 0.0005, (h, 2 * w))
+    points = np.concatenate([valley, ridge], axis=1).astype(np.float32)
+    points[..., 2] += noise.astype(np.float32)
+    labels = np.zeros((h, 2 * w), np.int32)
+    labels[:, :w], labels[:, w:] = 1, 2
+    boxes = np.array([[0, 0, 0, 0, 0], [0, 0, w, h, h * w], [w, 0, w, h, h * w]], np.int32)
+    out, keep, out_boxes = _split_valleys(labels, [1, 2], boxes, points, 300.0, 40.0, 3e-3)
+    assert sorted(keep) == [1, 2, 3]
+    left, right = out[:, :w], out[:, w:]
+    assert set(np.unique(left)) == {1, 3} and (right == 2).all()
+    # each half of the valley is one piece, split at its bottom
+    assert len(np.unique(left[:, :28])) == 1 and len(np.unique(left[:, 32:])) == 1
+    assert np.unique(left[:, :28])[0] != np.unique(left[:, 32:])[0]
+    for k in (1, 3):  # the boxes follow the pieces
+        c, r, bw, bh, area = out_boxes[k]
+        ys, xs = np.nonzero(out == k)
+        assert (c, r, bw, bh, area) == (xs.min(), ys.min(), np.ptp(xs) + 1, np.ptp(ys) + 1,
+                                        len(xs))
+    # Planes 30 degrees apart are no crease of 40: not split.
+    shallow = np.stack([x, y, 0.66 - np.abs(x) * np.tan(np.radians(15))], -1).astype(np.float32)
+    out, keep, _ = _split_valleys(labels[:, :w], [1], boxes[:2], shallow, 300.0, 40.0, 3e-3)
+    assert keep == [1] and (out == 1).all()

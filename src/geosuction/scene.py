@@ -587,9 +587,70 @@ def _pieces(points: np.ndarray, above: np.ndarray, ok: np.ndarray, jump_m: float
     fg = cv2.morphologyEx((above & ~cut).astype(np.uint8), cv2.MORPH_OPEN,
                           np.ones((3, 3), np.uint8)).astype(bool)
     labels, keep, boxes = _components(fg, z, f_px, min_area_m2, min_area_px)
-    if keep_cut_off:
+    if not keep_cut_off:
+        labels, keep, boxes = _free_from_cut(labels, keep, boxes, points, look, f_px,
+                                             min_area_m2, min_area_px)
+    if crease_deg >= 180:
         return labels, keep, boxes
-    return _free_from_cut(labels, keep, boxes, points, look, f_px, min_area_m2, min_area_px)
+    return _split_valleys(labels, keep, boxes, points, f_px, crease_deg, 10 * min_area_m2)
+
+
+def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
+                   f_px: float, crease_deg: float, min_area_m2: float, tol_m: float = 0.005,
+                   min_share: float = 0.2, min_explained: float = 0.85, gap_m: float = 0.01
+                   ) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """End of stage 3: a piece (of at least ``min_area_m2``) that is two planes meeting in a
+    valley is two pieces. Two planes (RANSAC, ``tol_m``), the second on what the first
+    leaves, each holding ``min_share`` of the piece and together ``min_explained``, meet
+    at more than ``crease_deg`` and each one's inliers lie more than ``gap_m`` before the
+    other plane (seen from the camera, a valley; a box's two faces make a ridge, each
+    behind the other's plane): each pixel goes to the nearer plane. Where depth is sparse
+    the pixel-wise crease test finds no normals at the valley (a book and the crayon box
+    lying against its foot on the shelf views: two planes at 76 degrees, 63 % and 27 % of
+    the piece, each 5-7 cm before the other)."""
+    labels, keep, rows = labels.copy(), list(keep), list(boxes)
+    cos_crease = math.cos(math.radians(crease_deg))
+    for k in list(keep):
+        sl = _label_box(boxes, k)
+        m = labels[sl] == k
+        p = points[sl]
+        n = int(m.sum())
+        if float(((p[..., 2][m] / f_px) ** 2).sum()) < min_area_m2:
+            continue
+        rng = np.random.default_rng(0)
+        a = support_plane_from_points(p, m, inlier_tol_m=tol_m, rng=rng, min_inlier_fraction=0.0)
+        if a is None:
+            continue
+        da = np.abs(a.distance(p))
+        on_a = m & (da < tol_m)
+        rest = m & ~on_a
+        b = (support_plane_from_points(p, rest, inlier_tol_m=tol_m, rng=rng,
+                                       min_inlier_fraction=0.0)
+             if rest.sum() >= min_share * n else None)
+        if b is None or abs(float(a.normal @ b.normal)) > cos_crease:
+            continue
+        db = np.abs(b.distance(p))
+        on_b = rest & (db < tol_m)
+        n_a, n_b = int(on_a.sum()), int(on_b.sum())
+        if min(n_a, n_b) < min_share * n or n_a + n_b < min_explained * n:
+            continue
+        if (a.distance(p[on_b].mean(axis=0)[None])[0] <= gap_m
+                or b.distance(p[on_a].mean(axis=0)[None])[0] <= gap_m):
+            continue  # a ridge (a box's edge), not a valley
+        part = m & (db < da)
+        if not part.any() or (m & ~part).sum() == 0:
+            continue
+        labels[sl][part] = len(rows)
+        for lab, mask in ((k, m & ~part), (len(rows), part)):
+            ys, xs = np.nonzero(mask)
+            row = np.array([sl[1].start + xs.min(), sl[0].start + ys.min(), np.ptp(xs) + 1,
+                            np.ptp(ys) + 1, len(xs)], dtype=boxes.dtype)
+            if lab == k:
+                rows[k] = row
+            else:
+                rows.append(row)
+        keep.append(len(rows) - 1)
+    return labels, keep, np.array(rows, dtype=boxes.dtype).reshape(-1, boxes.shape[1])
 
 
 def _free_from_cut(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
