@@ -685,3 +685,29 @@ def test_a_piece_of_two_planes_meeting_in_a_valley_is_split_a_ridge_is_not():
     shallow = np.stack([x, y, 0.66 - np.abs(x) * np.tan(np.radians(15))], -1).astype(np.float32)
     out, keep, _ = _split_valleys(labels[:, :w], [1], boxes[:2], shallow, 300.0, 40.0, 3e-3)
     assert keep == [1] and (out == 1).all()
+
+
+def test_before_a_back_wall_what_lies_on_the_unseen_floor_is_judged_by_its_slant():
+    # Seen from a level camera 10 cm above it, the floor before a back wall (no depth) is
+    # seen at 80 degrees, and so is the top of a box lying on it: steeper than the 60
+    # degree veil, but no veil. Other poses keep the support's (the back wall's) measure,
+    # and so does a flat piece by a side wall (the cardboard foot of a divider).
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _seen_edge_on
+
+    wall = ScenePlane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, 100)
+    up, centroid = np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.1, 0.6])
+    m = np.zeros((20, 20), bool)
+    m[5:15, 5:15] = True
+    walls_far, walls_near = np.zeros_like(m), np.zeros_like(m)
+    walls_near[:, 16:] = True  # 2 px from the piece
+    steep, shallow = np.tan(np.radians(61.0)), np.tan(np.radians(55.0))
+    assert _seen_edge_on(steep, centroid, wall, 60.0, None, up, m, None)
+    assert not _seen_edge_on(steep, centroid, wall, 60.0, "lying", up, m, None)
+    assert not _seen_edge_on(steep, centroid, wall, 60.0, "lying", up, m, walls_far)
+    assert _seen_edge_on(steep, centroid, wall, 60.0, "lying", up, m, walls_near)
+    assert not _seen_edge_on(steep, centroid, wall, 60.0, "leaning", up, m, walls_near)
+    assert _seen_edge_on(steep, centroid, wall, 60.0, "standing", up, m, None)
+    assert not _seen_edge_on(shallow, centroid, wall, 60.0, None, up, m, walls_near)
+    # even lying, a piece seen beyond the floor's own slant plus 10 degrees is a veil
+    assert _seen_edge_on(np.tan(np.radians(89.5)), centroid, wall, 60.0, "lying", up, m, None)

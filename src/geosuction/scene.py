@@ -727,8 +727,8 @@ def _objects(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.
                 if clear else None)
         if pose == "standing" and floor is not None and _surrounds(m, floor[sl]):
             pose = None  # the shelf's frame, around the opening the wall is seen through
-        if (_view_slope(points[sl][..., 2], m, f_px) > _veil_slope(centroid, plane, veil_deg)
-                and pose != "leaning"):
+        if _seen_edge_on(_view_slope(points[sl][..., 2], m, f_px), centroid, plane, veil_deg,
+                         pose, up, m, None if where.side_walls is None else where.side_walls[sl]):
             continue  # seen edge-on: a veil of flying pixels, not a surface
         beside = np.count_nonzero(m & near_floor[sl]) >= 10
         # Clear of a back wall and seen beside it: its centroid may project beyond the part
@@ -1525,6 +1525,30 @@ def _veil_slope(centroid: np.ndarray, plane: Plane, veil_deg: float,
     cos = abs(float(plane.normal @ c)) / max(float(np.linalg.norm(c)), 1e-9)
     floor_deg = math.degrees(math.acos(min(cos, 1.0)))
     return math.tan(math.radians(min(max(veil_deg, floor_deg + margin_deg), 89.0)))
+
+
+def _seen_edge_on(slope: float, centroid: np.ndarray, plane: Plane, veil_deg: float,
+                  pose: str | None, up: np.ndarray, m: np.ndarray,
+                  side_walls: np.ndarray | None, wall_px: int = 3) -> bool:
+    """Stage 4's veil test: a piece seen at view slope ``slope`` (:func:`_view_slope`) is
+    a veil of flying pixels when it is steeper than :func:`_veil_slope` allows on the
+    support ``plane``; before a back wall, what leans on the unseen floor is not, and what
+    lies flat on it (``pose``) is judged by that floor's slant (normal ``up``) instead, as an
+    oblique view of a table sees what lies on it: the crayon box lying at the front of a
+    shelf bin is seen at 60.4-60.5 degrees. Not where the piece comes within ``wall_px`` of
+    a side wall (``side_walls``, the piece's box; ``m`` its mask there): the cardboard
+    foot of a divider lies flat there too."""
+    if pose == "leaning" or slope <= _veil_slope(centroid, plane, veil_deg):
+        return False
+    if pose != "lying":
+        return True
+    if side_walls is not None:
+        k = 2 * wall_px + 1
+        near = cv2.dilate(m.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+        if (near & side_walls).any():
+            return True
+    floor = Plane(np.asarray(up, dtype=np.float64), 0.0, 1.0, 0.0, 0)
+    return slope > _veil_slope(centroid, floor, veil_deg)
 
 
 def _view_slope(z: np.ndarray, m: np.ndarray, f_px: float) -> float:
