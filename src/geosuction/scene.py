@@ -641,16 +641,18 @@ def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
         if not part.any() or (m & ~part).sum() == 0:
             continue
         labels[sl][part] = len(rows)
-        for lab, mask in ((k, m & ~part), (len(rows), part)):
-            ys, xs = np.nonzero(mask)
-            row = np.array([sl[1].start + xs.min(), sl[0].start + ys.min(), np.ptp(xs) + 1,
-                            np.ptp(ys) + 1, len(xs)], dtype=boxes.dtype)
-            if lab == k:
-                rows[k] = row
-            else:
-                rows.append(row)
-        keep.append(len(rows) - 1)
+        keep.append(len(rows))
+        rows[k] = _box_row(m & ~part, sl)
+        rows.append(_box_row(part, sl))
     return labels, keep, np.array(rows, dtype=boxes.dtype).reshape(-1, boxes.shape[1])
+
+
+def _box_row(mask: np.ndarray, sl: tuple[slice, slice]) -> np.ndarray:
+    """A label's row of :func:`_components`' boxes (left, top, width, height, area) from its
+    (h, w) bool ``mask`` within the bounding slices ``sl`` (:func:`_label_box`)."""
+    ys, xs = np.nonzero(mask)
+    return np.array([sl[1].start + xs.min(), sl[0].start + ys.min(), np.ptp(xs) + 1,
+                     np.ptp(ys) + 1, len(xs)])
 
 
 def _free_from_cut(labels: np.ndarray, keep: list[int], boxes: np.ndarray, points: np.ndarray,
