@@ -685,6 +685,18 @@ def test_a_piece_of_two_planes_meeting_in_a_valley_is_split_a_ridge_is_not():
     shallow = np.stack([x, y, 0.66 - np.abs(x) * np.tan(np.radians(15))], -1).astype(np.float32)
     out, keep, _ = _split_valleys(labels[:, :w], [1], boxes[:2], shallow, 300.0, 40.0, 3e-3)
     assert keep == [1] and (out == 1).all()
+    # A step: a book's face (z = 0.7) running on 2.5 cm below the top of a box lying before
+    # its foot (y = 0.05, z 0.55-0.68): the box's top lies before the book's plane, the
+    # book behind the box's. Two pieces; as one ridge-free piece it had no pose.
+    u2 = np.linspace(-0.1, 0.1, 30)
+    book = np.stack(np.broadcast_arrays(u2[None, :], np.linspace(0.0, 0.15, h)[:, None], 0.7), -1)
+    top = np.stack(np.broadcast_arrays(u2[None, :], 0.05, np.linspace(0.55, 0.68, h)[:, None]),
+                   -1)
+    step = np.concatenate([book, top], axis=1).astype(np.float32)
+    out, keep, _ = _split_valleys(labels[:, :w], [1], boxes[:2], step, 300.0, 40.0, 3e-3)
+    assert sorted(keep) == [1, 2]
+    assert len(np.unique(out[:, :30])) == 1 and len(np.unique(out[:, 30:])) == 1
+    assert out[0, 0] != out[0, -1]
 
 
 def test_before_a_back_wall_what_lies_on_the_unseen_floor_is_judged_by_its_slant():

@@ -600,14 +600,17 @@ def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
                    min_share: float = 0.2, min_explained: float = 0.85, gap_m: float = 0.01
                    ) -> tuple[np.ndarray, list[int], np.ndarray]:
     """End of stage 3: a piece (of at least ``min_area_m2``) that is two planes meeting in a
-    valley is two pieces. Two planes (RANSAC, ``tol_m``), the second on what the first
-    leaves, each holding ``min_share`` of the piece and together ``min_explained``, meet
-    at more than ``crease_deg`` and each one's inliers lie more than ``gap_m`` before the
-    other plane (seen from the camera, a valley; a box's two faces make a ridge, each
-    behind the other's plane): each pixel goes to the nearer plane. Where depth is sparse
-    the pixel-wise crease test finds no normals at the valley (a book and the crayon box
-    lying against its foot on the shelf views: two planes at 76 degrees, 63 % and 27 % of
-    the piece, each 5-7 cm before the other)."""
+    valley, or in a step, is two pieces. Two planes (RANSAC, ``tol_m``), the second on what
+    the first leaves, each holding ``min_share`` of the piece and together
+    ``min_explained``, meet at more than ``crease_deg``, and one's inliers lie more than
+    ``gap_m`` before the other plane (seen from the camera): both ways, a valley; one way,
+    a step, one surface running on past the other (a book standing behind a box lying
+    before its foot). A box's two faces make a ridge, each behind the other's plane, and
+    stay one piece. Each pixel goes to the nearer plane. Where depth is sparse the
+    pixel-wise crease test finds no normals there (a book and the crayon box lying
+    against its foot on the shelf views: two planes at 76 degrees, 63 % and 27 % of the
+    piece, each 5-7 cm before the other; on `apc2016_shelf_2` at 79 degrees, the box's
+    4.5 cm before the book's plane, the book's 0.8 cm behind the box's)."""
     labels, keep, rows = labels.copy(), list(keep), list(boxes)
     cos_crease = math.cos(math.radians(crease_deg))
     for k in list(keep):
@@ -635,8 +638,8 @@ def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
         if min(n_a, n_b) < min_share * n or n_a + n_b < min_explained * n:
             continue
         if (a.distance(p[on_b].mean(axis=0)[None])[0] <= gap_m
-                or b.distance(p[on_a].mean(axis=0)[None])[0] <= gap_m):
-            continue  # a ridge (a box's edge), not a valley
+                and b.distance(p[on_a].mean(axis=0)[None])[0] <= gap_m):
+            continue  # a ridge: a box's edge
         part = m & (db < da)
         if not part.any() or (m & ~part).sum() == 0:
             continue
