@@ -641,7 +641,7 @@ def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
                 and b.distance(p[on_a].mean(axis=0)[None])[0] <= gap_m):
             continue  # a ridge: a box's edge
         part = m & (db < da)
-        if not part.any() or (m & ~part).sum() == 0:
+        if not part.any() or not (m & ~part).any():
             continue
         labels[sl][part] = len(rows)
         keep.append(len(rows))
@@ -836,9 +836,10 @@ def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np
         dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
         on = cand & (np.abs(dist) < np.maximum(thr, np.float32(0.005)))
         cand &= ~on
-        beyond = np.count_nonzero(wall.distance(inner) < -beyond_m) / max(len(inner), 1)
         if (abs(float(wall.normal @ side)) >= math.cos(math.radians(square_deg))
-                and on.sum() >= min_fraction * ok.sum() and beyond <= max_beyond):
+                and on.sum() >= min_fraction * ok.sum()
+                and np.count_nonzero(wall.distance(inner) < -beyond_m)
+                <= max_beyond * len(inner)):
             walls.append(wall)
             on_any |= on
     return tuple(walls), on_any
