@@ -18,7 +18,8 @@ ground truth:
   lies outside every ground-truth mask, or whose point lies within
   ``support_tol_m`` (8 mm) of the support plane. The support plane is fitted
   here, independently of the scorer, by a plain RANSAC on the valid pixels
-  outside every ground-truth mask.
+  outside every ground-truth mask, among the planes that have the objects before
+  them (:func:`ground_plane`).
 
 Objects with fewer valid pixels than the real-frame judge needs are left out,
 as ``geosuction evaluate`` leaves them out.
@@ -80,8 +81,16 @@ class OfflineFrame:
 
 
 def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
-                 n_hypotheses: int = 300, rng: Any = 0) -> tuple[np.ndarray, float] | None:
-    """The dominant plane of the valid pixels outside ``exclude``: plain RANSAC + least squares.
+                 n_hypotheses: int = 300, rng: Any = 0, behind_m: float = 0.01,
+                 max_behind: float = 0.05) -> tuple[np.ndarray, float] | None:
+    """The dominant plane of the valid pixels outside ``exclude`` that has the excluded
+    objects before it: plain RANSAC + least squares.
+
+    The support is under the objects: a plane with more than ``max_behind`` of the
+    ``exclude`` pixels more than ``behind_m`` behind it (on the side away from the
+    camera) is none. On two held-out shelf views the largest plane outside the masks
+    runs through the shelf's front frame with 80 % of the objects' pixels behind it;
+    on every other judged frame the share is at most 0.9 %.
 
     Independent of :mod:`geosuction.scene` on purpose (the judge shares no
     code with the scorer).
@@ -95,24 +104,19 @@ def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
         Inlier distance, metres.
     n_hypotheses : int
     rng : seed or Generator
+    behind_m, max_behind : float
+        Metres; the share of the ``exclude`` pixels a support may have behind it.
 
     Returns
     -------
     ``(normal (3,) float64 unit, offset_m)`` with ``normal . p + offset_m = 0``,
-    or None when fewer than 100 pixels are left.
+    or None when fewer than 100 pixels are left or no hypothesis has the objects before it.
     """
     rng = np.random.default_rng(rng)
-    K = frame.intrinsics
-    z = frame.depth_m.astype(np.float64)
-    ok = np.isfinite(z) & (z > 0) & ~exclude
-    rows, cols = np.nonzero(ok)
-    if rows.size < 100:
+    valid = np.isfinite(frame.depth_m) & (frame.depth_m > 0)
+    p = _sample_points(frame, valid & ~exclude, rng)
+    if p is None:
         return None
-    if rows.size > 20000:
-        pick = rng.choice(rows.size, 20000, replace=False)
-        rows, cols = rows[pick], cols[pick]
-    zz = z[rows, cols]
-    p = np.stack([(cols - K.cx) * zz / K.fx, (rows - K.cy) * zz / K.fy, zz], axis=1)
     tri = p[rng.integers(0, p.shape[0], size=(n_hypotheses, 3))]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(n, axis=1)
@@ -120,11 +124,34 @@ def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
     n = n[good] / norm[good, None]
     d = -np.einsum("hi,hi->h", n, tri[good, 0])
     counts = (np.abs(p @ n.T + d) < tol_m).sum(axis=0)
+    objects = _sample_points(frame, valid & exclude, rng, max_points=5000)
+    if objects is not None:
+        # Signed so that the camera (the origin, at height d) is on the positive side.
+        side = np.where(d < 0, -1.0, 1.0)
+        behind = ((objects @ n.T + d) * side < -behind_m).mean(axis=0)
+        counts = np.where(behind <= max_behind, counts, -1)
     best = int(np.argmax(counts))
+    if counts[best] < 0:
+        return None
     inl = np.abs(p @ n[best] + d[best]) < tol_m
     centre = p[inl].mean(axis=0)
     normal = np.linalg.svd(p[inl] - centre, full_matrices=False)[2][2]
     return normal, float(-normal @ centre)
+
+
+def _sample_points(frame: Frame, ok: np.ndarray, rng: np.random.Generator,
+                   max_points: int = 20000) -> np.ndarray | None:
+    """(N, 3) float64 camera-frame points of up to ``max_points`` random pixels of ``ok``
+    ((H, W) bool), or None when it has fewer than 100."""
+    rows, cols = np.nonzero(ok)
+    if rows.size < 100:
+        return None
+    if rows.size > max_points:
+        pick = rng.choice(rows.size, max_points, replace=False)
+        rows, cols = rows[pick], cols[pick]
+    K = frame.intrinsics
+    zz = frame.depth_m[rows, cols].astype(np.float64)
+    return np.stack([(cols - K.cx) * zz / K.fx, (rows - K.cy) * zz / K.fy, zz], axis=1)
 
 
 def _stem(name: str) -> str:
@@ -187,7 +214,10 @@ def evaluate_offline(
         confident = [g for g in grasps if not g.fallback]
         outside = [g for g in confident if not union[g.pixel_uv[1], g.pixel_uv[0]]]
         on_support = []
-        if plane is not None:
+        if plane is None:
+            notes.append(f"{name}: no support plane with the objects before it: no grasp "
+                         "counted as on the support")
+        else:
             on_support = [g for g in confident
                           if abs(float(np.asarray(g.point_m) @ plane[0] + plane[1]))
                           <= support_tol_m]
