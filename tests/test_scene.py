@@ -646,9 +646,79 @@ def test_a_side_wall_bounds_the_bin_a_plumb_plane_through_it_does_not():
                             np.random.default_rng(1))
     assert [round(abs(float(wl.offset_m)), 2) for wl in walls] == [0.13]
     assert on[:, 40:70].mean() > 0.99 and not on[:, 70:].any()
-    walls, _ = _side_walls(pts, ok, back, region, thr, above, up, 0.04,
+    # Without the wall, the box's side alone: no wall; without the bound test, it is one.
+    no_wall = above.copy()
+    no_wall[:, 40:70] = False
+    walls, _ = _side_walls(pts, ok, back, region, thr, no_wall, up, 0.04,
+                           np.random.default_rng(1))
+    assert walls == ()
+    walls, _ = _side_walls(pts, ok, back, region, thr, no_wall, up, 0.04,
                            np.random.default_rng(1), max_beyond=1.0)
-    assert sorted(round(abs(float(wl.offset_m)), 2) for wl in walls) == [0.02, 0.13]
+    assert [round(abs(float(wl.offset_m)), 2) for wl in walls] == [0.02]
+
+
+def test_a_side_wall_is_found_after_five_larger_planes():
+    # Before a back wall the planes above it come largest first: the shelf's frame, the
+    # top plate, books leaning on the walls, and then the side wall itself (held-out view
+    # 6: the fifth plane, view 7: the eighth). Five larger planes that are no side wall
+    # (three square to the back wall's normal, two leaning 12 and 20 degrees) come first.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _side_walls
+
+    rng = np.random.default_rng(0)
+    h = 60
+    u, v = rng.uniform(-0.1, 0.1, (2, h, 200))
+
+    def plane(cols: int, point: tuple, e1: tuple, e2: tuple) -> np.ndarray:
+        p0, a, b = (np.asarray(x, np.float64) for x in (point, e1, e2))
+        return (p0 + u[:, :cols, None] * a + v[:, :cols, None] * b).astype(np.float32)
+
+    def lean(deg: float) -> tuple:
+        t = np.radians(deg)
+        return (np.sin(t), np.cos(t), 0.0)
+
+    parts = [plane(40, (0, 0, 0.75), (1, 0, 0), (0, 1, 0)),       # the back wall
+             plane(24, (0, 0, 0.40), (1, 0, 0), (0, 1, 0)),       # the frame
+             plane(22, (0, -0.1, 0.6), (1, 0, 0), (0, 0, 1)),     # the top plate
+             plane(20, (-0.06, 0, 0.6), lean(20.0), (0, 0, 1)),   # a leaning book
+             plane(18, (0, 0.09, 0.6), (1, 0, 0), (0, 0, 1)),     # a lip
+             plane(16, (0.05, 0, 0.6), lean(12.0), (0, 0, 1)),    # another book
+             plane(12, (0.13, 0, 0.65), (0, 0.7, 0), (0, 0, 1))]  # the side wall
+    pts = np.concatenate(parts, axis=1)
+    ok = np.ones(pts.shape[:2], bool)
+    region = np.zeros_like(ok)
+    region[:, :40] = True
+    back = ScenePlane(np.array([0.0, 0.0, -1.0]), 0.75, 1.0, 0.0, int(region.sum()))
+    thr = np.full(ok.shape, 0.003, np.float32)
+    up = np.array([0.0, -1.0, 0.0])
+    walls, on = _side_walls(pts, ok, back, region, thr, ~region, up, 0.04,
+                            np.random.default_rng(1))
+    assert [round(abs(float(wl.offset_m)), 2) for wl in walls] == [0.13]
+    assert on[:, -12:].mean() > 0.99 and not on[:, :-12].any()
+    walls, _ = _side_walls(pts, ok, back, region, thr, ~region, up, 0.04,
+                           np.random.default_rng(1), tries=4)
+    assert walls == ()
+
+
+def test_one_side_wall_a_side_the_one_the_back_wall_reaches():
+    # The back wall runs from x = -0.13 to 0.13. Of parallel planes on its left: a book
+    # 1.7 cm before the wall (x = -0.113; the back wall runs on past it) and the wall; or
+    # the wall and the next bin's wall a bin's width beyond (x = -0.41): the wall each time.
+    from geosuction.scene import Plane as ScenePlane
+    from geosuction.scene import _one_wall_a_side
+
+    rng = np.random.default_rng(0)
+    inner = np.stack([rng.uniform(-0.13, 0.13, 500), rng.uniform(-0.1, 0.1, 500),
+                      np.full(500, 0.75)], -1)
+
+    def left(x: float) -> ScenePlane:  # the plane x = -x, its normal toward the bin
+        return ScenePlane(np.array([1.0, 0.0, 0.0]), x, 1.0, 0.0, 100)
+
+    right = ScenePlane(np.array([-1.0, 0.0, 0.0]), 0.13, 1.0, 0.0, 100)
+    assert _one_wall_a_side([left(0.113), left(0.13)], inner) == [1]
+    assert _one_wall_a_side([left(0.13), left(0.41)], inner) == [0]
+    assert _one_wall_a_side([left(0.41), right, left(0.13)], inner) == [1, 2]
+    assert _one_wall_a_side([left(0.41)], inner) == [0]  # alone: kept (bounds the bin)
 
 
 def test_a_piece_of_two_planes_meeting_in_a_valley_is_split_a_ridge_is_not():

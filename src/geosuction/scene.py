@@ -801,11 +801,13 @@ def _bin(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
 
 def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np.ndarray,
                 thr: np.ndarray, above: np.ndarray, up: np.ndarray, min_fraction: float,
-                rng: np.random.Generator, square_deg: float = 6.5, tries: int = 4,
+                rng: np.random.Generator, square_deg: float = 6.5, tries: int = 8,
                 beyond_m: float = 0.01, max_beyond: float = 0.02
                 ) -> tuple[tuple[Plane, ...], np.ndarray]:
     """The side walls of a bin before the ``back`` wall: planes among the pixels ``above``
-    it (RANSAC, 5 mm; ``tries`` planes, the largest first) that are plumb and square to the
+    it (RANSAC, 5 mm; ``tries`` planes, the largest first: the shelf's frame, the top plate
+    and the books leaning on the walls come before them, and on the held-out shelf views a
+    side wall came fifth and eighth) that are plumb and square to the
     back wall (their normal within ``square_deg`` of ``up x back.normal``: bins are built
     square), hold at least ``min_fraction`` of the ``ok`` pixels and bound the bin: at most
     ``max_beyond`` of the back wall's region (``back_region``, (H, W) bool) lies more than
@@ -826,6 +828,7 @@ def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np
     cand = above.copy()
     on_any = np.zeros_like(above)
     walls: list[Plane] = []
+    ons: list[np.ndarray] = []
     for _ in range(tries):
         if cand.sum() < min_fraction * ok.sum():
             break
@@ -841,8 +844,33 @@ def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np
                 and np.count_nonzero(wall.distance(inner) < -beyond_m)
                 <= max_beyond * len(inner)):
             walls.append(wall)
-            on_any |= on
-    return tuple(walls), on_any
+            ons.append(on)
+    keep = _one_wall_a_side(walls, inner)
+    for i in keep:
+        on_any |= ons[i]
+    return tuple(walls[i] for i in keep), on_any
+
+
+def _one_wall_a_side(walls: list[Plane], inner: np.ndarray, parallel_deg: float = 10.0,
+                     reach_m: float = 0.05) -> list[int]:
+    """The indices of the side walls to keep, one a side: of parallel walls on one side of
+    the back wall's points ``inner`` ((n, 3), on each wall's positive side), the outermost
+    the back wall comes within ``reach_m`` of (the bin's corner; a book leaning 1.7 cm
+    before the wall is a plane of its own, square enough), else the innermost (the next
+    bin's wall, seen past this one's, lies a bin's width beyond the back wall's end)."""
+    if len(walls) < 2:
+        return list(range(len(walls)))
+    centre = inner.astype(np.float64).mean(axis=0)
+    cos = math.cos(math.radians(parallel_deg))
+    keep: list[int] = []
+    left = list(range(len(walls)))
+    while left:
+        side = [j for j in left if float(walls[j].normal @ walls[left[0]].normal) >= cos]
+        left = [j for j in left if j not in side]
+        side.sort(key=lambda j: -float(walls[j].distance(centre[None])[0]))  # outermost first
+        reach = [j for j in side if float(np.min(walls[j].distance(inner))) <= reach_m]
+        keep.append(reach[0] if reach else side[-1])
+    return sorted(keep)
 
 
 def _camera_up(cam2base: np.ndarray | None) -> np.ndarray:

@@ -154,6 +154,17 @@ def _sample_points(frame: Frame, ok: np.ndarray, rng: np.random.Generator,
     return np.stack([(cols - K.cx) * zz / K.fx, (rows - K.cy) * zz / K.fy, zz], axis=1)
 
 
+def _on_support(frame: Frame, union: np.ndarray, confident: list[Any], tol_m: float,
+                rng: int) -> list[Any] | None:
+    """The ``confident`` grasps within ``tol_m`` of the support plane (:func:`ground_plane`
+    outside the objects ``union``), or None when the frame has no such plane."""
+    plane = ground_plane(frame, union, rng=rng)
+    if plane is None:
+        return None
+    return [g for g in confident
+            if abs(float(np.asarray(g.point_m) @ plane[0] + plane[1])) <= tol_m]
+
+
 def _stem(name: str) -> str:
     return name.rsplit("/", 1)[-1].removesuffix(".npz")
 
@@ -209,18 +220,14 @@ def evaluate_offline(
         n_valid = (gt & valid[None]).sum(axis=(1, 2))
         keep = [k for k in range(gt.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
         union = gt.any(axis=0)
-        plane = ground_plane(frame, union, rng=rng)
         grasps = [o.grasp for o in res.objects if o.grasp is not None]
         confident = [g for g in grasps if not g.fallback]
         outside = [g for g in confident if not union[g.pixel_uv[1], g.pixel_uv[0]]]
-        on_support = []
-        if plane is None:
+        on_support = _on_support(frame, union, confident, support_tol_m, rng)
+        if on_support is None:
             notes.append(f"{name}: no support plane with the objects before it: no grasp "
                          "counted as on the support")
-        else:
-            on_support = [g for g in confident
-                          if abs(float(np.asarray(g.point_m) @ plane[0] + plane[1]))
-                          <= support_tol_m]
+            on_support = []
         background = {id(g) for g in outside} | {id(g) for g in on_support}
         objects = []
         sensor = frame_sensor(frame, name)
