@@ -219,7 +219,7 @@ def evaluate_offline(
         valid = np.isfinite(frame.depth_m) & (frame.depth_m > 0)
         n_valid = (gt & valid[None]).sum(axis=(1, 2))
         keep = [k for k in range(gt.shape[0]) if n_valid[k] >= MIN_VALID_PIXELS]
-        union = gt.any(axis=0)
+        union = np.asarray(gt.any(axis=0), dtype=bool)
         grasps = [o.grasp for o in res.objects if o.grasp is not None]
         confident = [g for g in grasps if not g.fallback]
         outside = [g for g in confident if not union[g.pixel_uv[1], g.pixel_uv[0]]]
