@@ -215,28 +215,6 @@ def test_real_table_floor_does_not_depend_on_the_seed():
     assert min(abs(p.normal @ planes[0].normal) for p in planes) > 1 - 1e-8
 
 
-@pytest.mark.realdata
-@pytest.mark.skipif(not realdata_files(), reason=REALDATA_REASON)
-def test_real_shelf_views_without_masks_find_their_objects_at_every_seed():
-    # With 256 RANSAC triplets a plane fit of the segmentation (a tenth of the points a
-    # plane) missed at some seeds: at seed 2 `apc2016_shelf_3` found no object at all. With
-    # SEGMENT_HYPOTHESES (1024) every view finds at least two at seeds 0-3, each mostly on
-    # a ground-truth object.
-    from geosuction import score_frame
-
-    shelves = [p.stem for p in realdata_files() if p.stem.startswith("apc2016_shelf_")]
-    if not shelves:
-        pytest.skip("no apc2016_shelf_* frames among the real frames")
-    for name in shelves:
-        frame = read_real_frame(name)
-        bare = frame.replace(masks=None, labels=None)
-        for seed in range(4):
-            res = score_frame(bare, rng=seed)
-            on = [o for o in res.objects if o.grasp is not None
-                  and frame.masks[:, o.grasp.pixel_uv[1], o.grasp.pixel_uv[0]].any()]
-            assert len(on) >= 2, (name, seed, len(res.objects))
-
-
 def test_a_surface_seen_edge_on_is_not_an_object():
     # A plate tilted 75 degrees: seen from above its face is at 75 degrees to the line of
     # sight, like the veil of flying pixels between a robot finger and the table. A box

@@ -74,14 +74,6 @@ RAISED_M = 0.3
 #: shelf views, a strip of a wall's edge 0-0.1 cm.
 SIDE_CLEAR_M = 0.01
 
-#: RANSAC triplets drawn by each of the segmentation's plane fits (the support, its walls,
-#: a bin's side walls, the refit floor, the valley split; :func:`fit_support_plane` draws
-#: 256 by default). A plane holding a tenth of the points fitted is drawn whole in at least
-#: one of 1024 triplets 64 % of the time (of 256: 23 %), one holding 15 %: 97 % (58 %). With
-#: 256 the shipped frames gave 59-62 of 74 objects a grasp inside over seeds 0-3 (at one
-#: seed a shelf view found none); with 1024, 62 at each seed.
-SEGMENT_HYPOTHESES = 1024
-
 #: The camera's viewing direction: the approach when no support plane is found.
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -181,14 +173,13 @@ def support_plane_from_points(
     max_points: int = 20000,
     inlier_tol_m: float = 0.01,
     min_inlier_fraction: float = 0.3,
-    n_hypotheses: int = 256,
     rng: int | np.random.Generator | None = None,
 ) -> Plane | None:
     """Fit the support plane on an organized point image's valid pixels outside ``exclude``.
 
     ``points`` (H, W, 3) float32 metres, ``valid`` and ``exclude`` (H, W) bool.
     A regular grid subsample of at most ``max_points`` pixels is used;
-    ``min_inlier_fraction`` and ``n_hypotheses`` as in :func:`fit_support_plane`.
+    ``min_inlier_fraction`` as in :func:`fit_support_plane`.
     """
     cand = valid if exclude is None else (valid & ~exclude)
     n = int(cand.sum())
@@ -198,7 +189,7 @@ def support_plane_from_points(
     sub = cand[::step, ::step]
     return fit_support_plane(
         points[::step, ::step][sub], inlier_tol_m=inlier_tol_m, max_points=max_points,
-        min_inlier_fraction=min_inlier_fraction, n_hypotheses=n_hypotheses, rng=rng,
+        min_inlier_fraction=min_inlier_fraction, rng=rng,
     )
 
 
@@ -560,7 +551,7 @@ def _support(points: np.ndarray, ok: np.ndarray, look: np.ndarray, plane: Plane,
         if above.sum() < wall_min_fraction * ok.sum():
             break
         wall = support_plane_from_points(points, above, inlier_tol_m=0.005, rng=rng,
-                                         max_points=8000, n_hypotheses=SEGMENT_HYPOTHESES)
+                                         max_points=8000)
         if wall is None or abs(float(wall.normal @ plane.normal)) > math.cos(math.radians(45)):
             break
         dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
@@ -630,15 +621,14 @@ def _split_valleys(labels: np.ndarray, keep: list[int], boxes: np.ndarray, point
         if float(((p[..., 2][m] / f_px) ** 2).sum()) < min_area_m2:
             continue
         rng = np.random.default_rng(0)
-        a = support_plane_from_points(p, m, inlier_tol_m=tol_m, rng=rng, min_inlier_fraction=0.0,
-                                      n_hypotheses=SEGMENT_HYPOTHESES)
+        a = support_plane_from_points(p, m, inlier_tol_m=tol_m, rng=rng, min_inlier_fraction=0.0)
         if a is None:
             continue
         da = np.abs(a.distance(p))
         on_a = m & (da < tol_m)
         rest = m & ~on_a
         b = (support_plane_from_points(p, rest, inlier_tol_m=tol_m, rng=rng,
-                                       min_inlier_fraction=0.0, n_hypotheses=SEGMENT_HYPOTHESES)
+                                       min_inlier_fraction=0.0)
              if rest.sum() >= min_share * n else None)
         if b is None or abs(float(a.normal @ b.normal)) > cos_crease:
             continue
@@ -843,8 +833,7 @@ def _side_walls(points: np.ndarray, ok: np.ndarray, back: Plane, back_region: np
         if cand.sum() < min_fraction * ok.sum():
             break
         wall = support_plane_from_points(points, cand, inlier_tol_m=0.005, rng=rng,
-                                         max_points=8000, min_inlier_fraction=0.0,
-                                         n_hypotheses=SEGMENT_HYPOTHESES)
+                                         max_points=8000, min_inlier_fraction=0.0)
         if wall is None:
             break
         dist = points @ wall.normal.astype(np.float32) + np.float32(wall.offset_m)
@@ -1193,8 +1182,7 @@ def _find_floor(points: np.ndarray, ok: np.ndarray, rng: np.random.Generator, *,
         for _ in range(count):
             if cand.sum() < fraction * n_ok:
                 return
-            plane = support_plane_from_points(points, cand, min_inlier_fraction=0.0, rng=rng,
-                                              n_hypotheses=SEGMENT_HYPOTHESES)
+            plane = support_plane_from_points(points, cand, min_inlier_fraction=0.0, rng=rng)
             if plane is None:
                 return
             height = points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m)
@@ -1364,7 +1352,7 @@ def _refine_floor(points: np.ndarray, ok: np.ndarray, plane: Plane, rng: np.rand
     normal, offset = plane.normal.astype(np.float64), float(plane.offset_m)
     h = p @ normal.astype(np.float32) + np.float32(offset)
     tight = fit_support_plane(p[good & (np.abs(h) < search_m)], inlier_tol_m=tight_tol_m,
-                              min_inlier_fraction=0.0, n_hypotheses=SEGMENT_HYPOTHESES, rng=rng)
+                              min_inlier_fraction=0.0, rng=rng)
     if tight is not None and abs(float(tight.normal @ normal)) > math.cos(math.radians(10)):
         normal, offset = tight.normal, float(tight.offset_m)
     for _ in range(max_iterations):
