@@ -867,7 +867,7 @@ def _one_wall_a_side(walls: list[Plane], inner: np.ndarray, parallel_deg: float 
     while left:
         side = [j for j in left if float(walls[j].normal @ walls[left[0]].normal) >= cos]
         left = [j for j in left if j not in side]
-        side.sort(key=lambda j: -float(walls[j].distance(centre[None])[0]))  # outermost first
+        side.sort(key=lambda j: -float(walls[j].distance(centre)))  # outermost first
         reach = [j for j in side if float(np.min(walls[j].distance(inner))) <= reach_m]
         keep.append(reach[0] if reach else side[-1])
     return sorted(keep)

@@ -39,7 +39,7 @@ import numpy as np
 from ..frame import Frame
 from ..params import ScoringParams
 from ..pipeline import score_frame
-from .realframes import MIN_VALID_PIXELS, SealCheck, check_grasp, frame_sensor
+from .realframes import MIN_VALID_PIXELS, SealCheck, _back_project, check_grasp, frame_sensor
 
 __all__ = ["OfflineFrame", "OfflineObject", "evaluate_offline", "format_offline",
            "ground_plane", "summarise_offline"]
@@ -113,8 +113,8 @@ def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
     or None when fewer than 100 pixels are left or no hypothesis has the objects before it.
     """
     rng = np.random.default_rng(rng)
-    valid = np.isfinite(frame.depth_m) & (frame.depth_m > 0)
-    p = _sample_points(frame, valid & ~exclude, rng)
+    cloud, valid = _back_project(frame.depth_m, frame.intrinsics)
+    p = _sample_points(cloud, valid & ~exclude, rng)
     if p is None:
         return None
     tri = p[rng.integers(0, p.shape[0], size=(n_hypotheses, 3))]
@@ -124,7 +124,7 @@ def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
     n = n[good] / norm[good, None]
     d = -np.einsum("hi,hi->h", n, tri[good, 0])
     counts = (np.abs(p @ n.T + d) < tol_m).sum(axis=0)
-    objects = _sample_points(frame, valid & exclude, rng, max_points=5000)
+    objects = _sample_points(cloud, valid & exclude, rng, max_points=5000)
     if objects is not None:
         # Signed so that the camera (the origin, at height d) is on the positive side.
         side = np.where(d < 0, -1.0, 1.0)
@@ -139,19 +139,18 @@ def ground_plane(frame: Frame, exclude: np.ndarray, *, tol_m: float = 0.005,
     return normal, float(-normal @ centre)
 
 
-def _sample_points(frame: Frame, ok: np.ndarray, rng: np.random.Generator,
+def _sample_points(cloud: np.ndarray, ok: np.ndarray, rng: np.random.Generator,
                    max_points: int = 20000) -> np.ndarray | None:
-    """(N, 3) float64 camera-frame points of up to ``max_points`` random pixels of ``ok``
-    ((H, W) bool), or None when it has fewer than 100."""
+    """(N, 3) points of ``cloud`` ((H, W, 3)) at up to ``max_points`` random pixels of
+    ``ok`` ((H, W) bool), or None when it has fewer than 100."""
     rows, cols = np.nonzero(ok)
     if rows.size < 100:
         return None
     if rows.size > max_points:
         pick = rng.choice(rows.size, max_points, replace=False)
         rows, cols = rows[pick], cols[pick]
-    K = frame.intrinsics
-    zz = frame.depth_m[rows, cols].astype(np.float64)
-    return np.stack([(cols - K.cx) * zz / K.fx, (rows - K.cy) * zz / K.fy, zz], axis=1)
+    points: np.ndarray = cloud[rows, cols]
+    return points
 
 
 def _on_support(frame: Frame, union: np.ndarray, confident: list[Any], tol_m: float,
